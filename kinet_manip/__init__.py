@@ -1,1 +1,37 @@
+"""kinet_manip: learning to push objects from pixels.
+
+A robosuite Sawyer driven by mink IK pushes blocks and YCB objects; KINet learns keypoints and
+a forward model from the images; GraphMPC plans pushes with it.
+"""
+
+from __future__ import annotations
+
+import os
+
+# MuJoCo picks its GL backend at import time; headless EGL is the one that works here
+# (DESIGN.md section 2). A user's own choice wins.
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+from kinet_manip.errors import (  # noqa: E402
+    ArenaError,
+    CameraError,
+    ConfigError,
+    DownloadError,
+    KinetError,
+    PushRejected,
+    YCBError,
+)
+
 __version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    "ArenaError",
+    "CameraError",
+    "ConfigError",
+    "DownloadError",
+    "KinetError",
+    "PushRejected",
+    "YCBError",
+]

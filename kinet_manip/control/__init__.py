@@ -1,0 +1,1 @@
+"""Arm control: mink IK, the push primitive and the random-push policy."""

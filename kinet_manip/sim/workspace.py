@@ -1,0 +1,77 @@
+"""Where things are: the table, the region the arm pushes in, the arm's camera-clear home.
+
+All positions are world coordinates in metres; the table top is the plane z = TABLE_TOP_Z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
+TABLE_TOP_Z = 0.8
+TABLE_HALF_X = TABLE_FULL_SIZE[0] / 2
+TABLE_HALF_Y = TABLE_FULL_SIZE[1] / 2
+
+
+@dataclass(frozen=True)
+class Region:
+    """An axis-aligned rectangle on the table plane."""
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+
+    @property
+    def centre(self) -> np.ndarray:
+        return np.array([(self.x_min + self.x_max) / 2, (self.y_min + self.y_max) / 2])
+
+    @property
+    def half_extent(self) -> np.ndarray:
+        return np.array([(self.x_max - self.x_min) / 2, (self.y_max - self.y_min) / 2])
+
+    def contains(self, xy: np.ndarray, margin: float = 0.0) -> bool:
+        x, y = float(xy[0]), float(xy[1])
+        return (
+            self.x_min + margin <= x <= self.x_max - margin
+            and self.y_min + margin <= y <= self.y_max - margin
+        )
+
+    def clip(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        return np.array(
+            [
+                np.clip(xy[0], self.x_min + margin, self.x_max - margin),
+                np.clip(xy[1], self.y_min + margin, self.y_max - margin),
+            ]
+        )
+
+    def shrink(self, margin: float) -> "Region":
+        return Region(self.x_min + margin, self.x_max - margin, self.y_min + margin, self.y_max - margin)
+
+    def corners(self) -> np.ndarray:
+        return np.array(
+            [
+                [self.x_min, self.y_min],
+                [self.x_min, self.y_max],
+                [self.x_max, self.y_max],
+                [self.x_max, self.y_min],
+            ]
+        )
+
+
+# Pushes start and end in this rectangle: the Sawyer (base at x = -0.56) reaches all of it with
+# the gripper pointing down, and both cameras see all of it.
+PUSH_REGION = Region(x_min=-0.22, x_max=0.12, y_min=-0.19, y_max=0.19)
+# Object centres are sampled this far inside the push region so a push can start behind them.
+OBJECT_MARGIN = 0.03
+
+# The grip site's height above the table while pushing (the fingertips are about 1 cm lower).
+PUSH_HEIGHT = 0.02
+# Clearance kept above the tallest object while moving between pushes.
+TRANSFER_CLEARANCE = 0.05
+
+# Camera-clear home of the grip site: behind and above the push region, outside both views,
+# and free of self-contact (a more tucked pose folds the wrist into link 0).
+HOME_EE_POS = np.array([-0.30, 0.0, TABLE_TOP_Z + 0.35])

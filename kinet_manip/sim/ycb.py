@@ -1,0 +1,127 @@
+"""YCB objects from a root laid out like the official `google_16k` download.
+
+    <root>/<id>_<name>/google_16k/textured.obj, texture_map.png
+    <root>/manifest.json   (optional: mass and a collision primitive per object)
+
+Contact uses the manifest's primitive when there is one (16k-face meshes are slow and jittery
+to collide), else the convex hull of the mesh; looks always use the textured mesh.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from kinet_manip.errors import YCBError
+from kinet_manip.sim.objects import MeshSource, ObjectSpec
+
+YCB_ROOT_ENV = "KINET_YCB_ROOT"
+MESH_SUBDIR = "google_16k"
+HULL_DENSITY = 400.0  # kg/m^3, for objects the manifest does not weigh
+
+
+def resolve_root(root: str | Path | None) -> Path:
+    """The YCB root: the argument, else $KINET_YCB_ROOT; it must exist and hold objects."""
+    if root is None:
+        root = os.environ.get(YCB_ROOT_ENV)
+    if root is None or str(root) == "":
+        raise YCBError(f"no YCB root given: pass --ycb-root DIR or set ${YCB_ROOT_ENV}")
+    path = Path(root).expanduser()
+    if not path.is_dir():
+        raise YCBError(f"YCB root {str(path)!r} does not exist or is not a directory")
+    if not list_objects(path):
+        raise YCBError(
+            f"YCB root {str(path)!r} holds no objects: expected <id>_<name>/{MESH_SUBDIR}/textured.obj"
+        )
+    return path
+
+
+def list_objects(root: Path) -> list[str]:
+    """Object folder names (e.g. 003_cracker_box) that have a textured google_16k mesh, sorted."""
+    return sorted(
+        p.parent.parent.name for p in Path(root).glob(f"*/{MESH_SUBDIR}/textured.obj") if p.is_file()
+    )
+
+
+def _read_manifest(root: Path) -> dict:
+    path = root / "manifest.json"
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise YCBError(f"YCB manifest {str(path)!r} is not valid JSON: {exc}") from exc
+
+
+def _obj_vertices(path: Path) -> np.ndarray:
+    rows = [line.split()[1:4] for line in path.read_text().splitlines() if line.startswith("v ")]
+    if not rows:
+        raise YCBError(f"mesh {str(path)!r} has no vertices")
+    return np.asarray(rows, dtype=float)
+
+
+def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
+    """The ObjectSpec of YCB object `object_id` under `root`, named `name` in the scene."""
+    folder = root / object_id / MESH_SUBDIR
+    mesh = folder / "textured.obj"
+    if not mesh.is_file():
+        raise YCBError(f"YCB object {object_id!r} not found under {str(root)!r}; have: {', '.join(list_objects(root))}")
+    texture = folder / "texture_map.png"
+    entry = _read_manifest(root).get(object_id, {})
+    col = entry.get("collision") or {}
+    visual_pos = tuple(float(v) for v in entry.get("visual_pos", (0.0, 0.0, 0.0)))
+    kind = col.get("type") if col.get("type") in ("box", "cylinder") else "hull"
+    pos = np.array(col.get("pos", visual_pos), dtype=float)
+    if kind == "box":
+        half = np.array(col["size"], dtype=float)
+        size = tuple(half)
+    elif kind == "cylinder":
+        r, hh = (float(v) for v in col["size"])
+        half = np.array([r, r, hh])
+        size = (r, hh)
+    else:
+        verts = _obj_vertices(mesh) + pos
+        lo, hi = verts.min(axis=0), verts.max(axis=0)
+        half, pos, size = (hi - lo) / 2, (hi + lo) / 2, ()
+    if "mass_kg" in entry:
+        mass = float(entry["mass_kg"])
+    elif kind == "hull":
+        import trimesh
+
+        mass = HULL_DENSITY * float(trimesh.Trimesh(vertices=_obj_vertices(mesh)).convex_hull.volume)
+    else:
+        mass = HULL_DENSITY * float(np.prod(2 * half))
+    collision_pos = tuple(float(v) for v in (pos if kind != "hull" else col.get("pos", visual_pos)))
+    return ObjectSpec(
+        name=name,
+        kind="ycb",
+        label=object_id,
+        rgba=(1.0, 1.0, 1.0, 1.0),
+        mass=mass,
+        bbox_min=tuple(float(v) for v in pos - half),
+        bbox_max=tuple(float(v) for v in pos + half),
+        mesh=MeshSource(
+            visual_mesh=mesh,
+            texture=texture if texture.is_file() else None,
+            collision=kind,
+            collision_size=size,
+            collision_pos=collision_pos,
+            visual_pos=visual_pos,
+        ),
+    )
+
+
+def sample_objects(rng: np.random.Generator, root: Path, n: int, pool: list[str] | None = None) -> list[ObjectSpec]:
+    """n distinct YCB objects drawn from `pool` (default: every object in the root)."""
+    available = list_objects(root)
+    pool = available if pool is None else list(pool)
+    missing = sorted(set(pool) - set(available))
+    if missing:
+        raise YCBError(f"YCB objects {', '.join(missing)} not found under {str(root)!r}; have: {', '.join(available)}")
+    if n > len(pool):
+        raise YCBError(f"asked for {n} YCB objects but the pool holds {len(pool)}: {', '.join(pool)}")
+    chosen = rng.choice(len(pool), size=n, replace=False)
+    return [load_object(root, pool[int(k)], f"object_{i}") for i, k in enumerate(chosen)]
