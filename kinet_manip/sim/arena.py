@@ -1,7 +1,7 @@
 """The table arena: robosuite's TableArena with our background material and two cameras.
 
 Cameras: `top` looks straight down at the push region; `angled` looks at it from the front,
-45 degrees above the table. Both see the whole push region (tests check the corners project
+55 degrees above the table. Both see the whole push region (tests check the corners project
 inside the image) and neither sees the arm at home.
 """
 
@@ -62,13 +62,13 @@ class CameraPlacement:
 
 def camera_placements() -> dict[str, CameraPlacement]:
     centre = np.r_[PUSH_REGION.centre, TABLE_TOP_Z]
-    elevation = np.deg2rad(45.0)
+    elevation = np.deg2rad(55.0)
     distance = 1.0
     angled_pos = centre + distance * np.array([np.cos(elevation), 0.0, np.sin(elevation)])
     return {
         # Straight down from 1 m; image up is +x (away from the robot), image right is -y.
         "top": CameraPlacement("top", centre + np.array([0.0, 0.0, 1.0]), centre, fovy=27.0),
-        "angled": CameraPlacement("angled", angled_pos, centre, fovy=30.0),
+        "angled": CameraPlacement("angled", angled_pos, centre, fovy=25.0),
     }
 
 

@@ -19,7 +19,8 @@ class SceneRenderer:
     """Renders named cameras at one size; colour without the arm, segmentation with or without."""
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int, robot_geoms: np.ndarray, object_of_geom: np.ndarray) -> None:
-        model.geom_group[robot_geoms] = HIDDEN_ROBOT_GROUP
+        robot_visual = robot_geoms[model.geom_group[robot_geoms] == VISUAL_GROUP]
+        model.geom_group[robot_visual] = HIDDEN_ROBOT_GROUP
         model.vis.quality.offsamples = 0
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)

@@ -1,0 +1,280 @@
+"""The push primitive: a start and an end point on the table become an arm motion.
+
+home -> above the start -> down to push height -> straight to the end -> up -> home (-> hold).
+The whole motion is planned kinematically with mink first (one IK iteration per control step,
+the target sent 2/sqrt(kp) ahead to cancel the controller's lag, DESIGN.md pitfall 8) and checked:
+reachable, no contact with the table or itself, not landing on an object. Only a plan that
+passes is executed, through robosuite's JOINT_POSITION controller in absolute mode.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from kinet_manip.control.ik import ArmIK
+from kinet_manip.control.trajectory import Segment, Trajectory
+from kinet_manip.errors import CameraError, PushRejected
+from kinet_manip.sim.task import EE_SITE
+from kinet_manip.sim.workspace import (
+    HOME_EE_POS,
+    PUSH_HEIGHT,
+    PUSH_REGION,
+    TABLE_HALF_X,
+    TABLE_HALF_Y,
+    TABLE_TOP_Z,
+    TRANSFER_CLEARANCE,
+)
+from kinet_manip.sim.world import PushWorld
+
+MIN_PUSH = 0.005  # m
+MAX_PUSH = 0.30  # m
+PUSH_SPEED = 0.17  # mean speed along the push line (m/s); peak is 1.875x that
+TRANSFER_TIME = 0.7  # s, home <-> above the push; shorter transfers saturate the 9 Nm wrist
+VERTICAL_SPEED = 0.25  # m/s mean, for the moves down to and up from push height
+HOLD_TIME = 0.2  # s at home after the push, so the arm is at rest when images are taken
+MAX_IK_RESIDUAL = 0.01  # m: a plan whose IK lags its target by more is unreachable
+REJECT_REASONS = ("invalid", "too_short", "too_long", "off_table", "outside_region", "unreachable", "hits_table", "self_collision", "lands_on_object")
+
+
+@dataclass(frozen=True)
+class Push:
+    """A push on the table plane: start and end (x, y) in metres, optionally from a camera's pixels."""
+
+    start: np.ndarray
+    end: np.ndarray
+    camera: str | None = None
+    start_px: np.ndarray | None = None
+    end_px: np.ndarray | None = None
+
+    @property
+    def length(self) -> float:
+        return float(np.linalg.norm(np.asarray(self.end) - np.asarray(self.start)))
+
+    def describe(self) -> dict:
+        out = {"start_world": np.round(self.start, 5).tolist(), "end_world": np.round(self.end, 5).tolist()}
+        if self.camera is not None:
+            out.update(camera=self.camera, start_px=np.round(self.start_px, 3).tolist(), end_px=np.round(self.end_px, 3).tolist())
+        return out
+
+
+@dataclass
+class PushPlan:
+    push: Push
+    trajectory: Trajectory
+    push_z: float
+    arm_targets: np.ndarray  # (K, 7) absolute joint targets, one per control step
+    ee_targets: np.ndarray  # (K, 3) where the IK aimed the grip site at each step
+
+
+@dataclass
+class PushResult:
+    """What an executed push did, at control rate (K steps) and at physics rate for the grip site."""
+
+    plan: PushPlan
+    times: np.ndarray  # (K,) seconds since the push began, at the end of each control step
+    ee_pos: np.ndarray  # (K, 3)
+    ee_mat: np.ndarray  # (K, 3, 3)
+    joint_q: np.ndarray  # (K, 7)
+    object_poses: np.ndarray  # (K, N, 7) positions and wxyz quaternions
+    site_path: np.ndarray  # (K * substeps, 3) grip site after every physics step
+    objects_before: np.ndarray  # (N, 7)
+    objects_after: np.ndarray  # (N, 7)
+    wall_time: float
+    line_error: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m, along the push segment
+
+    def tracking_mm(self) -> dict[str, float]:
+        """Median and max distance (mm) of the grip site from the commanded push line."""
+        return {"median": float(np.median(self.line_error) * 1e3), "max": float(np.max(self.line_error) * 1e3)}
+
+
+def _distance_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    s = np.clip(((points - a) @ ab) / float(ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(points - (a + s[:, None] * ab), axis=1)
+
+
+class Pusher:
+    """Plans and executes pushes in a PushWorld; owns the arm's camera-clear home pose."""
+
+    def __init__(self, world: PushWorld) -> None:
+        self.world = world
+        self.dt = 1.0 / world.config.control_freq
+        self.lead = 2.0 / np.sqrt(world.config.kp)
+        self.ik = ArmIK(world.model, EE_SITE, world.arm_qpos_idx, world.arm_dof_idx)
+        start = world.data.qpos.copy()
+        start[world.arm_qpos_idx] = world.robot.init_qpos
+        self.ik.reset(start)
+        residual = self.ik.solve(HOME_EE_POS)
+        if residual > 1e-3:
+            raise PushRejected("unreachable", f"home pose {HOME_EE_POS.tolist()} is {residual * 1e3:.1f} mm off")
+        self.home_q = self.ik.arm_q
+        self._scratch = mujoco.MjData(world.model)
+        self._robot_geom = np.zeros(world.model.ngeom, dtype=bool)
+        self._robot_geom[world.robot_geoms] = True
+        self._table_geom = np.zeros(world.model.ngeom, dtype=bool)
+        self._table_geom[world.table_geoms] = True
+
+    # --- episode set-up ------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        """Arm at home, objects at fresh random poses, everything at rest; returns object poses."""
+        self.world.set_arm(self.home_q)
+        self.world.place_objects()
+        self.world.settle(self.home_q, 0.3)
+        return self.world.object_poses()
+
+    # --- planning ----------------------------------------------------------------------------------
+    def push_from_pixels(self, camera: str, start_px, end_px) -> Push:
+        """A Push from (u, v) pixels of `camera`, mapped onto the table plane."""
+        if camera not in self.world.cameras:
+            raise CameraError(f"camera {camera!r} is not rendered in this world; have: {', '.join(self.world.cameras)}")
+        cam = self.world.cameras[camera]
+        px = np.array([start_px, end_px], dtype=float)
+        if px.shape != (2, 2) or not np.all(np.isfinite(px)):
+            raise PushRejected("invalid", f"pixels must be finite (u, v) pairs, got {px.tolist()}")
+        try:
+            points = cam.pixel_to_table(px)
+        except CameraError as exc:
+            raise PushRejected("off_table", str(exc)) from exc
+        return Push(points[0, :2], points[1, :2], camera=camera, start_px=px[0], end_px=px[1])
+
+    def plan(self, push: Push, height: float = PUSH_HEIGHT) -> PushPlan:
+        """Check `push` and plan its joint targets; raises PushRejected (nothing moves) if it fails."""
+        start, end = np.asarray(push.start, dtype=float), np.asarray(push.end, dtype=float)
+        if start.shape != (2,) or end.shape != (2,) or not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))) or not np.isfinite(height):
+            raise PushRejected("invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}")
+        for label, p in (("start", start), ("end", end)):
+            if abs(p[0]) > TABLE_HALF_X or abs(p[1]) > TABLE_HALF_Y:
+                raise PushRejected("off_table", f"{label} {np.round(p, 3).tolist()} is off the table (|x| <= {TABLE_HALF_X}, |y| <= {TABLE_HALF_Y})")
+            if not PUSH_REGION.contains(p):
+                r = PUSH_REGION
+                raise PushRejected(
+                    "outside_region",
+                    f"{label} {np.round(p, 3).tolist()} is outside the push region x in [{r.x_min}, {r.x_max}], y in [{r.y_min}, {r.y_max}]",
+                )
+        length = float(np.linalg.norm(end - start))
+        if length < MIN_PUSH:
+            raise PushRejected("too_short", f"length {length:.4f} m is below {MIN_PUSH} m")
+        if length > MAX_PUSH:
+            raise PushRejected("too_long", f"length {length:.3f} m is above {MAX_PUSH} m")
+        trajectory, push_z = self._trajectory(start, end, height)
+        return self._rollout(push, trajectory, push_z)
+
+    def _trajectory(self, start: np.ndarray, end: np.ndarray, height: float) -> tuple[Trajectory, float]:
+        world = self.world
+        push_z = TABLE_TOP_Z + height
+        tallest = max(spec.height for spec in world.objects)
+        clear_z = max(TABLE_TOP_Z + tallest + TRANSFER_CLEARANCE, push_z + 0.05)
+        ee_now, _ = world.ee_pose()
+        a, b = np.r_[start, push_z], np.r_[end, push_z]
+        above_a, above_b = np.r_[start, clear_z], np.r_[end, clear_z]
+        vertical = max(0.3, (clear_z - push_z) / VERTICAL_SPEED)
+        home = HOME_EE_POS.copy()
+        return (
+            Trajectory(
+                [
+                    Segment("transfer_in", ee_now, above_a, TRANSFER_TIME),
+                    Segment("descend", above_a, a, vertical),
+                    Segment("push", a, b, max(0.4, float(np.linalg.norm(b - a)) / PUSH_SPEED)),
+                    Segment("ascend", b, above_b, vertical),
+                    Segment("transfer_out", above_b, home, TRANSFER_TIME),
+                    Segment("hold", home, home, HOLD_TIME),
+                ]
+            ),
+            push_z,
+        )
+
+    def _rollout(self, push: Push, trajectory: Trajectory, push_z: float) -> PushPlan:
+        world, ik, dt = self.world, self.ik, self.dt
+        ik.reset(world.data.qpos, posture=self._home_full())
+        steps = int(np.ceil(trajectory.duration / dt))
+        arm_targets = np.empty((steps, len(world.arm_qpos_idx)))
+        ee_targets = np.empty((steps, 3))
+        _, push_end = trajectory.window("push")
+        for k in range(steps):
+            target = trajectory.position(k * dt + dt / 2 + self.lead)
+            q = ik.step(target, dt)
+            residual = float(np.linalg.norm(ik.site_position() - target))
+            if not np.all(np.isfinite(q)) or residual > MAX_IK_RESIDUAL:
+                raise PushRejected(
+                    "unreachable",
+                    f"IK is {residual * 1e3:.0f} mm from {np.round(target, 3).tolist()} at t = {k * dt:.2f} s ({trajectory.segment_at(k * dt)})",
+                )
+            self._check_contacts(q, trajectory.segment_at(k * dt), k * dt)
+            arm_targets[k] = q
+            ee_targets[k] = target
+        return PushPlan(push, trajectory, push_z, arm_targets, ee_targets)
+
+    def _home_full(self) -> np.ndarray:
+        q = self.world.data.qpos.copy()
+        q[self.world.arm_qpos_idx] = self.home_q
+        return q
+
+    def _check_contacts(self, arm_q: np.ndarray, segment: str, t: float) -> None:
+        """Kinematic collision check of the planned pose against the current scene."""
+        world, scratch = self.world, self._scratch
+        scratch.qpos[:] = world.data.qpos
+        scratch.qpos[world.arm_qpos_idx] = arm_q
+        mujoco.mj_kinematics(world.model, scratch)
+        mujoco.mj_collision(world.model, scratch)
+        for c in scratch.contact[: scratch.ncon]:
+            g1, g2 = c.geom1, c.geom2
+            r1, r2 = self._robot_geom[g1], self._robot_geom[g2]
+            if not (r1 or r2):
+                continue
+            other = g2 if r1 else g1
+            where = f"at t = {t:.2f} s ({segment})"
+            if self._table_geom[other]:
+                raise PushRejected("hits_table", f"the gripper would touch the table {where}")
+            if r1 and r2:
+                names = f"{world.model.geom(g1).name} / {world.model.geom(g2).name}"
+                raise PushRejected("self_collision", f"the arm would touch itself ({names}) {where}")
+            obj = world.object_of_geom[other]
+            if obj >= 0 and segment in ("transfer_in", "descend"):
+                raise PushRejected("lands_on_object", f"the gripper would hit {world.objects[obj].name} on its way down {where}")
+
+    # --- execution -----------------------------------------------------------------------------------
+    def execute(self, plan: PushPlan) -> PushResult:
+        """Run a checked plan through the joint-position controller; returns what happened."""
+        world = self.world
+        steps, substeps = len(plan.arm_targets), world.control_substeps
+        n_obj = len(world.objects)
+        t0_wall, t0_sim = time.perf_counter(), world.time
+        site_path = np.empty((steps * substeps, 3))
+        ee_pos, ee_mat = np.empty((steps, 3)), np.empty((steps, 3, 3))
+        joint_q, object_poses = np.empty((steps, len(world.arm_qpos_idx))), np.empty((steps, n_obj, 7))
+        times = np.empty(steps)
+        before = world.object_poses()
+        data, site = world.data, world.ee_site
+        for k, q in enumerate(plan.arm_targets):
+            world.step(q, substeps, record_site=site_path[k * substeps : (k + 1) * substeps])
+            times[k] = data.time - t0_sim
+            ee_pos[k] = data.site_xpos[site]
+            ee_mat[k] = data.site_xmat[site].reshape(3, 3)
+            joint_q[k] = data.qpos[world.arm_qpos_idx]
+            object_poses[k] = world.object_poses()
+        wall = time.perf_counter() - t0_wall
+        t_start, t_end = plan.trajectory.window("push")
+        sub_t = (np.arange(steps * substeps) + 1) * world.timestep
+        on_line = (sub_t >= t_start) & (sub_t <= t_end)
+        a, b = np.r_[plan.push.start, plan.push_z], np.r_[plan.push.end, plan.push_z]
+        return PushResult(
+            plan=plan,
+            times=times,
+            ee_pos=ee_pos,
+            ee_mat=ee_mat,
+            joint_q=joint_q,
+            object_poses=object_poses,
+            site_path=site_path,
+            objects_before=before,
+            objects_after=world.object_poses(),
+            wall_time=wall,
+            line_error=_distance_to_segment(site_path[on_line], a, b),
+        )
+
+    def push(self, push: Push, height: float = PUSH_HEIGHT) -> PushResult:
+        """Plan, check and execute; raises PushRejected before anything moves if the push is refused."""
+        return self.execute(self.plan(push, height))

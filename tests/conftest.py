@@ -1,0 +1,57 @@
+"""Shared fixtures: a YCB root and a few seeded worlds reused across tests (building one costs ~2 s)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import kinet_manip  # noqa: F401  (MUJOCO_GL=egl before mujoco loads)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def ycb_root() -> Path:
+    root = Path(os.environ.get("KINET_YCB_ROOT", REPO.parent / "shared" / "ycb"))
+    if not (root / "003_cracker_box" / "google_16k" / "textured.obj").is_file():
+        pytest.skip(f"no YCB root at {root} (set KINET_YCB_ROOT)")
+    return root
+
+
+@pytest.fixture(scope="module")
+def one_block():
+    """A world with one training block, arm at home, block at rest."""
+    from kinet_manip.config import WorldConfig
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.world import PushWorld
+
+    world = PushWorld(WorldConfig(objects=1), seed=11)
+    pusher = Pusher(world)
+    pusher.reset()
+    yield world, pusher
+    world.close()
+
+
+@pytest.fixture(scope="module")
+def three_blocks():
+    from kinet_manip.config import WorldConfig
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.world import PushWorld
+
+    world = PushWorld(WorldConfig(objects=3, image_size=64), seed=5)
+    pusher = Pusher(world)
+    pusher.reset()
+    yield world, pusher
+    world.close()
+
+
+def push_through(pose: np.ndarray, heading: float, back: float, length: float):
+    """A Push starting `back` m behind an object's centre along `heading`, `length` m long."""
+    from kinet_manip.control.pusher import Push
+
+    d = np.array([np.cos(heading), np.sin(heading)])
+    start = pose[:2] - d * back
+    return Push(start=start, end=start + d * length)

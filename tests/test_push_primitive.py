@@ -1,0 +1,112 @@
+"""The push primitive: tracking, effect on a block, and refusals that leave the scene untouched."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import push_through
+from kinet_manip.control.pusher import Push, PushResult
+from kinet_manip.errors import KinetError, PushRejected
+from kinet_manip.sim.workspace import HOME_EE_POS, PUSH_REGION, TABLE_TOP_Z
+
+
+def _block_at_centre(world, pusher, yaw: float) -> np.ndarray:
+    pusher.reset()
+    spec = world.objects[0]
+    pose = np.r_[PUSH_REGION.centre, TABLE_TOP_Z + spec.bottom_offset, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+    world.set_object_poses(pose[None])
+    world.settle(pusher.home_q, 0.2)
+    return world.object_poses()[0]
+
+
+@pytest.mark.parametrize("heading_deg", [0.0, 135.0, -90.0])
+def test_push_tracks_the_line_and_moves_the_block_along_it(one_block, heading_deg):
+    world, pusher = one_block
+    pose = _block_at_centre(world, pusher, yaw=0.0)
+    heading = np.deg2rad(heading_deg)
+    half = np.array(world.objects[0].bbox_max[:2])
+    back = float(np.abs(half * [np.cos(heading), np.sin(heading)]).sum()) + 0.025
+    result = pusher.push(push_through(pose, heading, back=back, length=0.10))
+    track = result.tracking_mm()
+    assert track["median"] <= 10.0 and track["max"] <= 20.0, track
+    moved = result.objects_after[0, :2] - result.objects_before[0, :2]
+    assert np.linalg.norm(moved) >= 0.06, moved
+    direction = np.array([np.cos(heading), np.sin(heading)])
+    angle = np.degrees(np.arccos(moved @ direction / np.linalg.norm(moved)))
+    assert angle <= 30.0, angle
+    assert np.all(np.isfinite(result.joint_q)) and world.warnings() == {}
+    # back at the camera-clear home, at rest
+    assert np.linalg.norm(world.ee_pose()[0] - HOME_EE_POS) < 0.01
+
+
+def test_push_from_pixels_starts_where_the_pixel_points(one_block):
+    world, pusher = one_block
+    pose = _block_at_centre(world, pusher, yaw=0.0)
+    cam = world.cameras["top"]
+    start_w = np.r_[pose[:2] - [world.objects[0].bbox_max[0] + 0.025, 0.0], TABLE_TOP_Z]
+    end_w = start_w + [0.10, 0.0, 0.0]
+    push = pusher.push_from_pixels("top", cam.project(start_w), cam.project(end_w))
+    assert np.linalg.norm(push.start - start_w[:2]) < 1e-6
+    plan = pusher.plan(push)
+    t0, _ = plan.trajectory.window("push")
+    k = int(round(t0 * world.config.control_freq))
+    assert np.linalg.norm(plan.ee_targets[k][:2] - start_w[:2]) < 0.01
+
+
+def _snapshot(world):
+    return world.data.qpos.copy(), world.data.qvel.copy(), world.time
+
+
+@pytest.mark.parametrize(
+    "push, height, reason",
+    [
+        (Push(np.array([0.0, 0.0]), np.array([0.5, 0.0])), 0.02, "off_table"),
+        (Push(np.array([0.0, 0.0]), np.array([0.2, 0.0])), 0.02, "outside_region"),
+        (Push(np.array([-0.1, 0.1]), np.array([-0.1, 0.1001])), 0.02, "too_short"),
+        (Push(np.array([np.nan, 0.0]), np.array([0.0, 0.0])), 0.02, "invalid"),
+        (Push(np.array([-0.1, -0.15]), np.array([-0.1, -0.05])), -0.01, "hits_table"),
+    ],
+)
+def test_refused_pushes_name_a_reason_and_move_nothing(one_block, push, height, reason):
+    world, pusher = one_block
+    pusher.reset()
+    before = _snapshot(world)
+    with pytest.raises(PushRejected) as info:
+        pusher.push(push, height=height)
+    assert info.value.reason == reason
+    assert isinstance(info.value, KinetError)
+    after = _snapshot(world)
+    assert np.array_equal(before[0], after[0]) and np.array_equal(before[1], after[1]) and before[2] == after[2]
+
+
+def test_a_push_that_would_land_on_an_object_is_refused(one_block):
+    world, pusher = one_block
+    pose = _block_at_centre(world, pusher, yaw=0.0)
+    with pytest.raises(PushRejected) as info:
+        pusher.push(Push(pose[:2].copy(), pose[:2] + [0.08, 0.0]))
+    assert info.value.reason == "lands_on_object"
+
+
+def test_pixels_outside_the_region_or_image_are_refused(one_block):
+    world, pusher = one_block
+    with pytest.raises(PushRejected) as info:
+        pusher.plan(pusher.push_from_pixels("angled", (32.0, 0.0), (32.0, 10.0)))
+    assert info.value.reason == "outside_region"
+    with pytest.raises(PushRejected) as info:
+        pusher.push_from_pixels("top", (-3.0, 5.0), (10.0, 10.0))
+    assert info.value.reason == "off_table" and "-3.0" in str(info.value)
+    with pytest.raises(KinetError):
+        pusher.push_from_pixels("side", (1.0, 1.0), (2.0, 2.0))
+
+
+def test_result_records_are_consistent(one_block):
+    world, pusher = one_block
+    pose = _block_at_centre(world, pusher, yaw=0.0)
+    back = world.objects[0].bbox_max[0] + 0.025
+    result: PushResult = pusher.push(push_through(pose, 0.0, back=back, length=0.08))
+    steps = len(result.plan.arm_targets)
+    assert result.times.shape == (steps,) and np.all(np.diff(result.times) > 0)
+    assert result.site_path.shape == (steps * world.control_substeps, 3)
+    assert result.object_poses.shape == (steps, 1, 7)
+    np.testing.assert_allclose(result.object_poses[-1], result.objects_after)
