@@ -21,6 +21,11 @@ from kinet_manip.sim.objects import MeshSource, ObjectSpec
 YCB_ROOT_ENV = "KINET_YCB_ROOT"
 MESH_SUBDIR = "google_16k"
 HULL_DENSITY = 400.0  # kg/m^3, for objects the manifest does not weigh
+# The default draw keeps to objects a 2 cm-high push slides rather than topples, and that fit
+# five at a time in the push region: at most 15 cm tall, footprint radius at most 9 cm.
+# (In ../shared/ycb this leaves 002, 005, 007, 008, 009 and 010.) Name others explicitly.
+DEFAULT_MAX_HEIGHT = 0.15
+DEFAULT_MAX_RADIUS = 0.09
 
 
 def resolve_root(root: str | Path | None) -> Path:
@@ -115,13 +120,20 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
 
 
 def sample_objects(rng: np.random.Generator, root: Path, n: int, pool: list[str] | None = None) -> list[ObjectSpec]:
-    """n distinct YCB objects drawn from `pool` (default: every object in the root)."""
+    """n distinct YCB objects drawn from `pool` (default: the root's objects that are at most
+    DEFAULT_MAX_HEIGHT tall with a footprint radius of at most DEFAULT_MAX_RADIUS)."""
     available = list_objects(root)
-    pool = available if pool is None else list(pool)
+    if pool is None:
+        specs = {o: load_object(root, o, "probe") for o in available}
+        pool = [o for o, s in specs.items() if s.height <= DEFAULT_MAX_HEIGHT and s.footprint_radius <= DEFAULT_MAX_RADIUS]
+    pool = list(pool)
     missing = sorted(set(pool) - set(available))
     if missing:
         raise YCBError(f"YCB objects {', '.join(missing)} not found under {str(root)!r}; have: {', '.join(available)}")
     if n > len(pool):
-        raise YCBError(f"asked for {n} YCB objects but the pool holds {len(pool)}: {', '.join(pool)}")
+        raise YCBError(
+            f"asked for {n} YCB objects but the pool holds {len(pool)}: {', '.join(pool) or 'none'} "
+            f"(the default pool keeps objects at most {DEFAULT_MAX_HEIGHT} m tall; name others to use them)"
+        )
     chosen = rng.choice(len(pool), size=n, replace=False)
     return [load_object(root, pool[int(k)], f"object_{i}") for i, k in enumerate(chosen)]

@@ -1,0 +1,173 @@
+"""The push world: arenas, cameras, learning images, determinism and bad input."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from kinet_manip.config import WorldConfig
+from kinet_manip.control.pusher import Pusher
+from kinet_manip.errors import ArenaError, CameraError, ConfigError, KinetError, YCBError
+from kinet_manip.sim.render import ROBOT_LABEL
+from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
+from kinet_manip.sim.world import PushWorld
+
+
+def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
+    with PushWorld(config, seed=seed) as world:
+        pusher = Pusher(world)
+        pusher.reset()
+        world.settle(pusher.home_q, 1.0)
+        poses = world.object_poses()
+        assert np.all(np.isfinite(poses))
+        # objects rest on the table, inside the push region
+        assert np.all(np.abs(poses[:, 2] - TABLE_TOP_Z) < 0.25)
+        assert all(PUSH_REGION.contains(p[:2]) for p in poses)
+        return world.warnings()
+
+
+@pytest.mark.parametrize("objects", [1, 5])
+@pytest.mark.parametrize("geometry", ["train", "ood"])
+@pytest.mark.parametrize("background", ["fixed", "random"])
+def test_block_arenas_step_one_second_without_warnings(objects, geometry, background):
+    assert _run_one_second(WorldConfig(objects=objects, geometry=geometry, background=background), seed=objects) == {}
+
+
+@pytest.mark.parametrize("objects", [1, 5])
+def test_ycb_arena_steps_one_second_without_warnings(ycb_root, objects):
+    assert _run_one_second(WorldConfig(arena="ycb", objects=objects, ycb_root=ycb_root), seed=3) == {}
+
+
+def test_ycb_contact_uses_the_manifest_primitive_else_a_hull(ycb_root, tmp_path):
+    from kinet_manip.sim import ycb
+
+    box = ycb.load_object(ycb_root, "003_cracker_box", "object_0")
+    assert box.mesh.collision == "box" and box.mass == pytest.approx(0.453)
+    assert box.height == pytest.approx(0.21)
+    # An official-download layout without manifest.json: the convex hull of the mesh.
+    (tmp_path / "003_cracker_box").symlink_to(ycb_root / "003_cracker_box")
+    hull = ycb.load_object(tmp_path, "003_cracker_box", "object_0")
+    assert hull.mesh.collision == "hull" and hull.mass > 0
+    assert hull.height == pytest.approx(box.height, abs=0.02)
+    with PushWorld(WorldConfig(arena="ycb", objects=1, ycb_root=tmp_path, ycb_objects=("003_cracker_box",)), seed=0) as world:
+        geoms = [g for g in range(world.model.ngeom) if world.object_of_geom[g] == 0 and world.model.geom_contype[g]]
+        assert [world.model.geom_type[g] for g in geoms] == [mujoco.mjtGeom.mjGEOM_MESH]
+
+
+def test_images_for_learning_contain_no_robot_pixels(three_blocks):
+    world, pusher = three_blocks
+    for _ in range(2):
+        for camera in world.cameras:
+            seg = world.segmentation(camera, show_robot=True)
+            assert np.count_nonzero(seg == ROBOT_LABEL) == 0, camera
+            assert set(np.unique(seg)) <= {0, 1, 2, 3}
+            # hiding the arm is only a speed-up: the picture is the same with it drawn
+            assert np.array_equal(world.render(camera), world.render_with_robot(camera))
+        from kinet_manip.control.policy import RandomPushPolicy
+
+        pusher.push(RandomPushPolicy().sample(np.random.default_rng(1), world.objects, world.object_poses()))
+
+
+def test_the_segmentation_sees_the_arm_when_it_is_in_view(three_blocks):
+    world, pusher = three_blocks
+    q = world.robot.init_qpos  # robosuite's default pose reaches over the table
+    world.set_arm(q)
+    try:
+        assert np.count_nonzero(world.segmentation("top") == ROBOT_LABEL) > 50
+        assert np.count_nonzero(world.segmentation("top", show_robot=False) == ROBOT_LABEL) == 0
+    finally:
+        world.set_arm(pusher.home_q)
+
+
+def test_both_cameras_see_the_whole_push_region(three_blocks):
+    world, _ = three_blocks
+    corners = np.c_[PUSH_REGION.corners(), np.full(4, TABLE_TOP_Z)]
+    for name, cam in world.cameras.items():
+        uv = cam.project(corners)
+        assert cam.in_image(uv), (name, uv)
+
+
+def test_pixel_table_pixel_round_trip_within_one_pixel(three_blocks):
+    world, _ = three_blocks
+    rng = np.random.default_rng(0)
+    for cam in world.cameras.values():
+        xy = rng.uniform([PUSH_REGION.x_min, PUSH_REGION.y_min], [PUSH_REGION.x_max, PUSH_REGION.y_max], size=(200, 2))
+        world_pts = np.c_[xy, np.full(len(xy), TABLE_TOP_Z)]
+        uv = cam.project(world_pts)
+        back = cam.pixel_to_table(uv)
+        assert np.max(np.linalg.norm(cam.project(back) - uv, axis=1)) < 1.0
+        assert np.max(np.linalg.norm(back - world_pts, axis=1)) < 1e-6
+        # the float projection agrees with robosuite's integer (row, col) projection
+        rows_cols = cam.project_pixels(world_pts)
+        assert np.max(np.abs(rows_cols[:, ::-1] - uv)) <= 0.5 + 1e-9
+        pixels = rng.uniform(4, cam.width - 4, size=(100, 2))
+        assert np.max(np.linalg.norm(cam.project(cam.pixel_to_table(pixels)) - pixels, axis=1)) < 1.0
+
+
+def test_object_centres_project_onto_their_masks(three_blocks):
+    world, _ = three_blocks
+    for cam_name, cam in world.cameras.items():
+        seg = world.segmentation(cam_name)
+        for i, pose in enumerate(world.object_poses()):
+            top = pose[:3] + [0, 0, world.objects[i].bbox_max[2]]
+            u, v = np.round(cam.project(top)).astype(int)
+            assert seg[v, u] == i + 1, (cam_name, i)
+
+
+def test_same_seed_same_world(ycb_root):
+    def snapshot(config, seed):
+        with PushWorld(config, seed=seed) as world:
+            pusher = Pusher(world)
+            poses = pusher.reset()
+            return [o.describe() for o in world.objects], world.table_texture, poses, [world.render(c) for c in world.cameras]
+
+    config = WorldConfig(objects=4, geometry="ood", background="random")
+    a, b, c = snapshot(config, 7), snapshot(config, 7), snapshot(config, 8)
+    assert a[0] == b[0] and a[1] == b[1]
+    assert np.array_equal(a[2], b[2]) and all(np.array_equal(x, y) for x, y in zip(a[3], b[3]))
+    assert a[0] != c[0] and not np.array_equal(a[2], c[2])
+    ycb = WorldConfig(arena="ycb", objects=2, ycb_root=ycb_root)
+    assert snapshot(ycb, 1)[0] == snapshot(ycb, 1)[0]
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, words",
+    [
+        ({"objects": 0}, ArenaError, ["objects", "0", "1 to 5"]),
+        ({"objects": 6}, ArenaError, ["objects", "6", "1 to 5"]),
+        ({"arena": "kitchen"}, ArenaError, ["arena", "kitchen", "blocks", "ycb"]),
+        ({"geometry": "huge"}, ArenaError, ["geometry", "huge", "train", "ood"]),
+        ({"background": "sky"}, ArenaError, ["background", "sky", "fixed", "random"]),
+        ({"cameras": ("side",)}, CameraError, ["cameras", "side", "top", "angled"]),
+        ({"image_size": 0}, ConfigError, ["image_size", "0"]),
+    ],
+)
+def test_bad_config_raises_a_clear_error(kwargs, error, words):
+    with pytest.raises(error) as info:
+        WorldConfig(**kwargs)
+    assert isinstance(info.value, KinetError)
+    assert all(w in str(info.value) for w in words), str(info.value)
+
+
+def _world_dirs() -> set[str]:
+    return {p.name for p in Path(tempfile.gettempdir()).glob("kinet_world_*")}
+
+
+def test_bad_ycb_roots_raise_and_build_nothing(tmp_path, monkeypatch):
+    monkeypatch.delenv("KINET_YCB_ROOT", raising=False)
+    before = _world_dirs()
+    missing = tmp_path / "nowhere"
+    for root, words in ((missing, ["nowhere", "does not exist"]), (tmp_path, ["holds no objects"]), (None, ["KINET_YCB_ROOT"])):
+        with pytest.raises(YCBError) as info:
+            PushWorld(WorldConfig(arena="ycb", objects=2, ycb_root=root), seed=0)
+        assert all(w in str(info.value) for w in words), str(info.value)
+    assert _world_dirs() == before and not missing.exists()
+
+
+def test_too_many_ycb_objects_for_the_pool(ycb_root):
+    with pytest.raises(YCBError, match="pool holds 1"):
+        PushWorld(WorldConfig(arena="ycb", objects=2, ycb_root=ycb_root, ycb_objects=("003_cracker_box",)), seed=0)
