@@ -37,7 +37,7 @@ def test_push_tracks_the_line_and_moves_the_block_along_it(one_block, heading_de
     assert angle <= 30.0, angle
     assert np.all(np.isfinite(result.joint_q)) and world.warnings() == {}
     # back at the camera-clear home, at rest
-    assert np.linalg.norm(world.ee_pose()[0] - HOME_EE_POS) < 0.01
+    assert np.linalg.norm(world.ee_pose()[0] - HOME_EE_POS) < 0.02  # back home (images are taken now)
 
 
 def test_push_from_pixels_starts_where_the_pixel_points(one_block):

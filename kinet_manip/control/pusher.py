@@ -35,7 +35,7 @@ MAX_PUSH = 0.30  # m
 PUSH_SPEED = 0.17  # mean speed along the push line (m/s); peak is 1.875x that
 TRANSFER_TIME = 0.7  # s, home <-> above the push; shorter transfers saturate the 9 Nm wrist
 VERTICAL_SPEED = 0.25  # m/s mean, for the moves down to and up from push height
-HOLD_TIME = 0.2  # s at home after the push, so the arm is at rest when images are taken
+HOLD_TIME = 0.1  # s at home after the push (the arm is hidden from images; objects settle during transfer_out)
 MAX_IK_RESIDUAL = 0.01  # m: a plan whose IK lags its target by more is unreachable
 REJECT_REASONS = ("invalid", "too_short", "too_long", "off_table", "outside_region", "unreachable", "hits_table", "self_collision", "lands_on_object")
 

@@ -31,11 +31,11 @@ from pathlib import Path, PurePosixPath
 from typing import BinaryIO
 
 from kinet_manip.errors import ConfigError, DownloadError, KinetError
+from kinet_manip.sim.ycb import YCB_ROOT_ENV as ROOT_ENV_VAR
 
 OFFICIAL_BASE_URL = "http://ycb-benchmarks.s3-website-us-east-1.amazonaws.com/data"
 """Where the YCB project publishes its archives; ``<base>/google/<object>_google_16k.tgz``."""
 
-ROOT_ENV_VAR = "KINET_YCB_ROOT"
 REQUIRED_FILES = ("textured.obj", "textured.mtl", "texture_map.png")
 _PRESENT_FILES = ("textured.obj", "texture_map.png")
 _NAME_RE = re.compile(r"[0-9]{3}_[a-z0-9_]+")

@@ -1,0 +1,31 @@
+# Two commands for a fresh machine: `make demo` and `make test`; each sets itself up.
+PYTHON ?= python3
+VENV ?= .venv
+# The CPU wheel of torch lies on this machine's disk; install it first or pip pulls a
+# several-GB CUDA build (DESIGN.md section 2). Override with e.g. TORCH=torch==2.9.1.
+TORCH ?= torch==2.13.0
+PY := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test bench install clean
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH)"
+	$(PY) -m pip install -q -e '.[viz,dev]'
+	touch $@
+
+install: $(VENV)/.installed
+
+demo: $(VENV)/.installed
+	$(PY) -m kinet_manip.demo
+
+test: $(VENV)/.installed
+	$(PY) -m pytest -q
+
+bench: $(VENV)/.installed
+	$(PY) bench/push_throughput.py
+
+clean:
+	rm -rf $(VENV) logs/demo

@@ -1,0 +1,110 @@
+"""Executed pushes per second of one worker (3 blocks, both cameras at 64x64) against the floor.
+
+The floor, measured in the same run on the same model: the same number of raw mujoco.mj_step
+calls plus one raw render per camera per push. The ratio is what matters (this machine is
+shared and noisy); targets: ratio <= 4 (stretch 3) and >= 4 pushes/s.
+
+    .venv/bin/python bench/push_throughput.py [--pushes 30] [--seed 0] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import kinet_manip  # noqa: E402,F401  (MUJOCO_GL=egl before mujoco loads)
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from kinet_manip.config import WorldConfig  # noqa: E402
+from kinet_manip.control.policy import RandomPushPolicy  # noqa: E402
+from kinet_manip.control.pusher import Pusher  # noqa: E402
+from kinet_manip.errors import PushRejected  # noqa: E402
+from kinet_manip.sim.world import PushWorld  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pushes", type=int, default=30)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=str, default=None)
+    args = parser.parse_args()
+
+    with PushWorld(WorldConfig(objects=3, cameras=("top", "angled"), image_size=64), seed=args.seed) as world:
+        pusher = Pusher(world)
+        pusher.reset()
+        policy, rng = RandomPushPolicy(), np.random.default_rng(args.seed)
+        pusher.push(policy.sample(rng, world.objects, world.object_poses()))  # warm-up: numba JIT
+        plan_s = exec_s = render_s = 0.0
+        substeps = executed = rejected = 0
+        medians, maxima = [], []
+        t_all = time.perf_counter()
+        for _ in range(args.pushes):
+            t0 = time.perf_counter()
+            try:
+                plan = pusher.plan(policy.sample(rng, world.objects, world.object_poses()))
+            except PushRejected:
+                rejected += 1
+                plan_s += time.perf_counter() - t0
+                continue
+            t1 = time.perf_counter()
+            result = pusher.execute(plan)
+            t2 = time.perf_counter()
+            for cam in world.cameras:
+                world.render(cam)
+            t3 = time.perf_counter()
+            plan_s, exec_s, render_s = plan_s + t1 - t0, exec_s + t2 - t1, render_s + t3 - t2
+            substeps += len(plan.arm_targets) * world.control_substeps
+            executed += 1
+            track = result.tracking_mm()
+            medians.append(track["median"])
+            maxima.append(track["max"])
+        total = time.perf_counter() - t_all
+
+        # Floor: raw physics for the same number of steps, one raw render per camera per push.
+        model = world.model
+        data = mujoco.MjData(model)
+        data.qpos[:] = world.data.qpos
+        t0 = time.perf_counter()
+        for _ in range(substeps):
+            mujoco.mj_step(model, data)
+        floor_physics = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in range(executed):
+            for cam in world.cameras:
+                world._renderer.rgb(data, cam)
+        floor_render = time.perf_counter() - t0
+
+    per_push = total / max(executed, 1)  # rejected pushes cost their planning time, counted here
+    floor = (floor_physics + floor_render) / max(executed, 1)
+    out = {
+        "pushes": args.pushes,
+        "executed": executed,
+        "rejected": rejected,
+        "pushes_per_s": executed / total,
+        "ms_per_push": per_push * 1e3,
+        "floor_ms_per_push": floor * 1e3,
+        "ratio_to_floor": per_push / floor,
+        "plan_ms": plan_s / args.pushes * 1e3,
+        "execute_ms": exec_s / max(executed, 1) * 1e3,
+        "render_ms": render_s / max(executed, 1) * 1e3,
+        "floor_physics_ms": floor_physics / max(executed, 1) * 1e3,
+        "floor_render_ms": floor_render / max(executed, 1) * 1e3,
+        "physics_steps_per_push": substeps / max(executed, 1),
+        "line_error_median_mm": float(np.median(medians)),
+        "line_error_max_mm": float(np.max(maxima)),
+    }
+    print("| measure | value |\n|---|---|")
+    for key, value in out.items():
+        print(f"| {key} | {value:.2f} |" if isinstance(value, float) else f"| {key} | {value} |")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
