@@ -38,7 +38,10 @@ def main() -> None:
         pusher = Pusher(world)
         pusher.reset()
         policy, rng = RandomPushPolicy(), np.random.default_rng(args.seed)
-        pusher.push(policy.sample(rng, world.objects, world.object_poses()))  # warm-up: numba JIT
+        try:  # warm-up: robosuite's numba JIT costs seconds on the first step
+            pusher.push(policy.sample(rng, world.objects, world.object_poses()))
+        except PushRejected:
+            pass
         plan_s = exec_s = render_s = 0.0
         substeps = executed = rejected = 0
         medians, maxima = [], []

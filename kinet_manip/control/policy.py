@@ -1,8 +1,8 @@
 """The random-push policy used for data collection.
 
 Choose an object, start behind it (outside its footprint), push through (near) its centre with
-some direction noise, 4-15 cm long, clipped to the push region; a start that would land on
-another object is drawn again.
+some direction noise, 4-15 cm long, shortened so the pushed object stays inside the push region;
+a start that would land on another object is drawn again.
 """
 
 from __future__ import annotations
@@ -29,6 +29,17 @@ class RandomPushPolicy:
     region: Region = PUSH_REGION
     max_tries: int = 50
 
+    def _room(self, point: np.ndarray, direction: np.ndarray) -> float:
+        """How far one can go from `point` along `direction` before leaving the region."""
+        r = self.region
+        limits = []
+        for p, d, lo, hi in ((point[0], direction[0], r.x_min, r.x_max), (point[1], direction[1], r.y_min, r.y_max)):
+            if d > 1e-12:
+                limits.append((hi - p) / d)
+            elif d < -1e-12:
+                limits.append((lo - p) / d)
+        return float(min(limits)) if limits else np.inf
+
     def sample(self, rng: np.random.Generator, objects: list[ObjectSpec], poses: np.ndarray) -> Push:
         """A push for the scene whose objects are `objects` at `poses` (N, 7)."""
         centres = poses[:, :2]
@@ -45,10 +56,12 @@ class RandomPushPolicy:
                 continue
             heading += np.deg2rad(rng.normal(0.0, self.direction_noise_deg))
             direction = np.array([np.cos(heading), np.sin(heading)])
-            end = self.region.clip(start + direction * rng.uniform(self.min_length, self.max_length))
-            if np.linalg.norm(end - start) < self.min_length / 2:
+            # Stop early enough that the pushed object ends inside the region (and the views).
+            reach = self._room(start, direction) - radii[i] - PUSHER_RADIUS
+            length = min(rng.uniform(self.min_length, self.max_length), reach)
+            if length < self.min_length / 2:
                 continue
-            return Push(start=start, end=end)
+            return Push(start=start, end=start + direction * length)
         # Every object is hemmed in: push from a random free point of the region instead.
         start = rng.uniform([self.region.x_min, self.region.y_min], [self.region.x_max, self.region.y_max])
         heading = rng.uniform(-np.pi, np.pi)

@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from kinet_manip.control.ik import ArmIK
-from kinet_manip.control.trajectory import Segment, Trajectory
+from kinet_manip.control.trajectory import Segment, Trajectory, min_jerk
 from kinet_manip.errors import CameraError, PushRejected
 from kinet_manip.sim.task import EE_SITE
 from kinet_manip.sim.workspace import (
@@ -36,7 +36,9 @@ PUSH_SPEED = 0.17  # mean speed along the push line (m/s); peak is 1.875x that
 TRANSFER_TIME = 0.7  # s, home <-> above the push; shorter transfers saturate the 9 Nm wrist
 VERTICAL_SPEED = 0.25  # m/s mean, for the moves down to and up from push height
 HOLD_TIME = 0.1  # s at home after the push (the arm is hidden from images; objects settle during transfer_out)
-MAX_IK_RESIDUAL = 0.01  # m: a plan whose IK lags its target by more is unreachable
+MAX_IK_RESIDUAL = 0.01  # m: a plan whose IK stays further than this from its target is unreachable
+IK_CONVERGED = 0.002  # m: below this one IK iteration per control step is enough
+EXTRA_IK_ITERATIONS = 4
 REJECT_REASONS = ("invalid", "too_short", "too_long", "off_table", "outside_region", "unreachable", "hits_table", "self_collision", "lands_on_object")
 
 
@@ -188,33 +190,58 @@ class Pusher:
         )
 
     def _rollout(self, push: Push, trajectory: Trajectory, push_z: float) -> PushPlan:
+        """Joint targets per control step: mink IK up to the end of the ascent, then a joint-space
+        minimum-jerk return to the exact home configuration (a redundant arm's IK would otherwise
+        drift through its null space from push to push, into self-contact)."""
         world, ik, dt = self.world, self.ik, self.dt
         ik.reset(world.data.qpos, posture=self._home_full())
         steps = int(np.ceil(trajectory.duration / dt))
         arm_targets = np.empty((steps, len(world.arm_qpos_idx)))
         ee_targets = np.empty((steps, 3))
-        _, push_end = trajectory.window("push")
+        return_start, _ = trajectory.window("transfer_out")
+        return_time = trajectory.duration - return_start
+        q_from: np.ndarray | None = None
         for k in range(steps):
-            target = trajectory.position(k * dt + dt / 2 + self.lead)
-            q = ik.step(target, dt)
-            residual = float(np.linalg.norm(ik.site_position() - target))
-            if not np.all(np.isfinite(q)) or residual > MAX_IK_RESIDUAL:
-                raise PushRejected(
-                    "unreachable",
-                    f"IK is {residual * 1e3:.0f} mm from {np.round(target, 3).tolist()} at t = {k * dt:.2f} s ({trajectory.segment_at(k * dt)})",
-                )
-            self._check_contacts(q, trajectory.segment_at(k * dt), k * dt)
+            t_cmd = k * dt + dt / 2 + self.lead
+            segment = trajectory.segment_at(k * dt)
+            if t_cmd < return_start:
+                target = trajectory.position(t_cmd)
+                q = self._ik_step(target, k * dt, segment)
+            else:
+                if q_from is None:
+                    q_from = ik.arm_q
+                s = min_jerk(np.array((t_cmd - return_start) / (return_time - HOLD_TIME)))
+                q = q_from + (self.home_q - q_from) * float(s)
+                target = None
+            site = self._check_contacts(q, segment, k * dt)
+            ee_targets[k] = site if target is None else target
             arm_targets[k] = q
-            ee_targets[k] = target
         return PushPlan(push, trajectory, push_z, arm_targets, ee_targets)
+
+    def _ik_step(self, target: np.ndarray, t: float, segment: str) -> np.ndarray:
+        ik = self.ik
+        q = ik.step(target, self.dt)
+        residual = float(np.linalg.norm(ik.site_position() - target))
+        for _ in range(EXTRA_IK_ITERATIONS):  # fast transfers: converge before judging
+            if residual <= IK_CONVERGED:
+                break
+            q = ik.step(target, self.dt)
+            residual = float(np.linalg.norm(ik.site_position() - target))
+        if not np.all(np.isfinite(q)) or residual > MAX_IK_RESIDUAL:
+            raise PushRejected(
+                "unreachable",
+                f"IK is {residual * 1e3:.0f} mm from {np.round(target, 3).tolist()} at t = {t:.2f} s ({segment})",
+            )
+        return q
 
     def _home_full(self) -> np.ndarray:
         q = self.world.data.qpos.copy()
         q[self.world.arm_qpos_idx] = self.home_q
         return q
 
-    def _check_contacts(self, arm_q: np.ndarray, segment: str, t: float) -> None:
-        """Kinematic collision check of the planned pose against the current scene."""
+    def _check_contacts(self, arm_q: np.ndarray, segment: str, t: float) -> np.ndarray:
+        """Kinematic collision check of the planned pose against the current scene; returns the
+        grip-site position of that pose."""
         world, scratch = self.world, self._scratch
         scratch.qpos[:] = world.data.qpos
         scratch.qpos[world.arm_qpos_idx] = arm_q
@@ -235,6 +262,7 @@ class Pusher:
             obj = world.object_of_geom[other]
             if obj >= 0 and segment in ("transfer_in", "descend"):
                 raise PushRejected("lands_on_object", f"the gripper would hit {world.objects[obj].name} on its way down {where}")
+        return scratch.site_xpos[world.ee_site].copy()
 
     # --- execution -----------------------------------------------------------------------------------
     def execute(self, plan: PushPlan) -> PushResult:
