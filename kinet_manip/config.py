@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from kinet_manip.errors import ArenaError, CameraError, ConfigError
@@ -39,7 +39,6 @@ class WorldConfig:
     ycb_objects: tuple[str, ...] | None = None
     kp: float = 1000.0
     control_freq: int = 20
-    extra: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         if self.arena not in ARENAS:

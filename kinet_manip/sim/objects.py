@@ -8,7 +8,7 @@ frame; for blocks its centre is the origin, for YCB objects the origin is at the
 from __future__ import annotations
 
 import colorsys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +59,6 @@ class ObjectSpec:
     parts: tuple[Part, ...] = ()
     mesh: MeshSource | None = None
     label: str = ""
-    extra: dict = field(default_factory=dict, compare=False)
 
     @property
     def footprint_radius(self) -> float:

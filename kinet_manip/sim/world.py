@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from kinet_manip.config import WorldConfig
-from kinet_manip.errors import ArenaError
+from kinet_manip.errors import ArenaError, CameraError
 from kinet_manip.sim import ycb
 from kinet_manip.sim.arena import table_texture
 from kinet_manip.sim.cameras import CameraModel
@@ -243,8 +243,6 @@ class PushWorld:
 
     def _require_camera(self, camera: str) -> None:
         if camera not in self.cameras:
-            from kinet_manip.errors import CameraError
-
             raise CameraError(f"camera {camera!r} is not rendered in this world; have: {', '.join(self.cameras)}")
 
     # --- teardown -------------------------------------------------------------------------
