@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import push_through
-from kinet_manip.control.pusher import Push, PushResult
+from kinet_manip.control.pusher import REJECT_REASONS, Push, PushResult
 from kinet_manip.errors import KinetError, PushRejected
 from kinet_manip.sim.workspace import HOME_EE_POS, PUSH_REGION, TABLE_TOP_Z
 
@@ -74,7 +74,7 @@ def test_refused_pushes_name_a_reason_and_move_nothing(one_block, push, height, 
     before = _snapshot(world)
     with pytest.raises(PushRejected) as info:
         pusher.push(push, height=height)
-    assert info.value.reason == reason
+    assert info.value.reason == reason and reason in REJECT_REASONS
     assert isinstance(info.value, KinetError)
     after = _snapshot(world)
     assert np.array_equal(before[0], after[0]) and np.array_equal(before[1], after[1]) and before[2] == after[2]

@@ -47,10 +47,6 @@ class ArmIK:
     def site_position(self) -> np.ndarray:
         return self.configuration.get_transform_frame_to_world(self.site, "site").translation()
 
-    def error(self) -> np.ndarray:
-        """Frame-task error (6,): position (m) then orientation (rad)."""
-        return self.frame_task.compute_error(self.configuration)
-
     def step(self, position: np.ndarray, dt: float, rotation: np.ndarray = DOWN) -> np.ndarray:
         """One IK iteration toward the pose; returns the new arm joint vector."""
         target = mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rotation), np.asarray(position, float))
@@ -62,11 +58,15 @@ class ArmIK:
         self.configuration.integrate_inplace(velocity, dt)
         return self.arm_q
 
-    def solve(self, position: np.ndarray, rotation: np.ndarray = DOWN, iterations: int = 200, tol: float = 1e-4) -> float:
-        """Iterate until the position error is below `tol` (m); returns the final error."""
+    def solve(
+        self, position: np.ndarray, rotation: np.ndarray = DOWN, iterations: int = 200, tol: float = 1e-4, dt: float = 0.05
+    ) -> float:
+        """Iterate (at most `iterations` times) until the grip site is within `tol` (m) of
+        `position`; returns that distance."""
+        position = np.asarray(position, dtype=float)
         for _ in range(iterations):
-            self.step(position, 0.05, rotation)
-            err = float(np.linalg.norm(self.error()[:3]))
-            if err < tol:
+            self.step(position, dt, rotation)
+            err = float(np.linalg.norm(self.site_position() - position))
+            if err <= tol:
                 break
         return err

@@ -23,8 +23,7 @@ from kinet_manip.sim.workspace import (
     HOME_EE_POS,
     PUSH_HEIGHT,
     PUSH_REGION,
-    TABLE_HALF_X,
-    TABLE_HALF_Y,
+    TABLE_REGION,
     TABLE_TOP_Z,
     TRANSFER_CLEARANCE,
 )
@@ -149,13 +148,11 @@ class Pusher:
         if start.shape != (2,) or end.shape != (2,) or not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))) or not np.isfinite(height):
             raise PushRejected("invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}")
         for label, p in (("start", start), ("end", end)):
-            if abs(p[0]) > TABLE_HALF_X or abs(p[1]) > TABLE_HALF_Y:
-                raise PushRejected("off_table", f"{label} {np.round(p, 3).tolist()} is off the table (|x| <= {TABLE_HALF_X}, |y| <= {TABLE_HALF_Y})")
+            if not TABLE_REGION.contains(p):
+                raise PushRejected("off_table", f"{label} {np.round(p, 3).tolist()} is off the table ({TABLE_REGION.describe()})")
             if not PUSH_REGION.contains(p):
-                r = PUSH_REGION
                 raise PushRejected(
-                    "outside_region",
-                    f"{label} {np.round(p, 3).tolist()} is outside the push region x in [{r.x_min}, {r.x_max}], y in [{r.y_min}, {r.y_max}]",
+                    "outside_region", f"{label} {np.round(p, 3).tolist()} is outside the push region {PUSH_REGION.describe()}"
                 )
         length = float(np.linalg.norm(end - start))
         if length < MIN_PUSH:
@@ -219,14 +216,9 @@ class Pusher:
         return PushPlan(push, trajectory, push_z, arm_targets, ee_targets)
 
     def _ik_step(self, target: np.ndarray, t: float, segment: str) -> np.ndarray:
-        ik = self.ik
-        q = ik.step(target, self.dt)
-        residual = float(np.linalg.norm(ik.site_position() - target))
-        for _ in range(EXTRA_IK_ITERATIONS):  # fast transfers: converge before judging
-            if residual <= IK_CONVERGED:
-                break
-            q = ik.step(target, self.dt)
-            residual = float(np.linalg.norm(ik.site_position() - target))
+        # One iteration per control step, a few more on fast transfers before judging.
+        residual = self.ik.solve(target, iterations=1 + EXTRA_IK_ITERATIONS, tol=IK_CONVERGED, dt=self.dt)
+        q = self.ik.arm_q
         if not np.all(np.isfinite(q)) or residual > MAX_IK_RESIDUAL:
             raise PushRejected(
                 "unreachable",

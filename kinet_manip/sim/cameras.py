@@ -13,7 +13,7 @@ import numpy as np
 from robosuite.utils import camera_utils
 
 from kinet_manip.errors import CameraError
-from kinet_manip.sim.workspace import TABLE_HALF_X, TABLE_HALF_Y, TABLE_TOP_Z
+from kinet_manip.sim.workspace import TABLE_REGION, TABLE_TOP_Z
 
 
 @dataclass(frozen=True)
@@ -91,8 +91,7 @@ class CameraModel:
         if not np.all(np.isfinite(depth)) or np.any(depth <= 0):
             raise CameraError(f"pixel {uv.tolist()} of camera {self.name!r} does not look at the table plane")
         points = origin + rays * depth[..., None]
-        off = (np.abs(points[..., 0]) > TABLE_HALF_X) | (np.abs(points[..., 1]) > TABLE_HALF_Y)
-        if np.any(off):
+        if not TABLE_REGION.contains(points[..., :2]):
             raise CameraError(f"pixel {uv.tolist()} of camera {self.name!r} maps off the table")
         return points
 

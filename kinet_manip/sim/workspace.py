@@ -33,11 +33,16 @@ class Region:
         return np.array([(self.x_max - self.x_min) / 2, (self.y_max - self.y_min) / 2])
 
     def contains(self, xy: np.ndarray, margin: float = 0.0) -> bool:
-        x, y = float(xy[0]), float(xy[1])
-        return (
-            self.x_min + margin <= x <= self.x_max - margin
-            and self.y_min + margin <= y <= self.y_max - margin
+        """Whether every point of `xy` (2,) or (..., 2) lies inside, `margin` away from the edges."""
+        xy = np.asarray(xy, dtype=float)
+        x, y = xy[..., 0], xy[..., 1]
+        return bool(
+            np.all((x >= self.x_min + margin) & (x <= self.x_max - margin))
+            and np.all((y >= self.y_min + margin) & (y <= self.y_max - margin))
         )
+
+    def describe(self) -> str:
+        return f"x in [{self.x_min}, {self.x_max}], y in [{self.y_min}, {self.y_max}]"
 
     def clip(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         return np.array(
@@ -60,6 +65,8 @@ class Region:
             ]
         )
 
+
+TABLE_REGION = Region(x_min=-TABLE_HALF_X, x_max=TABLE_HALF_X, y_min=-TABLE_HALF_Y, y_max=TABLE_HALF_Y)
 
 # Pushes start and end in this rectangle: the Sawyer (base at x = -0.56) reaches all of it with
 # the gripper pointing down, and both cameras see all of it.

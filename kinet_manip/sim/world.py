@@ -168,7 +168,7 @@ class PushWorld:
                 yaw = self.rng.uniform(-np.pi, np.pi)
                 rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
                 corners = local @ rot.T + xy
-                if not all(region.contains(c) for c in corners):
+                if not region.contains(corners):
                     continue
                 if any(footprints_overlap(corners, other, MIN_GAP) for other in placed):
                     continue

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -88,15 +89,15 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
         half = np.array([r, r, hh])
         size = (r, hh)
     else:
-        verts = _obj_vertices(mesh) + pos
-        lo, hi = verts.min(axis=0), verts.max(axis=0)
+        verts = _obj_vertices(mesh)
+        lo, hi = (verts + pos).min(axis=0), (verts + pos).max(axis=0)
         half, pos, size = (hi - lo) / 2, (hi + lo) / 2, ()
     if "mass_kg" in entry:
         mass = float(entry["mass_kg"])
     elif kind == "hull":
         import trimesh
 
-        mass = HULL_DENSITY * float(trimesh.Trimesh(vertices=_obj_vertices(mesh)).convex_hull.volume)
+        mass = HULL_DENSITY * float(trimesh.Trimesh(vertices=verts).convex_hull.volume)
     else:
         mass = HULL_DENSITY * float(np.prod(2 * half))
     collision_pos = tuple(float(v) for v in (pos if kind != "hull" else col.get("pos", visual_pos)))
@@ -123,17 +124,17 @@ def sample_objects(rng: np.random.Generator, root: Path, n: int, pool: list[str]
     """n distinct YCB objects drawn from `pool` (default: the root's objects that are at most
     DEFAULT_MAX_HEIGHT tall with a footprint radius of at most DEFAULT_MAX_RADIUS)."""
     available = list_objects(root)
-    if pool is None:
-        specs = {o: load_object(root, o, "probe") for o in available}
-        pool = [o for o, s in specs.items() if s.height <= DEFAULT_MAX_HEIGHT and s.footprint_radius <= DEFAULT_MAX_RADIUS]
-    pool = list(pool)
-    missing = sorted(set(pool) - set(available))
+    missing = sorted(set(pool or ()) - set(available))
     if missing:
         raise YCBError(f"YCB objects {', '.join(missing)} not found under {str(root)!r}; have: {', '.join(available)}")
+    specs = {o: load_object(root, o, o) for o in (available if pool is None else pool)}
+    if pool is None:
+        pool = [o for o, s in specs.items() if s.height <= DEFAULT_MAX_HEIGHT and s.footprint_radius <= DEFAULT_MAX_RADIUS]
+    pool = list(pool)
     if n > len(pool):
         raise YCBError(
             f"asked for {n} YCB objects but the pool holds {len(pool)}: {', '.join(pool) or 'none'} "
             f"(the default pool keeps objects at most {DEFAULT_MAX_HEIGHT} m tall; name others to use them)"
         )
     chosen = rng.choice(len(pool), size=n, replace=False)
-    return [load_object(root, pool[int(k)], f"object_{i}") for i, k in enumerate(chosen)]
+    return [replace(specs[pool[int(k)]], name=f"object_{i}") for i, k in enumerate(chosen)]
