@@ -61,3 +61,73 @@ class WorldConfig:
             raise ConfigError(f"control_freq must be one of 10, 20, 25, 50, 100 Hz, got {self.control_freq!r}")
         if self.ycb_root is not None:
             object.__setattr__(self, "ycb_root", Path(self.ycb_root))
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """A random-push dataset: what `python -m kinet_manip.collect` writes.
+
+    arena, geometry, background, cameras, image_size, ycb_root: as in WorldConfig.
+    objects: (min, max) objects per episode, drawn uniformly per episode (min == max: fixed).
+    episodes: episode files to write. pushes: executed pushes per episode (the paper: 90 blocks, 60 YCB);
+        rejected attempts are logged too and do not count.
+    seed: run seed; episode i's seed derives from (seed, i), so content never depends on workers or resume.
+    """
+
+    arena: str = "blocks"
+    objects: tuple[int, int] = (3, 3)
+    episodes: int = 6
+    pushes: int = 20
+    geometry: str = "train"
+    background: str = "fixed"
+    cameras: tuple[str, ...] = ("top",)
+    image_size: int = 64
+    ycb_root: Path | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        lo, hi = self.objects
+        if any(isinstance(v, bool) or not isinstance(v, int) for v in (lo, hi)) or not 1 <= lo <= hi <= MAX_OBJECTS:
+            raise ArenaError(f"objects must be N or A-B with 1 <= A <= B <= {MAX_OBJECTS}, got {lo}-{hi}")
+        for name, value, top in (("episodes", self.episodes, 1_000_000), ("pushes", self.pushes, 10_000)):
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+                raise ConfigError(f"{name} must be an integer from 1 to {top}, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
+        # Validates arena, geometry, background, cameras and image size with WorldConfig's rules.
+        object.__setattr__(self, "cameras", self.world(lo).cameras)
+        if self.ycb_root is not None:
+            object.__setattr__(self, "ycb_root", Path(self.ycb_root))
+
+    def world(self, objects: int) -> WorldConfig:
+        """The world config of an episode with `objects` objects."""
+        return WorldConfig(
+            arena=self.arena,
+            objects=objects,
+            geometry=self.geometry,
+            background=self.background,
+            cameras=tuple(self.cameras),
+            image_size=self.image_size,
+            ycb_root=self.ycb_root,
+        )
+
+    def to_json(self) -> dict:
+        return {
+            "arena": self.arena,
+            "objects": list(self.objects),
+            "episodes": self.episodes,
+            "pushes": self.pushes,
+            "geometry": self.geometry,
+            "background": self.background,
+            "cameras": list(self.cameras),
+            "image_size": self.image_size,
+            "ycb_root": None if self.ycb_root is None else str(self.ycb_root),
+            "seed": self.seed,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> "CollectConfig":
+        d = dict(d)
+        d["objects"] = tuple(d["objects"])
+        d["cameras"] = tuple(d["cameras"])
+        return cls(**d)

@@ -37,3 +37,36 @@ class PushRejected(KinetError):
         super().__init__(f"push rejected ({reason}): {detail}")
         self.reason = reason
         self.detail = detail
+
+
+class EpisodeError(KinetError):
+    """An episode file cannot be read; ``path`` names it and the message says what is wrong."""
+
+    def __init__(self, path, detail: str) -> None:
+        super().__init__(f"{path}: {detail}")
+        self.path = path
+        self.detail = detail
+
+
+class TruncatedEpisode(EpisodeError):
+    """The file ends early (a crash or a copy cut short): no MCAP footer."""
+
+
+class CorruptEpisode(EpisodeError):
+    """A CRC does not match or a record cannot be parsed: the bytes changed after writing."""
+
+
+class NotMCAP(EpisodeError):
+    """The file does not start with the MCAP magic."""
+
+
+class NotAnEpisode(EpisodeError):
+    """A valid MCAP file that is not a kinet_manip episode (no `episode` metadata, or it breaks the contract)."""
+
+
+class NewerFormat(EpisodeError):
+    """An episode written by a newer kinet_manip than this one; upgrade to read it."""
+
+
+class DatasetError(KinetError):
+    """An output or dataset folder cannot be used as asked (not a folder, not empty, config mismatch)."""

@@ -80,6 +80,7 @@ class PushResult:
     ee_pos: np.ndarray  # (K, 3)
     ee_mat: np.ndarray  # (K, 3, 3)
     joint_q: np.ndarray  # (K, 7)
+    joint_qd: np.ndarray  # (K, 7) rad/s
     object_poses: np.ndarray  # (K, N, 7) positions and wxyz quaternions
     site_path: np.ndarray  # (K * substeps, 3) grip site after every physics step
     objects_before: np.ndarray  # (N, 7)
@@ -266,6 +267,7 @@ class Pusher:
         site_path = np.empty((steps * substeps, 3))
         ee_pos, ee_mat = np.empty((steps, 3)), np.empty((steps, 3, 3))
         joint_q, object_poses = np.empty((steps, len(world.arm_qpos_idx))), np.empty((steps, n_obj, 7))
+        joint_qd = np.empty_like(joint_q)
         times = np.empty(steps)
         before = world.object_poses()
         data, site = world.data, world.ee_site
@@ -275,6 +277,7 @@ class Pusher:
             ee_pos[k] = data.site_xpos[site]
             ee_mat[k] = data.site_xmat[site].reshape(3, 3)
             joint_q[k] = data.qpos[world.arm_qpos_idx]
+            joint_qd[k] = data.qvel[world.arm_dof_idx]
             object_poses[k] = world.object_poses()
         wall = time.perf_counter() - t0_wall
         t_start, t_end = plan.trajectory.window("push")
@@ -287,6 +290,7 @@ class Pusher:
             ee_pos=ee_pos,
             ee_mat=ee_mat,
             joint_q=joint_q,
+            joint_qd=joint_qd,
             object_poses=object_poses,
             site_path=site_path,
             objects_before=before,

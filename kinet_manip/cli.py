@@ -1,0 +1,29 @@
+"""What every command line shares: one-line errors with exit code 2, and option names in messages."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import NoReturn
+
+from kinet_manip.errors import KinetError
+
+USAGE_ERROR = 2
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but a bad option prints one line (no usage block) and exits 2."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
+        sys.exit(USAGE_ERROR)
+
+
+def fail(prog: str, exc: KinetError, options: dict[str, str] | None = None) -> int:
+    """Print `exc` as one line, naming the option when its message starts with a config field."""
+    message = str(exc)
+    head = message.split(" ", 1)[0]
+    if options and head in options:
+        message = f"{options[head]}: {message}"
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return USAGE_ERROR

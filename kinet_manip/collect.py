@@ -1,0 +1,127 @@
+"""Collect random-push episodes into a dataset folder, one MCAP file per episode.
+
+    python -m kinet_manip.collect                       # 3 blocks, top camera, 64x64: a small dataset in ~2 min
+    python -m kinet_manip.collect --arena ycb --objects 2-4 --pushes 60 --episodes 100 --workers 2
+    python -m kinet_manip.collect --out logs/mine --resume   # continue an interrupted run
+
+Each episode's content depends only on --seed and its index, not on --workers or on resuming.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from kinet_manip.cli import Parser, fail
+from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, CollectConfig
+from kinet_manip.errors import ConfigError, KinetError
+
+PROG = "python -m kinet_manip.collect"
+OPTIONS = {
+    "arena": "--arena", "objects": "--objects", "episodes": "--episodes", "pushes": "--pushes", "cameras": "--cameras",
+    "image_size": "--image-size", "geometry": "--geometry", "background": "--background", "seed": "--seed",
+}
+DEFAULTS = CollectConfig()
+
+
+def _objects(text: str) -> tuple[int, int]:
+    try:
+        lo, _, hi = text.partition("-")
+        return (int(lo), int(hi or lo))
+    except ValueError:
+        raise ConfigError(f"objects must be N or A-B (e.g. 3 or 2-4), got {text!r}") from None
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--arena", default=DEFAULTS.arena, help=f"{' or '.join(ARENAS)} (default {DEFAULTS.arena})")
+    p.add_argument("--objects", default="3", help=f"objects per episode: N, or A-B drawn per episode; 1 to {MAX_OBJECTS} (default 3)")
+    p.add_argument("--episodes", type=int, default=DEFAULTS.episodes, help=f"episode files to write (default {DEFAULTS.episodes})")
+    p.add_argument("--pushes", type=int, default=DEFAULTS.pushes,
+                   help=f"executed pushes per episode; rejected draws are logged and redrawn (default {DEFAULTS.pushes}; the paper: 90 blocks, 60 YCB)")
+    p.add_argument("--cameras", default=",".join(DEFAULTS.cameras),
+                   help=f"comma-separated, from {', '.join(CAMERAS)}; pushes are logged in the first one's pixels (default {DEFAULTS.cameras[0]})")
+    p.add_argument("--image-size", type=int, default=DEFAULTS.image_size, help=f"square image side in pixels, 16-512 (default {DEFAULTS.image_size})")
+    p.add_argument("--geometry", default=DEFAULTS.geometry, help=f"blocks: {' or '.join(GEOMETRIES)} shapes (default {DEFAULTS.geometry})")
+    p.add_argument("--background", default=DEFAULTS.background, help=f"table: {' or '.join(BACKGROUNDS)} texture per episode (default {DEFAULTS.background})")
+    p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects folder for --arena ycb (default $KINET_YCB_ROOT)")
+    p.add_argument("--workers", type=int, default=1, help="episodes run in this many processes at once (default 1)")
+    p.add_argument("--seed", type=int, default=DEFAULTS.seed, help=f"run seed; episode i's seed derives from it and i (default {DEFAULTS.seed})")
+    p.add_argument("--out", type=Path, default=None, help="dataset folder; must be new or empty unless --resume (default logs/collect/<arena>-<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the dataset in --out: finished episodes are kept, the rest written")
+    return p.parse_args(argv)
+
+
+def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
+    """The validated config and output folder; raises KinetError (nothing is written)."""
+    ycb_root = args.ycb_root
+    if args.arena == "ycb":
+        from kinet_manip.errors import YCBError
+        from kinet_manip.sim.ycb import resolve_root
+
+        try:
+            ycb_root = resolve_root(args.ycb_root).resolve()
+        except YCBError as exc:
+            raise YCBError(f"--ycb-root: {exc}") from None
+    config = CollectConfig(
+        arena=args.arena,
+        objects=_objects(args.objects),
+        episodes=args.episodes,
+        pushes=args.pushes,
+        geometry=args.geometry,
+        background=args.background,
+        cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
+        image_size=args.image_size,
+        ycb_root=ycb_root,
+        seed=args.seed,
+    )
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    if args.resume and args.out is None:
+        raise ConfigError("--resume needs --out: the folder of the dataset to continue")
+    out = args.out or Path("logs/collect") / f"{args.arena}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return config, out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    from kinet_manip.collection.run import collect, prepare_output
+
+    try:
+        config, out = build(args)
+        prepare_output(config, out, args.resume)
+    except KinetError as exc:
+        return fail(PROG, exc, OPTIONS)
+    given = sys.argv[1:] if argv is None else argv
+    print(f"collecting {config.episodes} episodes x {config.pushes} pushes ({config.arena}, objects "
+          f"{config.objects[0]}-{config.objects[1]}, cameras {','.join(config.cameras)}, {config.image_size} px) into {out}",
+          flush=True)
+    t0 = time.perf_counter()
+    try:
+        result = collect(config, out, workers=args.workers, resume=args.resume)
+    except KeyboardInterrupt:
+        again = " ".join(shlex.quote(a) for a in given if a != "--resume")
+        if "--out" not in given:
+            again += f" --out {shlex.quote(str(out))}"
+        print(f"\ninterrupted; finished episodes are kept in {out}. Continue with:\n  {PROG} {again} --resume", file=sys.stderr)
+        return 130
+    except KinetError as exc:
+        return fail(PROG, exc, OPTIONS)
+    elapsed = time.perf_counter() - t0
+    index = result.index
+    pushes = sum(e["executed"] for e in index.episodes.values())
+    print(f"wrote {len(result.written)} episodes ({len(result.adopted)} found finished, {len(index.episodes)} in all, "
+          f"{pushes} pushes) in {elapsed:.0f} s: {out}")
+    for i, message in sorted(result.failed.items()):
+        print(f"episode {i:06d} failed: {message}", file=sys.stderr)
+    print(f"summary and checks:  python -m kinet_manip.replay {shlex.quote(str(out))} --check")
+    print(f"view in rerun:       python -m kinet_manip.replay {shlex.quote(str(out))} --rerun {shlex.quote(str(out / 'episodes.rrd'))}"
+          f" && rerun {shlex.quote(str(out / 'episodes.rrd'))}")
+    return 1 if result.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,190 @@
+"""One random-push episode, from its seed to the messages of the episode contract.
+
+The episode's seed, object count, world and push sequence derive from (run seed, index) alone, so the
+same episode comes out of any worker, in any order, before or after a resume.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Protocol, Sequence
+
+import mujoco
+import numpy as np
+
+from kinet_manip.config import CollectConfig
+from kinet_manip.data.schema import episode_name, seconds_to_ns
+
+MAX_ATTEMPTS_PER_PUSH = 5  # rejected draws are logged and redrawn, up to this many per executed push
+
+
+class EpisodeSink(Protocol):
+    """Where an episode's messages go: data.writer.EpisodeWriter, or NullSink to measure without writing."""
+
+    def calibration(self, t_ns: int, camera: str, calib: dict) -> None: ...
+    def image(self, t_ns: int, camera: str, rgb: np.ndarray, segmentation: np.ndarray) -> None: ...
+    def static_frames(self, t_ns: int, cameras: dict, robot_base: tuple) -> None: ...
+    def objects(self, t_ns: int, poses: np.ndarray) -> None: ...
+    def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None: ...
+    def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None: ...
+    def push(self, t_ns: int, record: dict) -> None: ...
+    def __enter__(self): ...
+    def __exit__(self, exc_type, exc, tb) -> None: ...
+
+
+class NullSink:
+    """Accepts every message and keeps none (the no-logging side of the overhead benchmark)."""
+
+    def __getattr__(self, name: str) -> Callable[..., None]:
+        return lambda *args, **kwargs: None
+
+    def __enter__(self) -> "NullSink":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        return None
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    index: int
+    seed: int
+    objects: int
+    attempts: int
+    executed: int
+    sim_seconds: float
+    wall_seconds: float
+    path: str | None = None
+
+    def to_json(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def episode_seed(run_seed: int, index: int) -> int:
+    """A 63-bit seed for episode `index` of run `run_seed` (independent streams per index)."""
+    return int(np.random.SeedSequence([run_seed, index]).generate_state(2, dtype=np.uint32).view(np.uint64)[0] >> np.uint64(1))
+
+
+def episode_object_count(config: CollectConfig, seed: int) -> int:
+    lo, hi = config.objects
+    return int(np.random.default_rng([seed, 1]).integers(lo, hi + 1))
+
+
+def _versions() -> dict:
+    import mink
+    import robosuite
+
+    import kinet_manip
+
+    return {"kinet_manip": kinet_manip.__version__, "robosuite": robosuite.__version__, "mujoco": mujoco.__version__, "mink": getattr(mink, "__version__", "0.0.5")}
+
+
+def _mat_to_wxyz(mats: np.ndarray) -> np.ndarray:
+    out = np.empty((len(mats), 4))
+    for k, m in enumerate(mats):
+        mujoco.mju_mat2Quat(out[k], np.ascontiguousarray(m, dtype=float).reshape(9))
+    return out
+
+
+def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict], EpisodeSink]) -> EpisodeStats:
+    """Build episode `index`'s world, run its random pushes and send every message to the sink
+    that `open_sink(metadata)` returns (entered as a context manager, so a failure discards it)."""
+    from kinet_manip.control.policy import RandomPushPolicy
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.errors import PushRejected
+    from kinet_manip.sim.workspace import TABLE_TOP_Z
+    from kinet_manip.sim.world import PushWorld
+
+    t_wall = time.perf_counter()
+    seed = episode_seed(config.seed, index)
+    n_obj = episode_object_count(config, seed)
+    push_camera = config.cameras[0]
+    with PushWorld(config.world(n_obj), seed=seed) as world:
+        pusher = Pusher(world)
+        pusher.reset()
+        metadata = {
+            "index": index,
+            "seed": seed,
+            "run_seed": config.seed,
+            "arena": config.arena,
+            "geometry": config.geometry,
+            "background": config.background,
+            "table_texture": str(world.table_texture),
+            "cameras": list(config.cameras),
+            "push_camera": push_camera,
+            "image_size": config.image_size,
+            "objects": [spec.describe() for spec in world.objects],
+            "control_freq": world.config.control_freq,
+            "kp": world.config.kp,
+            "versions": _versions(),
+        }
+        policy = RandomPushPolicy()
+        rng = np.random.default_rng([seed, 2])
+        joint_names = list(world.robot.robot_joints)
+        t0 = world.time
+        cam = world.cameras[push_camera]
+        attempts = executed = 0
+        with open_sink(metadata) as sink:
+            for name, model in world.cameras.items():
+                sink.calibration(0, name, model.calibration())
+            base = world.model.body("robot0_base").id
+            sink.static_frames(
+                0,
+                {name: (m.position, m.quat_xyzw) for name, m in world.cameras.items()},
+                (world.data.xpos[base].copy(), world.data.xquat[base].copy()),
+            )
+            _boundary(sink, world, 0)
+            while executed < config.pushes and attempts < MAX_ATTEMPTS_PER_PUSH * config.pushes:
+                push = policy.sample(rng, world.objects, world.object_poses())
+                t_push = seconds_to_ns(world.time - t0)
+                ends = np.array([np.r_[push.start, TABLE_TOP_Z], np.r_[push.end, TABLE_TOP_Z]])
+                px = cam.project(ends)
+                record = {
+                    "index": attempts,
+                    "camera": push_camera,
+                    "start_px": px[0].tolist(),
+                    "end_px": px[1].tolist(),
+                    "start_world": ends[0].tolist(),
+                    "end_world": ends[1].tolist(),
+                    "executed": True,
+                    "reason": None,
+                }
+                attempts += 1
+                try:
+                    plan = pusher.plan(push)
+                except PushRejected as exc:
+                    sink.push(t_push, record | {"executed": False, "reason": exc.reason})
+                    continue
+                sink.push(t_push, record)
+                t_start = world.time
+                result = pusher.execute(plan)
+                quats = _mat_to_wxyz(result.ee_mat)
+                t_ns = 0
+                for k in range(len(result.times)):
+                    t_ns = seconds_to_ns(t_start + result.times[k] - t0)
+                    sink.ee(t_ns, result.ee_pos[k], quats[k], plan.ee_targets[k])
+                    sink.joints(t_ns, joint_names, result.joint_q[k], result.joint_qd[k], plan.arm_targets[k])
+                    if k < len(result.times) - 1:
+                        sink.objects(t_ns, result.object_poses[k])
+                executed += 1
+                _boundary(sink, world, t_ns)
+        sim_seconds = world.time - t0
+    return EpisodeStats(index, seed, n_obj, attempts, executed, sim_seconds, time.perf_counter() - t_wall)
+
+
+def _boundary(sink: EpisodeSink, world, t_ns: int) -> None:
+    """Object poses and every camera's image and segmentation at a push boundary."""
+    sink.objects(t_ns, world.object_poses())
+    for name in world.cameras:
+        sink.image(t_ns, name, world.render(name), world.segmentation(name, show_robot=False))
+
+
+def write_episode(config: CollectConfig, index: int, out_dir: Path) -> EpisodeStats:
+    """Record episode `index` into `out_dir/episode_<index>.mcap` (via a .partial file)."""
+    from kinet_manip.data.writer import EpisodeWriter
+
+    out_dir = Path(out_dir)
+    stats = record_episode(config, index, lambda metadata: EpisodeWriter(out_dir, index, metadata))
+    return EpisodeStats(**(stats.to_json() | {"path": str(out_dir / episode_name(index))}))

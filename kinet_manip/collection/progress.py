@@ -1,0 +1,73 @@
+"""Collection progress: a one-line bar on a terminal, one plain line per episode otherwise."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+from kinet_manip.collection.episode import EpisodeStats
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(max(0.0, seconds))
+    return f"{seconds // 3600}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+class Progress:
+    """Counts finished episodes and pushes; the rate and ETA come from this run's episodes only."""
+
+    def __init__(self, total: int, already_done: int, pushes_per_episode: int, stream: TextIO | None = None, bar_width: int = 24) -> None:
+        self.total = total
+        self.done = already_done
+        self.pushes_per_episode = pushes_per_episode
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.bar_width = bar_width
+        self.start = time.perf_counter()
+        self.pushes = 0
+        self.rejected = 0
+        self.finished_here = 0
+
+    @property
+    def pushes_per_second(self) -> float:
+        elapsed = time.perf_counter() - self.start
+        return self.pushes / elapsed if elapsed > 0 else 0.0
+
+    def eta(self) -> float | None:
+        if not self.finished_here:
+            return None
+        elapsed = time.perf_counter() - self.start
+        return elapsed / self.finished_here * (self.total - self.done)
+
+    def line(self) -> str:
+        eta = self.eta()
+        return (
+            f"{self.done}/{self.total} episodes, {self.pushes} pushes ({self.rejected} rejected), "
+            f"{self.pushes_per_second:.2f} pushes/s, ETA {'?' if eta is None else _clock(eta)}"
+        )
+
+    def start_message(self) -> None:
+        if self.tty:
+            self._draw()
+
+    def update(self, stats: EpisodeStats) -> None:
+        self.done += 1
+        self.finished_here += 1
+        self.pushes += stats.executed
+        self.rejected += stats.attempts - stats.executed
+        if self.tty:
+            self._draw()
+        else:
+            print(f"episode {stats.index:06d}: {stats.executed} pushes, {stats.objects} objects; {self.line()}", file=self.stream, flush=True)
+
+    def _draw(self) -> None:
+        filled = int(self.bar_width * self.done / max(1, self.total))
+        bar = "#" * filled + "-" * (self.bar_width - filled)
+        self.stream.write(f"\r[{bar}] {self.line()}\x1b[K")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()

@@ -1,0 +1,140 @@
+"""The MCAP episode contract (DESIGN.md section 5), defined once: topics, schemas, names, units.
+
+Every writer, reader, checker and viewer takes its names from here. Imports neither torch nor
+robosuite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+FORMAT = "kinet_manip.episode"
+FORMAT_VERSION = 1
+METADATA_NAME = "episode"
+EPISODE_GLOB = "episode_*.mcap"
+DATASET_INDEX = "dataset.json"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+WORLD_FRAME = "world"
+ROBOT_BASE_FRAME = "robot_base"
+
+
+def episode_name(index: int) -> str:
+    return f"episode_{index:06d}.mcap"
+
+
+def partial_name(index: int) -> str:
+    """Where an episode is written until it is finished, flushed, fsynced and renamed."""
+    return f".{episode_name(index)}.partial"
+
+
+def camera_frame(camera: str) -> str:
+    return f"camera_{camera}_optical"
+
+
+def object_frame(index: int) -> str:
+    return f"object_{index}"
+
+
+def image_topic(camera: str) -> str:
+    return f"/camera/{camera}/image"
+
+
+def calibration_topic(camera: str) -> str:
+    return f"/camera/{camera}/calibration"
+
+
+def segmentation_topic(camera: str) -> str:
+    return f"/camera/{camera}/segmentation"
+
+
+PUSH_TOPIC = "/push"
+TF_TOPIC = "/tf"
+OBJECTS_TOPIC = "/objects"
+EE_POSE_TOPIC = "/robot/ee_pose"
+EE_TARGET_TOPIC = "/robot/ee_target"
+JOINT_STATES_TOPIC = "/robot/joint_states"
+
+_POINT2 = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
+_POINT3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+
+PUSH_SCHEMA_NAME = "kinet_manip.Push"
+PUSH_SCHEMA = {
+    "title": PUSH_SCHEMA_NAME,
+    "description": "One push attempt. Pixels are (u, v) of `camera`, world points (x, y, z) in metres; "
+    "an executed push goes from image boundary k to k + 1, where k counts executed pushes before it.",
+    "type": "object",
+    "properties": {
+        "index": {"type": "integer", "description": "attempt number within the episode, from 0"},
+        "camera": {"type": "string"},
+        "start_px": _POINT2,
+        "end_px": _POINT2,
+        "start_world": _POINT3,
+        "end_world": _POINT3,
+        "executed": {"type": "boolean"},
+        "reason": {"type": ["string", "null"], "description": "why the push was rejected; null if executed"},
+    },
+    "required": ["index", "camera", "start_px", "end_px", "start_world", "end_world", "executed", "reason"],
+}
+
+JOINT_STATES_SCHEMA_NAME = "kinet_manip.JointStates"
+JOINT_STATES_SCHEMA = {
+    "title": JOINT_STATES_SCHEMA_NAME,
+    "description": "Arm joint positions (rad), velocities (rad/s) and the controller's absolute targets (rad).",
+    "type": "object",
+    "properties": {
+        "name": {"type": "array", "items": {"type": "string"}},
+        "position": _NUMBERS,
+        "velocity": _NUMBERS,
+        "target": _NUMBERS,
+    },
+    "required": ["name", "position", "velocity", "target"],
+}
+
+JSON_SCHEMAS = {PUSH_SCHEMA_NAME: PUSH_SCHEMA, JOINT_STATES_SCHEMA_NAME: JOINT_STATES_SCHEMA}
+PROTOBUF_TYPES = {
+    t.DESCRIPTOR.full_name: t for t in (CompressedImage, CameraCalibration, RawImage, FrameTransforms, PoseInFrame)
+}
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A topic of the contract: its schema, its encoding and whether every episode must have it."""
+
+    name: str
+    schema: str
+    encoding: str  # "protobuf" or "json"
+    required: bool = True
+
+
+def camera_topics(camera: str) -> list[Topic]:
+    return [
+        Topic(image_topic(camera), "foxglove.CompressedImage", "protobuf"),
+        Topic(calibration_topic(camera), "foxglove.CameraCalibration", "protobuf"),
+        Topic(segmentation_topic(camera), "foxglove.RawImage", "protobuf"),
+    ]
+
+
+def episode_topics(cameras: list[str] | tuple[str, ...]) -> list[Topic]:
+    """Every topic an episode with these cameras holds. Robot topics exist only once a push ran."""
+    topics = [t for camera in cameras for t in camera_topics(camera)]
+    return topics + [
+        Topic(PUSH_TOPIC, PUSH_SCHEMA_NAME, "json"),
+        Topic(TF_TOPIC, "foxglove.FrameTransforms", "protobuf"),
+        Topic(OBJECTS_TOPIC, "foxglove.FrameTransforms", "protobuf"),
+        Topic(EE_POSE_TOPIC, "foxglove.PoseInFrame", "protobuf", required=False),
+        Topic(EE_TARGET_TOPIC, "foxglove.PoseInFrame", "protobuf", required=False),
+        Topic(JOINT_STATES_TOPIC, JOINT_STATES_SCHEMA_NAME, "json", required=False),
+    ]
+
+
+def seconds_to_ns(t: float) -> int:
+    """Simulation seconds since the episode start to an MCAP log time."""
+    return int(round(t * 1e9))
