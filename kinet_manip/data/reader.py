@@ -68,7 +68,7 @@ def _check_container(path: Path, data: bytes) -> None:
         raise NotMCAP(path, f"not an MCAP file (starts with {data[:8]!r}, expected {magic!r})")
     at = len(data) - len(magic) - _FOOTER_RECORD
     footer = at >= len(magic) and data[at] == Opcode.FOOTER and struct.unpack_from("<Q", data, at + 1)[0] == 20
-    closed = data.endswith(magic)
+    closed = len(data) >= 2 * len(magic) + _FOOTER_RECORD and data.endswith(magic)
     if not (footer or closed):
         raise TruncatedEpisode(path, f"ends after {len(data)} bytes without an MCAP footer (cut short while writing or copying)")
     if not (footer and closed):

@@ -62,7 +62,7 @@ class EpisodeWriter:
         self.final_path = self.out_dir / S.episode_name(index)
         self.partial_path = self.out_dir / S.partial_name(index)
         self._file = open(self.partial_path, "wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_crcs=True)
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
         self._writer.start(profile="", library=f"kinet_manip episode v{S.FORMAT_VERSION}")
         self._channels: dict[str, int] = {}
         self._json_schemas: dict[str, int] = {}

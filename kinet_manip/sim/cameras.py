@@ -29,13 +29,18 @@ class CameraModel:
 
     @classmethod
     def from_sim(cls, sim, name: str, width: int, height: int) -> "CameraModel":
+        # camera_utils puts the principal point at (W/2, H/2): pixel i then spans [i, i + 1] and its
+        # centre is i + 0.5 (measured: object masks centred 0.5 px before their projections). Shift by
+        # half a pixel so that (u, v) = (column, row) of a pixel's centre, as OpenCV and images index.
+        centre = np.eye(4)
+        centre[:2, 2] = -0.5
         return cls(
             name=name,
             width=width,
             height=height,
-            intrinsic=np.asarray(camera_utils.get_camera_intrinsic_matrix(sim, name, height, width)),
+            intrinsic=centre[:3, :3] @ np.asarray(camera_utils.get_camera_intrinsic_matrix(sim, name, height, width)),
             camera_to_world=np.asarray(camera_utils.get_camera_extrinsic_matrix(sim, name)),
-            world_to_pixel=np.asarray(camera_utils.get_camera_transform_matrix(sim, name, height, width)),
+            world_to_pixel=centre @ np.asarray(camera_utils.get_camera_transform_matrix(sim, name, height, width)),
         )
 
     @property

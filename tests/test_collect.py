@@ -1,0 +1,176 @@
+"""`python -m kinet_manip.collect`: bad input, kill -9 at any moment, --resume, workers."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from kinet_manip.collect import main as collect_main
+from kinet_manip.collection.episode import EpisodeStats
+from kinet_manip.collection.progress import Progress
+from kinet_manip.data import schema as S
+from kinet_manip.data.reader import iter_decoded, read_raw
+
+REPO = Path(__file__).resolve().parents[1]
+RUN = ["--episodes", "3", "--pushes", "2", "--seed", "4"]
+
+
+def run_collect(args: list[str], timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "kinet_manip.collect", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def decoded(folder: Path) -> dict[str, list]:
+    """Every message of every episode, decoded, per file (what 'equal content' means)."""
+    out = {}
+    for path in sorted(folder.glob(S.EPISODE_GLOB)):
+        msgs = []
+        for topic, t, msg in iter_decoded(path, seeking=False):
+            msgs.append((topic, t, msg if isinstance(msg, dict) else msg.SerializeToString()))
+        out[path.name] = (msgs, read_raw(path).metadata)
+    return out
+
+
+def index_episodes(folder: Path) -> list[dict]:
+    return json.loads((folder / S.DATASET_INDEX).read_text())["episodes"]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    """An uninterrupted run with two workers."""
+    out = tmp_path_factory.mktemp("reference") / "data"
+    done = run_collect([*RUN, "--workers", "2", "--out", str(out)])
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def test_kill_9_then_resume_equals_an_uninterrupted_run(reference, tmp_path):
+    out = tmp_path / "data"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinet_manip.collect", *RUN, "--out", str(out)],
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 180
+        # Kill while episode 1 is being written: its .partial file exists, episode 0 is final.
+        while not (out / S.partial_name(1)).exists():
+            assert proc.poll() is None and time.monotonic() < deadline, "collect ended before episode 1 started"
+            time.sleep(0.02)
+        time.sleep(0.3)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finals = sorted(p.name for p in out.glob(S.EPISODE_GLOB))
+    assert finals[:1] == [S.episode_name(0)] and S.episode_name(2) not in finals
+    for name in finals:  # every file under a final name reads completely, every CRC checked
+        read_raw(out / name)
+    listed = [e["file"] for e in index_episodes(out)]
+    assert set(listed) <= set(finals) and S.episode_name(0) in listed
+    refused = run_collect([*RUN, "--out", str(out)])
+    assert refused.returncode == 2 and "--resume" in refused.stderr
+    resumed = run_collect([*RUN, "--out", str(out), "--resume"])
+    assert resumed.returncode == 0, resumed.stderr
+    assert not list(out.glob(".*.partial"))
+    assert decoded(out) == decoded(reference)  # workers 2 vs 1, and killed + resumed vs not
+    assert index_episodes(out) == index_episodes(reference)
+    assert json.loads((out / S.DATASET_INDEX).read_text())["complete"] is True
+
+
+def test_resume_adopts_a_finished_unlisted_episode_and_drops_partials(reference, tmp_path):
+    out = tmp_path / "data"
+    out.mkdir()
+    for name in (S.episode_name(0), S.episode_name(1), S.DATASET_INDEX):
+        (out / name).write_bytes((reference / name).read_bytes())
+    index = json.loads((out / S.DATASET_INDEX).read_text())
+    index["episodes"] = index["episodes"][:1]  # killed between rename and index update
+    (out / S.DATASET_INDEX).write_text(json.dumps(index))
+    (out / S.partial_name(2)).write_bytes(b"\x89MCAP0\r\nhalf")
+    resumed = run_collect([*RUN, "--out", str(out), "--resume"])
+    assert resumed.returncode == 0, resumed.stderr
+    assert "1 found finished" in resumed.stdout and "wrote 1 episodes" in resumed.stdout
+    assert decoded(out) == decoded(reference)
+
+
+def test_resume_with_other_settings_is_refused(reference, tmp_path):
+    out = tmp_path / "data"
+    out.mkdir()
+    (out / S.DATASET_INDEX).write_bytes((reference / S.DATASET_INDEX).read_bytes())
+    done = run_collect(["--episodes", "3", "--pushes", "5", "--seed", "4", "--out", str(out), "--resume"])
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "pushes: 2 there, 5 now" in done.stderr
+
+
+BAD = [
+    (["--episodes", "0"], "--episodes"),
+    (["--episodes", "-1"], "--episodes"),
+    (["--objects", "0"], "--objects"),
+    (["--objects", "9"], "--objects"),
+    (["--objects", "4-2"], "--objects"),
+    (["--objects", "many"], "--objects"),
+    (["--cameras", "top,left"], "--cameras"),
+    (["--image-size", "0"], "--image-size"),
+    (["--pushes", "zero"], "--pushes"),
+    (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
+    (["--arena", "moon"], "--arena"),
+    (["--workers", "0"], "--workers"),
+]
+
+
+@pytest.mark.parametrize("args, option", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(args, option, tmp_path, capsys):
+    out = tmp_path / "new"
+    try:
+        code = collect_main([*args, "--out", str(out)])
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and option in err and "Traceback" not in err, err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_out_that_is_a_file_or_not_empty(tmp_path, capsys):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("mine")
+    assert collect_main(["--out", str(a_file)]) == 2
+    assert "is a file" in capsys.readouterr().err and a_file.read_text() == "mine"
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "notes.txt").write_text("mine")
+    assert collect_main(["--out", str(full)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not empty" in err and "--resume" in err
+    assert [p.name for p in full.iterdir()] == ["notes.txt"]
+
+
+def test_bad_input_in_a_real_process_has_no_traceback(tmp_path):
+    done = run_collect(["--objects", "9", "--out", str(tmp_path / "x")], timeout=60)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
+    assert done.stdout == "" and not (tmp_path / "x").exists()
+
+
+def test_progress_bar_on_a_terminal_and_lines_otherwise():
+    stats = EpisodeStats(index=0, seed=1, objects=3, attempts=12, executed=10, sim_seconds=30.0, wall_seconds=3.0)
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    plain, tty = io.StringIO(), Terminal()
+    for stream in (plain, tty):
+        progress = Progress(total=4, already_done=1, pushes_per_episode=10, stream=stream)
+        progress.update(stats)
+        progress.close()
+    line = plain.getvalue()
+    assert line.count("\n") == 1 and "2/4 episodes" in line and "10 pushes (2 rejected)" in line and "ETA 0:00:" in line
+    bar = tty.getvalue()
+    assert bar.startswith("\r[############------------] 2/4 episodes") and "pushes/s" in bar and bar.endswith("\n")

@@ -1,0 +1,258 @@
+"""MCAP episodes: what the env produced comes back bit for bit, through our reader and mcap's own."""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory
+
+from kinet_manip.collection.episode import episode_seed, record_episode
+from kinet_manip.config import CollectConfig
+from kinet_manip.data import schema as S
+from kinet_manip.data.check import inspect
+from kinet_manip.data.reader import contract_problems, iter_decoded, open_episode, read_raw
+from kinet_manip.data.writer import EpisodeWriter, wxyz_to_xyzw
+from kinet_manip.errors import CorruptEpisode, EpisodeError, NewerFormat, NotAnEpisode, NotMCAP, TruncatedEpisode
+from kinet_manip.replay import main as replay_main
+
+CONFIG = CollectConfig(pushes=2, cameras=("top", "angled"), seed=7)
+
+
+class Recording(EpisodeWriter):
+    """The real writer, plus a copy of every value the episode handed it."""
+
+    def __init__(self, out_dir: Path, index: int, metadata: dict) -> None:
+        super().__init__(out_dir, index, metadata)
+        self.seen: dict[str, list] = {}
+
+    def _keep(self, topic: str, *values) -> None:
+        self.seen.setdefault(topic, []).append(copy.deepcopy(values))
+
+    def image(self, t_ns, camera, rgb, segmentation):
+        self._keep(f"image/{camera}", t_ns, rgb, segmentation)
+        super().image(t_ns, camera, rgb, segmentation)
+
+    def objects(self, t_ns, poses):
+        self._keep("objects", t_ns, poses)
+        super().objects(t_ns, poses)
+
+    def ee(self, t_ns, pos, quat_wxyz, target):
+        self._keep("ee", t_ns, pos, quat_wxyz, target)
+        super().ee(t_ns, pos, quat_wxyz, target)
+
+    def joints(self, t_ns, names, position, velocity, target):
+        self._keep("joints", t_ns, position, velocity, target)
+        super().joints(t_ns, names, position, velocity, target)
+
+    def push(self, t_ns, record):
+        self._keep("push", t_ns, record)
+        super().push(t_ns, record)
+
+
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory):
+    """Two short episodes written through the real pipeline, with what the env produced."""
+    out = tmp_path_factory.mktemp("episodes")
+    produced = []
+    for index in range(2):
+        sinks = []
+
+        def open_sink(metadata, index=index):
+            sinks.append(Recording(out, index, metadata))
+            return sinks[-1]
+
+        stats = record_episode(CONFIG, index, open_sink)
+        produced.append((out / S.episode_name(index), sinks[0].seen, stats))
+    return out, produced
+
+
+def test_round_trip_is_bit_exact(episodes):
+    _, produced = episodes
+    for path, seen, stats in produced:
+        ep = open_episode(path)
+        assert ep.metadata["seed"] == episode_seed(CONFIG.seed, stats.index) == stats.seed
+        assert stats.executed == CONFIG.pushes and len(ep.pushes) == stats.attempts
+        for cam in CONFIG.cameras:
+            frames = seen[f"image/{cam}"]
+            assert len(frames) == stats.executed + 1
+            np.testing.assert_array_equal(ep.images[cam], np.stack([f[1] for f in frames]))
+            np.testing.assert_array_equal(ep.segmentation[cam], np.stack([f[2] for f in frames]))
+            assert ep.image_times.tolist() == [f[0] for f in frames]
+            assert ep.images[cam].dtype == np.uint8 and ep.images[cam].std() > 5  # a real picture, not blank
+            assert set(np.unique(ep.segmentation[cam])) <= set(range(ep.num_objects + 1))
+        objects = seen["objects"]
+        assert ep.object_times.tolist() == [o[0] for o in objects]
+        poses = np.stack([o[1] for o in objects])
+        np.testing.assert_array_equal(ep.object_poses[..., :3], poses[..., :3])
+        np.testing.assert_array_equal(ep.object_poses[..., 3:], wxyz_to_xyzw(poses[..., 3:]))
+        ee = seen["ee"]
+        np.testing.assert_array_equal(ep.ee_pos, np.stack([e[1] for e in ee]))
+        np.testing.assert_array_equal(ep.ee_quat, wxyz_to_xyzw(np.stack([e[2] for e in ee])))
+        np.testing.assert_array_equal(ep.ee_target, np.stack([e[3] for e in ee]))
+        joints = seen["joints"]
+        np.testing.assert_array_equal(ep.joint_position, np.stack([j[1] for j in joints]))
+        np.testing.assert_array_equal(ep.joint_velocity, np.stack([j[2] for j in joints]))
+        np.testing.assert_array_equal(ep.joint_target, np.stack([j[3] for j in joints]))
+        assert len(ep.joint_names) == 7 and ep.ee_times.tolist() == ep.joint_times.tolist()
+        pushes = [p[1] for p in seen["push"]]
+        np.testing.assert_array_equal(ep.pushes.start_px, [p["start_px"] for p in pushes])
+        assert ep.pushes.reasons == [p["reason"] for p in pushes]
+        # Boundary poses are the poses at the image times; pushes sit between consecutive frames.
+        np.testing.assert_array_equal(ep.boundary_poses, ep.object_poses[np.searchsorted(ep.object_times, ep.image_times)])
+        assert ep.executed_pushes("top").shape == (stats.executed, 4)
+        assert np.all(np.diff(ep.image_times) > 0) and ep.duration == pytest.approx(stats.sim_seconds, abs=1e-6)
+
+
+def test_pushes_project_onto_their_pixels_and_move_objects(episodes):
+    _, produced = episodes
+    ep = open_episode(produced[0][0])
+    k = ep.calibration["top"]["K"]
+    assert k[0, 2] == pytest.approx(31.5) and k[1, 2] == pytest.approx(31.5) and ep.calibration["top"]["width"] == 64
+    cam = ep.static_frames[S.camera_frame("top")]
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.from_quat(cam[3:]).as_matrix()
+    for world_pt, px in ((ep.pushes.start_world, ep.pushes.start_px), (ep.pushes.end_world, ep.pushes.end_px)):
+        in_cam = (world_pt - cam[:3]) @ rot
+        uv = (in_cam @ k.T)[:, :2] / in_cam[:, 2:3]
+        np.testing.assert_allclose(uv, px, atol=1e-6)
+    moved = np.linalg.norm(np.diff(ep.boundary_poses[:, :, :2], axis=0), axis=2).max(axis=1)
+    assert np.all(moved > 0.01)  # every executed push moved some object by more than 1 cm
+
+
+def test_every_topic_of_the_contract_is_there(episodes):
+    _, produced = episodes
+    raw = read_raw(produced[0][0])
+    assert contract_problems(raw) == []
+    topics = {m.topic for m in raw.messages}
+    assert topics == {t.name for t in S.episode_topics(CONFIG.cameras)}
+    meta = raw.metadata
+    assert meta["format"] == S.FORMAT and int(meta["format_version"]) == S.FORMAT_VERSION
+    assert {"seed", "arena", "objects", "background", "cameras", "versions"} <= set(meta)
+    assert {"name", "kind", "size", "colour", "mass"} <= set(json.loads(meta["objects"])[0])
+
+
+def test_protobuf_messages_parse_with_their_embedded_foxglove_schemas(episodes):
+    _, produced = episodes
+    path = produced[0][0]
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        factory, count = DecoderFactory(), 0
+        for schema, channel, message in reader.iter_messages():
+            if channel.message_encoding == "protobuf":
+                decoded = factory.decoder_for(channel.message_encoding, schema)(message.data)
+                assert schema.name.startswith("foxglove.")
+                ours = S.PROTOBUF_TYPES[schema.name].FromString(message.data)
+                assert decoded.SerializeToString() == ours.SerializeToString()
+                count += 1
+            else:
+                assert schema.encoding == "jsonschema" and schema.name in S.JSON_SCHEMAS
+                assert set(json.loads(schema.data)["required"]) <= set(json.loads(message.data))
+    assert count > 100
+
+
+def test_seeking_and_non_seeking_readers_agree(episodes):
+    _, produced = episodes
+    path = produced[1][0]
+
+    def by_topic(seeking):
+        out = {}
+        for topic, t, msg in iter_decoded(path, seeking=seeking):
+            out.setdefault(topic, []).append((t, msg if isinstance(msg, dict) else msg.SerializeToString()))
+        return out
+
+    seeking, streaming = by_topic(True), by_topic(False)
+    assert seeking == streaming and sum(len(v) for v in seeking.values()) == len(read_raw(path).messages)
+
+
+def test_truncated_files_raise_truncated(episodes, tmp_path):
+    data = produced_bytes(episodes)
+    for cut in (0, 5, 8, 100, len(data) // 3, len(data) // 2, len(data) - 40, len(data) - 1):
+        path = tmp_path / f"cut_{cut}.mcap"
+        path.write_bytes(data[:cut])
+        with pytest.raises(TruncatedEpisode) as err:
+            read_raw(path)
+        assert str(path) in str(err.value)
+
+
+def test_a_flipped_byte_anywhere_is_caught(episodes, tmp_path):
+    data = produced_bytes(episodes)
+    positions = sorted(set(np.linspace(8, len(data) - 1, 150).astype(int).tolist()) | set(range(len(data) - 45, len(data))))
+    kinds = set()
+    for pos in positions:
+        bad = bytearray(data)
+        bad[pos] ^= 0x04
+        path = tmp_path / "flipped.mcap"
+        path.write_bytes(bytes(bad))
+        with pytest.raises(EpisodeError) as err:
+            read_raw(path)
+        assert str(path) in str(err.value)
+        kinds.add(type(err.value))
+    assert kinds == {CorruptEpisode}
+
+
+def test_foreign_files_are_named(tmp_path):
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello, this is not MCAP at all")
+    with pytest.raises(NotMCAP, match="notes.mcap"):
+        read_raw(text)
+    foreign = tmp_path / "foreign.mcap"
+    write_mcap(foreign, {"some": "metadata"})
+    with pytest.raises(NotAnEpisode, match="foreign.mcap"):
+        read_raw(foreign)
+    newer = tmp_path / "newer.mcap"
+    write_mcap(newer, {"format": S.FORMAT, "format_version": str(S.FORMAT_VERSION + 1)})
+    with pytest.raises(NewerFormat, match=f"newer.mcap.*format version {S.FORMAT_VERSION + 1}"):
+        read_raw(newer)
+
+
+def test_replay_check_names_each_bad_file(episodes, tmp_path, capsys):
+    _, produced = episodes
+    assert replay_main([str(produced[0][0]), "--check"]) == 0
+    assert "check: all files pass" in capsys.readouterr().out
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    data = produced_bytes(episodes)
+    (bad / "episode_000000.mcap").write_bytes(data[: len(data) // 2])
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 1
+    (bad / "episode_000001.mcap").write_bytes(bytes(flipped))
+    code = replay_main([str(bad), "--check"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "episode_000000.mcap: TruncatedEpisode" in err and "episode_000001.mcap: CorruptEpisode" in err
+    assert f"{bad / S.DATASET_INDEX}: missing" in err
+    report = inspect(bad)
+    assert not report.ok and len(report.problems) == 3
+
+
+def test_replay_summary_counts(episodes, capsys):
+    out, produced = episodes
+    assert replay_main([str(out)]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    total = sum(p[2].executed for p in produced)
+    assert f"2 episodes, {total} pushes (0 rejected)" in line and "cameras angled,top" in line
+
+
+def produced_bytes(episodes) -> bytes:
+    return episodes[1][0][0].read_bytes()
+
+
+def write_mcap(path: Path, metadata: dict) -> None:
+    buf = io.BytesIO()
+    writer = Writer(buf)
+    writer.start()
+    schema = writer.register_schema("demo", "jsonschema", b"{}")
+    channel = writer.register_channel("/demo", "json", schema)
+    writer.add_message(channel, log_time=0, data=b"{}", publish_time=0)
+    writer.add_metadata(S.METADATA_NAME, metadata)
+    writer.finish()
+    path.write_bytes(buf.getvalue())
