@@ -19,13 +19,15 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	$(PY) -m kinet_manip.demo
+	$(PY) -m kinet_manip.collect
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed
 	$(PY) bench/push_throughput.py
+	$(PY) bench/collect_logging.py
+	$(PY) bench/loader_throughput.py
 
 clean:
-	rm -rf $(VENV) logs/demo
+	rm -rf $(VENV) logs/demo logs/collect

@@ -13,7 +13,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
-from kinet_manip.errors import (  # noqa: E402
+from kinet_manip.errors import (
     ArenaError,
     CameraError,
     ConfigError,
@@ -33,7 +33,6 @@ from kinet_manip.errors import (  # noqa: E402
 __version__ = "0.1.0"
 
 __all__ = [
-    "__version__",
     "ArenaError",
     "CameraError",
     "ConfigError",
@@ -48,4 +47,5 @@ __all__ = [
     "PushRejected",
     "TruncatedEpisode",
     "YCBError",
+    "__version__",
 ]

@@ -16,7 +16,14 @@ import time
 from pathlib import Path
 
 from kinet_manip.cli import Parser, fail
-from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, CollectConfig
+from kinet_manip.config import (
+    ARENAS,
+    BACKGROUNDS,
+    CAMERAS,
+    GEOMETRIES,
+    MAX_OBJECTS,
+    CollectConfig,
+)
 from kinet_manip.errors import ConfigError, KinetError
 
 PROG = "python -m kinet_manip.collect"

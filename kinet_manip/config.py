@@ -76,8 +76,8 @@ class CollectConfig:
 
     arena: str = "blocks"
     objects: tuple[int, int] = (3, 3)
-    episodes: int = 6
-    pushes: int = 20
+    episodes: int = 10
+    pushes: int = 25
     geometry: str = "train"
     background: str = "fixed"
     cameras: tuple[str, ...] = ("top",)
@@ -126,7 +126,7 @@ class CollectConfig:
         }
 
     @classmethod
-    def from_json(cls, d: dict) -> "CollectConfig":
+    def from_json(cls, d: dict) -> CollectConfig:
         d = dict(d)
         d["objects"] = tuple(d["objects"])
         d["cameras"] = tuple(d["cameras"])

@@ -2,7 +2,7 @@
 
     python -m kinet_manip.demo [--pushes N] [--seed S] [--out DIR]
 
-Until `python -m kinet_manip.collect` exists this is what `make demo` runs.
+A quick look at the push primitive; `make demo` runs `python -m kinet_manip.collect`.
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ RUN = ["--episodes", "3", "--pushes", "2", "--seed", "4"]
 
 def run_collect(args: list[str], timeout: float = 240) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "kinet_manip.collect", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "kinet_manip.collect", *args], check=False, cwd=REPO, capture_output=True, text=True, timeout=timeout
     )
 
 

@@ -16,9 +16,21 @@ from kinet_manip.collection.episode import episode_seed, record_episode
 from kinet_manip.config import CollectConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.check import inspect
-from kinet_manip.data.reader import contract_problems, iter_decoded, open_episode, read_raw
+from kinet_manip.data.reader import (
+    contract_problems,
+    iter_decoded,
+    open_episode,
+    read_raw,
+)
 from kinet_manip.data.writer import EpisodeWriter, wxyz_to_xyzw
-from kinet_manip.errors import CorruptEpisode, EpisodeError, NewerFormat, NotAnEpisode, NotMCAP, TruncatedEpisode
+from kinet_manip.errors import (
+    CorruptEpisode,
+    EpisodeError,
+    NewerFormat,
+    NotAnEpisode,
+    NotMCAP,
+    TruncatedEpisode,
+)
 from kinet_manip.replay import main as replay_main
 
 CONFIG = CollectConfig(pushes=2, cameras=("top", "angled"), seed=7)
@@ -63,7 +75,7 @@ def episodes(tmp_path_factory):
     for index in range(2):
         sinks = []
 
-        def open_sink(metadata, index=index):
+        def open_sink(metadata, index=index, sinks=sinks):
             sinks.append(Recording(out, index, metadata))
             return sinks[-1]
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import push_through
+
 from kinet_manip.control.pusher import REJECT_REASONS, Push, PushResult
 from kinet_manip.errors import KinetError, PushRejected
 from kinet_manip.sim.workspace import HOME_EE_POS, PUSH_REGION, TABLE_TOP_Z

@@ -11,7 +11,13 @@ import pytest
 
 from kinet_manip.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
-from kinet_manip.errors import ArenaError, CameraError, ConfigError, KinetError, YCBError
+from kinet_manip.errors import (
+    ArenaError,
+    CameraError,
+    ConfigError,
+    KinetError,
+    YCBError,
+)
 from kinet_manip.sim.render import ROBOT_LABEL
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 from kinet_manip.sim.world import PushWorld

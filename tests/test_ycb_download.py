@@ -17,7 +17,12 @@ from pathlib import Path
 import pytest
 
 from kinet_manip.errors import ConfigError, DownloadError
-from kinet_manip.sim.ycb_download import OFFICIAL_BASE_URL, archive_url, download_ycb, main
+from kinet_manip.sim.ycb_download import (
+    OFFICIAL_BASE_URL,
+    archive_url,
+    download_ycb,
+    main,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 OBJ = "003_cracker_box"

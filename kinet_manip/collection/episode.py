@@ -7,9 +7,10 @@ same episode comes out of any worker, in any order, before or after a resume.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 import mujoco
 import numpy as np
@@ -40,7 +41,7 @@ class NullSink:
     def __getattr__(self, name: str) -> Callable[..., None]:
         return lambda *args, **kwargs: None
 
-    def __enter__(self) -> "NullSink":
+    def __enter__(self) -> NullSink:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

@@ -14,9 +14,10 @@ import io
 import json
 import struct
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import NamedTuple
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -27,13 +28,18 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from PIL import Image
 
 from kinet_manip.data import schema as S
-from kinet_manip.errors import CorruptEpisode, NewerFormat, NotAnEpisode, NotMCAP, TruncatedEpisode
+from kinet_manip.errors import (
+    CorruptEpisode,
+    NewerFormat,
+    NotAnEpisode,
+    NotMCAP,
+    TruncatedEpisode,
+)
 
 _FOOTER_RECORD = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
 
 
-@dataclass(frozen=True)
-class RawMessage:
+class RawMessage(NamedTuple):
     """One message as stored: topic, schema name, message encoding, log time (ns) and payload."""
 
     topic: str

@@ -14,7 +14,7 @@ import kinet_manip  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 logging.disable(logging.WARNING)
 try:
     with contextlib.redirect_stdout(io.StringIO()):
-        import robosuite  # noqa: F401
+        import robosuite
         import robosuite.utils.camera_utils  # noqa: F401  (imports robosuite.wrappers, which prints)
         from robosuite import macros
 finally:

@@ -28,7 +28,7 @@ class CameraModel:
     world_to_pixel: np.ndarray  # 4x4 K [R|t] as camera_utils builds it
 
     @classmethod
-    def from_sim(cls, sim, name: str, width: int, height: int) -> "CameraModel":
+    def from_sim(cls, sim, name: str, width: int, height: int) -> CameraModel:
         # camera_utils puts the principal point at (W/2, H/2): pixel i then spans [i, i + 1] and its
         # centre is i + 0.5 (measured: object masks centred 0.5 px before their projections). Shift by
         # half a pixel so that (u, v) = (column, row) of a pixel's centre, as OpenCV and images index.

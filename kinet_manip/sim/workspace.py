@@ -52,7 +52,7 @@ class Region:
             ]
         )
 
-    def shrink(self, margin: float) -> "Region":
+    def shrink(self, margin: float) -> Region:
         return Region(self.x_min + margin, self.x_max - margin, self.y_min + margin, self.y_max - margin)
 
     def corners(self) -> np.ndarray:

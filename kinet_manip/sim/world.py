@@ -256,7 +256,7 @@ class PushWorld:
             self.env = None
         shutil.rmtree(self._workdir, ignore_errors=True)
 
-    def __enter__(self) -> "PushWorld":
+    def __enter__(self) -> PushWorld:
         return self
 
     def __exit__(self, *exc) -> None:

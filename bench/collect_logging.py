@@ -1,0 +1,99 @@
+"""Collection benchmark: logging overhead, bytes per push, and throughput with 1 and 2 workers.
+
+    python bench/collect_logging.py [--episodes 4] [--pushes 10] [--repeats 2]
+
+Logging overhead: the same episodes (same seeds) recorded into a NullSink and into MCAP files,
+alternating, in this process; the no-logging time is the floor. Workers: whole collect commands into
+fresh folders with 1 and 2 worker processes; the 1-worker rate is the floor of the 2-worker ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
+from kinet_manip.collection.episode import NullSink, record_episode, write_episode
+from kinet_manip.config import CollectConfig
+from kinet_manip.data import schema as S
+from kinet_manip.data.reader import read_raw
+
+
+def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
+    record_episode(config, 0, lambda meta: NullSink())  # numba JIT and imports out of the timings
+    null, logged = [], []
+    for r in range(repeats):
+        for i in range(config.episodes):
+            order = (0, 1) if (r + i) % 2 == 0 else (1, 0)
+            for which in order:
+                t0 = time.perf_counter()
+                if which == 0:
+                    record_episode(config, i, lambda meta: NullSink())
+                    null.append(time.perf_counter() - t0)
+                else:
+                    out = tmp / f"overhead_{r}"
+                    out.mkdir(exist_ok=True)
+                    write_episode(config, i, out)
+                    logged.append(time.perf_counter() - t0)
+    return {"null_s": float(np.sum(null)), "logged_s": float(np.sum(logged)), "overhead": float(np.sum(logged) / np.sum(null) - 1)}
+
+
+def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
+    pushes = image_bytes = files = 0
+    for path in sorted(folder.glob(S.EPISODE_GLOB)):
+        raw = read_raw(path)
+        pushes += sum(1 for m in raw.messages if m.topic == S.PUSH_TOPIC and json.loads(m.data)["executed"])
+        image_bytes += sum(len(m.data) for m in raw.messages if m.topic in {S.image_topic(c) for c in cameras})
+        files += path.stat().st_size
+    return {"png_per_push_per_camera": image_bytes / pushes / len(cameras), "file_per_push": files / pushes}
+
+
+def workers(config: CollectConfig, tmp: Path) -> dict:
+    """pushes/s of whole `python -m kinet_manip.collect` runs (process start included in both)."""
+    rates = {}
+    for n in (1, 2):
+        out = tmp / f"workers_{n}"
+        args = ["--episodes", str(config.episodes), "--pushes", str(config.pushes), "--seed", str(config.seed)]
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "kinet_manip.collect", *args, "--workers", str(n), "--out", str(out)],
+                       check=True, capture_output=True)
+        elapsed = time.perf_counter() - t0
+        rates[n] = sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]) / elapsed
+    return rates
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--episodes", type=int, default=4)
+    p.add_argument("--pushes", type=int, default=10)
+    p.add_argument("--repeats", type=int, default=2)
+    args = p.parse_args()
+    config = CollectConfig(episodes=args.episodes, pushes=args.pushes, cameras=("top",), image_size=64, seed=11)
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        o = overhead(config, args.repeats, tmp)
+        s = sizes(tmp / "overhead_0", config.cameras)
+        two_cams = CollectConfig(episodes=1, pushes=args.pushes, cameras=("top", "angled"), image_size=64, seed=11)
+        write_episode(two_cams, 0, tmp)
+        s2 = sizes(tmp, two_cams.cameras)
+        w = workers(config, tmp)
+    print(f"{config.episodes} episodes x {config.pushes} pushes, 3 blocks, 64x64, {args.repeats} repeats\n")
+    print("| measure | value |\n|---|---|")
+    print(f"| episode time without logging (floor) | {o['null_s']:.1f} s |")
+    print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s |")
+    print(f"| logging overhead | {o['overhead'] * 100:+.1f}% (target at most 5%) |")
+    print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
+    print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
+    print(f"| collection, 1 worker | {w[1]:.2f} pushes/s |")
+    print(f"| collection, 2 workers | {w[2]:.2f} pushes/s ({w[2] / w[1]:.2f}x 1 worker) |")
+
+
+if __name__ == "__main__":
+    main()

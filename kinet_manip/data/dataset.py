@@ -1,0 +1,243 @@
+"""Push transitions (I_0, I_t, u_t, I_t+1) of MCAP episodes as a torch Dataset.
+
+    ds = PushTransitions("logs/collect/run", camera="top")
+    item = ds[0]        # {"I0", "It", "It1": (3, H, W) float32 in [0, 1], "u": (4,) float32, "episode", "t"}
+    loader = torch.utils.data.DataLoader(ds, batch_size=32, shuffle=True, num_workers=2)
+
+Construction reads every file once (every CRC and the episode contract checked, as `read_raw` does)
+and keeps only the small things: the pushes, the compressed PNG frames of one camera and, with
+`with_states`, the object poses and segmentations. Damaged, foreign and newer-format files are skipped
+with a warning. PNGs are decoded on the first access of an episode. The only module of `data/` that
+imports torch; it never imports robosuite.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from kinet_manip.data import schema as S
+from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
+from kinet_manip.data.reader import (
+    RawEpisode,
+    contract_problems,
+    decode,
+    decode_png,
+    open_episode,
+    read_raw,
+)
+from kinet_manip.errors import CameraError, DatasetError, EpisodeError, NotAnEpisode
+
+__all__ = ["PushTransitions", "normalised_to_pixels", "pixels_to_normalised"]
+
+
+@dataclass
+class _Episode:
+    """What construction keeps of one usable episode file."""
+
+    path: Path
+    width: int
+    height: int
+    pngs: list[bytes]  # T + 1 compressed frames of the camera
+    u: np.ndarray  # (T, 4) float32, normalised (x0, y0, x1, y1)
+    states: np.ndarray | None = None  # (T + 1, N, 7) float32, with_states only
+    seg: np.ndarray | None = None  # (T + 1, H, W) uint8, with_states only
+
+    @property
+    def transitions(self) -> int:
+        return len(self.u)
+
+
+def _quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _project(raw: RawEpisode, camera: str, K: np.ndarray, world: np.ndarray) -> np.ndarray:
+    """World points (P, 3) to (u, v) pixels of `camera`, through its optical frame in /tf and its K."""
+    tf = decode(next(m for m in raw.messages if m.topic == S.TF_TOPIC))
+    frames = {f.child_frame_id: f for f in tf.transforms}
+    frame = frames.get(S.camera_frame(camera))
+    if frame is None:
+        raise NotAnEpisode(raw.path, f"/tf has no frame {S.camera_frame(camera)!r} to project the pushes into {camera!r}")
+    t, r = frame.translation, frame.rotation
+    cam = (world - np.array([t.x, t.y, t.z])) @ _quat_xyzw_to_matrix(np.array([r.x, r.y, r.z, r.w]))
+    pix = cam @ K.T
+    return pix[:, :2] / pix[:, 2:3]
+
+
+def _scan(path: Path, camera: str, with_states: bool) -> _Episode:
+    """One file's pushes and frames; EpisodeError (and subclasses) if it cannot be used, CameraError
+    if it has no `camera`."""
+    raw = read_raw(path)
+    problems = contract_problems(raw)
+    if problems:
+        raise NotAnEpisode(path, "breaks the episode contract: " + "; ".join(problems))
+    cameras = list(json.loads(raw.metadata["cameras"]))  # contract_problems checked that it parses
+    if camera not in cameras:
+        raise CameraError(f"unknown camera {camera!r}: {path} has cameras {cameras}")
+    topics = raw.by_topic()
+    try:
+        calib = decode(topics[S.calibration_topic(camera)][0])
+        pushes = [p for p in (json.loads(m.data) for m in topics[S.PUSH_TOPIC]) if p["executed"]]
+        px = np.array([p["start_px"] + p["end_px"] for p in pushes], dtype=float).reshape(-1, 4)
+        if any(p["camera"] != camera for p in pushes):
+            world = np.array([p["start_world"] + p["end_world"] for p in pushes], dtype=float).reshape(-1, 6)
+            K = np.array(calib.K, dtype=float).reshape(3, 3)
+            px = _project(raw, camera, K, world.reshape(-1, 3)).reshape(-1, 4)
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise NotAnEpisode(path, f"unreadable push or camera record ({type(exc).__name__}: {exc})") from None
+    pngs = [decode(m).data for m in topics[S.image_topic(camera)]]
+    width, height = int(calib.width), int(calib.height)
+    entry = _Episode(path, width, height, pngs, pixels_to_normalised(px, width, height).astype(np.float32))
+    if with_states:  # evaluation only: the reader's own poses and masks, at the cost of a second read
+        ep = open_episode(path, images=False)
+        entry.states = ep.boundary_poses.astype(np.float32)
+        entry.seg = np.ascontiguousarray(ep.segmentation[camera])
+    return entry
+
+
+def _episode_files(root: str | Path | Sequence[str | Path]) -> list[Path]:
+    roots = [Path(r) for r in root] if isinstance(root, (list, tuple)) else [Path(root)]
+    files: list[Path] = []
+    for r in roots:
+        if r.is_dir():
+            files.extend(sorted(r.glob(S.EPISODE_GLOB)))
+        elif r.exists():
+            files.append(r)
+        else:
+            raise DatasetError(f"{r}: no such file or folder")
+    return files
+
+
+class PushTransitions(Dataset):
+    """Every executed push t of every episode as one transition (I_0, I_t, u_t, I_t+1), seen by `camera`.
+
+    root: a dataset folder (its `episode_*.mcap`, sorted; dataset.json is not needed), one episode
+        file, or a list of files and folders.
+    with_states: also return ground truth for evaluation (object poses, segmentations).
+    cache: keep each episode's decoded frames (uint8) after its first access; False decodes the three
+        PNGs of every item anew (slower, memory = the compressed frames only). Every DataLoader worker
+        fills its own cache, and a pickled dataset (spawned workers) starts with an empty one.
+
+    An item is a dict:
+        "I0", "It", "It1": float32 (3, H, W) in [0, 1], the episode's first frame and the frames
+            before and after push t (RGB, channels first).
+        "u": float32 (4,), the push start and end (x0, y0, x1, y1) in normalised image coordinates of
+            `camera` (data.coords: pixel centres 0 .. W - 1 -> -1 .. 1).
+        "episode": int, the position of the episode in `self.episodes`; "t": int, the push index.
+    with_states=True adds:
+        "state_t", "state_t1": float32 (N, 7), object positions (m) and xyzw quaternions at frames t, t+1.
+        "seg_t", "seg_t1": uint8 (H, W), the segmentations at frames t, t+1 (robot hidden).
+    With object counts that vary between episodes, batch "state_*" with batch_size=1 or your own collate.
+
+    Files that are truncated, corrupt, not MCAP, not episodes or of a newer format are reported with
+    `warnings.warn` and listed in `self.skipped` as (path, reason). Raises DatasetError when nothing
+    usable is left or frame sizes differ, CameraError when an episode has no `camera`.
+    """
+
+    def __init__(
+        self,
+        root: str | Path | Sequence[str | Path],
+        camera: str = "top",
+        with_states: bool = False,
+        cache: bool = True,
+    ) -> None:
+        self.root = root
+        self.camera = camera
+        self.with_states = with_states
+        self.cache = cache
+        self.skipped: list[tuple[Path, str]] = []
+        self._entries: list[_Episode] = []
+        files = _episode_files(root)
+        for path in files:
+            try:
+                entry = _scan(path, camera, with_states)
+            except EpisodeError as exc:
+                reason = f"{type(exc).__name__}: {exc.detail}"
+            except OSError as exc:
+                reason = f"{type(exc).__name__}: {exc.strerror or exc}"
+            else:
+                first = self._entries[0] if self._entries else entry
+                if (entry.width, entry.height) != (first.width, first.height):
+                    raise DatasetError(
+                        f"{path} has {entry.width}x{entry.height} frames but {first.path} has {first.width}x{first.height}; "
+                        "one dataset holds one image size"
+                    )
+                self._entries.append(entry)
+                continue
+            self.skipped.append((path, reason))
+            warnings.warn(f"skipping {path}: {reason}", stacklevel=2)
+        counts = np.array([e.transitions for e in self._entries], dtype=np.int64)
+        self._episode_of = np.repeat(np.arange(len(counts)), counts)
+        self._t_of = np.concatenate([np.arange(n) for n in counts]) if len(counts) else np.zeros(0, np.int64)
+        if len(self._t_of) == 0:
+            raise DatasetError(
+                f"{root}: no usable transitions ({len(files)} episode files, {len(self.skipped)} skipped, "
+                f"{len(self._entries)} usable with {int(counts.sum())} executed pushes)"
+            )
+        self._frames: dict[int, np.ndarray] = {}
+
+    # --- sizes -------------------------------------------------------------------------------------
+    @property
+    def episodes(self) -> list[Path]:
+        """The usable episode files, in index order (an item's "episode" indexes this list)."""
+        return [e.path for e in self._entries]
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) of the frames."""
+        return self._entries[0].width, self._entries[0].height
+
+    def __len__(self) -> int:
+        return len(self._t_of)
+
+    # --- items -------------------------------------------------------------------------------------
+    def _decoded(self, e: int, frames: Sequence[int]) -> list[np.ndarray]:
+        """Frames of episode e as (3, H, W) uint8, from the cache (filled on first access) or decoded now."""
+        if self.cache:
+            stack = self._frames.get(e)
+            if stack is None:
+                rgb = np.stack([decode_png(p) for p in self._entries[e].pngs])
+                stack = self._frames[e] = np.ascontiguousarray(rgb.transpose(0, 3, 1, 2))
+            return [stack[k] for k in frames]
+        return [decode_png(self._entries[e].pngs[k]).transpose(2, 0, 1) for k in frames]
+
+    def __getitem__(self, index: int) -> dict:
+        n = len(self)
+        if not -n <= index < n:
+            raise IndexError(f"transition {index} out of range for a dataset of {n}")
+        index = int(index) % n
+        e, t = int(self._episode_of[index]), int(self._t_of[index])
+        entry = self._entries[e]
+        i0, it, it1 = (torch.from_numpy(f.astype(np.float32) / np.float32(255)) for f in self._decoded(e, (0, t, t + 1)))
+        item = {"I0": i0, "It": it, "It1": it1, "u": torch.from_numpy(entry.u[t].copy()), "episode": e, "t": t}
+        if self.with_states:
+            item["state_t"] = torch.from_numpy(entry.states[t].copy())
+            item["state_t1"] = torch.from_numpy(entry.states[t + 1].copy())
+            item["seg_t"] = torch.from_numpy(entry.seg[t].copy())
+            item["seg_t1"] = torch.from_numpy(entry.seg[t + 1].copy())
+        return item
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_frames"] = {}  # a spawned worker decodes for itself instead of receiving the parent's cache
+        return state
+
+    def __repr__(self) -> str:
+        w, h = self.image_size
+        return (
+            f"PushTransitions({len(self)} transitions, {len(self._entries)} episodes, camera={self.camera!r}, "
+            f"{w}x{h}, skipped={len(self.skipped)})"
+        )

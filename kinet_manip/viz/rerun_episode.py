@@ -1,0 +1,417 @@
+"""Episodes in the Rerun viewer: cameras, images, push arrows, object boxes and the end effector.
+
+    write_recording([Path("logs/collect/.../episode_000000.mcap")], Path("episode.rrd"))
+    spawn_viewer([...])       # the same, streamed to a freshly spawned viewer
+
+Entity paths under each episode's root (`episode` for log_episode, `episode_<i>` in write_recording):
+
+    world                              right-handed, z up; an AnnotationContext for the segmentation ids
+    world/camera/<cam>                 static Transform3D (optical frame in the world) + Pinhole (RDF)
+    world/camera/<cam>/image           Image at every push boundary
+    world/camera/<cam>/segmentation    SegmentationImage at every push boundary (0 table, i + 1 object_i, 255 robot)
+    world/camera/<cam>/image/push      Arrows2D of the push attempts from the current boundary (green executed, red rejected)
+    world/push                         the same attempts as Arrows3D on the table
+    world/robot_base                   static Transform3D
+    world/objects/object_<i>           Transform3D over time + a static Boxes3D of its bounding-box size and colour,
+                                       centred on the body origin (exact for cuboids, a hull for the other kinds)
+    world/ee                           Transform3D over time (with axes); world/ee_path the whole path, static
+    world/ee_target                    the IK target as one point over time
+    robot/joint_position               Scalars, one series per joint
+    info                               static TextDocument: file, seed, objects, pushes
+
+Timelines: `sim_time` (duration since the episode start) carries everything at its own rate; `push` (the
+boundary index k = 0..T) carries the images and segmentation, the attempts made from boundary k, and the
+object poses, end effector and target at image k.
+
+Several episodes (write_recording, spawn_viewer) share one recording: episode i of the list under root
+`episode_<i>`, each on its own blueprint tab; all of them start at sim_time 0 and push 0.
+
+Rerun is imported inside the functions, so importing this module stays cheap and works without the `viz`
+extra. Rotations go in as plain xyzw arrays: rerun 0.23's datatype objects (rr.Quaternion, ClassId, ...)
+pass `copy=` to numpy 1.x in __array__ and are dropped with a warning (strict mode: raise).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from kinet_manip.errors import KinetError
+
+if TYPE_CHECKING:
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from kinet_manip.data.reader import Episode
+
+SIM_TIME = "sim_time"
+PUSH = "push"
+ROBOT_LABEL = 255  # segmentation value of robot pixels (kinet_manip.sim.render.ROBOT_LABEL)
+RERUN_PIXEL_OFFSET = 0.5  # pixel centres: i in our pixels, i + 0.5 in rerun's 2D space
+EXECUTED_RGBA = (40, 200, 60, 255)
+REJECTED_RGBA = (220, 40, 40, 255)
+EE_AXIS_LENGTH = 0.05  # m
+CAMERA_PLANE_DISTANCE = 0.15  # m, how far from the camera the 3D view draws its image
+
+
+def _rerun():
+    """The rerun module, or a KinetError that says how to install it."""
+    try:
+        import rerun
+        import rerun.blueprint
+    except ImportError:
+        raise KinetError("rerun-sdk is not installed: pip install 'kinet_manip[viz]'") from None
+    return rerun
+
+
+def _durations(times_ns: np.ndarray) -> np.ndarray:
+    return np.asarray(times_ns, dtype=np.int64).astype("timedelta64[ns]")
+
+
+def _rgba8(colour: Sequence[float]) -> list[int]:
+    """An rgba in [0, 1] (episode metadata) as four bytes."""
+    c = np.clip(np.asarray(colour, dtype=float), 0.0, 1.0)
+    if c.shape == (3,):
+        c = np.append(c, 1.0)
+    return np.rint(c * 255).astype(int).tolist()
+
+
+def _boundary_of_attempts(executed: np.ndarray) -> np.ndarray:
+    """The image boundary each push attempt starts from: the executed pushes before it."""
+    executed = np.asarray(executed, dtype=np.int64)
+    return np.cumsum(executed) - executed
+
+
+def _send(
+    rec: rr.RecordingStream, path: str, columns, *, times_ns: np.ndarray | None = None, push: np.ndarray | None = None
+) -> None:
+    """One send_columns call on one timeline: sim_time (control-rate samples) or push (boundary samples)."""
+    rr = _rerun()
+    if (times_ns is None) == (push is None):
+        raise ValueError("give exactly one of times_ns and push")
+    if push is None:
+        index = rr.TimeColumn(SIM_TIME, duration=_durations(times_ns))
+    else:
+        index = rr.TimeColumn(PUSH, sequence=np.asarray(push, dtype=np.int64))
+    rec.send_columns(path, indexes=[index], columns=columns)
+
+
+def _set_time(rec: rr.RecordingStream, t_ns: int, boundary: int) -> None:
+    rec.set_time(SIM_TIME, duration=np.timedelta64(int(t_ns), "ns"))
+    rec.set_time(PUSH, sequence=int(boundary))
+
+
+def _info_text(ep: Episode) -> str:
+    meta = ep.metadata
+    p = ep.pushes
+    lines = [
+        f"# {ep.path.name}",
+        "",
+        f"- file: `{ep.path}`",
+        f"- index {meta.get('index')}, seed {meta.get('seed')}, arena {meta.get('arena')}, cameras {', '.join(ep.cameras)}",
+        f"- {int(p.executed.sum())} of {len(p)} push attempts executed, {ep.duration:.2f} s simulated",
+        "",
+        "| object | kind | size (m) |",
+        "|---|---|---|",
+    ]
+    for obj in meta.get("objects", []):
+        size = " x ".join(f"{v:.3f}" for v in obj.get("size", []))
+        lines.append(f"| {obj.get('name')} | {obj.get('kind')} | {size} |")
+    rejected = [f"- attempt {i}: {r}" for i, (r, ok) in enumerate(zip(p.reasons, p.executed)) if not ok]
+    if rejected:
+        lines += ["", "Rejected:", *rejected]
+    return "\n".join(lines)
+
+
+def _annotation_context(classes: list[tuple[int, str, list[int]]]):
+    """An AnnotationContext component as an arrow array. rerun 0.23's own converters build ClassId objects
+    whose __array__ passes `copy=` to numpy, which numpy 1.x rejects (the context would be dropped)."""
+    import pyarrow as pa
+
+    rr = _rerun()
+    row = [
+        {
+            "class_id": cid,
+            "class_description": {
+                "info": {"id": cid, "label": label, "color": (r << 24) | (g << 16) | (b << 8) | a},
+                "keypoint_annotations": [],
+                "keypoint_connections": [],
+            },
+        }
+        for cid, label, (r, g, b, a) in classes
+    ]
+    return pa.array([row], type=rr.components.AnnotationContextBatch._ARROW_DATATYPE)
+
+
+def _log_static(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
+    rr = _rerun()
+    world = f"{root}/world"
+    rec.log(world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    classes = [(0, "table", [0, 0, 0, 0])]
+    for i, obj in enumerate(ep.metadata.get("objects", [])):
+        classes.append((i + 1, str(obj.get("name", f"object_{i}")), _rgba8(obj.get("colour", (1, 1, 1, 1)))))
+    classes.append((ROBOT_LABEL, "robot", [128, 128, 128, 255]))
+    rec.log(world, rr.AnnotationContext(_annotation_context(classes)), static=True)
+    rec.log(f"{root}/info", rr.TextDocument(_info_text(ep), media_type=rr.MediaType.MARKDOWN), static=True)
+    if "robot_base" in ep.static_frames:
+        base = ep.static_frames["robot_base"]
+        rec.log(f"{world}/robot_base", rr.Transform3D(translation=base[:3], quaternion=base[3:7], axis_length=0.1), static=True)
+    for cam in ep.cameras:
+        calib = ep.calibration[cam]
+        pose = ep.static_frames[f"camera_{cam}_optical"]
+        rec.log(
+            f"{world}/camera/{cam}",
+            rr.Transform3D(translation=pose[:3], quaternion=pose[3:7]),
+            rr.Pinhole(
+                image_from_camera=_rerun_pixels_k(calib["K"]),
+                resolution=[int(calib["width"]), int(calib["height"])],
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=CAMERA_PLANE_DISTANCE,
+            ),
+            static=True,
+        )
+    for i, obj in enumerate(ep.metadata.get("objects", [])):
+        size = np.asarray(obj.get("size", (0.05, 0.05, 0.05)), dtype=float)
+        rec.log(
+            f"{world}/objects/object_{i}",
+            rr.Boxes3D(
+                half_sizes=[size / 2],
+                colors=[_rgba8(obj.get("colour", (1, 1, 1, 1)))],
+                labels=[str(obj.get("name", i))],
+                fill_mode="solid",
+            ),
+            static=True,
+        )
+
+
+def _rerun_pixels_k(k) -> np.ndarray:
+    """Our K puts pixel i's centre at i (OpenCV); rerun's image space puts it at i + 0.5."""
+    k = np.array(k, dtype=float)
+    k[:2, 2] += RERUN_PIXEL_OFFSET
+    return k
+
+
+def _log_images(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
+    rr = _rerun()
+    for k, t_ns in enumerate(ep.image_times):
+        _set_time(rec, t_ns, k)
+        for cam in ep.cameras:
+            base = f"{root}/world/camera/{cam}"
+            if cam in ep.images:
+                rec.log(f"{base}/image", rr.Image(ep.images[cam][k]))
+            if cam in ep.segmentation:
+                rec.log(f"{base}/segmentation", rr.SegmentationImage(ep.segmentation[cam][k]))
+
+
+def _log_pushes(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
+    """Every attempt at its time, with the earlier attempts from the same boundary, so that the latest
+    value on either timeline shows all the attempts made from the current image; an empty batch at every
+    boundary clears the previous push's arrows."""
+    rr = _rerun()
+    p = ep.pushes
+    boundary = _boundary_of_attempts(p.executed)
+    cams = sorted(set(p.cameras))
+    colours = [EXECUTED_RGBA if ok else REJECTED_RGBA for ok in p.executed]
+    labels = ["executed" if ok else (r or "rejected") for ok, r in zip(p.executed, p.reasons)]
+    for k, t_ns in enumerate(ep.image_times):
+        _set_time(rec, t_ns, k)
+        for cam in cams:
+            rec.log(f"{root}/world/camera/{cam}/image/push", rr.Arrows2D(vectors=np.zeros((0, 2))))
+        rec.log(f"{root}/world/push", rr.Arrows3D(vectors=np.zeros((0, 3))))
+    for j in range(len(p)):
+        _set_time(rec, p.times[j], boundary[j])
+        same = [i for i in range(j + 1) if boundary[i] == boundary[j]]
+        in_cam = [i for i in same if p.cameras[i] == p.cameras[j]]
+        rec.log(
+            f"{root}/world/camera/{p.cameras[j]}/image/push",
+            rr.Arrows2D(
+                origins=p.start_px[in_cam] + RERUN_PIXEL_OFFSET,
+                vectors=p.end_px[in_cam] - p.start_px[in_cam],
+                colors=[colours[i] for i in in_cam],
+                labels=[labels[i] for i in in_cam],
+            ),
+        )
+        rec.log(
+            f"{root}/world/push",
+            rr.Arrows3D(
+                origins=p.start_world[same],
+                vectors=p.end_world[same] - p.start_world[same],
+                colors=[colours[i] for i in same],
+                labels=[labels[i] for i in same],
+                radii=0.003,
+            ),
+        )
+
+
+def _at_boundaries(times_ns: np.ndarray, image_times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sample index, boundary k) of the latest sample at or before each image time that has one."""
+    idx = np.searchsorted(times_ns, image_times, side="right") - 1
+    keep = idx >= 0
+    return idx[keep], np.flatnonzero(keep)
+
+
+def _log_objects(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
+    rr = _rerun()
+    if not len(ep.object_times):
+        return
+    k = np.arange(len(ep.boundary_poses))
+    for i in range(ep.num_objects):
+        path = f"{root}/world/objects/object_{i}"
+        poses = ep.object_poses[:, i]
+        _send(rec, path, rr.Transform3D.columns(translation=poses[:, :3], quaternion=poses[:, 3:7]), times_ns=ep.object_times)
+        at = ep.boundary_poses[:, i]
+        _send(rec, path, rr.Transform3D.columns(translation=at[:, :3], quaternion=at[:, 3:7]), push=k)
+
+
+def _log_robot(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
+    rr = _rerun()
+    world = f"{root}/world"
+    if len(ep.ee_times):
+        axes = np.full(len(ep.ee_times), EE_AXIS_LENGTH)
+        _send(
+            rec,
+            f"{world}/ee",
+            rr.Transform3D.columns(translation=ep.ee_pos, quaternion=ep.ee_quat, axis_length=axes),
+            times_ns=ep.ee_times,
+        )
+        _send(rec, f"{world}/ee_target", rr.Points3D.columns(positions=ep.ee_target), times_ns=ep.ee_times)
+        idx, k = _at_boundaries(ep.ee_times, ep.image_times)
+        if len(idx):
+            ee = rr.Transform3D.columns(translation=ep.ee_pos[idx], quaternion=ep.ee_quat[idx], axis_length=axes[idx])
+            _send(rec, f"{world}/ee", ee, push=k)
+            _send(rec, f"{world}/ee_target", rr.Points3D.columns(positions=ep.ee_target[idx]), push=k)
+        rec.log(f"{world}/ee_target", rr.Points3D.from_fields(colors=[(255, 160, 0, 255)], radii=0.006), static=True)
+        rec.log(f"{world}/ee_path", rr.LineStrips3D([ep.ee_pos], colors=[(90, 140, 255, 255)], radii=0.002), static=True)
+    if len(ep.joint_times) and ep.joint_position.size:
+        n = ep.joint_position.shape[1]
+        names = list(ep.joint_names) or [f"joint_{j}" for j in range(n)]
+        path = f"{root}/robot/joint_position"
+        rec.log(path, rr.SeriesLines(names=names), static=True)
+        scalars = rr.Scalars.columns(scalars=ep.joint_position.reshape(-1)).partition([n] * len(ep.joint_times))
+        _send(rec, path, scalars, times_ns=ep.joint_times)
+
+
+def log_episode(ep: Episode, recording: rr.RecordingStream, entity_root: str = "episode") -> None:
+    """Log one episode under `entity_root` on the `sim_time` and `push` timelines (see the module doc)."""
+    root = entity_root.strip("/")
+    if not root:
+        raise KinetError("entity_root must name an entity, not the root '/'")
+    _log_static(ep, recording, root)
+    _log_images(ep, recording, root)
+    _log_pushes(ep, recording, root)
+    _log_objects(ep, recording, root)
+    _log_robot(ep, recording, root)
+
+
+def _layout(ep: Episode, root: str, name: str | None = None) -> rrb.Container:
+    rrb = _rerun().blueprint
+    root = root.strip("/")
+    side = [rrb.Spatial2DView(origin=f"{root}/world/camera/{cam}", name=cam) for cam in ep.cameras]
+    side.append(
+        rrb.Tabs(
+            rrb.TimeSeriesView(origin=f"{root}/robot", name="joints"), rrb.TextDocumentView(origin=f"{root}/info", name="info")
+        )
+    )
+    return rrb.Horizontal(
+        rrb.Spatial3DView(origin=f"{root}/world", name="world"),
+        rrb.Vertical(*side),
+        column_shares=[3, 2],
+        name=name or root,
+    )
+
+
+def blueprint(ep: Episode | Sequence[Episode], entity_root: str | Sequence[str] = "episode") -> rrb.Blueprint:
+    """The 3D world beside one 2D view per camera (and a joints / info tab); one tab per episode for several."""
+    rrb = _rerun().blueprint
+    if isinstance(ep, Sequence):
+        roots = [entity_root] * len(ep) if isinstance(entity_root, str) else list(entity_root)
+        if len(roots) != len(ep):
+            raise KinetError(f"{len(ep)} episodes but {len(roots)} entity roots")
+        if len(ep) == 1:
+            return rrb.Blueprint(_layout(ep[0], roots[0]), collapse_panels=False)
+        return rrb.Blueprint(rrb.Tabs(*[_layout(e, r, f"{r}: {e.path.stem}") for e, r in zip(ep, roots)]), collapse_panels=False)
+    if not isinstance(entity_root, str):
+        raise KinetError("one episode takes one entity_root")
+    return rrb.Blueprint(_layout(ep, entity_root), collapse_panels=False)
+
+
+def _log_all(paths: Sequence[Path], rec: rr.RecordingStream) -> rrb.Blueprint:
+    """Open and log each episode under `episode_<i>` (i its position in `paths`); return the blueprint."""
+    from kinet_manip.data.reader import open_episode
+
+    if not paths:
+        raise KinetError("no episode files given")
+    episodes, roots = [], []
+    for i, path in enumerate(paths):
+        ep = open_episode(path)
+        root = f"episode_{i}"
+        log_episode(ep, rec, root)
+        # Keep only what the blueprint needs: the images are the bulk of an episode.
+        ep.images, ep.segmentation = {}, {}
+        episodes.append(ep)
+        roots.append(root)
+    return blueprint(episodes, roots)
+
+
+def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_manip") -> Path:
+    """Log the episodes into one recording (episode i under `episode_<i>`), with the blueprint, and save it
+    to `out` (.rrd) through a temporary file, so that `out` is either complete or untouched."""
+    rr = _rerun()
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise KinetError("no episode files given")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.partial")
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    try:
+        rec.save(tmp)
+        rec.send_recording_name(out.stem)
+        bp = _log_all(paths, rec)
+        rec.send_blueprint(bp, make_active=True, make_default=True)
+        rec.flush(blocking=True)
+        rec.disconnect()  # closes the file sink
+        os.replace(tmp, out)
+    except BaseException:
+        rec.disconnect()
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
+
+
+def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip") -> None:
+    """Log the episodes as write_recording does, streamed to a newly spawned Rerun viewer."""
+    rr = _rerun()
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise KinetError(
+            "cannot open the Rerun viewer: no display (DISPLAY / WAYLAND_DISPLAY unset); use write_recording and open the .rrd elsewhere"
+        )
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise KinetError("no episode files given")
+    env_path = os.environ.get("PATH")
+    venv_bin = Path(sys.executable).parent
+    if shutil.which("rerun") is None and (venv_bin / "rerun").exists():
+        # rerun-sdk's viewer binary sits next to this interpreter, which an unactivated venv keeps off PATH.
+        os.environ["PATH"] = os.pathsep.join(p for p in (str(venv_bin), env_path) if p)
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    try:
+        rec.spawn()
+    except RuntimeError as exc:
+        first = next((line.strip() for line in str(exc).splitlines() if line.strip()), type(exc).__name__)
+        raise KinetError(f"cannot spawn the Rerun viewer: {first}") from None
+    finally:
+        if env_path is None:
+            os.environ.pop("PATH", None)
+        else:
+            os.environ["PATH"] = env_path
+    bp = _log_all(paths, rec)
+    rec.send_blueprint(bp, make_active=True, make_default=True)
+    rec.flush(blocking=True)

@@ -1,0 +1,186 @@
+"""PushTransitions against the reader on two tiny real episodes, its skipping of bad files, DataLoaders, coords."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from mcap.writer import Writer
+
+from kinet_manip.data import schema as S
+from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
+from kinet_manip.data.dataset import PushTransitions, _project
+from kinet_manip.data.reader import open_episode, read_raw
+from kinet_manip.errors import CameraError, DatasetError, EpisodeError
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory) -> Path:
+    from kinet_manip.collection.episode import write_episode
+    from kinet_manip.config import CollectConfig
+
+    out = tmp_path_factory.mktemp("episodes")
+    cfg = CollectConfig(pushes=2, cameras=("top",), seed=3)
+    write_episode(cfg, 0, out)
+    write_episode(cfg, 1, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def episodes(folder):
+    return [open_episode(p) for p in sorted(folder.glob(S.EPISODE_GLOB))]
+
+
+def _as_float(frame: np.ndarray) -> np.ndarray:
+    return frame.transpose(2, 0, 1).astype(np.float32) / np.float32(255)
+
+
+def _write_mcap(path: Path, metadata: dict[str, str] | None = None) -> None:
+    """A valid MCAP file with one JSON message (and optionally an `episode` metadata record)."""
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("thing", "jsonschema", b"{}")
+        channel = writer.register_channel("/thing", "json", schema)
+        writer.add_message(channel, log_time=0, data=b'{"a": 1}', publish_time=0)
+        if metadata is not None:
+            writer.add_metadata(S.METADATA_NAME, metadata)
+        writer.finish()
+
+
+def test_items_match_the_reader(folder, episodes):
+    ds = PushTransitions(folder)
+    assert len(ds) == sum(len(ep.executed_pushes("top")) for ep in episodes) == 4
+    assert ds.episodes == [ep.path for ep in episodes] and ds.skipped == []
+    seen = set()
+    for i in range(len(ds)):
+        item = ds[i]
+        e, t = item["episode"], item["t"]
+        ep = episodes[e]
+        frames = ep.images["top"]
+        for key, k in (("I0", 0), ("It", t), ("It1", t + 1)):
+            assert item[key].dtype == torch.float32 and item[key].shape == (3, 64, 64)
+            assert torch.equal(item[key], torch.from_numpy(_as_float(frames[k])))
+        u = pixels_to_normalised(ep.executed_pushes("top")[t], 64, 64).astype(np.float32)
+        assert item["u"].dtype == torch.float32 and torch.equal(item["u"], torch.from_numpy(u))
+        seen.add((e, t))
+    assert seen == {(e, t) for e in range(2) for t in range(2)}
+    assert torch.equal(ds[-1]["It1"], ds[len(ds) - 1]["It1"])
+    with pytest.raises(IndexError):
+        ds[len(ds)]
+
+
+def test_with_states_and_no_cache(folder, episodes):
+    ds = PushTransitions(folder, with_states=True, cache=False)
+    item = ds[3]
+    ep = episodes[item["episode"]]
+    t = item["t"]
+    assert item["state_t"].shape == item["state_t1"].shape == (3, 7) and item["state_t"].dtype == torch.float32
+    assert item["seg_t"].shape == item["seg_t1"].shape == (64, 64) and item["seg_t"].dtype == torch.uint8
+    np.testing.assert_array_equal(item["state_t1"].numpy(), ep.boundary_poses[t + 1].astype(np.float32))
+    np.testing.assert_array_equal(item["seg_t"].numpy(), ep.segmentation["top"][t])
+    cached = PushTransitions(folder)[3]
+    for key in ("I0", "It", "It1", "u"):
+        assert torch.equal(item[key], cached[key])
+
+
+def test_single_file_and_list_roots(folder):
+    files = sorted(folder.glob(S.EPISODE_GLOB))
+    assert len(PushTransitions(files[1])) == 2
+    assert PushTransitions([files[1], files[0]]).episodes == [files[1], files[0]]
+
+
+def test_projection_into_a_camera_reproduces_the_logged_pixels(episodes):
+    ep = episodes[0]
+    world = np.concatenate([ep.pushes.start_world, ep.pushes.end_world])
+    px = _project(read_raw(ep.path), "top", ep.calibration["top"]["K"], world)
+    np.testing.assert_allclose(px, np.concatenate([ep.pushes.start_px, ep.pushes.end_px]), atol=1e-4)
+
+
+def test_a_camera_other_than_the_push_camera_gets_projected_pushes(tmp_path):
+    """The same episode logged with its pushes in "angled" pixels, and in "top" pixels then projected."""
+    from kinet_manip.collection.episode import write_episode
+    from kinet_manip.config import CollectConfig
+
+    for name, cameras in (("logged", ("angled", "top")), ("projected", ("top", "angled"))):
+        (tmp_path / name).mkdir()
+        write_episode(CollectConfig(pushes=1, cameras=cameras, seed=3), 0, tmp_path / name)
+    logged, projected = PushTransitions(tmp_path / "logged", "angled"), PushTransitions(tmp_path / "projected", "angled")
+    assert len(logged) == len(projected) == 1
+    assert torch.equal(logged[0]["It1"], projected[0]["It1"])
+    torch.testing.assert_close(projected[0]["u"], logged[0]["u"], atol=1e-5, rtol=0)
+
+
+def test_bad_files_are_skipped_with_a_warning(folder, tmp_path):
+    root = tmp_path / "mixed"
+    shutil.copytree(folder, root)
+    good = (root / S.episode_name(0)).read_bytes()
+    bad = {k: root / S.episode_name(k) for k in range(2, 7)}
+    bad[2].write_bytes(good[: len(good) // 2])
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 0xFF
+    bad[3].write_text("not an episode, just text\n")
+    bad[4].write_bytes(bytes(flipped))
+    _write_mcap(bad[5])
+    _write_mcap(bad[6], {"format": S.FORMAT, "format_version": str(S.FORMAT_VERSION + 1)})
+    for path in bad.values():  # each really is unreadable
+        with pytest.raises(EpisodeError):
+            read_raw(path)
+    with pytest.warns(UserWarning) as record:
+        ds = PushTransitions(root)
+    messages = [str(w.message) for w in record]
+    for path in bad.values():
+        assert sum(str(path) in m for m in messages) == 1, (path, messages)
+    assert [p for p, _ in ds.skipped] == [bad[k] for k in range(2, 7)]
+    reasons = dict(ds.skipped)
+    assert reasons[bad[2]].startswith("TruncatedEpisode") and reasons[bad[3]].startswith("NotMCAP")
+    assert reasons[bad[4]].startswith("CorruptEpisode") and reasons[bad[5]].startswith("NotAnEpisode")
+    assert reasons[bad[6]].startswith("NewerFormat")
+    assert len(ds) == 4 and ds.episodes == [root / S.episode_name(0), root / S.episode_name(1)]
+
+
+def test_empty_or_unusable_folders_raise(tmp_path):
+    with pytest.raises(DatasetError, match=str(tmp_path)):
+        PushTransitions(tmp_path)
+    (tmp_path / S.episode_name(0)).write_text("junk")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(DatasetError, match="1 skipped"):
+            PushTransitions(tmp_path)
+    with pytest.raises(DatasetError, match="no such file"):
+        PushTransitions(tmp_path / "missing")
+
+
+def test_unknown_camera(folder):
+    with pytest.raises(CameraError, match=r"'side'.*\['top'\]"):
+        PushTransitions(folder, camera="side")
+
+
+def test_dataloader_batches_are_the_same_with_workers(folder):
+    ds = PushTransitions(folder)
+    serial = list(torch.utils.data.DataLoader(ds, batch_size=4, num_workers=0))
+    assert len(serial) == 1
+    batch = serial[0]
+    assert batch["I0"].shape == (4, 3, 64, 64) and batch["u"].shape == (4, 4) and batch["t"].tolist() == [0, 1, 0, 1]
+    parallel = list(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=2))
+    serial = list(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=0))
+    assert len(parallel) == len(serial) == 2
+    for a, b in zip(serial, parallel):
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_coords_round_trip_and_ends():
+    w, h = 64, 48
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(-5, 70, size=(10, 4))
+    np.testing.assert_allclose(normalised_to_pixels(pixels_to_normalised(uv, w, h), w, h), uv, atol=1e-12)
+    corners = np.array([[0, 0], [w - 1, h - 1], [(w - 1) / 2, (h - 1) / 2]])
+    np.testing.assert_allclose(pixels_to_normalised(corners, w, h), [[-1, -1], [1, 1], [0, 0]], atol=1e-15)
+    grid = torch.linspace(-1, 1, w).double().numpy()  # the spatial-softmax grid
+    np.testing.assert_allclose(pixels_to_normalised(np.stack([np.arange(w), np.zeros(w)], 1), w, h)[:, 0], grid, atol=1e-6)
+    with pytest.raises(ValueError):
+        pixels_to_normalised(np.zeros(3), w, h)
