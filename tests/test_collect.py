@@ -174,3 +174,25 @@ def test_progress_bar_on_a_terminal_and_lines_otherwise():
     assert line.count("\n") == 1 and "2/4 episodes" in line and "10 pushes (2 rejected)" in line and "ETA 0:00:" in line
     bar = tty.getvalue()
     assert bar.startswith("\r[############------------] 2/4 episodes") and "pushes/s" in bar and bar.endswith("\n")
+
+
+def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(reference, tmp_path):
+    out = tmp_path / "data"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinet_manip.collect", *RUN, "--out", str(out)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    deadline = time.monotonic() + 180
+    while not (out / S.partial_name(1)).exists():
+        assert proc.poll() is None and time.monotonic() < deadline, "collect ended before episode 1 started"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and not list(out.glob(".*.partial"))
+    assert [e["file"] for e in index_episodes(out)] == [S.episode_name(0)]
+    command = err.strip().splitlines()[-1].split()
+    assert command[:3] == ["python", "-m", "kinet_manip.collect"] and command[-1] == "--resume"
+    again = run_collect(command[3:])
+    assert again.returncode == 0, again.stderr
+    assert decoded(out) == decoded(reference)

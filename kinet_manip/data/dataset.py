@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 from torch.utils.data import Dataset
 
 from kinet_manip.data import schema as S
@@ -55,15 +56,6 @@ class _Episode:
         return len(self.u)
 
 
-def _quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def _project(raw: RawEpisode, camera: str, K: np.ndarray, world: np.ndarray) -> np.ndarray:
     """World points (P, 3) to (u, v) pixels of `camera`, through its optical frame in /tf and its K."""
     tf = decode(next(m for m in raw.messages if m.topic == S.TF_TOPIC))
@@ -72,7 +64,7 @@ def _project(raw: RawEpisode, camera: str, K: np.ndarray, world: np.ndarray) -> 
     if frame is None:
         raise NotAnEpisode(raw.path, f"/tf has no frame {S.camera_frame(camera)!r} to project the pushes into {camera!r}")
     t, r = frame.translation, frame.rotation
-    cam = (world - np.array([t.x, t.y, t.z])) @ _quat_xyzw_to_matrix(np.array([r.x, r.y, r.z, r.w]))
+    cam = (world - np.array([t.x, t.y, t.z])) @ Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix()
     pix = cam @ K.T
     return pix[:, :2] / pix[:, 2:3]
 

@@ -1,0 +1,25 @@
+"""Rules of the house (DESIGN.md section 4): data/ stays free of torch and robosuite, except the dataset."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+LIGHT = ["schema", "writer", "reader", "check", "dataset_index", "coords"]
+
+
+def _loaded_after(imports: str) -> set[str]:
+    code = f"import sys; {imports}; print(' '.join(sorted(m.split('.')[0] for m in sys.modules)))"
+    done = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=120)
+    return set(done.stdout.split())
+
+
+def test_data_modules_import_neither_torch_nor_robosuite():
+    loaded = _loaded_after("; ".join(f"import kinet_manip.data.{m}" for m in LIGHT))
+    assert "kinet_manip" in loaded and "mcap" in loaded
+    assert "torch" not in loaded and "robosuite" not in loaded and "mujoco" not in loaded
+
+
+def test_the_dataset_imports_torch_but_not_robosuite():
+    loaded = _loaded_after("import kinet_manip.data.dataset")
+    assert "torch" in loaded and "robosuite" not in loaded
