@@ -97,20 +97,19 @@ def read_raw(path: str | Path) -> RawEpisode:
     except IsADirectoryError:
         raise NotMCAP(path, "is a folder, not an episode file") from None
     _check_container(path, data)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str, str]] = {}  # id -> (topic, schema name, message encoding)
     metadata: dict[str, str] | None = None
     messages: list[RawMessage] = []
+    append = messages.append
     try:
         for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
+            if type(record) is Message:  # most records: test it first
+                append(RawMessage(*channels[record.channel_id], record.log_time, record.data))
+            elif isinstance(record, Schema):
+                schemas[record.id] = record.name
             elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message):
-                ch = channels[record.channel_id]
-                schema = schemas.get(ch.schema_id)
-                messages.append(RawMessage(ch.topic, schema.name if schema else "", ch.message_encoding, record.log_time, record.data))
+                channels[record.id] = (record.topic, schemas.get(record.schema_id, ""), record.message_encoding)
             elif isinstance(record, Metadata) and record.name == S.METADATA_NAME:
                 metadata = dict(record.metadata)
     except CRCValidationError as exc:
