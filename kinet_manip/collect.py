@@ -43,8 +43,9 @@ def _objects(text: str) -> tuple[int, int]:
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--arena", default=DEFAULTS.arena, help=f"{' or '.join(ARENAS)} (default {DEFAULTS.arena})")
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--arena", default=DEFAULTS.arena, choices=ARENAS, help=f"{' or '.join(ARENAS)} (default {DEFAULTS.arena})")
     p.add_argument("--objects", default="3", help=f"objects per episode: N, or A-B drawn per episode; 1 to {MAX_OBJECTS} (default 3)")
     p.add_argument("--episodes", type=int, default=DEFAULTS.episodes, help=f"episode files to write (default {DEFAULTS.episodes})")
     p.add_argument("--pushes", type=int, default=DEFAULTS.pushes,
