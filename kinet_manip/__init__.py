@@ -16,6 +16,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 from kinet_manip.errors import (
     ArenaError,
     CameraError,
+    CheckpointError,
     ConfigError,
     CorruptEpisode,
     DatasetError,
@@ -35,6 +36,7 @@ __version__ = "0.1.0"
 __all__ = [
     "ArenaError",
     "CameraError",
+    "CheckpointError",
     "ConfigError",
     "CorruptEpisode",
     "DatasetError",

@@ -131,3 +131,135 @@ class CollectConfig:
         d["objects"] = tuple(d["objects"])
         d["cameras"] = tuple(d["cameras"])
         return cls(**d)
+
+
+MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """KINet's architecture and loss weights; each default with the reason it has that value.
+
+    model: "kinet" (probabilistic edges + contrastive loss), "kinet-deterministic" (every edge weight 1),
+        "kinet-no-ctr" (no contrastive loss).
+    keypoints: K. 6 for 3 blocks, two per block (DESIGN.md section 6; 9 for YCB).
+    image_size: square frame side; set from the data, never by hand.
+    channels: encoder widths at H, H/2, H/4. (16, 32, 64) with one conv at full resolution: twice these
+        widths and two full-resolution convs trained at 5-10 samples/s on this CPU; the prototype of
+        DESIGN.md section 6 ran at 90-100.
+    sigma: Gaussian map width in normalised units. 0.1 is about 3 px at 64 px, a third of a block.
+    node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
+        encoder's cost.
+    w_rec, w_fwd, w_infer, w_ctr: the loss weights. The image and graph losses train disjoint parameters,
+        so only the three graph weights trade off. w_fwd = 100 puts a 1 px error (0.03 normalised) near 0.1
+        per keypoint. w_infer = 0.01 keeps the KL from closing every edge. w_ctr = 0.1 keeps InfoNCE
+        (about log B) from drowning the forward loss.
+    w_concentration, w_separation, separation_width: detector regularisers. The separation values
+        (0.02, width 0.15) are the ones measured in DESIGN.md section 6. 0.05 for concentration is
+        "small": a spread heatmap of variance 0.1 costs 0.005.
+    temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
+    """
+
+    model: str = "kinet"
+    keypoints: int = 6
+    image_size: int = 64
+    channels: tuple[int, int, int] = (16, 32, 64)
+    sigma: float = 0.1
+    node_dim: int = 64
+    hidden: int = 128
+    w_rec: float = 1.0
+    w_fwd: float = 100.0
+    w_infer: float = 0.01
+    w_ctr: float = 0.1
+    w_concentration: float = 0.05
+    w_separation: float = 0.02
+    separation_width: float = 0.15
+    temperature: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise ConfigError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
+        if isinstance(self.keypoints, bool) or not isinstance(self.keypoints, int) or not 1 <= self.keypoints <= 64:
+            raise ConfigError(f"keypoints must be an integer from 1 to 64, got {self.keypoints!r}")
+        if not isinstance(self.image_size, int) or self.image_size < 16 or self.image_size % 4:
+            raise ConfigError(f"image_size must be a multiple of 4 from 16, got {self.image_size!r}")
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        for name in ("sigma", "separation_width", "temperature"):
+            if not float(getattr(self, name)) > 0:
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value >= 0):
+                raise ConfigError(f"{name} must be a non-negative number, got {value!r}")
+
+    @property
+    def probabilistic(self) -> bool:
+        return self.model != "kinet-deterministic"
+
+    @property
+    def contrastive(self) -> bool:
+        return self.model != "kinet-no-ctr"
+
+    def to_json(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "ModelConfig":
+        return cls(**{**d, "channels": tuple(d["channels"])})
+
+
+DEVICES = ("cpu", "cuda", "auto")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: `python -m kinet_manip.train`.
+
+    data: a collect dataset folder. out: the run folder (checkpoints, metrics.jsonl, curves).
+    model: the KINet config; its image_size comes from the data.
+    epochs / max_steps: stop after whichever comes first (max_steps None: epochs only).
+    batch_size: 32, the size the speed floors of DESIGN.md section 8 were measured at.
+    lr: Adam's step, 1e-3, the usual rate for conv autoencoders of this size; warmup_steps ramp it linearly.
+    val_fraction: share of episodes held out, chosen by seed (never split an episode).
+    checkpoint_every: steps between checkpoints (one is also written every epoch and at the end).
+    camera: which camera's frames the model learns from.
+    """
+
+    data: Path
+    out: Path
+    model: ModelConfig = ModelConfig()
+    epochs: int = 20
+    max_steps: int | None = None
+    batch_size: int = 32
+    lr: float = 1e-3
+    warmup_steps: int = 100
+    device: str = "auto"
+    seed: int = 0
+    val_fraction: float = 0.1
+    checkpoint_every: int = 200
+    camera: str = "top"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "data", Path(self.data))
+        object.__setattr__(self, "out", Path(self.out))
+        for name, low in (("epochs", 1), ("batch_size", 2), ("checkpoint_every", 1), ("warmup_steps", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(f"{name} must be an integer of at least {low}, got {value!r}")
+        if self.max_steps is not None and (not isinstance(self.max_steps, int) or self.max_steps < 1):
+            raise ConfigError(f"max_steps must be a positive integer, got {self.max_steps!r}")
+        if not (isinstance(self.lr, (int, float)) and 0 < self.lr < 1):
+            raise ConfigError(f"lr must be between 0 and 1, got {self.lr!r}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.camera not in CAMERAS:
+            raise CameraError(f"camera must be one of {', '.join(CAMERAS)}, got {self.camera!r}")
+
+    def to_json(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k != "model"}
+        d.update(data=str(self.data), out=str(self.out), model=self.model.to_json())
+        return d

@@ -70,3 +70,7 @@ class NewerFormat(EpisodeError):
 
 class DatasetError(KinetError):
     """An output or dataset folder cannot be used as asked (not a folder, not empty, config mismatch)."""
+
+
+class CheckpointError(KinetError):
+    """A checkpoint is missing, truncated or unreadable, or does not fit the run (config, data)."""

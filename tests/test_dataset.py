@@ -12,6 +12,7 @@ import torch
 from mcap.writer import Writer
 
 from kinet_manip.data import schema as S
+from kinet_manip.data.camera import PinholeCamera
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.data.dataset import PushTransitions, _project
 from kinet_manip.data.reader import open_episode, read_raw
@@ -86,6 +87,66 @@ def test_with_states_and_no_cache(folder, episodes):
     cached = PushTransitions(folder)[3]
     for key in ("I0", "It", "It1", "u"):
         assert torch.equal(item[key], cached[key])
+
+
+def test_with_states_holds_the_first_frame_and_the_camera(folder, episodes):
+    ds = PushTransitions(folder, with_states=True)
+    for i in range(len(ds)):
+        item = ds[i]
+        ep = episodes[item["episode"]]
+        assert item["state_0"].shape == (3, 7) and item["state_0"].dtype == torch.float32
+        assert item["seg_0"].shape == (64, 64) and item["seg_0"].dtype == torch.uint8
+        np.testing.assert_array_equal(item["state_0"].numpy(), ep.boundary_poses[0].astype(np.float32))
+        np.testing.assert_array_equal(item["seg_0"].numpy(), ep.segmentation["top"][0])
+    assert "state_0" not in PushTransitions(folder)[0] and "seg_0" not in PushTransitions(folder)[0]
+    for e, ep in enumerate(episodes):
+        cam = ds.camera(e)
+        assert cam is ds.camera(e)  # kept, not rebuilt
+        ref = PinholeCamera.from_episode(ep, "top")
+        np.testing.assert_allclose(cam.K, ref.K)
+        np.testing.assert_allclose(cam.cam_to_world, ref.cam_to_world, atol=1e-12)
+        assert (cam.width, cam.height) == (64, 64)
+    plain = PushTransitions(folder)
+    assert plain.camera(1).width == 64 and plain.camera_name == "top"  # also without states
+    with pytest.raises(IndexError):
+        ds.camera(2)
+
+
+def test_camera_round_trip_and_projection_of_the_pushes(episodes):
+    ep = episodes[0]
+    cam = PinholeCamera.from_episode(ep, "top")
+    raw = PinholeCamera.from_raw(read_raw(ep.path), "top")
+    np.testing.assert_array_equal(raw.K, cam.K)
+    np.testing.assert_allclose(raw.cam_to_world, cam.cam_to_world, atol=1e-12)
+    rng = np.random.default_rng(0)
+    points = np.concatenate([rng.uniform(-0.3, 0.3, (2, 50, 2)), rng.uniform(0.7, 1.0, (2, 50, 1))], axis=-1)
+    back = cam.pixel_to_plane(cam.project(points), points[..., 2])
+    assert back.shape == points.shape and np.abs(back - points).max() < 1e-9
+    world = np.concatenate([ep.pushes.start_world, ep.pushes.end_world])
+    np.testing.assert_allclose(cam.project(world), np.concatenate([ep.pushes.start_px, ep.pushes.end_px]), atol=1e-4)
+    assert np.isnan(cam.pixel_to_plane(np.array([31.5, 31.5]), cam.position[2] + 1.0)).all()  # plane behind the camera
+    with pytest.raises(CameraError):
+        PinholeCamera.from_episode(ep, "side")
+
+
+def test_block_top_faces_project_onto_their_mask_centroids(episodes):
+    from scipy.spatial.transform import Rotation
+
+    ep = episodes[0]
+    cam = PinholeCamera.from_episode(ep, "top")
+    checked = 0
+    for t in range(len(ep.image_times)):
+        seg = ep.segmentation["top"][t]
+        for i, obj in enumerate(ep.metadata["objects"]):
+            assert obj["kind"] == "cuboid"  # body origin at the box centre
+            rows, cols = np.nonzero(seg == i + 1)
+            if len(rows) < 20:
+                continue
+            pose = ep.boundary_poses[t, i]
+            top = pose[:3] + Rotation.from_quat(pose[3:]).apply([0.0, 0.0, obj["size"][2] / 2])
+            assert np.linalg.norm(cam.project(top) - [cols.mean(), rows.mean()]) < 1.0, (t, i)
+            checked += 1
+    assert checked >= 6
 
 
 def test_single_file_and_list_roots(folder):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-LIGHT = ["schema", "writer", "reader", "check", "dataset_index", "coords"]
+LIGHT = ["schema", "writer", "reader", "check", "dataset_index", "coords", "camera"]
 
 
 def _loaded_after(imports: str) -> set[str]:

@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from torch.utils.data import Dataset
 
 from kinet_manip.data import schema as S
+from kinet_manip.data.camera import PinholeCamera
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.data.reader import (
     RawEpisode,
@@ -50,6 +51,8 @@ class _Episode:
     u: np.ndarray  # (T, 4) float32, normalised (x0, y0, x1, y1)
     states: np.ndarray | None = None  # (T + 1, N, 7) float32, with_states only
     seg: np.ndarray | None = None  # (T + 1, H, W) uint8, with_states only
+    camera: PinholeCamera | None = None  # the dataset camera's model, None if /tf lacks its frame
+    camera_problem: str = ""  # why `camera` is None
 
     @property
     def transitions(self) -> int:
@@ -93,6 +96,10 @@ def _scan(path: Path, camera: str, with_states: bool) -> _Episode:
     pngs = [decode(m).data for m in topics[S.image_topic(camera)]]
     width, height = int(calib.width), int(calib.height)
     entry = _Episode(path, width, height, pngs, pixels_to_normalised(px, width, height).astype(np.float32))
+    try:  # cheap (two small messages); an episode without the optical frame stays usable for training
+        entry.camera = PinholeCamera.from_raw(raw, camera)
+    except EpisodeError as exc:
+        entry.camera_problem = exc.detail
     if with_states:  # evaluation only: the reader's own poses and masks, at the cost of a second read
         ep = open_episode(path, images=False)
         entry.states = ep.boundary_poses.astype(np.float32)
@@ -132,7 +139,11 @@ class PushTransitions(Dataset):
     with_states=True adds:
         "state_t", "state_t1": float32 (N, 7), object positions (m) and xyzw quaternions at frames t, t+1.
         "seg_t", "seg_t1": uint8 (H, W), the segmentations at frames t, t+1 (robot hidden).
+        "state_0": float32 (N, 7) and "seg_0": uint8 (H, W), the same at the episode's first frame I_0.
     With object counts that vary between episodes, batch "state_*" with batch_size=1 or your own collate.
+
+    `camera(e)` gives episode e's camera model (data.camera.PinholeCamera), e.g. to map keypoints to
+    the table plane in evaluation.
 
     Files that are truncated, corrupt, not MCAP, not episodes or of a newer format are reported with
     `warnings.warn` and listed in `self.skipped` as (path, reason). Raises DatasetError when nothing
@@ -147,7 +158,7 @@ class PushTransitions(Dataset):
         cache: bool = True,
     ) -> None:
         self.root = root
-        self.camera = camera
+        self.camera_name = camera  # the name; `self.camera(e)` is episode e's camera model
         self.with_states = with_states
         self.cache = cache
         self.skipped: list[tuple[Path, str]] = []
@@ -195,6 +206,19 @@ class PushTransitions(Dataset):
     def __len__(self) -> int:
         return len(self._t_of)
 
+    def camera(self, episode: int) -> PinholeCamera:
+        """The model of the dataset's camera in episode `episode` (an index of `self.episodes`; kept since construction).
+
+        Raises IndexError for an unknown index, NotAnEpisode if the episode's /tf lacks the camera's frame.
+        """
+        n = len(self._entries)
+        if not -n <= episode < n:
+            raise IndexError(f"episode {episode} out of range for a dataset of {n} episodes")
+        entry = self._entries[int(episode)]
+        if entry.camera is None:
+            raise NotAnEpisode(entry.path, entry.camera_problem or f"no model of camera {self.camera_name!r}")
+        return entry.camera
+
     # --- items -------------------------------------------------------------------------------------
     def _decoded(self, e: int, frames: Sequence[int]) -> list[np.ndarray]:
         """Frames of episode e as (3, H, W) uint8, from the cache (filled on first access) or decoded now."""
@@ -216,6 +240,8 @@ class PushTransitions(Dataset):
         i0, it, it1 = (torch.from_numpy(f.astype(np.float32) / np.float32(255)) for f in self._decoded(e, (0, t, t + 1)))
         item = {"I0": i0, "It": it, "It1": it1, "u": torch.from_numpy(entry.u[t].copy()), "episode": e, "t": t}
         if self.with_states:
+            item["state_0"] = torch.from_numpy(entry.states[0].copy())
+            item["seg_0"] = torch.from_numpy(entry.seg[0].copy())
             item["state_t"] = torch.from_numpy(entry.states[t].copy())
             item["state_t1"] = torch.from_numpy(entry.states[t + 1].copy())
             item["seg_t"] = torch.from_numpy(entry.seg[t].copy())
@@ -230,6 +256,6 @@ class PushTransitions(Dataset):
     def __repr__(self) -> str:
         w, h = self.image_size
         return (
-            f"PushTransitions({len(self)} transitions, {len(self._entries)} episodes, camera={self.camera!r}, "
+            f"PushTransitions({len(self)} transitions, {len(self._entries)} episodes, camera={self.camera_name!r}, "
             f"{w}x{h}, skipped={len(self.skipped)})"
         )

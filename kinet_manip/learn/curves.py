@@ -1,0 +1,124 @@
+"""Loss curves of a training run, drawn from its metrics.jsonl into one PNG.
+
+    plot_curves(run / "metrics.jsonl", run / "curves.png")
+
+Each line of the file is a JSON object with ``split`` ("train", "val", ...), ``step`` and any numeric fields
+("loss", "rec", "fwd", "kp_forward_px", "coverage", ...); each numeric field gets its own subplot. Draws with
+matplotlib's Agg canvas through the object API (no pyplot, no display, the caller's backend untouched).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from kinet_manip.errors import KinetError
+
+__all__ = ["NOT_PLOTTED", "plot_curves", "read_metrics"]
+
+# Fields that are bookkeeping, not curves.
+NOT_PLOTTED = frozenset({"split", "step", "epoch", "time", "timestamp", "wall_s", "elapsed_s"})
+
+Series = dict[str, dict[str, dict[int, float]]]  # field -> split -> step -> value
+
+
+def _number(v: Any) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def read_metrics(metrics_jsonl: Path) -> Series:
+    """The numeric fields of a metrics file as field -> split -> {step: value}.
+
+    Null, string, bool and non-finite values are skipped. When a (split, step) appears twice (a run resumed
+    from an older checkpoint logs those steps again) the later line wins. A malformed last line is ignored
+    (the writer was killed mid-line); a malformed earlier line raises KinetError naming file and line.
+    """
+    path = Path(metrics_jsonl)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise KinetError(f"{path}: cannot read the metrics file ({e})") from e
+    numbered = [(i + 1, line) for i, line in enumerate(lines) if line.strip()]
+    series: Series = {}
+    for k, (lineno, line) in enumerate(numbered):
+        try:
+            row = json.loads(line)
+            problem = None if isinstance(row, dict) else f"a JSON {type(row).__name__}, not an object"
+        except ValueError as e:
+            problem = str(e)
+        if problem is not None:
+            if k == len(numbered) - 1:
+                break
+            raise KinetError(f"{path}:{lineno}: not a metrics row ({problem})")
+        step = row.get("step")
+        if isinstance(step, bool) or not isinstance(step, (int, float)) or not math.isfinite(step):
+            continue
+        split = str(row.get("split", "train"))
+        for field, value in row.items():
+            v = _number(value)
+            if field in NOT_PLOTTED or v is None:
+                continue
+            series.setdefault(field, {}).setdefault(split, {})[int(step)] = v
+    return series
+
+
+def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
+    """Draw every numeric field of ``metrics_jsonl`` against step into ``out_png``; returns ``out_png``.
+
+    One subplot per field: train as a line, val (and any other split) as markers joined by a line; log y when
+    every value is > 0 and they span more than two decades. Written atomically (temp name, then os.replace), so
+    a viewer never sees half a PNG. KinetError naming the file when it holds no numeric rows.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    metrics_jsonl, out_png = Path(metrics_jsonl), Path(out_png)
+    series = read_metrics(metrics_jsonl)
+    if not series:
+        raise KinetError(f"{metrics_jsonl}: no numeric metrics rows to plot (need lines like {{\"split\", \"step\", \"loss\"}})")
+
+    fields = list(series)
+    splits = sorted({s for f in series.values() for s in f}, key=lambda s: (s != "train", s != "val", s))
+    colour = {s: f"C{i % 10}" for i, s in enumerate(splits)}  # one colour per split in every subplot
+    ncols = min(3, len(fields))
+    nrows = math.ceil(len(fields) / ncols)
+    fig = Figure(figsize=(4.8 * ncols, 3.2 * nrows), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+    for ax, field in zip(axes, fields):
+        values: list[float] = []
+        for split in (s for s in splits if s in series[field]):
+            points = sorted(series[field][split].items())
+            steps, ys = [p[0] for p in points], [p[1] for p in points]
+            values += ys
+            if split == "train":
+                ax.plot(steps, ys, color=colour[split], linewidth=1.0, label=split)
+            else:
+                ax.plot(steps, ys, color=colour[split], marker="o", markersize=3.5, linewidth=1.0, label=split)
+        if values and min(values) > 0 and max(values) / min(values) > 100:
+            ax.set_yscale("log")
+        ax.set_title(field)
+        ax.set_xlabel("step")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    for ax in axes[len(fields):]:
+        ax.set_visible(False)
+    fig.suptitle(metrics_jsonl.parent.name or str(metrics_jsonl))
+
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_png.with_name(f".{out_png.name}.tmp-{os.getpid()}")
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, out_png)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return out_png

@@ -1,0 +1,299 @@
+"""The training loop: episode split, batches, validation, metrics.jsonl, checkpoints, exact resume.
+
+Resume is exact on CPU: model, optimizer, scheduler and every RNG are restored, each epoch's order is a
+permutation drawn from (seed, epoch) alone, and the batch loader has its own generator so that
+creating it draws nothing from torch's global RNG (which the edge sampling uses).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from kinet_manip.config import TrainConfig
+from kinet_manip.data import schema as S
+from kinet_manip.data.coords import normalised_to_pixels
+from kinet_manip.data.dataset import PushTransitions
+from kinet_manip.data.writer import write_json_atomic
+from kinet_manip.errors import CheckpointError, ConfigError, DatasetError
+from kinet_manip.learn.checkpoint import (
+    config_differences,
+    data_fingerprint,
+    load_checkpoint,
+    make_state,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from kinet_manip.learn.metrics import MetricAccumulator
+from kinet_manip.model.kinet import LOSS_NAMES, KINet
+
+LAST = "last.pt"
+BEST = "best.pt"
+METRICS = "metrics.jsonl"
+RUN_CONFIG = "config.json"
+CURVES = "curves.png"
+# Fields that may change on --resume: how long to train, where, and how often to save.
+RESUMABLE = ("epochs", "max_steps", "device", "checkpoint_every", "out")
+MAX_VAL_SAMPLES = 512
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda: no CUDA device is available here (use cpu or auto)")
+    return torch.device(name)
+
+
+def split_episodes(files: list[Path], val_fraction: float, seed: int) -> tuple[list[Path], list[Path]]:
+    """Held-out episodes chosen by seed; at least one on each side when there are two or more."""
+    files = sorted(files)
+    n_val = int(round(len(files) * val_fraction)) if len(files) > 1 else 0
+    if val_fraction > 0 and len(files) > 1:
+        n_val = min(max(1, n_val), len(files) - 1)
+    order = np.random.default_rng([seed, 7]).permutation(len(files))
+    val = sorted(files[i] for i in order[:n_val])
+    return [f for f in files if f not in val], val
+
+
+def episode_files(data: Path) -> list[Path]:
+    data = Path(data)
+    if not data.is_dir():
+        raise DatasetError(f"--data {data} is not a folder")
+    files = sorted(data.glob(S.EPISODE_GLOB))
+    if not files:
+        raise DatasetError(f"--data {data} holds no episode files ({S.EPISODE_GLOB}); collect some with python -m kinet_manip.collect")
+    return files
+
+
+def epoch_order(n: int, seed: int, epoch: int, batch_size: int) -> list[list[int]]:
+    """The batches of an epoch: a permutation from (seed, epoch) alone, the last partial batch dropped."""
+    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    perm = torch.randperm(n, generator=g).tolist()
+    return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
+
+
+def warmup(steps: int):
+    return lambda step: min(1.0, (step + 1) / steps) if steps else 1.0
+
+
+@dataclass
+class RunState:
+    step: int = 0
+    epoch: int = 0
+    best_coverage: float = -1.0
+
+
+class Trainer:
+    """Builds data, model and optimizer from a TrainConfig; `run()` trains and returns the last validation."""
+
+    def __init__(self, config: TrainConfig, resume: bool = False, stream: TextIO | None = None) -> None:
+        self.stream = stream or sys.stderr
+        files = episode_files(config.data)
+        out = Path(config.out)
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"--out {out} is a file, not a run folder")
+        if not resume and out.exists() and any(out.iterdir()):
+            raise ConfigError(f"--out {out} already holds a run; pass --resume to continue it, or choose another folder")
+        self.files = files
+        self.fingerprint = data_fingerprint(files)
+        train_files, val_files = split_episodes(files, config.val_fraction, config.seed)
+        self.train_set = PushTransitions(train_files, camera=config.camera)
+        self.val_set = PushTransitions(val_files, camera=config.camera, with_states=True) if val_files else None
+        width, height = self.train_set.image_size
+        if width != height:
+            raise DatasetError(f"--data {config.data}: frames are {width}x{height}; KINet needs square frames")
+        checkpoint = None
+        if resume:
+            checkpoint = load_checkpoint(out / LAST)
+            saved = checkpoint["config"]
+            if saved["model"]["image_size"] != width:
+                raise CheckpointError(
+                    f"{out / LAST}: trained on {saved['model']['image_size']} px frames, --data {config.data} has {width} px"
+                )
+            config = replace(config, model=replace(config.model, image_size=width))
+            diffs = config_differences(saved, config.to_json(), ignore=RESUMABLE)
+            if diffs:
+                raise CheckpointError(f"--resume: {out / LAST} was trained with other settings: {'; '.join(diffs)}")
+            if checkpoint["data_fingerprint"] != self.fingerprint:
+                raise CheckpointError(f"--resume: the episodes in {config.data} are not the ones {out / LAST} was trained on")
+        else:
+            config = replace(config, model=replace(config.model, image_size=width))
+        self.config = config
+        self.out = out
+        self.device = resolve_device(config.device)
+        torch.manual_seed(config.seed)
+        self.model = KINet(config.model).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, warmup(config.warmup_steps))
+        self.state = RunState()
+        if checkpoint is not None:
+            self.model.load_state_dict(checkpoint["model"])
+            self.optimizer.load_state_dict(checkpoint["optimizer"])
+            self.scheduler.load_state_dict(checkpoint["scheduler"])
+            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint["best_coverage"])
+            set_rng_state(checkpoint["rng"])
+        self.steps_per_epoch = len(self.train_set) // config.batch_size
+        if self.steps_per_epoch < 1:
+            raise DatasetError(
+                f"--data {config.data}: {len(self.train_set)} training transitions, fewer than one batch of {config.batch_size}"
+            )
+        self.total_steps = config.epochs * self.steps_per_epoch
+        if config.max_steps is not None:
+            self.total_steps = min(self.total_steps, config.max_steps)
+
+    # --- bookkeeping ------------------------------------------------------------------------------
+    def _prepare_run_folder(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self.out / RUN_CONFIG, {"train": self.config.to_json(), "data_fingerprint": self.fingerprint,
+                                                  "train_episodes": [p.name for p in self.train_set.episodes],
+                                                  "val_episodes": [p.name for p in self.val_set.episodes] if self.val_set else []})
+        metrics = self.out / METRICS
+        if metrics.exists():  # drop rows written after the checkpoint we resume from
+            keep = [line for line in metrics.read_text().splitlines() if line and json.loads(line)["step"] <= self.state.step]
+            tmp = metrics.with_name(f".{METRICS}.tmp")
+            tmp.write_text("".join(line + "\n" for line in keep))
+            tmp.replace(metrics)
+
+    def _log(self, row: dict) -> None:
+        with open(self.out / METRICS, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def save(self, name: str = LAST) -> Path:
+        state = make_state(
+            model=self.model.state_dict(),
+            optimizer=self.optimizer.state_dict(),
+            scheduler=self.scheduler.state_dict(),
+            rng=rng_state(),
+            step=self.state.step,
+            epoch=self.state.epoch,
+            best_coverage=self.state.best_coverage,
+            config=self.config.to_json(),
+            data_fingerprint=self.fingerprint,
+        )
+        return save_checkpoint(self.out / name, state)
+
+    def _batch(self, items: dict) -> tuple[torch.Tensor, ...]:
+        return tuple(items[k].to(self.device) for k in ("I0", "It", "It1", "u"))
+
+    # --- training ---------------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Train to total_steps (resuming from the restored step); returns the last validation row."""
+        self._prepare_run_folder()
+        cfg = self.config
+        last_val: dict = {}
+        progress = _Progress(self.total_steps, self.stream)
+        loader_generator = torch.Generator()
+        while self.state.step < self.total_steps:
+            epoch = self.state.step // self.steps_per_epoch
+            self.state.epoch = epoch
+            batches = epoch_order(len(self.train_set), cfg.seed, epoch, cfg.batch_size)[self.state.step % self.steps_per_epoch :]
+            loader = DataLoader(self.train_set, batch_sampler=batches, generator=loader_generator)
+            t0 = time.perf_counter()
+            for items in loader:
+                row = self._train_step(self._batch(items))
+                self.state.step += 1
+                row.update(split="train", step=self.state.step, epoch=epoch, samples_per_s=cfg.batch_size / (time.perf_counter() - t0))
+                self._log(row)
+                progress.update(self.state.step, row)
+                t0 = time.perf_counter()
+                if self.state.step % cfg.checkpoint_every == 0:
+                    self.save()
+                if self.state.step >= self.total_steps:
+                    break
+            if self.state.step % self.steps_per_epoch == 0 or self.state.step >= self.total_steps:
+                last_val = self.validate()
+                self._log(last_val)
+                progress.note(last_val)
+                if last_val.get("coverage", float("nan")) > self.state.best_coverage:
+                    self.state.best_coverage = float(last_val["coverage"])
+                    self.save(BEST)
+                self.save()
+        progress.close()
+        return last_val
+
+    def _train_step(self, batch: tuple[torch.Tensor, ...]) -> dict:
+        self.model.train()
+        out = self.model(*batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        out.losses["total"].backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        row = {k: float(v.detach()) for k, v in out.losses.items()}
+        row["kp_forward_px"] = float(out.kp_error_px)
+        row["lr"] = self.scheduler.get_last_lr()[0]
+        return row
+
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """Every loss and the keypoint forward error on held-out episodes, plus the section 7 metrics."""
+        row: dict = {"split": "val", "step": self.state.step, "epoch": self.state.epoch}
+        if self.val_set is None:
+            return row
+        self.model.eval()
+        n = min(len(self.val_set), MAX_VAL_SAMPLES)
+        sums = {k: 0.0 for k in (*LOSS_NAMES, "kp_forward_px")}
+        acc = MetricAccumulator()
+        size = self.config.model.image_size
+        seen = 0
+        for start in range(0, n, self.config.batch_size):
+            idx = list(range(start, min(n, start + self.config.batch_size)))
+            items = [self.val_set[i] for i in idx]
+            batch = {k: torch.stack([it[k] for it in items]) for k in ("I0", "It", "It1", "u")}
+            out = self.model(*self._batch(batch))
+            for k in LOSS_NAMES:
+                sums[k] += float(out.losses[k]) * len(idx)
+            sums["kp_forward_px"] += float(out.kp_error_px) * len(idx)
+            seen += len(idx)
+            kp_t = normalised_to_pixels(out.kpt.xy.cpu().numpy(), size, size)
+            kp_pred = normalised_to_pixels(out.prediction.xy_next.cpu().numpy(), size, size)
+            kp_t1 = normalised_to_pixels(out.kpt1.xy.cpu().numpy(), size, size)
+            for j, it in enumerate(items):
+                acc.add(kp_t[j], kp_pred[j], it["seg_t"].numpy(), it["state_0"].numpy(), it["state_t"].numpy(),
+                        it["state_t1"].numpy(), self.val_set.camera(int(it["episode"])), kp_t1[j])
+        row.update({k: v / seen for k, v in sums.items()})
+        row.update(acc.report())
+        return row
+
+
+class _Progress:
+    """A one-line bar on a terminal (step, losses, samples/s, ETA); a plain line every 50 steps otherwise."""
+
+    def __init__(self, total: int, stream: TextIO) -> None:
+        self.total, self.stream = total, stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.start = time.perf_counter()
+        self.first_step: int | None = None
+
+    def update(self, step: int, row: dict) -> None:
+        if self.first_step is None:
+            self.first_step = step - 1
+        done = step - self.first_step
+        rate = done / max(1e-9, time.perf_counter() - self.start)
+        eta = (self.total - step) / rate if rate > 0 else math.inf
+        text = (f"step {step}/{self.total} loss {row['total']:.4f} rec {row['rec']:.4f} fwd {row['fwd']:.5f} "
+                f"ctr {row['ctr']:.3f} kp {row['kp_forward_px']:.2f}px {row['samples_per_s']:.0f} samples/s ETA {eta / 60:.1f} min")
+        if self.tty:
+            self.stream.write("\r" + text + "\x1b[K")
+            self.stream.flush()
+        elif step % 50 == 0 or step == self.total:
+            print(text, file=self.stream, flush=True)
+
+    def note(self, row: dict) -> None:
+        keys = ("total", "rec", "kp_forward_px", "on_object", "coverage", "position_error_mm", "nothing_moves_mm")
+        text = "val " + " ".join(f"{k} {row[k]:.4g}" for k in keys if isinstance(row.get(k), float))
+        print(("\n" if self.tty else "") + f"step {row['step']}: {text}", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")

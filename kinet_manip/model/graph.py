@@ -1,0 +1,54 @@
+"""The keypoint graph G_t: nodes from keypoint appearance and position, edges from relative position.
+
+    node n_k = f_node([pooled visual feature of keypoint k, x_k])   (B, K, D)
+    edge e_ij = [x_i - x_j, ||x_i - x_j||^2]                        (B, K, K, 3), fully connected
+The graph never sees raw pixels and gets detached keypoints, so no graph loss reaches f_kp or f_rec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+def mlp(sizes: list[int], last_activation: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2 or last_activation:
+            layers.append(nn.LeakyReLU(0.1))
+    return nn.Sequential(*layers)
+
+
+def edge_features(xy: torch.Tensor) -> torch.Tensor:
+    """(B, K, 2) positions to (B, K, K, 3) edges [x_i - x_j, ||x_i - x_j||^2]."""
+    diff = xy[:, :, None, :] - xy[:, None, :, :]
+    return torch.cat([diff, (diff**2).sum(-1, keepdim=True)], dim=-1)
+
+
+def off_diagonal(k: int, device=None) -> torch.Tensor:
+    """(K, K) float mask: 1 between distinct keypoints, 0 on the diagonal (no self loops)."""
+    return 1.0 - torch.eye(k, device=device)
+
+
+@dataclass
+class Graph:
+    xy: torch.Tensor  # (B, K, 2) keypoint positions, normalised
+    visual: torch.Tensor  # (B, K, C) pooled encoder features
+    nodes: torch.Tensor  # (B, K, D)
+    edges: torch.Tensor  # (B, K, K, 3)
+
+    def repeat(self, m: int) -> Graph:
+        """The same graph m times along the batch (one copy per candidate push)."""
+        return Graph(*(t.repeat_interleave(m, dim=0) for t in (self.xy, self.visual, self.nodes, self.edges)))
+
+
+class NodeEncoder(nn.Module):
+    def __init__(self, visual: int, hidden: int, node: int) -> None:
+        super().__init__()
+        self.net = mlp([visual + 2, hidden, node])
+
+    def forward(self, xy: torch.Tensor, visual: torch.Tensor) -> Graph:
+        return Graph(xy, visual, self.net(torch.cat([visual, xy], dim=-1)), edge_features(xy))

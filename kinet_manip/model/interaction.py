@@ -1,0 +1,79 @@
+"""The probabilistic Interaction Network: edge posterior, message passing, action, state decoder.
+
+    posterior  f_enc([n_i, n_j]) -> (mu, log_std) of a Gaussian edge logit; z_ij = sigmoid(mu + std * eps)
+               (reparameterised; eval mode uses z_ij = sigmoid(mu)); KL(N(mu, std) || N(0, 1)) per edge
+    edges      e^_ij = f_e(n_i, n_j, e_ij)
+    nodes      n^_k = f_n(n_k, sum_j z_kj e^_kj, u, u relative to x_k)
+    state      x^_k(t+1) = x_k + f_state(n^_k)                 (first order)
+
+Shapes: nodes (B, K, D); edges (B, K, K, 3); push u (B, 4) normalised (x0, y0, x1, y1); z (B, K, K),
+zero on the diagonal; outputs xy_next (B, K, 2), nodes_next (B, K, D).
+The deterministic variant fixes z_ij = 1 (fully connected, every edge weight 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from kinet_manip.model.graph import Graph, mlp, off_diagonal
+
+
+def gaussian_kl(mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """KL(N(mu, exp(log_std)^2) || N(0, 1)), elementwise; zero exactly when mu = 0 and log_std = 0."""
+    return 0.5 * (mu**2 + torch.exp(2.0 * log_std) - 1.0) - log_std
+
+
+@dataclass
+class Prediction:
+    xy_next: torch.Tensor  # (B, K, 2)
+    nodes_next: torch.Tensor  # (B, K, D)
+    edge_prob: torch.Tensor  # (B, K, K), the weights z used in aggregation
+    kl: torch.Tensor  # scalar: mean KL over edges and batch (0 for the deterministic variant)
+
+
+class EdgePosterior(nn.Module):
+    def __init__(self, node: int, hidden: int) -> None:
+        super().__init__()
+        self.net = mlp([2 * node, hidden, 2])
+
+    def forward(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b, k, d = nodes.shape
+        pairs = torch.cat([nodes[:, :, None].expand(b, k, k, d), nodes[:, None].expand(b, k, k, d)], dim=-1)
+        out = self.net(pairs)
+        return out[..., 0], out[..., 1].clamp(-5.0, 3.0)
+
+
+class InteractionNetwork(nn.Module):
+    def __init__(self, node: int, hidden: int, probabilistic: bool = True) -> None:
+        super().__init__()
+        self.probabilistic = probabilistic
+        self.posterior = EdgePosterior(node, hidden) if probabilistic else None
+        self.f_e = mlp([2 * node + 3, hidden, node])
+        self.f_n = mlp([node + node + 4 + 4, hidden, node])
+        self.f_state = mlp([node, hidden, 2])
+
+    def edge_weights(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """z (B, K, K) with zero diagonal, and the mean KL (0 when deterministic)."""
+        b, k, _ = nodes.shape
+        mask = off_diagonal(k, nodes.device)
+        if self.posterior is None:
+            return mask.expand(b, k, k), nodes.new_zeros(())
+        mu, log_std = self.posterior(nodes)
+        logit = mu + torch.exp(log_std) * torch.randn_like(mu) if self.training else mu
+        kl = (gaussian_kl(mu, log_std) * mask).sum() / (mask.sum() * b)
+        return torch.sigmoid(logit) * mask, kl
+
+    def forward(self, graph: Graph, push: torch.Tensor) -> Prediction:
+        nodes, xy = graph.nodes, graph.xy
+        b, k, d = nodes.shape
+        z, kl = self.edge_weights(nodes)
+        pair = torch.cat([nodes[:, :, None].expand(b, k, k, d), nodes[:, None].expand(b, k, k, d), graph.edges], dim=-1)
+        messages = self.f_e(pair)  # (B, K, K, D): message from j to k at [k, j]
+        aggregate = (z[..., None] * messages).sum(dim=2)
+        u = push[:, None, :].expand(b, k, 4)
+        u_rel = u - xy.repeat(1, 1, 2)
+        nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))
+        return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl)

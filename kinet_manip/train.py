@@ -1,0 +1,95 @@
+"""Train KINet from a collect dataset: images and pushes only.
+
+    python -m kinet_manip.train --data logs/collect/blocks-... --out logs/runs/first
+    python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
+
+The run folder gets last.pt and best.pt (best validation coverage), metrics.jsonl (every step's
+losses, and every epoch's validation), config.json and curves.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+from pathlib import Path
+
+from kinet_manip.cli import Parser, fail
+from kinet_manip.config import MODELS, ModelConfig, TrainConfig
+from kinet_manip.errors import KinetError
+
+PROG = "python -m kinet_manip.train"
+M, T = ModelConfig(), TrainConfig(data=Path("."), out=Path("."))
+OPTIONS = {f: "--" + f.replace("_", "-") for f in (*M.to_json(), *T.to_json())}
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", type=Path, required=True, help="a dataset folder written by python -m kinet_manip.collect")
+    p.add_argument("--out", type=Path, required=True, help="the run folder; must be new unless --resume")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt, bit for bit on CPU")
+    p.add_argument("--model", default=M.model, choices=MODELS, help=f"variant (default {M.model})")
+    p.add_argument("--epochs", type=int, default=T.epochs, help=f"passes over the training episodes (default {T.epochs})")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps (default: epochs only)")
+    p.add_argument("--batch-size", type=int, default=T.batch_size, help=f"transitions per step (default {T.batch_size})")
+    p.add_argument("--lr", type=float, default=T.lr, help=f"Adam learning rate (default {T.lr})")
+    p.add_argument("--keypoints", type=int, default=M.keypoints, help=f"K (default {M.keypoints}; 9 for YCB)")
+    p.add_argument("--device", default=T.device, help=f"cpu, cuda or auto (default {T.device})")
+    p.add_argument("--seed", type=int, default=T.seed, help=f"initialisation, split and batch order (default {T.seed})")
+    p.add_argument("--camera", default=T.camera, help=f"which camera's frames to learn from (default {T.camera})")
+    p.add_argument("--val-fraction", type=float, default=T.val_fraction, help=f"share of episodes held out (default {T.val_fraction})")
+    p.add_argument("--checkpoint-every", type=int, default=T.checkpoint_every, help=f"steps between checkpoints (default {T.checkpoint_every})")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
+    for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "sigma"):
+        p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
+                       help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
+    return p.parse_args(argv)
+
+
+def build(args: argparse.Namespace) -> TrainConfig:
+    model = ModelConfig(model=args.model, keypoints=args.keypoints, w_rec=args.w_rec, w_fwd=args.w_fwd,
+                        w_infer=args.w_infer, w_ctr=args.w_ctr, w_concentration=args.w_concentration,
+                        w_separation=args.w_separation, sigma=args.sigma)
+    return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
+                       batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
+                       val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    import torch
+
+    torch.set_flush_denormal(True)  # before set_num_threads: denormal tails cost 3x (DESIGN.md section 6)
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    from kinet_manip.learn.curves import plot_curves
+    from kinet_manip.learn.trainer import CURVES, METRICS, Trainer
+
+    try:
+        trainer = Trainer(build(args), resume=args.resume)
+    except KinetError as exc:
+        return fail(PROG, exc, OPTIONS)
+    cfg = trainer.config
+    print(f"training {cfg.model.model} (K = {cfg.model.keypoints}, {sum(p.numel() for p in trainer.model.parameters()):,} parameters) "
+          f"on {len(trainer.train_set)} transitions, validating on {len(trainer.val_set) if trainer.val_set else 0}, "
+          f"{trainer.device}, from step {trainer.state.step} to {trainer.total_steps}", flush=True)
+    try:
+        result = trainer.run()
+    except KeyboardInterrupt:
+        trainer.save()
+        given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--resume"]
+        print(f"\ninterrupted at step {trainer.state.step}; saved {cfg.out / 'last.pt'}. Continue with:\n"
+              f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume", file=sys.stderr)
+        return 130
+    except KinetError as exc:
+        return fail(PROG, exc, OPTIONS)
+    curves = plot_curves(cfg.out / METRICS, cfg.out / CURVES)
+    keys = ("coverage", "on_object", "position_error_mm", "nothing_moves_mm", "kp_forward_px")
+    print("final validation: " + ", ".join(f"{k} {result[k]:.4g}" for k in keys if isinstance(result.get(k), float)))
+    print(f"run folder: {cfg.out} (curves: {curves})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
