@@ -148,6 +148,8 @@ class ModelConfig:
         widths and two full-resolution convs trained at 5-10 samples/s on this CPU; the prototype of
         DESIGN.md section 6 ran at 90-100.
     sigma: Gaussian map width in normalised units. 0.1 is about 3 px at 64 px, a third of a block.
+    appearance: f_rec also draws each keypoint's I_0 look (pooled features) at its I_t position. Off by
+        default: DESIGN.md section 6 measured it worse in a prototype; our own measurement is in the README.
     node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
         encoder's cost.
     w_rec, w_fwd, w_infer, w_ctr: the loss weights. The image and graph losses train disjoint parameters,
@@ -165,6 +167,7 @@ class ModelConfig:
     image_size: int = 64
     channels: tuple[int, int, int] = (16, 32, 64)
     sigma: float = 0.1
+    appearance: bool = False
     node_dim: int = 64
     hidden: int = 128
     w_rec: float = 1.0
@@ -223,6 +226,7 @@ class TrainConfig:
     val_fraction: share of episodes held out, chosen by seed (never split an episode).
     checkpoint_every: steps between checkpoints (one is also written every epoch and at the end).
     camera: which camera's frames the model learns from.
+    time_limit_min: stop (validate, save, plot) after this many minutes of this process's training.
     """
 
     data: Path
@@ -238,9 +242,12 @@ class TrainConfig:
     val_fraction: float = 0.1
     checkpoint_every: int = 200
     camera: str = "top"
+    time_limit_min: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
+        if self.time_limit_min is not None and not self.time_limit_min > 0:
+            raise ConfigError(f"time_limit_min must be positive, got {self.time_limit_min!r}")
         object.__setattr__(self, "out", Path(self.out))
         for name, low in (("epochs", 1), ("batch_size", 2), ("checkpoint_every", 1), ("warmup_steps", 0)):
             value = getattr(self, name)

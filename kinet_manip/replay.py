@@ -4,6 +4,8 @@
     python -m kinet_manip.replay logs/collect/blocks-... --check    # every CRC, topic, schema and count
     python -m kinet_manip.replay episode_000000.mcap --rerun ep.rrd # a rerun recording (open: rerun ep.rrd)
     python -m kinet_manip.replay episode_000000.mcap --spawn        # a live rerun viewer
+    python -m kinet_manip.replay DATA --checkpoint RUN --rerun m.rrd # with a trained KINet's keypoints,
+                                                                    # edges, predictions and rendered frames
 
 Exit codes: 0 fine, 1 some file is bad (each named with what is wrong), 2 bad usage.
 """
@@ -28,6 +30,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--check", action="store_true", help="verify every file and dataset.json; exit 1 naming each bad file")
     p.add_argument("--rerun", type=Path, metavar="OUT.rrd", default=None, help="write a rerun recording of the episodes")
     p.add_argument("--spawn", action="store_true", help="open a live rerun viewer with the episodes")
+    p.add_argument("--checkpoint", type=Path, default=None, metavar="RUN",
+                   help="a training run folder (best.pt, else last.pt) or .pt file: overlay what the model sees")
+    p.add_argument("--episodes", type=int, default=None, metavar="N", help="show only the first N episodes in rerun")
     return p.parse_args(argv)
 
 
@@ -54,6 +59,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.rerun is not None and args.rerun.suffix != ".rrd":
             raise DatasetError(f"--rerun: the recording name must end in .rrd, got {str(args.rerun)!r}")
+        if args.checkpoint is not None and args.rerun is None and not args.spawn:
+            raise DatasetError("--checkpoint shows a model in rerun: add --rerun OUT.rrd or --spawn")
+        model = None
+        if args.checkpoint is not None:
+            from kinet_manip.learn.inference import load_model
+
+            model = load_model(args.checkpoint)
         files = episode_files(args.path)
         report = inspect(args.path, check_index=args.check)
     except KinetError as exc:
@@ -64,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"bad: {path}: {message}", file=sys.stderr)
     if args.check:
         print("check: all files pass" if report.ok else f"check: {len(report.problems)} bad file(s)")
-    good = [e.path for e in report.episodes if str(e.path) not in report.problems]
+    good = [e.path for e in report.episodes if str(e.path) not in report.problems][: args.episodes]
     if args.rerun is not None or args.spawn:
         from kinet_manip.viz.rerun_episode import spawn_viewer, write_recording
 
@@ -72,9 +84,10 @@ def main(argv: list[str] | None = None) -> int:
             if not good:
                 raise DatasetError(f"{args.path}: no readable episode to show ({len(files)} file(s) bad)")
             if args.rerun is not None:
-                print(f"rerun recording of {len(good)} episode(s): {write_recording(good, args.rerun)} (open it with: rerun {args.rerun})")
+                path = write_recording(good, args.rerun, model=model)
+                print(f"rerun recording of {len(good)} episode(s): {path} (open it with: rerun {args.rerun})")
             if args.spawn:
-                spawn_viewer(good)
+                spawn_viewer(good, model=model)
         except KinetError as exc:
             return fail(PROG, exc)
     return 0 if report.ok else 1

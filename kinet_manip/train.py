@@ -21,7 +21,7 @@ from kinet_manip.errors import KinetError
 
 PROG = "python -m kinet_manip.train"
 M, T = ModelConfig(), TrainConfig(data=Path("."), out=Path("."))
-OPTIONS = {f: "--" + f.replace("_", "-") for f in (*M.to_json(), *T.to_json())}
+OPTIONS = {f: "--" + f.replace("_", "-") for f in (*M.to_json(), *T.to_json())} | {"time_limit_min": "--time-limit"}
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
@@ -42,6 +42,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--val-fraction", type=float, default=T.val_fraction, help=f"share of episodes held out (default {T.val_fraction})")
     p.add_argument("--checkpoint-every", type=int, default=T.checkpoint_every, help=f"steps between checkpoints (default {T.checkpoint_every})")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
+                   help="stop after this many minutes of training, then validate, save and plot")
+    p.add_argument("--appearance", action="store_true", help="f_rec also draws each keypoint's I_0 look where it moved")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "sigma"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
                        help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
@@ -51,10 +54,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 def build(args: argparse.Namespace) -> TrainConfig:
     model = ModelConfig(model=args.model, keypoints=args.keypoints, w_rec=args.w_rec, w_fwd=args.w_fwd,
                         w_infer=args.w_infer, w_ctr=args.w_ctr, w_concentration=args.w_concentration,
-                        w_separation=args.w_separation, sigma=args.sigma)
+                        w_separation=args.w_separation, sigma=args.sigma, appearance=args.appearance)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
-                       val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every)
+                       val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
+                       time_limit_min=args.time_limit)
 
 
 def main(argv: list[str] | None = None) -> int:

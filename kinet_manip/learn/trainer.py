@@ -43,8 +43,8 @@ METRICS = "metrics.jsonl"
 RUN_CONFIG = "config.json"
 CURVES = "curves.png"
 # Fields that may change on --resume: how long to train, where, and how often to save.
-RESUMABLE = ("epochs", "max_steps", "device", "checkpoint_every", "out")
-MAX_VAL_SAMPLES = 512
+RESUMABLE = ("epochs", "max_steps", "device", "checkpoint_every", "out", "time_limit_min")
+MAX_VAL_SAMPLES = 256
 
 
 def resolve_device(name: str) -> torch.device:
@@ -194,6 +194,7 @@ class Trainer:
         last_val: dict = {}
         progress = _Progress(self.total_steps, self.stream)
         loader_generator = torch.Generator()
+        deadline = time.monotonic() + 60 * cfg.time_limit_min if cfg.time_limit_min else math.inf
         while self.state.step < self.total_steps:
             epoch = self.state.step // self.steps_per_epoch
             self.state.epoch = epoch
@@ -210,6 +211,9 @@ class Trainer:
                 if self.state.step % cfg.checkpoint_every == 0:
                     self.save()
                 if self.state.step >= self.total_steps:
+                    break
+                if time.monotonic() > deadline:
+                    self.total_steps = self.state.step
                     break
             if self.state.step % self.steps_per_epoch == 0 or self.state.step >= self.total_steps:
                 last_val = self.validate()

@@ -45,7 +45,7 @@ class KINet(nn.Module):
         self.config = config
         c = config
         self.detector = KeypointDetector(c.keypoints, c.channels, c.image_size)
-        self.reconstructor = Reconstructor(c.keypoints, c.channels, c.image_size, c.sigma)
+        self.reconstructor = Reconstructor(c.keypoints, c.channels, c.image_size, c.sigma, c.appearance)
         self.node_encoder = NodeEncoder(c.channels[2], c.hidden, c.node_dim)
         self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic)
 
@@ -75,8 +75,9 @@ class KINet(nn.Module):
         if reference.shape[0] == 1 and xy.shape[0] > 1:
             n = xy.shape[0]
             reference = reference.expand(n, -1, -1, -1)
-            kp = Keypoints(kp.xy.expand(n, -1, -1), kp.heatmaps, kp.features.expand(n, -1, -1, -1), [s.expand(n, -1, -1, -1) for s in kp.skips])
-        return self.reconstructor(reference, kp.features, kp.skips, kp.xy, xy)
+            kp = Keypoints(kp.xy.expand(n, -1, -1), kp.heatmaps.expand(n, -1, -1, -1), kp.features.expand(n, -1, -1, -1),
+                           [s.expand(n, -1, -1, -1) for s in kp.skips])
+        return self.reconstructor(reference, kp.features, kp.skips, kp.xy, xy, kp.pooled())
 
     def to_pixels(self, normalised: torch.Tensor) -> torch.Tensor:
         return (normalised + 1.0) * (self.config.image_size - 1) / 2.0
@@ -91,7 +92,7 @@ class KINet(nn.Module):
         kpt = Keypoints(both.xy[b:], both.heatmaps[b:], both.features[b:], [s[b:] for s in both.skips])
         with torch.no_grad():
             kpt1 = self.detect(It1)
-        rendered = self.reconstructor(I0, kp0.features, kp0.skips, kp0.xy, kpt.xy)
+        rendered = self.reconstructor(I0, kp0.features, kp0.skips, kp0.xy, kpt.xy, kp0.pooled())
         prediction = self.dynamics(self.graph(kpt), u)
         zero = I0.new_zeros(())
         parts = {
@@ -112,7 +113,8 @@ class KINet(nn.Module):
         """The keypoint autoencoder alone (f_kp on I0 and It, f_rec): the cost reference of the benchmark."""
         b = I0.shape[0]
         both = self.detect(torch.cat([I0, It], dim=0))
-        rendered = self.reconstructor(I0, both.features[:b], [s[:b] for s in both.skips], both.xy[:b], both.xy[b:])
+        kp0 = Keypoints(both.xy[:b], both.heatmaps[:b], both.features[:b], [s[:b] for s in both.skips])
+        rendered = self.reconstructor(I0, kp0.features, kp0.skips, kp0.xy, both.xy[b:], kp0.pooled())
         return losses.reconstruction(It, rendered) + self.config.w_concentration * losses.concentration(
             both.heatmaps, both.xy, self.config.image_size
         ) + self.config.w_separation * losses.separation(both.xy, self.config.separation_width)

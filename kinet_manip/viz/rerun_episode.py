@@ -310,10 +310,15 @@ def log_episode(ep: Episode, recording: rr.RecordingStream, entity_root: str = "
     _log_robot(ep, recording, root)
 
 
-def _layout(ep: Episode, root: str, name: str | None = None) -> rrb.Container:
+def _layout(ep: Episode, root: str, name: str | None = None, model_camera: str | None = None) -> rrb.Container:
     rrb = _rerun().blueprint
     root = root.strip("/")
     side = [rrb.Spatial2DView(origin=f"{root}/world/camera/{cam}", name=cam) for cam in ep.cameras]
+    if model_camera is not None:  # the model's rendered frames beside the real one
+        from kinet_manip.viz.rerun_model import model_views
+
+        at = ep.cameras.index(model_camera)
+        side[at] = rrb.Horizontal(side[at], *model_views(root, model_camera))
     side.append(
         rrb.Tabs(
             rrb.TimeSeriesView(origin=f"{root}/robot", name="joints"), rrb.TextDocumentView(origin=f"{root}/info", name="info")
@@ -327,42 +332,55 @@ def _layout(ep: Episode, root: str, name: str | None = None) -> rrb.Container:
     )
 
 
-def blueprint(ep: Episode | Sequence[Episode], entity_root: str | Sequence[str] = "episode") -> rrb.Blueprint:
-    """The 3D world beside one 2D view per camera (and a joints / info tab); one tab per episode for several."""
+def blueprint(
+    ep: Episode | Sequence[Episode], entity_root: str | Sequence[str] = "episode", model_camera: str | None = None
+) -> rrb.Blueprint:
+    """The 3D world beside one 2D view per camera (and a joints / info tab); one tab per episode for several.
+    With model_camera, that camera's view gets the model's reconstructed and predicted frames beside it."""
     rrb = _rerun().blueprint
     if isinstance(ep, Sequence):
         roots = [entity_root] * len(ep) if isinstance(entity_root, str) else list(entity_root)
         if len(roots) != len(ep):
             raise KinetError(f"{len(ep)} episodes but {len(roots)} entity roots")
         if len(ep) == 1:
-            return rrb.Blueprint(_layout(ep[0], roots[0]), collapse_panels=False)
-        return rrb.Blueprint(rrb.Tabs(*[_layout(e, r, f"{r}: {e.path.stem}") for e, r in zip(ep, roots)]), collapse_panels=False)
+            return rrb.Blueprint(_layout(ep[0], roots[0], model_camera=model_camera), collapse_panels=False)
+        tabs = [_layout(e, r, f"{r}: {e.path.stem}", model_camera) for e, r in zip(ep, roots)]
+        return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=False)
     if not isinstance(entity_root, str):
         raise KinetError("one episode takes one entity_root")
-    return rrb.Blueprint(_layout(ep, entity_root), collapse_panels=False)
+    return rrb.Blueprint(_layout(ep, entity_root, model_camera=model_camera), collapse_panels=False)
 
 
-def _log_all(paths: Sequence[Path], rec: rr.RecordingStream) -> rrb.Blueprint:
-    """Open and log each episode under `episode_<i>` (i its position in `paths`); return the blueprint."""
+def _log_all(paths: Sequence[Path], rec: rr.RecordingStream, model=None) -> rrb.Blueprint:
+    """Open and log each episode under `episode_<i>` (i its position in `paths`); return the blueprint.
+    With a KINet `model`, also its keypoints, edges, predictions and rendered frames (viz.rerun_model)."""
     from kinet_manip.data.reader import open_episode
 
     if not paths:
         raise KinetError("no episode files given")
     episodes, roots = [], []
+    camera = None
     for i, path in enumerate(paths):
         ep = open_episode(path)
         root = f"episode_{i}"
         log_episode(ep, rec, root)
+        if model is not None:
+            from kinet_manip.learn.inference import predict_episode
+            from kinet_manip.viz.rerun_model import log_predictions
+
+            camera = ep.cameras[0]
+            log_predictions(predict_episode(model, ep, camera), ep.image_times, rec, root)
         # Keep only what the blueprint needs: the images are the bulk of an episode.
         ep.images, ep.segmentation = {}, {}
         episodes.append(ep)
         roots.append(root)
-    return blueprint(episodes, roots)
+    return blueprint(episodes, roots, model_camera=camera)
 
 
-def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_manip") -> Path:
-    """Log the episodes into one recording (episode i under `episode_<i>`), with the blueprint, and save it
-    to `out` (.rrd) through a temporary file, so that `out` is either complete or untouched."""
+def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_manip", model=None) -> Path:
+    """Log the episodes (and, given a KINet `model`, what it predicts) into one recording (episode i under
+    `episode_<i>`), with the blueprint, and save it to `out` (.rrd) through a temporary file, so that `out`
+    is either complete or untouched."""
     rr = _rerun()
     paths = [Path(p) for p in paths]
     if not paths:
@@ -374,7 +392,7 @@ def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_m
     try:
         rec.save(tmp)
         rec.send_recording_name(out.stem)
-        bp = _log_all(paths, rec)
+        bp = _log_all(paths, rec, model)
         rec.send_blueprint(bp, make_active=True, make_default=True)
         rec.flush(blocking=True)
         rec.disconnect()  # closes the file sink
@@ -386,7 +404,7 @@ def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_m
     return out
 
 
-def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip") -> None:
+def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip", model=None) -> None:
     """Log the episodes as write_recording does, streamed to a newly spawned Rerun viewer."""
     rr = _rerun()
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
@@ -412,6 +430,6 @@ def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip") -> None
             os.environ.pop("PATH", None)
         else:
             os.environ["PATH"] = env_path
-    bp = _log_all(paths, rec)
+    bp = _log_all(paths, rec, model)
     rec.send_blueprint(bp, make_active=True, make_default=True)
     rec.flush(blocking=True)

@@ -1,0 +1,168 @@
+"""Training: exact resume after a crash, metrics and curves, and the CLI's answers to bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from kinet_manip.collection.episode import write_episode
+from kinet_manip.config import CollectConfig, ModelConfig, TrainConfig
+from kinet_manip.learn import trainer as trainer_module
+from kinet_manip.learn.checkpoint import load_checkpoint
+from kinet_manip.learn.trainer import LAST, METRICS, Trainer
+from kinet_manip.train import main as train_main
+
+TINY = ModelConfig(keypoints=4, channels=(8, 8, 16), node_dim=16, hidden=32)
+LOSSES = ("total", "rec", "fwd", "infer", "ctr", "concentration", "separation", "kp_forward_px")
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    """Three 32 px episodes of 5 pushes: 15 transitions."""
+    folder = tmp_path_factory.mktemp("data")
+    config = CollectConfig(pushes=5, cameras=("top",), image_size=32, seed=2)
+    for i in range(3):
+        write_episode(config, i, folder)
+    return folder
+
+
+def config(data: Path, out: Path, **kw) -> TrainConfig:
+    return TrainConfig(data=data, out=out, model=TINY, batch_size=4, epochs=5, checkpoint_every=3, val_fraction=0.34,
+                       device="cpu", **kw)
+
+
+def train_rows(run: Path) -> list[tuple]:
+    rows = [json.loads(line) for line in (run / METRICS).read_text().splitlines()]
+    return [(r["step"], *(r[k] for k in LOSSES)) for r in rows if r["split"] == "train"]
+
+
+def test_resume_after_a_crash_repeats_the_uninterrupted_losses_exactly(data, tmp_path, monkeypatch):
+    whole = tmp_path / "whole"
+    Trainer(config(data, whole, max_steps=8)).run()
+    reference = train_rows(whole)
+    assert [r[0] for r in reference] == list(range(1, 9))
+
+    crashed = tmp_path / "crashed"
+    real_step = Trainer._train_step
+
+    def crash_at_7(self, batch):
+        if self.state.step == 6:
+            raise RuntimeError("power cut")
+        return real_step(self, batch)
+
+    monkeypatch.setattr(Trainer, "_train_step", crash_at_7)
+    with pytest.raises(RuntimeError, match="power cut"):
+        Trainer(config(data, crashed, max_steps=8)).run()
+    monkeypatch.setattr(Trainer, "_train_step", real_step)
+    assert load_checkpoint(crashed / LAST)["step"] == 6  # the periodic checkpoint (every 3 steps)
+    resumed = Trainer(config(data, crashed, max_steps=8), resume=True)
+    assert resumed.state.step == 6
+    resumed.run()
+    assert train_rows(crashed) == reference  # every step's losses, bit for bit
+
+
+def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
+    run = tmp_path / "run"
+    code = train_main(["--data", str(data), "--out", str(run), "--epochs", "2", "--batch-size", "4", "--keypoints", "4",
+                       "--device", "cpu", "--val-fraction", "0.34"])
+    assert code == 0
+    assert {p.name for p in run.iterdir()} >= {"last.pt", "best.pt", "metrics.jsonl", "config.json", "curves.png"}
+    rows = [json.loads(line) for line in (run / METRICS).read_text().splitlines()]
+    val = [r for r in rows if r["split"] == "val"]
+    assert len(val) == 2 and all(k in val[-1] for k in (*LOSSES, "coverage", "on_object", "position_error_mm", "nothing_moves_mm"))
+    ckpt = load_checkpoint(run / LAST)
+    assert ckpt["step"] == rows[-1]["step"] and ckpt["config"]["model"]["image_size"] == 32
+    assert {"model", "optimizer", "scheduler", "rng", "data_fingerprint", "config"} <= set(ckpt)
+
+
+def _code(argv: list[str]) -> int:
+    try:
+        return train_main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("no episodes here")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "something").write_text("an earlier run")
+    fresh = tmp_path / "fresh"
+    big = tmp_path / "big"
+    big.mkdir()
+    write_episode(CollectConfig(pushes=5, cameras=("top",), image_size=64, seed=2), 0, big)
+    write_episode(CollectConfig(pushes=5, cameras=("top",), image_size=64, seed=2), 1, big)
+    trained = tmp_path / "trained"
+    shutil.copytree(data, tmp_path / "data_copy")
+    assert _code(["--data", str(data), "--out", str(trained), "--max-steps", "2", "--batch-size", "4", "--keypoints", "4"]) == 0
+    capsys.readouterr()
+    cases = [
+        (["--data", str(empty), "--out", str(fresh)], "holds no episode files"),
+        (["--data", str(other), "--out", str(fresh)], "holds no episode files"),
+        (["--data", str(tmp_path / "missing"), "--out", str(fresh)], "is not a folder"),
+        (["--data", str(data), "--out", str(fresh), "--resume"], "no checkpoint at"),
+        (["--data", str(data), "--out", str(run)], "already holds a run"),
+        (["--data", str(big), "--out", str(trained), "--resume", "--keypoints", "4"], "trained on 32 px frames"),
+        (["--data", str(data), "--out", str(trained), "--resume", "--keypoints", "5"], "keypoints: 4 in the checkpoint, 5 now"),
+        (["--data", str(data), "--out", str(fresh), "--epochs", "0"], "--epochs"),
+        (["--data", str(data), "--out", str(fresh), "--model", "kinet-huge"], "--model"),
+    ]
+    for argv, expected in cases:
+        code = _code(argv)
+        err = capsys.readouterr().err
+        assert code == 2, (argv, err)
+        assert err.count("\n") == 1 and expected in err and "Traceback" not in err, (argv, err)
+    assert not fresh.exists()
+
+
+def test_the_episode_split_is_seeded_and_never_splits_an_episode(data):
+    files = sorted(data.glob("episode_*.mcap"))
+    a = trainer_module.split_episodes(files, 0.34, seed=0)
+    assert a == trainer_module.split_episodes(files, 0.34, seed=0)
+    train, val = a
+    assert len(val) == 1 and set(train) | set(val) == set(files) and not set(train) & set(val)
+
+
+def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
+    import subprocess
+    import sys
+
+    import numpy as np
+    import rerun as rr
+
+    from kinet_manip.data.reader import open_episode
+    from kinet_manip.learn.inference import load_model, predict_episode
+    from kinet_manip.replay import main as replay_main
+
+    run = tmp_path / "run"
+    Trainer(config(data, run, max_steps=3)).run()
+    episode = sorted(data.glob("episode_*.mcap"))[0]
+    ep = open_episode(episode)
+    pred = predict_episode(load_model(run), ep)
+    t = int(ep.pushes.executed.sum())
+    assert pred.keypoints.shape == (t + 1, 4, 2) and pred.predicted.shape == (t, 4, 2) and pred.edge_prob.shape == (t, 4, 4)
+    assert pred.reconstructed.shape == (t + 1, 32, 32, 3) and pred.predicted_frames.dtype == np.uint8
+
+    out = tmp_path / "model.rrd"
+    assert replay_main([str(episode), "--checkpoint", str(run), "--rerun", str(out)]) == 0
+    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(out)],
+                            check=False, capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    recording = rr.dataframe.load_recording(out)
+    view = recording.view(index="push", contents={"/episode_0/world/camera/top/image/keypoints": ["Position2D"]})
+    positions = view.select().read_all().column("/episode_0/world/camera/top/image/keypoints:Position2D").to_pylist()
+    assert len(positions) == t + 1
+    np.testing.assert_allclose(np.array(positions[1]), pred.keypoints[1] + 0.5, atol=1e-4)  # rerun's pixel centres
+
+    capsys.readouterr()
+    assert replay_main([str(episode), "--checkpoint", str(tmp_path / "nothing"), "--rerun", str(out)]) == 2
+    assert "no checkpoint at" in capsys.readouterr().err
+    assert replay_main([str(episode), "--checkpoint", str(run)]) == 2
+    assert "--rerun" in capsys.readouterr().err
