@@ -89,6 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     curves = plot_curves(cfg.out / METRICS, cfg.out / CURVES)
+    try:
+        from kinet_manip.viz.rerun_metrics import write_metrics_recording
+
+        print(f"metrics in rerun: rerun {write_metrics_recording(cfg.out / METRICS, cfg.out / 'metrics.rrd')}")
+    except KinetError:  # rerun-sdk is an optional extra
+        pass
     keys = ("coverage", "on_object", "position_error_mm", "nothing_moves_mm", "kp_forward_px")
     print("final validation: " + ", ".join(f"{k} {result[k]:.4g}" for k in keys if isinstance(result.get(k), float)))
     print(f"run folder: {cfg.out} (curves: {curves})")

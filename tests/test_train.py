@@ -69,7 +69,7 @@ def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     code = train_main(["--data", str(data), "--out", str(run), "--epochs", "2", "--batch-size", "4", "--keypoints", "4",
                        "--device", "cpu", "--val-fraction", "0.34"])
     assert code == 0
-    assert {p.name for p in run.iterdir()} >= {"last.pt", "best.pt", "metrics.jsonl", "config.json", "curves.png"}
+    assert {p.name for p in run.iterdir()} >= {"last.pt", "best.pt", "metrics.jsonl", "config.json", "curves.png", "metrics.rrd"}
     rows = [json.loads(line) for line in (run / METRICS).read_text().splitlines()]
     val = [r for r in rows if r["split"] == "val"]
     assert len(val) == 2 and all(k in val[-1] for k in (*LOSSES, "coverage", "on_object", "position_error_mm", "nothing_moves_mm"))

@@ -83,6 +83,14 @@ def epoch_order(n: int, seed: int, epoch: int, batch_size: int) -> list[list[int
     return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
 
 
+def _step_of(line: str) -> float:
+    """The step of a metrics row; a line cut short by a crash counts as past every checkpoint."""
+    try:
+        return json.loads(line)["step"]
+    except (ValueError, KeyError, TypeError):
+        return math.inf
+
+
 def warmup(steps: int):
     return lambda step: min(1.0, (step + 1) / steps) if steps else 1.0
 
@@ -160,7 +168,7 @@ class Trainer:
                                                   "val_episodes": [p.name for p in self.val_set.episodes] if self.val_set else []})
         metrics = self.out / METRICS
         if metrics.exists():  # drop rows written after the checkpoint we resume from
-            keep = [line for line in metrics.read_text().splitlines() if line and json.loads(line)["step"] <= self.state.step]
+            keep = [line for line in metrics.read_text().splitlines() if _step_of(line) <= self.state.step]
             tmp = metrics.with_name(f".{METRICS}.tmp")
             tmp.write_text("".join(line + "\n" for line in keep))
             tmp.replace(metrics)

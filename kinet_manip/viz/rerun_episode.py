@@ -37,7 +37,8 @@ import os
 import shutil
 import sys
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -377,23 +378,18 @@ def _log_all(paths: Sequence[Path], rec: rr.RecordingStream, model=None) -> rrb.
     return blueprint(episodes, roots, model_camera=camera)
 
 
-def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_manip", model=None) -> Path:
-    """Log the episodes (and, given a KINet `model`, what it predicts) into one recording (episode i under
-    `episode_<i>`), with the blueprint, and save it to `out` (.rrd) through a temporary file, so that `out`
-    is either complete or untouched."""
+@contextmanager
+def saved_recording(out: Path, application_id: str) -> Iterator[rr.RecordingStream]:
+    """A recording stream saved to `out` (.rrd) through a temporary file: when the block ends cleanly the file
+    is complete and renamed into place; when it raises, `out` is untouched and the temporary file removed."""
     rr = _rerun()
-    paths = [Path(p) for p in paths]
-    if not paths:
-        raise KinetError("no episode files given")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.partial")
     rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
     try:
         rec.save(tmp)
-        rec.send_recording_name(out.stem)
-        bp = _log_all(paths, rec, model)
-        rec.send_blueprint(bp, make_active=True, make_default=True)
+        yield rec
         rec.flush(blocking=True)
         rec.disconnect()  # closes the file sink
         os.replace(tmp, out)
@@ -401,7 +397,19 @@ def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_m
         rec.disconnect()
         tmp.unlink(missing_ok=True)
         raise
-    return out
+
+
+def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_manip", model=None) -> Path:
+    """Log the episodes (and, given a KINet `model`, what it predicts) into one recording (episode i under
+    `episode_<i>`), with the blueprint, and save it to `out` (.rrd) through a temporary file, so that `out`
+    is either complete or untouched."""
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise KinetError("no episode files given")
+    with saved_recording(out, application_id) as rec:
+        rec.send_recording_name(Path(out).stem)
+        rec.send_blueprint(_log_all(paths, rec, model), make_active=True, make_default=True)
+    return Path(out)
 
 
 def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip", model=None) -> None:
