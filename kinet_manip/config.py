@@ -227,6 +227,8 @@ class TrainConfig:
     checkpoint_every: steps between checkpoints (one is also written every epoch and at the end).
     camera: which camera's frames the model learns from.
     time_limit_min: stop (validate, save, plot) after this many minutes of this process's training.
+    grad_clip: global gradient-norm limit. Measured: without it, one step at 4,300 (lr 1e-3) sent L_rec from
+        0.02 to 31; coverage fell from 0.55 to 0.1 and had not recovered 1,500 steps later.
     """
 
     data: Path
@@ -243,9 +245,12 @@ class TrainConfig:
     checkpoint_every: int = 200
     camera: str = "top"
     time_limit_min: float | None = None
+    grad_clip: float | None = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ConfigError(f"grad_clip must be positive, got {self.grad_clip!r}")
         if self.time_limit_min is not None and not self.time_limit_min > 0:
             raise ConfigError(f"time_limit_min must be positive, got {self.time_limit_min!r}")
         object.__setattr__(self, "out", Path(self.out))

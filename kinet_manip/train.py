@@ -44,6 +44,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
     p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
                    help="stop after this many minutes of training, then validate, save and plot")
+    p.add_argument("--grad-clip", type=float, default=T.grad_clip, help=f"gradient-norm limit (default {T.grad_clip})")
     p.add_argument("--appearance", action="store_true", help="f_rec also draws each keypoint's I_0 look where it moved")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "sigma"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
@@ -58,13 +59,16 @@ def build(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
-                       time_limit_min=args.time_limit)
+                       time_limit_min=args.time_limit, grad_clip=args.grad_clip)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
+    import numpy as np
     import torch
 
+    for dtype in (np.float32, np.float64):  # cache finfo before denormals flush, or numpy warns that they are zero
+        np.finfo(dtype)
     torch.set_flush_denormal(True)  # before set_num_threads: denormal tails cost 3x (DESIGN.md section 6)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     from kinet_manip.learn.curves import plot_curves

@@ -21,7 +21,9 @@ from kinet_manip.errors import KinetError
 __all__ = ["NOT_PLOTTED", "plot_curves", "read_metrics"]
 
 # Fields that are bookkeeping, not curves.
-NOT_PLOTTED = frozenset({"split", "step", "epoch", "time", "timestamp", "wall_s", "elapsed_s"})
+NOT_PLOTTED = frozenset({"split", "step", "epoch", "time", "timestamp", "wall_s", "elapsed_s",
+                         # sample counts of the validation metrics (learn/metrics.py), constant over a run
+                         "frames", "coverage_frames", "samples", "objects", "pushed_objects", "forward_keypoints"})
 
 Series = dict[str, dict[str, dict[int, float]]]  # field -> split -> step -> value
 

@@ -21,7 +21,6 @@ from torch.utils.data import DataLoader
 
 from kinet_manip.config import TrainConfig
 from kinet_manip.data import schema as S
-from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.data.writer import write_json_atomic
 from kinet_manip.errors import CheckpointError, ConfigError, DatasetError
@@ -34,8 +33,8 @@ from kinet_manip.learn.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from kinet_manip.learn.metrics import MetricAccumulator
-from kinet_manip.model.kinet import LOSS_NAMES, KINet
+from kinet_manip.learn.evaluate import evaluate
+from kinet_manip.model.kinet import KINet
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -200,9 +199,9 @@ class Trainer:
         self._prepare_run_folder()
         cfg = self.config
         last_val: dict = {}
-        progress = _Progress(self.total_steps, self.stream)
         loader_generator = torch.Generator()
         deadline = time.monotonic() + 60 * cfg.time_limit_min if cfg.time_limit_min else math.inf
+        progress = _Progress(self.total_steps, self.stream, deadline)
         while self.state.step < self.total_steps:
             epoch = self.state.step // self.steps_per_epoch
             self.state.epoch = epoch
@@ -239,50 +238,29 @@ class Trainer:
         out = self.model(*batch)
         self.optimizer.zero_grad(set_to_none=True)
         out.losses["total"].backward()
+        clip = self.config.grad_clip if self.config.grad_clip is not None else math.inf
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip)
         self.optimizer.step()
         self.scheduler.step()
         row = {k: float(v.detach()) for k, v in out.losses.items()}
         row["kp_forward_px"] = float(out.kp_error_px)
         row["lr"] = self.scheduler.get_last_lr()[0]
+        row["grad_norm"] = float(grad_norm)
         return row
 
-    @torch.no_grad()
     def validate(self) -> dict:
         """Every loss and the keypoint forward error on held-out episodes, plus the section 7 metrics."""
         row: dict = {"split": "val", "step": self.state.step, "epoch": self.state.epoch}
-        if self.val_set is None:
-            return row
-        self.model.eval()
-        n = min(len(self.val_set), MAX_VAL_SAMPLES)
-        sums = {k: 0.0 for k in (*LOSS_NAMES, "kp_forward_px")}
-        acc = MetricAccumulator()
-        size = self.config.model.image_size
-        seen = 0
-        for start in range(0, n, self.config.batch_size):
-            idx = list(range(start, min(n, start + self.config.batch_size)))
-            items = [self.val_set[i] for i in idx]
-            batch = {k: torch.stack([it[k] for it in items]) for k in ("I0", "It", "It1", "u")}
-            out = self.model(*self._batch(batch))
-            for k in LOSS_NAMES:
-                sums[k] += float(out.losses[k]) * len(idx)
-            sums["kp_forward_px"] += float(out.kp_error_px) * len(idx)
-            seen += len(idx)
-            kp_t = normalised_to_pixels(out.kpt.xy.cpu().numpy(), size, size)
-            kp_pred = normalised_to_pixels(out.prediction.xy_next.cpu().numpy(), size, size)
-            kp_t1 = normalised_to_pixels(out.kpt1.xy.cpu().numpy(), size, size)
-            for j, it in enumerate(items):
-                acc.add(kp_t[j], kp_pred[j], it["seg_t"].numpy(), it["state_0"].numpy(), it["state_t"].numpy(),
-                        it["state_t1"].numpy(), self.val_set.camera(int(it["episode"])), kp_t1[j])
-        row.update({k: v / seen for k, v in sums.items()})
-        row.update(acc.report())
+        if self.val_set is not None:
+            row.update(evaluate(self.model, self.val_set, self.config.batch_size, MAX_VAL_SAMPLES))
         return row
 
 
 class _Progress:
     """A one-line bar on a terminal (step, losses, samples/s, ETA); a plain line every 50 steps otherwise."""
 
-    def __init__(self, total: int, stream: TextIO) -> None:
-        self.total, self.stream = total, stream
+    def __init__(self, total: int, stream: TextIO, deadline: float = math.inf) -> None:
+        self.total, self.stream, self.deadline = total, stream, deadline
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
         self.start = time.perf_counter()
         self.first_step: int | None = None
@@ -292,7 +270,7 @@ class _Progress:
             self.first_step = step - 1
         done = step - self.first_step
         rate = done / max(1e-9, time.perf_counter() - self.start)
-        eta = (self.total - step) / rate if rate > 0 else math.inf
+        eta = min((self.total - step) / rate if rate > 0 else math.inf, self.deadline - time.monotonic())
         text = (f"step {step}/{self.total} loss {row['total']:.4f} rec {row['rec']:.4f} fwd {row['fwd']:.5f} "
                 f"ctr {row['ctr']:.3f} kp {row['kp_forward_px']:.2f}px {row['samples_per_s']:.0f} samples/s ETA {eta / 60:.1f} min")
         if self.tty:
