@@ -227,8 +227,11 @@ class TrainConfig:
     checkpoint_every: steps between checkpoints (one is also written every epoch and at the end).
     camera: which camera's frames the model learns from.
     time_limit_min: stop (validate, save, plot) after this many minutes of this process's training.
-    grad_clip: global gradient-norm limit. Measured: without it, one step at 4,300 (lr 1e-3) sent L_rec from
-        0.02 to 31; coverage fell from 0.55 to 0.1 and had not recovered 1,500 steps later.
+    clip_image, clip_graph: gradient-norm limits of the image part (f_kp, f_rec) and of the graph part
+        (node encoder, IN), clipped apart because their typical norms differ 500-fold (0.03-0.13 against
+        15-45, measured on checkpoints). Without clipping, one step at 4,300 (lr 1e-3) sent L_rec from 0.02
+        to 31, and coverage fell from 0.55 to 0.1 and had not recovered 1,500 steps later. One global limit
+        of 1.0 scaled the detector's steps by the graph's noise and trained worse.
     """
 
     data: Path
@@ -245,12 +248,15 @@ class TrainConfig:
     checkpoint_every: int = 200
     camera: str = "top"
     time_limit_min: float | None = None
-    grad_clip: float | None = 1.0
+    clip_image: float | None = 1.0
+    clip_graph: float | None = 100.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
-        if self.grad_clip is not None and not self.grad_clip > 0:
-            raise ConfigError(f"grad_clip must be positive, got {self.grad_clip!r}")
+        for name in ("clip_image", "clip_graph"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ConfigError(f"{name} must be positive, got {value!r}")
         if self.time_limit_min is not None and not self.time_limit_min > 0:
             raise ConfigError(f"time_limit_min must be positive, got {self.time_limit_min!r}")
         object.__setattr__(self, "out", Path(self.out))

@@ -44,7 +44,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
     p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
                    help="stop after this many minutes of training, then validate, save and plot")
-    p.add_argument("--grad-clip", type=float, default=T.grad_clip, help=f"gradient-norm limit (default {T.grad_clip})")
+    p.add_argument("--clip-image", type=float, default=T.clip_image, help=f"gradient-norm limit of f_kp + f_rec (default {T.clip_image})")
+    p.add_argument("--clip-graph", type=float, default=T.clip_graph, help=f"gradient-norm limit of the graph part (default {T.clip_graph})")
     p.add_argument("--appearance", action="store_true", help="f_rec also draws each keypoint's I_0 look where it moved")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "sigma"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
@@ -59,7 +60,8 @@ def build(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
-                       time_limit_min=args.time_limit, grad_clip=args.grad_clip)
+                       time_limit_min=args.time_limit, clip_image=args.clip_image,
+                       clip_graph=args.clip_graph)
 
 
 def main(argv: list[str] | None = None) -> int:

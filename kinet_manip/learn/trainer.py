@@ -238,14 +238,16 @@ class Trainer:
         out = self.model(*batch)
         self.optimizer.zero_grad(set_to_none=True)
         out.losses["total"].backward()
-        clip = self.config.grad_clip if self.config.grad_clip is not None else math.inf
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip)
+        norms = {}
+        for part, limit in (("image", self.config.clip_image), ("graph", self.config.clip_graph)):
+            params = self.model.image_parameters() if part == "image" else self.model.graph_parameters()
+            norms[part] = float(torch.nn.utils.clip_grad_norm_(params, limit if limit is not None else math.inf))
         self.optimizer.step()
         self.scheduler.step()
         row = {k: float(v.detach()) for k, v in out.losses.items()}
         row["kp_forward_px"] = float(out.kp_error_px)
         row["lr"] = self.scheduler.get_last_lr()[0]
-        row["grad_norm"] = float(grad_norm)
+        row["grad_norm_image"], row["grad_norm_graph"] = norms["image"], norms["graph"]
         return row
 
     def validate(self) -> dict:

@@ -49,6 +49,14 @@ class KINet(nn.Module):
         self.node_encoder = NodeEncoder(c.channels[2], c.hidden, c.node_dim)
         self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic)
 
+    def image_parameters(self) -> list[nn.Parameter]:
+        """f_kp and f_rec: what L_rec and the detector regularisers train."""
+        return [*self.detector.parameters(), *self.reconstructor.parameters()]
+
+    def graph_parameters(self) -> list[nn.Parameter]:
+        """The node encoder and the interaction network: what L_fwd, L_infer and L_ctr train."""
+        return [*self.node_encoder.parameters(), *self.dynamics.parameters()]
+
     # --- the planning and evaluation API -------------------------------------------------------
     def detect(self, images: torch.Tensor) -> Keypoints:
         return self.detector(images)

@@ -2,7 +2,7 @@
 
 It reads I_0's encoder features and skip connections and the Gaussian maps of both keypoint sets
 (at every decoder scale), never I_t itself, so a frame can be rendered from predicted keypoints.
-The output is I_0 plus a learned residual: what did not move is copied, keypoints explain changes.
+The output is I_0 plus a learned residual in (-1, 1): what did not move is copied, keypoints explain changes.
 
 Shapes: reference (B, 3, H, W); features (B, C, H/4, W/4); skips [(B, c1, H, W), (B, c2, H/2, W/2)];
 xy_ref, xy (B, K, 2) normalised; output (B, 3, H, W).
@@ -54,4 +54,4 @@ class Reconstructor(nn.Module):
         h2 = self.block2(torch.cat([h2, s2, self._maps(xy_ref, xy, s2.shape[-1])], dim=1))
         h1 = F.interpolate(h2, scale_factor=2, mode="bilinear", align_corners=False)
         residual = self.block1(torch.cat([h1, s1, self._maps(xy_ref, xy, s1.shape[-1])], dim=1))
-        return reference + residual
+        return reference + torch.tanh(residual)  # bounded: one bad step cannot send L_rec to 31 (measured)
