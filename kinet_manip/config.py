@@ -150,6 +150,11 @@ class ModelConfig:
     sigma: Gaussian map width in normalised units. 0.1 is about 3 px at 64 px, a third of a block.
     appearance: f_rec also draws each keypoint's I_0 look (pooled features) at its I_t position. Off by
         default: DESIGN.md section 6 measured it worse in a prototype; our own measurement is in the README.
+    competition: heatmaps compete for cells (each cell's softmax share among the K keypoints weighs
+        every keypoint's heatmap there), so keypoints that found one object are pushed on to others
+        (DESIGN.md section 6 measured keypoints gathering on one block). Our measurement is in the README.
+    bounded_residual: f_rec's residual goes through tanh, so no step can paint far outside [0, 1] (an
+        unclipped run sent L_rec from 0.02 to 31 in one step); False adds it unsquashed.
     node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
         encoder's cost.
     w_rec, w_fwd, w_infer, w_ctr: the loss weights. The image and graph losses train disjoint parameters,
@@ -168,6 +173,8 @@ class ModelConfig:
     channels: tuple[int, int, int] = (16, 32, 64)
     sigma: float = 0.1
     appearance: bool = False
+    competition: bool = False
+    bounded_residual: bool = True
     node_dim: int = 64
     hidden: int = 128
     w_rec: float = 1.0
@@ -280,4 +287,74 @@ class TrainConfig:
     def to_json(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k != "model"}
         d.update(data=str(self.data), out=str(self.out), model=self.model.to_json())
+        return d
+
+
+PLANNER_NAMES = ("graphmpc", "cem", "random", "oracle")
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """Closed-loop rearrangement: `python -m kinet_manip.plan`.
+
+    checkpoint: a train run folder or .pt file; its image size and camera fix the world's.
+    arena, objects, geometry, background, ycb_root: the world, as in WorldConfig (objects fixed per run).
+    camera: the view the planner sees and plans in; must be the one the model was trained on.
+    steps: pushes per episode, 40 as in the paper. episodes: closed-loop episodes per planner.
+    planners: which to run, each on the same seeded scenes (episode i's scene depends on seed and i).
+    candidates: pushes scored per decision; None: 256 for the model planners, 16 for the oracle,
+        which simulates every one (about 0.3 s each here).
+    horizon, iterations: CEM's sequence length and refits (3 and 3: a few pushes ahead, cheap).
+    """
+
+    checkpoint: Path
+    out: Path
+    arena: str = "blocks"
+    objects: int = 3
+    geometry: str = "train"
+    background: str = "fixed"
+    camera: str = "top"
+    image_size: int = 64
+    steps: int = 40
+    episodes: int = 5
+    planners: tuple[str, ...] = ("graphmpc",)
+    candidates: int | None = None
+    horizon: int = 3
+    iterations: int = 3
+    seed: int = 0
+    ycb_root: Path | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "checkpoint", Path(self.checkpoint))
+        object.__setattr__(self, "out", Path(self.out))
+        planners = tuple(self.planners)
+        if not planners or any(p not in PLANNER_NAMES for p in planners) or len(set(planners)) != len(planners):
+            raise ConfigError(f"planner must be distinct names from {', '.join(PLANNER_NAMES)}, got {','.join(planners)!r}")
+        object.__setattr__(self, "planners", planners)
+        for name, top in (("steps", 10_000), ("episodes", 100_000), ("horizon", 50), ("iterations", 100)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+                raise ConfigError(f"{name} must be an integer from 1 to {top}, got {value!r}")
+        if self.candidates is not None and (isinstance(self.candidates, bool) or not isinstance(self.candidates, int)
+                                            or not 1 <= self.candidates <= 65536):
+            raise ConfigError(f"candidates must be an integer from 1 to 65536, got {self.candidates!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.ycb_root is not None:
+            object.__setattr__(self, "ycb_root", Path(self.ycb_root))
+        self.world()  # validates arena, objects, geometry, background, camera and image size
+
+    def world(self) -> WorldConfig:
+        return WorldConfig(arena=self.arena, objects=self.objects, geometry=self.geometry, background=self.background,
+                           cameras=(self.camera,), image_size=self.image_size, ycb_root=self.ycb_root)
+
+    def candidates_for(self, planner: str) -> int:
+        if self.candidates is not None:
+            return self.candidates
+        return 16 if planner == "oracle" else 256
+
+    def to_json(self) -> dict:
+        d = dict(self.__dict__)
+        d.update(checkpoint=str(self.checkpoint), out=str(self.out), planners=list(self.planners),
+                 ycb_root=None if self.ycb_root is None else str(self.ycb_root))
         return d

@@ -95,7 +95,6 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
     from kinet_manip.control.policy import RandomPushPolicy
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.errors import PushRejected
-    from kinet_manip.sim.workspace import TABLE_TOP_Z
     from kinet_manip.sim.world import PushWorld
 
     t_wall = time.perf_counter()
@@ -112,15 +111,10 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
             "arena": config.arena,
             "geometry": config.geometry,
             "background": config.background,
-            "table_texture": str(world.table_texture),
             "cameras": list(config.cameras),
             "push_camera": push_camera,
             "image_size": config.image_size,
-            "objects": [spec.describe() for spec in world.objects],
-            "control_freq": world.config.control_freq,
-            "kp": world.config.kp,
-            "versions": _versions(),
-        }
+        } | world_metadata(world)
         policy = RandomPushPolicy()
         rng = np.random.default_rng([seed, 2])
         joint_names = list(world.robot.robot_joints)
@@ -128,30 +122,11 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
         cam = world.cameras[push_camera]
         attempts = executed = 0
         with open_sink(metadata) as sink:
-            for name, model in world.cameras.items():
-                sink.calibration(0, name, model.calibration())
-            base = world.model.body("robot0_base").id
-            sink.static_frames(
-                0,
-                {name: (m.position, m.quat_xyzw) for name, m in world.cameras.items()},
-                (world.data.xpos[base].copy(), world.data.xquat[base].copy()),
-            )
-            _boundary(sink, world, 0)
+            log_start(sink, world)
             while executed < config.pushes and attempts < MAX_ATTEMPTS_PER_PUSH * config.pushes:
                 push = policy.sample(rng, world.objects, world.object_poses())
                 t_push = seconds_to_ns(world.time - t0)
-                ends = np.array([np.r_[push.start, TABLE_TOP_Z], np.r_[push.end, TABLE_TOP_Z]])
-                px = cam.project(ends)
-                record = {
-                    "index": attempts,
-                    "camera": push_camera,
-                    "start_px": px[0].tolist(),
-                    "end_px": px[1].tolist(),
-                    "start_world": ends[0].tolist(),
-                    "end_world": ends[1].tolist(),
-                    "executed": True,
-                    "reason": None,
-                }
+                record = push_record(attempts, push_camera, cam, push)
                 attempts += 1
                 try:
                     plan = pusher.plan(push)
@@ -159,23 +134,74 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
                     sink.push(t_push, record | {"executed": False, "reason": exc.reason})
                     continue
                 sink.push(t_push, record)
-                t_start = world.time
-                result = pusher.execute(plan)
-                quats = _mat_to_wxyz(result.ee_mat)
-                t_ns = 0
-                for k in range(len(result.times)):
-                    t_ns = seconds_to_ns(t_start + result.times[k] - t0)
-                    sink.ee(t_ns, result.ee_pos[k], quats[k], plan.ee_targets[k])
-                    sink.joints(t_ns, joint_names, result.joint_q[k], result.joint_qd[k], plan.arm_targets[k])
-                    if k < len(result.times) - 1:
-                        sink.objects(t_ns, result.object_poses[k])
+                _, t_ns = execute_logged(sink, pusher, plan, t0, joint_names)
+                log_boundary(sink, world, t_ns)
                 executed += 1
-                _boundary(sink, world, t_ns)
         sim_seconds = world.time - t0
     return EpisodeStats(index, seed, n_obj, attempts, executed, sim_seconds, time.perf_counter() - t_wall)
 
 
-def _boundary(sink: EpisodeSink, world, t_ns: int) -> None:
+def world_metadata(world) -> dict:
+    """The episode metadata that describes the world itself: objects, table, controller, versions."""
+    return {
+        "table_texture": str(world.table_texture),
+        "objects": [spec.describe() for spec in world.objects],
+        "control_freq": world.config.control_freq,
+        "kp": world.config.kp,
+        "versions": _versions(),
+    }
+
+
+def push_record(attempt: int, camera: str, model, push) -> dict:
+    """A /push record (schema.PUSH_SCHEMA) for `push`, its pixels projected through camera `model`;
+    marked executed until the caller learns otherwise."""
+    from kinet_manip.sim.workspace import TABLE_TOP_Z
+
+    ends = np.array([np.r_[push.start, TABLE_TOP_Z], np.r_[push.end, TABLE_TOP_Z]])
+    px = model.project(ends)
+    return {
+        "index": attempt,
+        "camera": camera,
+        "start_px": px[0].tolist(),
+        "end_px": px[1].tolist(),
+        "start_world": ends[0].tolist(),
+        "end_world": ends[1].tolist(),
+        "executed": True,
+        "reason": None,
+    }
+
+
+def log_start(sink: EpisodeSink, world) -> None:
+    """The messages at t = 0: every camera's calibration, the static frames and the first boundary."""
+    for name, model in world.cameras.items():
+        sink.calibration(0, name, model.calibration())
+    base = world.model.body("robot0_base").id
+    sink.static_frames(
+        0,
+        {name: (m.position, m.quat_xyzw) for name, m in world.cameras.items()},
+        (world.data.xpos[base].copy(), world.data.xquat[base].copy()),
+    )
+    log_boundary(sink, world, 0)
+
+
+def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequence[str]):
+    """Execute a checked push plan and log it at control rate; returns the PushResult and the log time
+    (ns since t0, the episode's start in simulation seconds) for the boundary that follows."""
+    world = pusher.world
+    t_start = world.time
+    result = pusher.execute(plan)
+    quats = _mat_to_wxyz(result.ee_mat)
+    t_ns = 0
+    for k in range(len(result.times)):
+        t_ns = seconds_to_ns(t_start + result.times[k] - t0)
+        sink.ee(t_ns, result.ee_pos[k], quats[k], plan.ee_targets[k])
+        sink.joints(t_ns, joint_names, result.joint_q[k], result.joint_qd[k], plan.arm_targets[k])
+        if k < len(result.times) - 1:
+            sink.objects(t_ns, result.object_poses[k])
+    return result, t_ns
+
+
+def log_boundary(sink: EpisodeSink, world, t_ns: int) -> None:
     """Object poses and every camera's image and segmentation at a push boundary."""
     sink.objects(t_ns, world.object_poses())
     for name in world.cameras:

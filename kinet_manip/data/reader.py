@@ -141,6 +141,8 @@ def contract_problems(raw: RawEpisode) -> list[str]:
         return ["metadata has no camera list"]
     topics = raw.by_topic()
     expected = {t.name: t for t in S.episode_topics(cameras)}
+    if "planning" in raw.metadata:  # a closed-loop planning episode
+        expected.update({t.name: t for t in S.planning_topics()})
     for name, topic in expected.items():
         msgs = topics.get(name, [])
         if not msgs:
@@ -225,6 +227,16 @@ class Pushes:
 
 
 @dataclass
+class PlanningLog:
+    """What a closed-loop planning episode adds: the goal and every decision (schema.PLAN_STEP_SCHEMA)."""
+
+    goal_image: np.ndarray  # (H, W, 3) uint8, what the planner was shown
+    goal_poses: np.ndarray  # (N, 7) positions and xyzw quaternions behind it (evaluation only)
+    steps: list[dict]
+    step_times: np.ndarray  # (S,) ns
+
+
+@dataclass
 class Episode:
     """An episode as numpy arrays. Quaternions are (x, y, z, w), as in the file; times are ns."""
 
@@ -249,6 +261,7 @@ class Episode:
     joint_velocity: np.ndarray
     joint_target: np.ndarray
     static_frames: dict[str, np.ndarray] = field(default_factory=dict)  # child frame -> (7,) from world
+    planning: PlanningLog | None = None  # closed-loop planning episodes only
 
     @property
     def num_objects(self) -> int:
@@ -319,6 +332,12 @@ def open_episode(path: str | Path, images: bool = True) -> Episode:
     for tf in msgs(S.TF_TOPIC)[0].transforms:
         t, r = tf.translation, tf.rotation
         static[tf.child_frame_id] = np.array([t.x, t.y, t.z, r.x, r.y, r.z, r.w])
+    planning = None
+    goal = topics.get(S.GOAL_IMAGE_TOPIC)
+    if goal:
+        goal_tf = msgs(S.GOAL_OBJECTS_TOPIC)
+        goal_poses = _transforms_to_poses(goal_tf, n_obj)[0] if goal_tf else np.full((n_obj, 7), np.nan)
+        planning = PlanningLog(decode_png(decode(goal[0]).data), goal_poses, msgs(S.PLAN_STEP_TOPIC), times(S.PLAN_STEP_TOPIC))
     return Episode(
         path=raw.path,
         metadata=meta,
@@ -341,6 +360,7 @@ def open_episode(path: str | Path, images: bool = True) -> Episode:
         joint_velocity=np.array([j["velocity"] for j in joints], dtype=float).reshape(len(joints), -1),
         joint_target=np.array([j["target"] for j in joints], dtype=float).reshape(len(joints), -1),
         static_frames=static,
+        planning=planning,
     )
 
 

@@ -60,6 +60,13 @@ OBJECTS_TOPIC = "/objects"
 EE_POSE_TOPIC = "/robot/ee_pose"
 EE_TARGET_TOPIC = "/robot/ee_target"
 JOINT_STATES_TOPIC = "/robot/joint_states"
+GOAL_IMAGE_TOPIC = "/planning/goal_image"
+GOAL_OBJECTS_TOPIC = "/planning/goal_objects"
+PLAN_STEP_TOPIC = "/planning/step"
+
+
+def goal_object_frame(index: int) -> str:
+    return f"goal_object_{index}"
 
 _POINT2 = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
 _POINT3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
@@ -98,7 +105,35 @@ JOINT_STATES_SCHEMA = {
     "required": ["name", "position", "velocity", "target"],
 }
 
-JSON_SCHEMAS = {PUSH_SCHEMA_NAME: PUSH_SCHEMA, JOINT_STATES_SCHEMA_NAME: JOINT_STATES_SCHEMA}
+_PUSHES = {"type": "array", "items": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}}
+_PIXELS = {"type": "array", "items": _POINT2}
+
+PLAN_STEP_SCHEMA_NAME = "kinet_manip.PlanStep"
+PLAN_STEP_SCHEMA = {
+    "title": PLAN_STEP_SCHEMA_NAME,
+    "description": "One closed-loop planning decision, logged when it is made (before its push). Pixels are "
+    "(u, v) of `camera`; scores are the planner's (higher is better); distances (m) are evaluation only.",
+    "type": "object",
+    "properties": {
+        "step": {"type": "integer", "description": "decision number within the episode, from 0"},
+        "planner": {"type": "string"},
+        "camera": {"type": "string"},
+        "candidates": _PUSHES,
+        "scores": _NUMBERS,
+        "chosen": {"type": ["integer", "null"], "description": "index into candidates of the executed push; null if none could be executed"},
+        "tried": {"type": "integer", "description": "candidates tried (best first) until one passed the push primitive's checks"},
+        "keypoints": _PIXELS,
+        "goal_keypoints": _PIXELS,
+        "predicted_keypoints": _PIXELS,
+        "plan_seconds": {"type": "number"},
+        "distances_before": _NUMBERS,
+        "history": _NUMBERS,
+    },
+    "required": ["step", "planner", "camera", "candidates", "scores", "chosen", "tried", "keypoints", "goal_keypoints",
+                 "predicted_keypoints", "plan_seconds", "distances_before", "history"],
+}
+
+JSON_SCHEMAS = {PUSH_SCHEMA_NAME: PUSH_SCHEMA, JOINT_STATES_SCHEMA_NAME: JOINT_STATES_SCHEMA, PLAN_STEP_SCHEMA_NAME: PLAN_STEP_SCHEMA}
 PROTOBUF_TYPES = {
     t.DESCRIPTOR.full_name: t for t in (CompressedImage, CameraCalibration, RawImage, FrameTransforms, PoseInFrame)
 }
@@ -132,6 +167,15 @@ def episode_topics(cameras: list[str] | tuple[str, ...]) -> list[Topic]:
         Topic(EE_POSE_TOPIC, "foxglove.PoseInFrame", "protobuf", required=False),
         Topic(EE_TARGET_TOPIC, "foxglove.PoseInFrame", "protobuf", required=False),
         Topic(JOINT_STATES_TOPIC, JOINT_STATES_SCHEMA_NAME, "json", required=False),
+    ]
+
+
+def planning_topics() -> list[Topic]:
+    """What a closed-loop planning episode (python -m kinet_manip.plan) adds to episode_topics."""
+    return [
+        Topic(GOAL_IMAGE_TOPIC, "foxglove.CompressedImage", "protobuf"),
+        Topic(GOAL_OBJECTS_TOPIC, "foxglove.FrameTransforms", "protobuf"),
+        Topic(PLAN_STEP_TOPIC, PLAN_STEP_SCHEMA_NAME, "json"),
     ]
 
 

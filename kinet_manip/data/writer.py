@@ -173,6 +173,21 @@ class EpisodeWriter:
             raise ValueError(f"push record lacks {missing}")
         self._json(S.PUSH_TOPIC, S.PUSH_SCHEMA_NAME, t_ns, record)
 
+    def goal(self, t_ns: int, camera: str, rgb: np.ndarray, poses: np.ndarray) -> None:
+        """A planning episode's goal: the image the planner sees, and the object poses (N, 7, wxyz) behind it."""
+        frame = S.camera_frame(camera)
+        self._proto(S.GOAL_IMAGE_TOPIC, t_ns, CompressedImage(timestamp=_stamp(t_ns), frame_id=frame, data=encode_png(rgb), format="png"))
+        quats = wxyz_to_xyzw(poses[:, 3:7])
+        transforms = [_transform(t_ns, S.WORLD_FRAME, S.goal_object_frame(i), p[:3], q) for i, (p, q) in enumerate(zip(poses, quats))]
+        self._proto(S.GOAL_OBJECTS_TOPIC, t_ns, FrameTransforms(transforms=transforms))
+
+    def plan_step(self, t_ns: int, record: dict) -> None:
+        """/planning/step: one decision, in the layout of schema.PLAN_STEP_SCHEMA."""
+        missing = [k for k in S.PLAN_STEP_SCHEMA["required"] if k not in record]
+        if missing:
+            raise ValueError(f"plan step record lacks {missing}")
+        self._json(S.PLAN_STEP_TOPIC, S.PLAN_STEP_SCHEMA_NAME, t_ns, record)
+
     # --- lifecycle -----------------------------------------------------------------------------
     def finish(self) -> Path:
         """Write the summary, fsync, rename to the final name, fsync the folder; returns the path."""

@@ -9,10 +9,8 @@ matplotlib's Agg canvas through the object API (no pyplot, no display, the calle
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -78,8 +76,7 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
     every value is > 0 and they span more than two decades. Written atomically (temp name, then os.replace), so
     a viewer never sees half a PNG. KinetError naming the file when it holds no numeric rows.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from kinet_manip.viz.figures import new_figure, save_png
 
     metrics_jsonl, out_png = Path(metrics_jsonl), Path(out_png)
     series = read_metrics(metrics_jsonl)
@@ -91,8 +88,7 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
     colour = {s: f"C{i % 10}" for i, s in enumerate(splits)}  # one colour per split in every subplot
     ncols = min(3, len(fields))
     nrows = math.ceil(len(fields) / ncols)
-    fig = Figure(figsize=(4.8 * ncols, 3.2 * nrows), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
+    fig = new_figure(4.8 * ncols, 3.2 * nrows)
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, field in zip(axes, fields):
         values: list[float] = []
@@ -114,13 +110,4 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
         ax.set_visible(False)
     fig.suptitle(metrics_jsonl.parent.name or str(metrics_jsonl))
 
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(f".{out_png.name}.tmp-{os.getpid()}")
-    try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, out_png)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    return out_png
+    return save_png(fig, out_png)

@@ -33,6 +33,12 @@ def checkpoint_path(path: str | Path) -> Path:
 
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> KINet:
     """The model of a checkpoint, in eval mode; CheckpointError names the file if it cannot be used."""
+    return load_trained(path, device)[0]
+
+
+def load_trained(path: str | Path, device: str | torch.device = "cpu") -> tuple[KINet, dict]:
+    """The model of a checkpoint (eval mode) and the training config it was saved with (its JSON form:
+    camera, data, ...); CheckpointError names the file if it cannot be used."""
     file = checkpoint_path(path)
     state = load_checkpoint(file, map_location=device)
     try:
@@ -40,7 +46,8 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> KINet:
         model.load_state_dict(state["model"])
     except (KeyError, TypeError, RuntimeError) as exc:
         raise CheckpointError(f"{file}: not a KINet checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
-    return model.to(device).eval()
+    config = state["config"] if isinstance(state.get("config"), dict) else {}
+    return model.to(device).eval(), config
 
 
 @dataclass

@@ -55,8 +55,10 @@ class Keypoints:
 class KeypointDetector(nn.Module):
     """Encoder (stride 4) plus a 1x1 heatmap head; `channels` = (c1, c2, C) at H, H/2 and H/4."""
 
-    def __init__(self, keypoints: int, channels: tuple[int, int, int] = (16, 32, 64), image_size: int = 64) -> None:
+    def __init__(self, keypoints: int, channels: tuple[int, int, int] = (16, 32, 64), image_size: int = 64,
+                 competition: bool = False) -> None:
         super().__init__()
+        self.competition = competition
         c1, c2, c3 = channels
         self.image_size = image_size
         self.keypoints = keypoints
@@ -73,6 +75,10 @@ class KeypointDetector(nn.Module):
         s2 = self.stage2(s1)
         features = self.stage3(s2)
         logits = self.head(features)
+        if self.competition:
+            # Each cell's share among the keypoints (a softmax over K) weighs every keypoint's heatmap there,
+            # so a cell one keypoint claims is dimmed for the others: keypoints cannot all sit on one object.
+            logits = logits + torch.log_softmax(logits, dim=1)
         b, k, h, w = logits.shape
         heatmaps = torch.softmax(logits.view(b, k, h * w), dim=-1).view(b, k, h, w)
         ys = cell_centres(h, self.image_size, images.device)

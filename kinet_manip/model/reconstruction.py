@@ -2,7 +2,8 @@
 
 It reads I_0's encoder features and skip connections and the Gaussian maps of both keypoint sets
 (at every decoder scale), never I_t itself, so a frame can be rendered from predicted keypoints.
-The output is I_0 plus a learned residual in (-1, 1): what did not move is copied, keypoints explain changes.
+The output is I_0 plus a learned residual (squashed into (-1, 1) when bounded): what did not move is copied,
+keypoints explain changes.
 
 Shapes: reference (B, 3, H, W); features (B, C, H/4, W/4); skips [(B, c1, H, W), (B, c2, H/2, W/2)];
 xy_ref, xy (B, K, 2) normalised; output (B, 3, H, W).
@@ -21,8 +22,10 @@ class Reconstructor(nn.Module):
     """appearance=True also splats each keypoint's I_0 feature vector (pooled under its I_0 heatmap) at
     its I_t position, so that a moved object's look can be drawn where it went (Transporter-like)."""
 
-    def __init__(self, keypoints: int, channels: tuple[int, int, int], image_size: int, sigma: float, appearance: bool = False) -> None:
+    def __init__(self, keypoints: int, channels: tuple[int, int, int], image_size: int, sigma: float, appearance: bool = False,
+                 bounded: bool = True) -> None:
         super().__init__()
+        self.bounded = bounded
         c1, c2, c3 = channels
         k2 = 2 * keypoints
         self.sigma = sigma
@@ -54,4 +57,4 @@ class Reconstructor(nn.Module):
         h2 = self.block2(torch.cat([h2, s2, self._maps(xy_ref, xy, s2.shape[-1])], dim=1))
         h1 = F.interpolate(h2, scale_factor=2, mode="bilinear", align_corners=False)
         residual = self.block1(torch.cat([h1, s1, self._maps(xy_ref, xy, s1.shape[-1])], dim=1))
-        return reference + torch.tanh(residual)  # bounded: one bad step cannot send L_rec to 31 (measured)
+        return reference + (torch.tanh(residual) if self.bounded else residual)

@@ -76,6 +76,19 @@ class CameraModel:
             and np.all(uv[..., 1] <= self.height - 0.5 - margin)
         )
 
+    def rays_to_plane(self, uv: np.ndarray, z: float = TABLE_TOP_Z) -> np.ndarray:
+        """Pixels (..., 2) to where their rays meet the plane at height z (..., 3); NaN where a ray
+        runs parallel to it or away from it. No range checks: pixel_to_table is the checked form."""
+        uv = np.asarray(uv, dtype=float)
+        homo = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
+        rays_cam = homo @ np.linalg.inv(self.intrinsic).T
+        rot, origin = self.camera_to_world[:3, :3], self.camera_to_world[:3, 3]
+        rays = rays_cam @ rot.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = (z - origin[2]) / rays[..., 2]
+        depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
+        return origin + rays * depth[..., None]
+
     def pixel_to_table(self, uv: np.ndarray, z: float = TABLE_TOP_Z) -> np.ndarray:
         """Pixels (..., 2) to the points (..., 3) where their rays meet the plane at height z.
 
@@ -87,15 +100,9 @@ class CameraModel:
                 f"pixel {uv.tolist()} is outside camera {self.name!r} "
                 f"(u in [-0.5, {self.width - 0.5}], v in [-0.5, {self.height - 0.5}])"
             )
-        homo = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
-        rays_cam = homo @ np.linalg.inv(self.intrinsic).T
-        rot, origin = self.camera_to_world[:3, :3], self.camera_to_world[:3, 3]
-        rays = rays_cam @ rot.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            depth = (z - origin[2]) / rays[..., 2]
-        if not np.all(np.isfinite(depth)) or np.any(depth <= 0):
+        points = self.rays_to_plane(uv, z)
+        if not np.all(np.isfinite(points)):
             raise CameraError(f"pixel {uv.tolist()} of camera {self.name!r} does not look at the table plane")
-        points = origin + rays * depth[..., None]
         if not TABLE_REGION.contains(points[..., :2]):
             raise CameraError(f"pixel {uv.tolist()} of camera {self.name!r} maps off the table")
         return points

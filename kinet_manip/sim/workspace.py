@@ -32,14 +32,15 @@ class Region:
     def half_extent(self) -> np.ndarray:
         return np.array([(self.x_max - self.x_min) / 2, (self.y_max - self.y_min) / 2])
 
-    def contains(self, xy: np.ndarray, margin: float = 0.0) -> bool:
-        """Whether every point of `xy` (2,) or (..., 2) lies inside, `margin` away from the edges."""
+    def inside(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Per point of `xy` (..., 2): whether it lies inside, `margin` away from the edges (NaN: outside)."""
         xy = np.asarray(xy, dtype=float)
         x, y = xy[..., 0], xy[..., 1]
-        return bool(
-            np.all((x >= self.x_min + margin) & (x <= self.x_max - margin))
-            and np.all((y >= self.y_min + margin) & (y <= self.y_max - margin))
-        )
+        return (x >= self.x_min + margin) & (x <= self.x_max - margin) & (y >= self.y_min + margin) & (y <= self.y_max - margin)
+
+    def contains(self, xy: np.ndarray, margin: float = 0.0) -> bool:
+        """Whether every point of `xy` (2,) or (..., 2) lies inside, `margin` away from the edges."""
+        return bool(np.all(self.inside(xy, margin)))
 
     def describe(self) -> str:
         return f"x in [{self.x_min}, {self.x_max}], y in [{self.y_min}, {self.y_max}]"

@@ -202,6 +202,17 @@ class PushWorld:
         mujoco.mj_forward(self.model, self.data)
         self.step(qpos, self.control_substeps)
 
+    def snapshot(self) -> mujoco.MjData:
+        """A copy of the whole simulation state (the oracle planner tries pushes and comes back)."""
+        copy = mujoco.MjData(self.model)
+        mujoco.mj_copyData(copy, self.model, self.data)
+        return copy
+
+    def restore(self, snapshot: mujoco.MjData) -> None:
+        """Return to a `snapshot`, in place (robosuite keeps references to this MjData)."""
+        mujoco.mj_copyData(self.data, self.model, snapshot)
+        mujoco.mj_forward(self.model, self.data)
+
     # --- physics --------------------------------------------------------------------------
     def step(self, arm_target: np.ndarray, substeps: int, record_site: np.ndarray | None = None) -> None:
         """Hold the arm's absolute joint target for `substeps` physics steps.

@@ -18,6 +18,7 @@ Entity paths under each episode's root (`episode` for log_episode, `episode_<i>`
     world/ee_target                    the IK target as one point over time
     robot/joint_position               Scalars, one series per joint
     info                               static TextDocument: file, seed, objects, pushes
+    planning/...                       planning episodes only: goal, keypoints and candidates (viz.rerun_plan)
 
 Timelines: `sim_time` (duration since the episode start) carries everything at its own rate; `push` (the
 boundary index k = 0..T) carries the images and segmentation, the attempts made from boundary k, and the
@@ -320,6 +321,10 @@ def _layout(ep: Episode, root: str, name: str | None = None, model_camera: str |
 
         at = ep.cameras.index(model_camera)
         side[at] = rrb.Horizontal(side[at], *model_views(root, model_camera))
+    if ep.planning is not None:  # a closed-loop planning episode: its goal and distance curve
+        from kinet_manip.viz.rerun_plan import plan_views
+
+        side.insert(0, rrb.Horizontal(*plan_views(root)))
     side.append(
         rrb.Tabs(
             rrb.TimeSeriesView(origin=f"{root}/robot", name="joints"), rrb.TextDocumentView(origin=f"{root}/info", name="info")
@@ -365,6 +370,10 @@ def _log_all(paths: Sequence[Path], rec: rr.RecordingStream, model=None) -> rrb.
         ep = open_episode(path)
         root = f"episode_{i}"
         log_episode(ep, rec, root)
+        if ep.planning is not None:
+            from kinet_manip.viz.rerun_plan import log_plan
+
+            log_plan(ep, rec, root)
         if model is not None:
             from kinet_manip.learn.inference import predict_episode
             from kinet_manip.viz.rerun_model import log_predictions

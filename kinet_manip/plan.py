@@ -1,0 +1,124 @@
+"""Closed-loop rearrangement toward a goal image with a trained KINet.
+
+    python -m kinet_manip.plan --checkpoint logs/runs/first                       # GraphMPC, 5 episodes x 40 steps
+    python -m kinet_manip.plan --checkpoint logs/runs/first --planner graphmpc,random,oracle --episodes 10
+    python -m kinet_manip.plan --checkpoint logs/runs/first --out logs/plan/mine --resume   # continue a run
+
+Each episode places the objects at a random goal, renders the goal image, resets them to a random
+start, then plans and pushes for --steps steps. Episode i's scenes depend only on --seed and i, so every
+planner meets the same ones. Writes summary.json, distance.png and one MCAP episode per planner and
+episode under --out; --rerun adds a recording of goals, keypoints and candidate pushes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from kinet_manip.cli import Parser, fail
+from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, PLANNER_NAMES, PlanConfig
+from kinet_manip.errors import CheckpointError, KinetError
+
+PROG = "python -m kinet_manip.plan"
+OPTIONS = {"steps": "--steps", "episodes": "--episodes", "planner": "--planner", "candidates": "--candidates",
+           "horizon": "--horizon", "iterations": "--iterations", "objects": "--objects", "arena": "--arena",
+           "geometry": "--geometry", "background": "--background", "seed": "--seed", "image_size": "--image-size"}
+D = PlanConfig(checkpoint=Path("."), out=Path("."))
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, required=True, help="a train run folder (best.pt, else last.pt) or a .pt file")
+    p.add_argument("--planner", default=D.planners[0],
+                   help=f"comma-separated, from {', '.join(PLANNER_NAMES)}; each runs the same episodes (default {D.planners[0]})")
+    p.add_argument("--episodes", type=int, default=D.episodes, help=f"closed-loop episodes per planner (default {D.episodes})")
+    p.add_argument("--steps", type=int, default=D.steps, help=f"pushes per episode (default {D.steps}, as in the paper)")
+    p.add_argument("--candidates", type=int, default=None,
+                   help="pushes scored per decision (default 256; the oracle, which simulates each, 16)")
+    p.add_argument("--horizon", type=int, default=D.horizon, help=f"cem: pushes per sequence (default {D.horizon})")
+    p.add_argument("--iterations", type=int, default=D.iterations, help=f"cem: refits per decision (default {D.iterations})")
+    p.add_argument("--arena", default=D.arena, choices=ARENAS, help=f"{' or '.join(ARENAS)} (default {D.arena})")
+    p.add_argument("--objects", type=int, default=D.objects, help=f"objects per scene, 1 to {MAX_OBJECTS} (default {D.objects})")
+    p.add_argument("--geometry", default=D.geometry, help=f"blocks: {' or '.join(GEOMETRIES)} shapes (default {D.geometry})")
+    p.add_argument("--background", default=D.background, help=f"table: {' or '.join(BACKGROUNDS)} (default {D.background})")
+    p.add_argument("--camera", default=None, help=f"the planning view, from {', '.join(CAMERAS)}; must be the model's (default: the model's)")
+    p.add_argument("--image-size", type=int, default=None, help="must equal the model's (default: the model's)")
+    p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects folder for --arena ycb (default $KINET_YCB_ROOT)")
+    p.add_argument("--seed", type=int, default=D.seed, help=f"scenes of episode i derive from it and i (default {D.seed})")
+    p.add_argument("--out", type=Path, default=None, help="run folder; new or empty unless --resume (default logs/plan/<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out: finished episodes are read back, not redone")
+    p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="also write a rerun recording of every episode")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
+    return p.parse_args(argv)
+
+
+def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanConfig:
+    """The validated config; CheckpointError when the world asked for differs from what the model saw."""
+    if args.image_size is not None and args.image_size != model_size:
+        raise CheckpointError(f"--image-size {args.image_size} differs from the model's {model_size} px frames ({args.checkpoint})")
+    camera = args.camera or model_camera
+    if camera != model_camera:
+        raise CheckpointError(f"--camera {camera!r} differs from the camera the model was trained on ({model_camera!r}, {args.checkpoint})")
+    if args.resume and args.out is None:
+        raise KinetError("--resume needs --out: the folder of the run to continue")
+    out = args.out or Path("logs/plan") / time.strftime("%Y%m%d-%H%M%S")
+    planners = tuple(p.strip() for p in args.planner.split(",") if p.strip())
+    return PlanConfig(checkpoint=args.checkpoint, out=out, arena=args.arena, objects=args.objects, geometry=args.geometry,
+                      background=args.background, camera=camera, image_size=model_size, steps=args.steps,
+                      episodes=args.episodes, planners=planners, candidates=args.candidates, horizon=args.horizon,
+                      iterations=args.iterations, seed=args.seed, ycb_root=args.ycb_root)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    import numpy as np
+    import torch
+
+    for dtype in (np.float32, np.float64):  # cache finfo before denormals flush, or numpy warns that they are zero
+        np.finfo(dtype)
+    torch.set_flush_denormal(True)
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    from kinet_manip.learn.inference import load_trained
+    from kinet_manip.planning.run import PLOT, SUMMARY, prepare_output, run_plan
+
+    try:
+        model, trained = load_trained(args.checkpoint)
+        config = build(args, model.config.image_size, trained.get("camera", "top"))
+        if args.rerun is not None and args.rerun.suffix != ".rrd":
+            raise KinetError(f"--rerun {args.rerun} must end in .rrd")
+        prepare_output(config, args.resume)
+    except KinetError as exc:
+        return fail(PROG, exc, OPTIONS)
+    print(f"planning with {', '.join(config.planners)}: {config.episodes} episodes x {config.steps} steps, {config.objects} "
+          f"{config.arena} ({config.geometry}, {config.background}), {config.camera} view, into {config.out}", flush=True)
+    t0 = time.perf_counter()
+    try:
+        summary = run_plan(config, model, lambda line: print(line, flush=True))
+    except KeyboardInterrupt:
+        given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--resume"]
+        if "--out" not in given:
+            given += ["--out", str(config.out)]
+        print(f"\ninterrupted; finished episodes are kept in {config.out}. Continue with:\n"
+              f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume", file=sys.stderr)
+        return 130
+    except KinetError as exc:
+        return fail(PROG, exc, OPTIONS)
+    for name, s in summary["planners"].items():
+        print(f"{name}: mean distance to goal {s['start_mm']:.0f} -> {s['final_mm']:.0f} mm ({100 * s['reduction']:.0f}% closer), "
+              f"success {100 * s['success_rate']:.0f}%, {s['plan_ms_mean']:.1f} ms per decision")
+    if args.rerun is not None:
+        from kinet_manip.viz.rerun_episode import write_recording
+
+        files = [Path(f) for s in summary["planners"].values() for f in s["episode_files"]]
+        print(f"rerun recording: {write_recording(files, args.rerun, application_id='kinet_manip_plan')}")
+    print(f"took {time.perf_counter() - t0:.0f} s; summary {config.out / SUMMARY}, plot {config.out / PLOT}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""Candidate pushes in image space, drawn the same way for every planner.
+
+A candidate starts a little behind an anchor point (a detected keypoint) and runs through it in a
+random direction, as GraphMPC samples them (DESIGN.md section 6: start near a keypoint, random
+direction and length); a quarter of them pass through a random image point instead. Lengths and gaps default to the collection policy's, in pixels of a 64 px top
+view (4-15 cm pushes are 3.5-16 px there, measured on logs/blocks3k), and scale with the image size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from kinet_manip.errors import ConfigError
+
+MAX_ROUNDS = 8  # draws of 2n before the sampler fills up with unchecked candidates
+
+
+@dataclass(frozen=True)
+class PushSampler:
+    """Pushes (u0, v0, u1, v1) in pixels of an image_size x image_size view."""
+
+    image_size: int = 64
+    min_length: float = 4.0  # px at 64 px
+    max_length: float = 16.0
+    min_gap: float = 4.0  # px behind the anchor where the pusher starts: keypoints sit on edges and corners,
+    max_gap: float = 9.0  # and the closed gripper (2 cm, about 2 px) must clear the block it pushes
+    explore: float = 0.25  # share of candidates through a uniformly drawn image point instead of a keypoint,
+    # so that an object the detector missed can still be pushed (and the oracle and random planners, which
+    # share this sampler, are not limited by the model's keypoints)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_length <= self.max_length:
+            raise ConfigError(f"min_length and max_length must satisfy 0 < min <= max, got {self.min_length}, {self.max_length}")
+        if not 0.0 <= self.explore <= 1.0:
+            raise ConfigError(f"explore must be a share in [0, 1], got {self.explore}")
+        if not 0 <= self.min_gap <= self.max_gap:
+            raise ConfigError(f"min_gap and max_gap must satisfy 0 <= min <= max, got {self.min_gap}, {self.max_gap}")
+
+    @property
+    def scale(self) -> float:
+        return self.image_size / 64.0
+
+    def sample(self, rng: np.random.Generator, anchors: np.ndarray, n: int,
+               valid: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+        """(n, 4) pushes through anchors (A, 2) pixels, each anchor equally likely; inside the image.
+        valid: (M, 4) -> (M,) bool, e.g. both ends inside the arm's push region; candidates it refuses
+        are drawn again (a few rounds), so that every planner spends its budget on feasible pushes."""
+        if n < 1:
+            raise ConfigError(f"candidates must be a positive integer, got {n}")
+        if valid is None:
+            return self._draw(rng, anchors, n)
+        kept = np.zeros((0, 4))
+        for _ in range(MAX_ROUNDS):
+            draw = self._draw(rng, anchors, 2 * n)
+            kept = np.concatenate([kept, draw[np.asarray(valid(draw), dtype=bool)]])[:n]
+            if len(kept) == n:
+                return kept
+        return np.concatenate([kept, self._draw(rng, anchors, n - len(kept))])
+
+    def _draw(self, rng: np.random.Generator, anchors: np.ndarray, n: int) -> np.ndarray:
+        anchors = np.asarray(anchors, dtype=float).reshape(-1, 2)
+        if len(anchors) == 0:
+            anchors = rng.uniform(0, self.image_size - 1, size=(1, 2))
+        pick = anchors[rng.integers(len(anchors), size=n)]
+        wander = rng.random(n) < self.explore
+        pick[wander] = rng.uniform(0, self.image_size - 1, size=(int(wander.sum()), 2))
+        heading = rng.uniform(-np.pi, np.pi, size=n)
+        direction = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        gap = rng.uniform(self.min_gap, self.max_gap, size=(n, 1)) * self.scale
+        length = rng.uniform(self.min_length, self.max_length, size=(n, 1)) * self.scale
+        start = pick - gap * direction
+        end = start + length * direction
+        return self.clip(np.concatenate([start, end], axis=1))
+
+    def in_region(self, camera, region) -> Callable[[np.ndarray], np.ndarray]:
+        """A `valid` check: both ends of a push, mapped through `camera` (sim.cameras.CameraModel) onto
+        the table plane, lie inside `region` (sim.workspace.Region)."""
+        def valid(pushes: np.ndarray) -> np.ndarray:
+            points = camera.rays_to_plane(np.asarray(pushes, dtype=float).reshape(-1, 2, 2))
+            return region.inside(points[..., :2]).all(axis=-1)
+        return valid
+
+    def clip(self, pushes: np.ndarray) -> np.ndarray:
+        """Pushes moved inside the image (pixel centres 0 .. image_size - 1)."""
+        return np.clip(pushes, 0.0, self.image_size - 1.0)

@@ -1,0 +1,164 @@
+"""One closed-loop rearrangement episode: a goal scene shown as an image, a start scene, and T steps
+of plan -> push primitive (pixels -> table plane -> mink IK) -> execute -> observe.
+
+Episode i's scenes depend only on (seed, i), so every planner faces the same goals and starts. The
+episode is written under the MCAP episode contract plus the planning topics (schema.GOAL_IMAGE_TOPIC,
+GOAL_OBJECTS_TOPIC, PLAN_STEP_TOPIC), so `replay` reads it like a collected one.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from kinet_manip.collection.episode import (
+    EpisodeSink,
+    episode_seed,
+    execute_logged,
+    log_boundary,
+    log_start,
+    push_record,
+    world_metadata,
+)
+from kinet_manip.config import PlanConfig
+from kinet_manip.data.schema import seconds_to_ns
+from kinet_manip.errors import PushRejected
+from kinet_manip.model.kinet import KINet
+from kinet_manip.planning.planners import PlannerSettings, make_planner
+
+MAX_TRIES = 32  # candidates tried per step, best first, before the step is given up
+SUCCESS_RADIUS = 0.02  # m: every object this close to its goal (DESIGN.md section 7)
+
+
+def goal_distances(poses: np.ndarray, goal_poses: np.ndarray) -> np.ndarray:
+    """(N,) metres: each object's distance to its goal on the table plane."""
+    return np.linalg.norm(np.asarray(poses)[:, :2] - np.asarray(goal_poses)[:, :2], axis=1)
+
+
+@dataclass
+class EpisodeOutcome:
+    """What one episode did. distances[s] is after s steps (row 0: the start)."""
+
+    planner: str
+    index: int
+    seed: int
+    distances: np.ndarray  # (T + 1, N) m
+    pushes: list[list[float] | None]  # the executed push per step, (u0, v0, u1, v1) pixels; None if none could run
+    timing: dict[str, list[float]] = field(default_factory=dict)  # seconds per step: plan, ik, sim, render
+    path: str | None = None
+
+    @property
+    def success(self) -> bool:
+        return bool(np.all(self.distances[-1] < SUCCESS_RADIUS))
+
+    def to_json(self) -> dict:
+        return {
+            "planner": self.planner, "index": self.index, "seed": self.seed, "path": self.path,
+            "mean_distance_mm": (self.distances.mean(axis=1) * 1e3).round(3).tolist(),
+            "distances_mm": (self.distances * 1e3).round(3).tolist(),
+            "pushes": self.pushes, "success": self.success,
+            "timing": {k: [round(v, 5) for v in vs] for k, vs in self.timing.items()},
+        }
+
+
+def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
+                open_sink: Callable[[dict], EpisodeSink]) -> EpisodeOutcome:
+    """Run episode `index` with one planner; every message goes to the sink `open_sink(metadata)` returns."""
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.workspace import PUSH_REGION
+    from kinet_manip.sim.world import PushWorld
+
+    seed = episode_seed(config.seed, index)
+    camera = config.camera
+    with PushWorld(config.world(), seed=seed) as world:
+        pusher = Pusher(world)
+        pusher.reset()  # the goal scene
+        goal_poses, goal_image = world.object_poses(), world.render(camera)
+        world.place_objects()  # the start scene; the planner sees only the goal image
+        world.settle(pusher.home_q, 0.3)
+        settings = PlannerSettings(candidates=config.candidates_for(planner_name), horizon=config.horizon,
+                                   iterations=config.iterations)
+        valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION)
+        planner = make_planner(planner_name, model, goal_image, settings, pusher=pusher, camera=camera, goal_poses=goal_poses,
+                               valid=valid)
+        rng = np.random.default_rng([seed, 3])
+        metadata = {
+            "index": index, "seed": seed, "run_seed": config.seed, "arena": config.arena, "geometry": config.geometry,
+            "background": config.background, "cameras": [camera], "push_camera": camera, "image_size": config.image_size,
+            "planning": {"planner": planner_name, "checkpoint": str(config.checkpoint), "steps": config.steps,
+                         "candidates": settings.candidates, "horizon": settings.horizon, "iterations": settings.iterations},
+        } | world_metadata(world)
+        joint_names = list(world.robot.robot_joints)
+        cam_model = world.cameras[camera]
+        distances = [goal_distances(world.object_poses(), goal_poses)]
+        pushes: list[list[float] | None] = []
+        timing: dict[str, list[float]] = {"plan": [], "ik": [], "sim": [], "render": []}
+        t0 = world.time
+        attempts = 0
+        with open_sink(metadata) as sink:
+            log_start(sink, world)
+            sink.goal(0, camera, goal_image, goal_poses)
+            for step in range(config.steps):
+                t_ns = seconds_to_ns(world.time - t0)
+                decision = planner.decide(world.render(camera), rng)
+                t_ik = time.perf_counter()
+                chosen, plan, tried, rejected = None, None, 0, []
+                for i, c in enumerate(decision.candidates[:MAX_TRIES]):
+                    tried += 1
+                    try:
+                        push = pusher.push_from_pixels(camera, c[:2], c[2:])
+                    except PushRejected:
+                        continue  # a pixel off the table has no world point to log
+                    try:
+                        plan = pusher.plan(push)
+                    except PushRejected as exc:
+                        rejected.append((push_record(attempts, camera, cam_model, push), exc.reason))
+                        attempts += 1
+                        continue
+                    chosen = i
+                    break
+                ik_seconds = time.perf_counter() - t_ik
+                sink.plan_step(t_ns, {
+                    "step": step, "planner": planner_name, "camera": camera,
+                    "candidates": decision.candidates.round(3).tolist(),
+                    "scores": [float(s) if np.isfinite(s) else -1e9 for s in decision.scores],
+                    "chosen": chosen, "tried": tried,
+                    "keypoints": decision.keypoints.round(3).tolist(), "goal_keypoints": decision.goal_keypoints.round(3).tolist(),
+                    "predicted_keypoints": decision.predicted.round(3).tolist(), "plan_seconds": decision.seconds,
+                    "distances_before": distances[-1].tolist(), "history": decision.history,
+                })
+                for record, reason in rejected:
+                    sink.push(t_ns, record | {"executed": False, "reason": reason})
+                timing["plan"].append(decision.seconds)
+                timing["ik"].append(ik_seconds)
+                if plan is None:
+                    pushes.append(None)
+                    timing["sim"].append(0.0)
+                    timing["render"].append(0.0)
+                    distances.append(distances[-1])
+                    continue
+                sink.push(t_ns, push_record(attempts, camera, cam_model, plan.push))
+                attempts += 1
+                result, t_end = execute_logged(sink, pusher, plan, t0, joint_names)
+                t_render = time.perf_counter()
+                log_boundary(sink, world, t_end)
+                timing["render"].append(time.perf_counter() - t_render)
+                timing["sim"].append(result.wall_time)
+                pushes.append([round(float(v), 3) for v in decision.candidates[chosen]])
+                distances.append(goal_distances(world.object_poses(), goal_poses))
+    return EpisodeOutcome(planner_name, index, seed, np.array(distances), pushes, timing)
+
+
+def write_episode(config: PlanConfig, model: KINet, planner_name: str, index: int, out_dir: Path) -> EpisodeOutcome:
+    """Run episode `index` into out_dir/episode_<index>.mcap (through a .partial file)."""
+    from kinet_manip.data.schema import episode_name
+    from kinet_manip.data.writer import EpisodeWriter
+
+    out_dir = Path(out_dir)
+    outcome = run_episode(config, model, planner_name, index, lambda metadata: EpisodeWriter(out_dir, index, metadata))
+    outcome.path = str(out_dir / episode_name(index))
+    return outcome

@@ -1,0 +1,68 @@
+"""Scores image-space pushes with a trained KINet: predicted graphs against the goal graph.
+
+S(G^, G_goal) is the graph similarity the contrastive loss trains (model/losses.graph_similarity), so
+the planner ranks pushes by how much the graph it predicts looks like the goal's. Every candidate of
+a step is predicted in one batched forward pass; sequences roll the prediction forward, re-encoding
+each predicted node from its predicted position and the current visual feature.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
+from kinet_manip.model.graph import Graph
+from kinet_manip.model.kinet import KINet
+from kinet_manip.model.losses import graph_similarity
+
+
+def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
+    """(H, W, 3) uint8 to (1, 3, H, W) float in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float().div(255).to(device)
+
+
+class GraphScorer:
+    """A model and a goal: encodes observations and scores candidate pushes (higher is closer)."""
+
+    def __init__(self, model: KINet, goal_image: np.ndarray) -> None:
+        self.model = model.eval()
+        self.device = next(model.parameters()).device
+        self.size = model.config.image_size
+        self.goal = self.encode(goal_image)
+
+    @torch.no_grad()
+    def encode(self, image: np.ndarray) -> Graph:
+        return self.model.encode(image_tensor(image, self.device))
+
+    def keypoints_px(self, graph: Graph) -> np.ndarray:
+        """(K, 2) pixels of a single graph's keypoints."""
+        return normalised_to_pixels(graph.xy[0].cpu().numpy(), self.size, self.size)
+
+    def _pushes(self, pushes_px: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(pixels_to_normalised(pushes_px, self.size, self.size)).float().to(self.device)
+
+    @torch.no_grad()
+    def score(self, graph: Graph, pushes_px: np.ndarray) -> np.ndarray:
+        """(M,) scores of one-step pushes (M, 4) pixels from `graph`, in one batch."""
+        return self.score_sequences(graph, np.asarray(pushes_px, dtype=float)[:, None, :])
+
+    @torch.no_grad()
+    def score_sequences(self, graph: Graph, sequences_px: np.ndarray) -> np.ndarray:
+        """(M,) scores of push sequences (M, H, 4) pixels: the graph after the last push against the goal."""
+        m, horizon, _ = sequences_px.shape
+        pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
+        current = graph.repeat(m) if graph.xy.shape[0] == 1 else graph
+        prediction = None
+        for h in range(horizon):
+            prediction = self.model.predict(current, pushes[:, h])
+            if h + 1 < horizon:
+                current = self.model.node_encoder(prediction.xy_next, current.visual)
+        assert prediction is not None
+        return graph_similarity(prediction.nodes_next, self.goal.nodes, self.model.config.temperature)[:, 0].cpu().numpy()
+
+    @torch.no_grad()
+    def predicted_keypoints(self, graph: Graph, push_px: np.ndarray) -> np.ndarray:
+        """(K, 2) pixels: where the model expects the keypoints after one push (4,) pixels."""
+        prediction = self.model.predict(graph, self._pushes(np.asarray(push_px, dtype=float)[None]))
+        return normalised_to_pixels(prediction.xy_next[0].cpu().numpy(), self.size, self.size)

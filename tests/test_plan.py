@@ -1,0 +1,194 @@
+"""Planning: pixel pushes on the table, the planners on a small real model, the closed loop and its CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from kinet_manip.config import ModelConfig, PlanConfig
+from kinet_manip.learn.checkpoint import make_state, save_checkpoint
+from kinet_manip.model.kinet import KINet
+from kinet_manip.plan import main as plan_main
+from kinet_manip.planning.candidates import PushSampler
+from kinet_manip.planning.closed_loop import run_episode
+from kinet_manip.planning.planners import PlannerSettings, make_planner
+from kinet_manip.planning.scoring import GraphScorer
+from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
+
+SMALL = ModelConfig(keypoints=4, channels=(8, 8, 16), node_dim=16, hidden=32)
+
+
+@pytest.fixture(scope="module")
+def model() -> KINet:
+    torch.manual_seed(0)
+    return KINet(SMALL).eval()
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, model) -> Path:
+    """A run folder holding the small model as `train` saves it (trained on the top camera)."""
+    run = tmp_path_factory.mktemp("run")
+    save_checkpoint(run / "last.pt", make_state(model=model.state_dict(), step=0, epoch=0,
+                                                config={"model": SMALL.to_json(), "camera": "top"}))
+    return run
+
+
+class NullSink:
+    def __getattr__(self, name):
+        return lambda *a, **k: None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+
+def test_a_pixel_push_moves_the_block_along_its_table_line(one_block):
+    world, pusher = one_block
+    pusher.reset()
+    spec = world.objects[0]
+    world.set_object_poses(np.r_[PUSH_REGION.centre, TABLE_TOP_Z + spec.bottom_offset, 1, 0, 0, 0][None])
+    world.settle(pusher.home_q, 0.2)
+    cam = world.cameras["top"]
+    centre = cam.project(np.r_[world.object_poses()[0, :2], TABLE_TOP_Z])
+    direction = np.array([np.cos(0.6), np.sin(0.6)])
+    start_px, end_px = centre - 6.0 * direction, centre + 6.0 * direction
+    push = pusher.push_from_pixels("top", start_px, end_px)
+    result = pusher.push(push)
+    aimed = cam.pixel_to_table(start_px)[:2]
+    t0, _ = result.plan.trajectory.window("push")
+    at_start = result.site_path[int(round(t0 / world.timestep))]
+    assert np.linalg.norm(at_start[:2] - aimed) < 0.01  # the executed push starts within 1 cm of the pixel's point
+    line = (cam.pixel_to_table(end_px) - cam.pixel_to_table(start_px))[:2]
+    moved = result.objects_after[0, :2] - result.objects_before[0, :2]
+    assert np.linalg.norm(moved) > 0.02
+    assert np.degrees(np.arccos(moved @ line / np.linalg.norm(moved) / np.linalg.norm(line))) < 30.0
+
+
+def test_the_sampler_pushes_through_anchors_inside_the_image_and_the_check():
+    sampler = PushSampler(explore=0.0)
+    rng = np.random.default_rng(0)
+    anchors = np.array([[20.0, 30.0], [40.0, 12.0]])
+    pushes = sampler.sample(rng, anchors, 500)
+    assert pushes.shape == (500, 4) and pushes.min() >= 0 and pushes.max() <= 63
+    # the line through start and end passes (near) an anchor, start behind it
+    start, end = pushes[:, :2], pushes[:, 2:]
+    d = (end - start) / np.linalg.norm(end - start, axis=1, keepdims=True)
+    offsets = anchors[None] - start[:, None]
+    across = np.abs(offsets[..., 0] * d[:, None, 1] - offsets[..., 1] * d[:, None, 0]).min(axis=1)
+    assert np.mean(across < 1e-6) > 0.9  # clipping at the border bends a few
+    left = sampler.sample(rng, anchors, 200, valid=lambda p: p[:, 0] < 25.0)
+    assert np.all(left[:, 0] < 25.0)
+
+
+@pytest.fixture(scope="module")
+def scene(three_blocks):
+    world, pusher = three_blocks
+    pusher.reset()
+    goal = world.render("top")
+    pusher.reset()
+    return world, goal, world.render("top")
+
+
+def test_graphmpc_executes_its_best_candidate_scored_in_one_batch(model, scene):
+    _, goal, image = scene
+    planner = make_planner("graphmpc", model, goal, PlannerSettings(candidates=64))
+    decision = planner.decide(image, np.random.default_rng(1))
+    assert decision.scores[0] == decision.scores.max() and np.all(np.diff(decision.scores) <= 0)
+    scorer = GraphScorer(model, goal)
+    graph = scorer.encode(image)
+    one_by_one = np.array([scorer.score(graph, c[None])[0] for c in decision.candidates[:8]])
+    np.testing.assert_allclose(one_by_one, decision.scores[:8], rtol=1e-5, atol=1e-6)
+
+
+def test_every_planner_draws_the_same_candidates(model, scene):
+    _, goal, image = scene
+    sets = []
+    for name in ("graphmpc", "random", "cem"):
+        d = make_planner(name, model, goal, PlannerSettings(candidates=32, iterations=1, horizon=1)).decide(image, np.random.default_rng(7))
+        sets.append({tuple(np.round(c, 6)) for c in d.candidates})
+    assert sets[0] == sets[1] == sets[2]
+
+
+def test_cem_elite_score_never_falls(model, scene):
+    _, goal, image = scene
+    decision = make_planner("cem", model, goal, PlannerSettings(candidates=64, horizon=3, iterations=5)).decide(image, np.random.default_rng(3))
+    assert len(decision.history) == 5
+    assert all(b >= a - 1e-6 for a, b in zip(decision.history, decision.history[1:])), decision.history
+    assert decision.scores[0] == decision.scores.max()
+
+
+def test_the_oracle_beats_random_and_its_trials_replay_exactly(model, tmp_path):
+    config = PlanConfig(checkpoint=tmp_path, out=tmp_path, steps=3, candidates=12, seed=4)
+    oracle = run_episode(config, model, "oracle", 0, lambda meta: NullSink())
+    rand = run_episode(config, model, "random", 0, lambda meta: NullSink())
+    np.testing.assert_allclose(oracle.distances[0], rand.distances[0])  # the same start and goal
+    assert oracle.distances[-1].mean() < rand.distances[-1].mean()
+    assert oracle.distances[-1].mean() < oracle.distances[0].mean()
+
+
+def _cli(args: list[str], capsys) -> tuple[int, str, str]:
+    code = plan_main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--image-size", "32"], "--image-size"),
+    (["--camera", "angled"], "--camera"),
+    (["--planner", "greedy"], "planner"),
+    (["--candidates", "0"], "--candidates"),
+    (["--steps", "0"], "--steps"),
+])
+def test_bad_input_exits_2_with_one_line(checkpoint, tmp_path, capsys, extra, needle):
+    out = tmp_path / "out"
+    code, _, err = _cli(["--checkpoint", str(checkpoint), "--out", str(out), *extra], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
+def test_a_missing_checkpoint_or_a_used_folder_is_refused(checkpoint, tmp_path, capsys):
+    code, _, err = _cli(["--checkpoint", str(tmp_path / "nothing"), "--out", str(tmp_path / "a")], capsys)
+    assert code == 2 and "nothing" in err and len(err.strip().splitlines()) == 1
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "keep.txt").write_text("mine")
+    code, _, err = _cli(["--checkpoint", str(checkpoint), "--out", str(used)], capsys)
+    assert code == 2 and "--resume" in err and sorted(p.name for p in used.iterdir()) == ["keep.txt"]
+
+
+def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint, tmp_path, capsys):
+    from kinet_manip.data.check import inspect
+    from kinet_manip.data.reader import open_episode
+
+    out, rrd = tmp_path / "plan", tmp_path / "plan.rrd"
+    args = ["--checkpoint", str(checkpoint), "--planner", "graphmpc,random", "--episodes", "1", "--steps", "2",
+            "--candidates", "32", "--out", str(out), "--threads", "1"]
+    code, stdout, err = _cli([*args, "--rerun", str(rrd)], capsys)
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    for name in ("graphmpc", "random"):
+        s = summary["planners"][name]
+        assert len(s["mean_distance_mm"]) == 3 and all(np.isfinite(s["mean_distance_mm"]))
+        report = inspect(out / name)
+        assert report.ok, report.problems
+        ep = open_episode(out / name / "episode_000000.mcap")
+        steps = ep.planning.steps
+        assert len(steps) == 2 and all(len(st["candidates"]) == 32 for st in steps)
+        assert ep.planning.goal_image.shape == (64, 64, 3)
+        chosen = [st for st in steps if st["chosen"] is not None]
+        np.testing.assert_allclose(ep.executed_pushes("top"), [st["candidates"][st["chosen"]] for st in chosen], atol=0.02)
+    assert summary["planners"]["graphmpc"]["mean_distance_mm"][0] == summary["planners"]["random"]["mean_distance_mm"][0]
+    assert (out / "distance.png").stat().st_size > 1000
+    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
+    code, stdout, err = _cli([*args, "--resume"], capsys)
+    assert code == 0 and stdout.count("found finished") == 2, stdout
+    assert json.loads((out / "summary.json").read_text())["planners"] == summary["planners"]
