@@ -1,8 +1,11 @@
 """Score a training run's checkpoints on all of its held-out episodes (DESIGN.md section 7 metrics).
 
     .venv/bin/python bench/evaluate_checkpoint.py --run logs/runs/blocks3k-kinet --data logs/blocks3k
+    .venv/bin/python bench/evaluate_checkpoint.py --run logs/runs/blocks3k-kinet --test logs/blocks-test
 
-Training validates on at most 256 transitions per epoch; this reads every held-out transition.
+Training validates on at most 256 transitions per epoch; this reads every held-out transition. best.pt
+is chosen by validation coverage, so its validation score is optimistic; --test scores every episode
+of a dataset the run never saw (another collection seed), which is not.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.learn.evaluate import evaluate
 from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.trainer import episode_files
 
 KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec")
 
@@ -23,12 +27,18 @@ KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_fo
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, required=True)
-    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--data", type=Path, help="the training dataset: score its held-out episodes")
+    p.add_argument("--test", type=Path, help="score every episode of this dataset instead")
     args = p.parse_args()
+    if (args.data is None) == (args.test is None):
+        p.error("give exactly one of --data and --test")
     meta = json.loads((args.run / "config.json").read_text())
-    val = [args.data / name for name in meta["val_episodes"]]
-    ds = PushTransitions(val, camera=meta["train"]["camera"], with_states=True)
-    print(f"{args.run}: {len(val)} held-out episodes, {len(ds)} transitions\n")
+    if args.test is not None:
+        files, what = episode_files(args.test), f"every episode of {args.test}"
+    else:
+        files, what = [args.data / name for name in meta["val_episodes"]], "held-out episodes"
+    ds = PushTransitions(files, camera=meta["train"]["camera"], with_states=True)
+    print(f"{args.run}: {len(files)} {what}, {len(ds)} transitions\n")
     print("| checkpoint | step | " + " | ".join(KEYS) + " | position error vs nothing moves |")
     print("|---|---|" + "---|" * len(KEYS) + "---|")
     for name in ("best.pt", "last.pt"):

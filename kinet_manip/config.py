@@ -291,6 +291,7 @@ class TrainConfig:
 
 
 PLANNER_NAMES = ("graphmpc", "cem", "random", "oracle")
+PLAN_SCORES = ("graph", "keypoints")
 
 
 @dataclass(frozen=True)
@@ -304,6 +305,9 @@ class PlanConfig:
     planners: which to run, each on the same seeded scenes (episode i's scene depends on seed and i).
     candidates: pushes scored per decision; None: 256 for the model planners, 16 for the oracle,
         which simulates every one (about 0.3 s each here).
+    score: how graphmpc and cem compare a predicted graph with the goal's: "keypoints", the mean distance
+        between corresponding keypoints, or "graph", the paper's embedding similarity, which moved the
+        objects away from their goals here (planning.scoring, README).
     horizon, iterations: CEM's sequence length and refits (3 and 3: a few pushes ahead, cheap).
     """
 
@@ -319,6 +323,7 @@ class PlanConfig:
     episodes: int = 5
     planners: tuple[str, ...] = ("graphmpc",)
     candidates: int | None = None
+    score: str = "keypoints"
     horizon: int = 3
     iterations: int = 3
     seed: int = 0
@@ -326,6 +331,8 @@ class PlanConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "checkpoint", Path(self.checkpoint))
+        if self.score not in PLAN_SCORES:
+            raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {self.score!r}")
         object.__setattr__(self, "out", Path(self.out))
         planners = tuple(self.planners)
         if not planners or any(p not in PLANNER_NAMES for p in planners) or len(set(planners)) != len(planners):

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from kinet_manip.cli import Parser, fail
-from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, PLANNER_NAMES, PlanConfig
+from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, PLAN_SCORES, PLANNER_NAMES, PlanConfig
 from kinet_manip.errors import CheckpointError, KinetError
 
 PROG = "python -m kinet_manip.plan"
@@ -40,6 +40,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=D.steps, help=f"pushes per episode (default {D.steps}, as in the paper)")
     p.add_argument("--candidates", type=int, default=None,
                    help="pushes scored per decision (default 256; the oracle, which simulates each, 16)")
+    p.add_argument("--score", default=D.score, choices=PLAN_SCORES,
+                   help="graph: the paper's graph similarity to the goal; keypoints: distance of corresponding keypoints (default keypoints)")
     p.add_argument("--horizon", type=int, default=D.horizon, help=f"cem: pushes per sequence (default {D.horizon})")
     p.add_argument("--iterations", type=int, default=D.iterations, help=f"cem: refits per decision (default {D.iterations})")
     p.add_argument("--arena", default=D.arena, choices=ARENAS, help=f"{' or '.join(ARENAS)} (default {D.arena})")
@@ -70,7 +72,7 @@ def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanC
     planners = tuple(p.strip() for p in args.planner.split(",") if p.strip())
     return PlanConfig(checkpoint=args.checkpoint, out=out, arena=args.arena, objects=args.objects, geometry=args.geometry,
                       background=args.background, camera=camera, image_size=model_size, steps=args.steps,
-                      episodes=args.episodes, planners=planners, candidates=args.candidates, horizon=args.horizon,
+                      episodes=args.episodes, planners=planners, candidates=args.candidates, score=args.score, horizon=args.horizon,
                       iterations=args.iterations, seed=args.seed, ycb_root=args.ycb_root)
 
 

@@ -8,7 +8,7 @@ import torch
 from kinet_manip.config import ModelConfig
 from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.kinet import KINet
-from kinet_manip.model.keypoints import cell_centres, gaussian_maps
+from kinet_manip.model.keypoints import cell_centres, competing, gaussian_maps
 
 B, K, S = 4, 5, 32
 
@@ -103,6 +103,23 @@ def test_keypoints_sit_where_the_heatmap_peaks():
     maps = gaussian_maps(xy, 32, 32, 0.05, 32)
     row, col = divmod(int(maps.flatten().argmax()), 32)
     assert abs(2 * col / 31 - 1 - 0.25) < 2 / 31 and abs(2 * row / 31 - 1 + 0.5) < 2 / 31
+
+
+def test_competing_heatmaps_send_a_second_keypoint_to_another_object():
+    """Two keypoints both respond most to cell A (keypoint 0 more strongly); keypoint 1 also responds to B.
+    Alone, keypoint 1 peaks at A; competing for cells, it moves to B while keypoint 0 keeps A."""
+    logits = torch.zeros(1, 2, 4, 4)
+    logits[0, 0, 1, 1] = 8.0  # A
+    logits[0, 1, 1, 1] = 6.0
+    logits[0, 1, 2, 3] = 5.0  # B
+    plain = torch.softmax(logits.flatten(2), -1)
+    fought = torch.softmax(competing(logits).flatten(2), -1)
+    a, b = 1 * 4 + 1, 2 * 4 + 3
+    assert int(plain[0, 1].argmax()) == a and int(plain[0, 0].argmax()) == a
+    assert int(fought[0, 1].argmax()) == b and int(fought[0, 0].argmax()) == a
+    model = small(competition=True)
+    out = model(*batch())
+    assert torch.isfinite(out.losses["total"]) and torch.allclose(out.kp0.heatmaps.sum((-2, -1)), torch.ones(B, K))
 
 
 def test_it_learns_the_keypoint_forward_model_on_a_handful_of_transitions():

@@ -40,6 +40,12 @@ def gaussian_maps(xy: torch.Tensor, height: int, width: int, sigma: float, image
     return torch.exp(-d2 / (2.0 * sigma**2))
 
 
+def competing(logits: torch.Tensor) -> torch.Tensor:
+    """Heatmap logits (B, K, h, w) reweighed by each cell's share among the K keypoints (a softmax over
+    K): a cell one keypoint claims is dimmed for the others, so keypoints cannot all sit on one object."""
+    return logits + torch.log_softmax(logits, dim=1)
+
+
 @dataclass
 class Keypoints:
     xy: torch.Tensor  # (B, K, 2)
@@ -76,9 +82,7 @@ class KeypointDetector(nn.Module):
         features = self.stage3(s2)
         logits = self.head(features)
         if self.competition:
-            # Each cell's share among the keypoints (a softmax over K) weighs every keypoint's heatmap there,
-            # so a cell one keypoint claims is dimmed for the others: keypoints cannot all sit on one object.
-            logits = logits + torch.log_softmax(logits, dim=1)
+            logits = competing(logits)
         b, k, h, w = logits.shape
         heatmaps = torch.softmax(logits.view(b, k, h * w), dim=-1).view(b, k, h, w)
         ys = cell_centres(h, self.image_size, images.device)

@@ -80,7 +80,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         goal_poses, goal_image = world.object_poses(), world.render(camera)
         world.place_objects()  # the start scene; the planner sees only the goal image
         world.settle(pusher.home_q, 0.3)
-        settings = PlannerSettings(candidates=config.candidates_for(planner_name), horizon=config.horizon,
+        settings = PlannerSettings(candidates=config.candidates_for(planner_name), score=config.score, horizon=config.horizon,
                                    iterations=config.iterations)
         valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION)
         planner = make_planner(planner_name, model, goal_image, settings, pusher=pusher, camera=camera, goal_poses=goal_poses,
@@ -90,7 +90,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
             "index": index, "seed": seed, "run_seed": config.seed, "arena": config.arena, "geometry": config.geometry,
             "background": config.background, "cameras": [camera], "push_camera": camera, "image_size": config.image_size,
             "planning": {"planner": planner_name, "checkpoint": str(config.checkpoint), "steps": config.steps,
-                         "candidates": settings.candidates, "horizon": settings.horizon, "iterations": settings.iterations},
+                         "candidates": settings.candidates, "score": settings.score, "horizon": settings.horizon, "iterations": settings.iterations},
         } | world_metadata(world)
         joint_names = list(world.robot.robot_joints)
         cam_model = world.cameras[camera]

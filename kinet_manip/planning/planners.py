@@ -25,9 +25,11 @@ from kinet_manip.planning.scoring import GraphScorer
 @dataclass(frozen=True)
 class PlannerSettings:
     """candidates: pushes scored per decision (CEM: its population); the oracle simulates each one,
-    so it defaults to fewer. horizon, iterations, elite_fraction: CEM's search (horizon 1 is one-step)."""
+    so it defaults to fewer. score: how the model planners compare a predicted graph with the goal's
+    (scoring.SCORES). horizon, iterations, elite_fraction: CEM's search (horizon 1 is one-step)."""
 
     candidates: int = 256
+    score: str = "keypoints"
     horizon: int = 3
     iterations: int = 3
     elite_fraction: float = 0.1
@@ -69,7 +71,7 @@ class Planner:
                  valid: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.settings = settings
         self.valid = valid
-        self.scorer = GraphScorer(model, goal_image)
+        self.scorer = GraphScorer(model, goal_image, settings.score)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
 
     def decide(self, image: np.ndarray, rng: np.random.Generator) -> Decision:

@@ -1,7 +1,8 @@
 """Scores image-space pushes with a trained KINet: predicted graphs against the goal graph.
 
-S(G^, G_goal) is the graph similarity the contrastive loss trains (model/losses.graph_similarity), so
-the planner ranks pushes by how much the graph it predicts looks like the goal's. Every candidate of
+The planner ranks pushes by how close the graph it predicts comes to the goal's: by corresponding
+keypoint positions, or by S(G^, G_goal), the similarity the contrastive loss trains
+(model/losses.graph_similarity). Every candidate of
 a step is predicted in one batched forward pass; sequences roll the prediction forward, re-encoding
 each predicted node from its predicted position and the current visual feature.
 """
@@ -12,6 +13,8 @@ import numpy as np
 import torch
 
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
+from kinet_manip.config import PLAN_SCORES
+from kinet_manip.errors import ConfigError
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
@@ -23,9 +26,19 @@ def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
 
 
 class GraphScorer:
-    """A model and a goal: encodes observations and scores candidate pushes (higher is closer)."""
+    """A model and a goal: encodes observations and scores candidate pushes (higher is closer).
 
-    def __init__(self, model: KINet, goal_image: np.ndarray) -> None:
+    score "keypoints" (default): minus the mean distance between each predicted keypoint and the same
+    keypoint of the goal graph (normalised units); it relies on keypoint k marking the same object in
+    both images, which the detector learns (colour decides which keypoint takes an object). "graph":
+    S(G^, G_goal), the paper's similarity of node embeddings. Its contrastive training tells samples of
+    different episodes apart mostly by appearance, so it barely sees where things are: in closed loop
+    it moved objects away from their goals (README)."""
+
+    def __init__(self, model: KINet, goal_image: np.ndarray, score: str = "keypoints") -> None:
+        if score not in PLAN_SCORES:
+            raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {score!r}")
+        self.score_kind = score
         self.model = model.eval()
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
@@ -59,6 +72,8 @@ class GraphScorer:
             if h + 1 < horizon:
                 current = self.model.node_encoder(prediction.xy_next, current.visual)
         assert prediction is not None
+        if self.score_kind == "keypoints":
+            return -(prediction.xy_next - self.goal.xy).norm(dim=-1).mean(dim=-1).cpu().numpy()
         return graph_similarity(prediction.nodes_next, self.goal.nodes, self.model.config.temperature)[:, 0].cpu().numpy()
 
     @torch.no_grad()
