@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from kinet_manip.config import ModelConfig, PlanConfig
+from kinet_manip.data.coords import pixels_to_normalised
 from kinet_manip.learn.checkpoint import make_state, save_checkpoint
 from kinet_manip.model.kinet import KINet
 from kinet_manip.plan import main as plan_main
@@ -97,15 +98,29 @@ def scene(three_blocks):
     return world, goal, world.render("top")
 
 
-def test_graphmpc_executes_its_best_candidate_scored_in_one_batch(model, scene):
+@pytest.mark.parametrize("score", ["keypoints", "graph"])
+def test_graphmpc_executes_its_best_candidate_scored_in_one_batch(model, scene, score):
     _, goal, image = scene
-    planner = make_planner("graphmpc", model, goal, PlannerSettings(candidates=64))
+    planner = make_planner("graphmpc", model, goal, PlannerSettings(candidates=64, score=score))
     decision = planner.decide(image, np.random.default_rng(1))
     assert decision.scores[0] == decision.scores.max() and np.all(np.diff(decision.scores) <= 0)
-    scorer = GraphScorer(model, goal)
+    scorer = GraphScorer(model, goal, score)
     graph = scorer.encode(image)
     one_by_one = np.array([scorer.score(graph, c[None])[0] for c in decision.candidates[:8]])
     np.testing.assert_allclose(one_by_one, decision.scores[:8], rtol=1e-5, atol=1e-6)
+
+
+def test_the_keypoint_score_is_the_distance_of_corresponding_keypoints(model, scene):
+    _, goal, image = scene
+    """The score is minus the mean distance from each predicted keypoint to the same keypoint of the goal."""
+    scorer = GraphScorer(model, goal, "keypoints")
+    here = scorer.encode(image)
+    pushes = np.random.default_rng(0).uniform(0, 63, (16, 4))
+    with torch.no_grad():
+        xy = model.predict(here, torch.from_numpy(pixels_to_normalised(pushes, 64, 64)).float()).xy_next
+    expected = -(xy - scorer.goal.xy).norm(dim=-1).mean(dim=-1).numpy()
+    np.testing.assert_allclose(scorer.score(here, pushes), expected, rtol=1e-5, atol=1e-7)
+    assert len(set(np.round(expected, 6))) > 1  # pushes differ in how close they bring the keypoints
 
 
 def test_every_planner_draws_the_same_candidates(model, scene):
@@ -191,4 +206,9 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
     assert verify.returncode == 0, verify.stderr
     code, stdout, err = _cli([*args, "--resume"], capsys)
     assert code == 0 and stdout.count("found finished") == 2, stdout
-    assert json.loads((out / "summary.json").read_text())["planners"] == summary["planners"]
+    again = json.loads((out / "summary.json").read_text())["planners"]
+    for name, s in summary["planners"].items():  # read back from the files: the same numbers
+        for key in ("mean_distance_mm", "std_distance_mm", "final_mm", "success_rate", "plan_ms_mean"):
+            assert again[name][key] == s[key], (name, key)
+        assert [e["distances_mm"] for e in again[name]["per_episode"]] == [e["distances_mm"] for e in s["per_episode"]]
+        assert [e["pushes"] for e in again[name]["per_episode"]] == [e["pushes"] for e in s["per_episode"]]

@@ -15,7 +15,8 @@ from kinet_manip.planning.closed_loop import SUCCESS_RADIUS, EpisodeOutcome
 
 def summarise(outcomes: dict[str, list[EpisodeOutcome]]) -> dict:
     """Per planner: mean object distance to goal after each step (mm), its spread over episodes, the
-    share it removed, success (every object within 2 cm) and mean planning time per decision."""
+    share it removed, success (every object within 2 cm), mean planning time per decision, and every
+    episode's own record (per step: each object's distance, the executed push, timings)."""
     out: dict = {"success_radius_m": SUCCESS_RADIUS, "planners": {}}
     for name, episodes in outcomes.items():
         if not episodes:
@@ -35,6 +36,7 @@ def summarise(outcomes: dict[str, list[EpisodeOutcome]]) -> dict:
             "no_push_steps": int(sum(p is None for e in episodes for p in e.pushes)),
             "plan_ms_mean": round(1e3 * float(np.mean(plan)), 3) if plan else None,
             "episode_files": [e.path for e in episodes],
+            "per_episode": [e.to_json() for e in episodes],
         }
     return out
 
