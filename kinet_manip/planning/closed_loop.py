@@ -27,16 +27,11 @@ from kinet_manip.collection.episode import (
 from kinet_manip.config import PlanConfig
 from kinet_manip.data.schema import seconds_to_ns
 from kinet_manip.errors import PushRejected
+from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 
 MAX_TRIES = 32  # candidates tried per step, best first, before the step is given up
-SUCCESS_RADIUS = 0.02  # m: every object this close to its goal (DESIGN.md section 7)
-
-
-def goal_distances(poses: np.ndarray, goal_poses: np.ndarray) -> np.ndarray:
-    """(N,) metres: each object's distance to its goal on the table plane."""
-    return np.linalg.norm(np.asarray(poses)[:, :2] - np.asarray(goal_poses)[:, :2], axis=1)
 
 
 @dataclass
@@ -53,7 +48,8 @@ class EpisodeOutcome:
 
     @property
     def success(self) -> bool:
-        return bool(np.all(self.distances[-1] < SUCCESS_RADIUS))
+        """Every object within GOAL_TOLERANCE_M of its goal at the end (DESIGN.md section 7)."""
+        return bool(np.all(self.distances[-1] <= GOAL_TOLERANCE_M))
 
     def to_json(self) -> dict:
         return {

@@ -10,14 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-from kinet_manip.planning.closed_loop import SUCCESS_RADIUS, EpisodeOutcome
+from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
+from kinet_manip.planning.closed_loop import EpisodeOutcome
 
 
 def summarise(outcomes: dict[str, list[EpisodeOutcome]]) -> dict:
     """Per planner: mean object distance to goal after each step (mm), its spread over episodes, the
     share it removed, success (every object within 2 cm), mean planning time per decision, and every
     episode's own record (per step: each object's distance, the executed push, timings)."""
-    out: dict = {"success_radius_m": SUCCESS_RADIUS, "planners": {}}
+    out: dict = {"success_radius_m": GOAL_TOLERANCE_M, "planners": {}}
     for name, episodes in outcomes.items():
         if not episodes:
             continue
@@ -64,8 +65,6 @@ def plot_distance(summary: dict, out_png: Path, title: str = "") -> Path:
 
 def outcome_from_episode(ep) -> EpisodeOutcome:
     """Rebuild an EpisodeOutcome from a finished planning episode file (data.reader.Episode), e.g. on --resume."""
-    from kinet_manip.planning.closed_loop import goal_distances
-
     log = ep.planning
     before = [np.asarray(s["distances_before"], dtype=float) for s in log.steps]
     final = goal_distances(ep.boundary_poses[-1], log.goal_poses)
