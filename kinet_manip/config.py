@@ -239,6 +239,11 @@ class TrainConfig:
         15-45, measured on checkpoints). Without clipping, one step at 4,300 (lr 1e-3) sent L_rec from 0.02
         to 31, and coverage fell from 0.55 to 0.1 and had not recovered 1,500 steps later. One global limit
         of 1.0 scaled the detector's steps by the graph's noise and trained worse.
+    concentration_late, concentration_ramp: raise the heatmap-concentration weight linearly from the
+        model's w_concentration to concentration_late between these two steps (None: no ramp). A strong
+        weight from the start gathers keypoints on one block (DESIGN.md section 6, and measured here);
+        once they have spread, it makes the keypoints that won no object sharpen on one. (1000, 2000):
+        competing keypoints had spread over the blocks by step 1000 on blocks3k (README).
     """
 
     data: Path
@@ -257,9 +262,17 @@ class TrainConfig:
     time_limit_min: float | None = None
     clip_image: float | None = 1.0
     clip_graph: float | None = 100.0
+    concentration_late: float | None = None
+    concentration_ramp: tuple[int, int] = (1000, 2000)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
+        ramp = tuple(self.concentration_ramp)
+        if len(ramp) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in ramp) or not 0 <= ramp[0] <= ramp[1]:
+            raise ConfigError(f"concentration_ramp must be two steps 0 <= start <= end, got {self.concentration_ramp!r}")
+        object.__setattr__(self, "concentration_ramp", ramp)
+        if self.concentration_late is not None and not self.concentration_late >= 0:
+            raise ConfigError(f"concentration_late must be a non-negative number, got {self.concentration_late!r}")
         for name in ("clip_image", "clip_graph"):
             value = getattr(self, name)
             if value is not None and not value > 0:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from kinet_manip.cli import Parser, fail
 from kinet_manip.config import MODELS, ModelConfig, TrainConfig
-from kinet_manip.errors import KinetError
+from kinet_manip.errors import ConfigError, KinetError
 
 PROG = "python -m kinet_manip.train"
 M, T = ModelConfig(), TrainConfig(data=Path("."), out=Path("."))
@@ -48,6 +48,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--clip-graph", type=float, default=T.clip_graph, help=f"gradient-norm limit of the graph part (default {T.clip_graph})")
     p.add_argument("--appearance", action="store_true", help="f_rec also draws each keypoint's I_0 look where it moved")
     p.add_argument("--competition", action="store_true", help="keypoint heatmaps compete for image cells (spreads keypoints over objects)")
+    p.add_argument("--concentration-late", type=float, default=None,
+                   help="ramp the heatmap-concentration weight up to this (default: no ramp)")
+    p.add_argument("--concentration-ramp", default="1000,2000", help="the ramp's first and last step (default 1000,2000)")
     p.add_argument("--linear-residual", action="store_true", help="f_rec adds its residual to I_0 without the tanh bound")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "sigma"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
@@ -64,7 +67,15 @@ def build(args: argparse.Namespace) -> TrainConfig:
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
                        time_limit_min=args.time_limit, clip_image=args.clip_image,
-                       clip_graph=args.clip_graph)
+                       clip_graph=args.clip_graph, concentration_late=args.concentration_late,
+                       concentration_ramp=_steps(args.concentration_ramp))
+
+
+def _steps(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"concentration_ramp must be two steps START,END, got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:

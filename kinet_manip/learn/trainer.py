@@ -233,11 +233,22 @@ class Trainer:
         progress.close()
         return last_val
 
+    def concentration_weight(self, step: int) -> float:
+        """The heatmap-concentration weight at `step`: the model's, ramped to concentration_late if set."""
+        base, late = self.model.config.w_concentration, self.config.concentration_late
+        if late is None:
+            return base
+        start, end = self.config.concentration_ramp
+        share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
+        return base + share * (late - base)
+
     def _train_step(self, batch: tuple[torch.Tensor, ...]) -> dict:
         self.model.train()
         out = self.model(*batch)
         self.optimizer.zero_grad(set_to_none=True)
-        out.losses["total"].backward()
+        extra = self.concentration_weight(self.state.step) - self.model.config.w_concentration
+        loss = out.losses["total"] + extra * out.losses["concentration"] if extra else out.losses["total"]
+        loss.backward()
         norms = {}
         for part, limit in (("image", self.config.clip_image), ("graph", self.config.clip_graph)):
             params = self.model.image_parameters() if part == "image" else self.model.graph_parameters()
@@ -245,6 +256,8 @@ class Trainer:
         self.optimizer.step()
         self.scheduler.step()
         row = {k: float(v.detach()) for k, v in out.losses.items()}
+        if self.config.concentration_late is not None:
+            row["total"], row["w_concentration"] = float(loss.detach()), self.concentration_weight(self.state.step)
         row["kp_forward_px"] = float(out.kp_error_px)
         row["lr"] = self.scheduler.get_last_lr()[0]
         row["grad_norm_image"], row["grad_norm_graph"] = norms["image"], norms["graph"]
