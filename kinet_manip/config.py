@@ -151,8 +151,10 @@ class ModelConfig:
     appearance: f_rec also draws each keypoint's I_0 look (pooled features) at its I_t position. Off by
         default: DESIGN.md section 6 measured it worse in a prototype; our own measurement is in the README.
     competition: heatmaps compete for cells (each cell's softmax share among the K keypoints weighs
-        every keypoint's heatmap there), so keypoints that found one object are pushed on to others
-        (DESIGN.md section 6 measured keypoints gathering on one block). Our measurement is in the README.
+        every keypoint's heatmap there), so keypoints that found one object are pushed on to others.
+        On by default: on blocks3k, validation coverage at step 1,680 was 0.86 with it and 0.19 without
+        (and 0.94 on unseen episodes after 55 minutes, README); without it keypoints gather on one block
+        or park off the objects (DESIGN.md section 6).
     bounded_residual: f_rec's residual goes through tanh, so no step can paint far outside [0, 1] (an
         unclipped run sent L_rec from 0.02 to 31 in one step); False adds it unsquashed.
     node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
@@ -173,7 +175,7 @@ class ModelConfig:
     channels: tuple[int, int, int] = (16, 32, 64)
     sigma: float = 0.1
     appearance: bool = False
-    competition: bool = False
+    competition: bool = True
     bounded_residual: bool = True
     node_dim: int = 64
     hidden: int = 128

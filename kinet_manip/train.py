@@ -47,7 +47,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--clip-image", type=float, default=T.clip_image, help=f"gradient-norm limit of f_kp + f_rec (default {T.clip_image})")
     p.add_argument("--clip-graph", type=float, default=T.clip_graph, help=f"gradient-norm limit of the graph part (default {T.clip_graph})")
     p.add_argument("--appearance", action="store_true", help="f_rec also draws each keypoint's I_0 look where it moved")
-    p.add_argument("--competition", action="store_true", help="keypoint heatmaps compete for image cells (spreads keypoints over objects)")
+    p.add_argument("--no-competition", action="store_true",
+                   help="keypoint heatmaps do not compete for image cells (by default they do, which spreads keypoints over objects)")
     p.add_argument("--concentration-late", type=float, default=None,
                    help="ramp the heatmap-concentration weight up to this (default: no ramp)")
     p.add_argument("--concentration-ramp", default="1000,2000", help="the ramp's first and last step (default 1000,2000)")
@@ -62,7 +63,7 @@ def build(args: argparse.Namespace) -> TrainConfig:
     model = ModelConfig(model=args.model, keypoints=args.keypoints, w_rec=args.w_rec, w_fwd=args.w_fwd,
                         w_infer=args.w_infer, w_ctr=args.w_ctr, w_concentration=args.w_concentration,
                         w_separation=args.w_separation, sigma=args.sigma, appearance=args.appearance,
-                        competition=args.competition, bounded_residual=not args.linear_residual)
+                        competition=not args.no_competition, bounded_residual=not args.linear_residual)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
