@@ -86,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_flush_denormal(True)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     from kinet_manip.learn.inference import load_trained
+    from kinet_manip.planning.report import change_text
     from kinet_manip.planning.run import PLOT, SUMMARY, prepare_output, run_plan
 
     try:
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     for name, s in summary["planners"].items():
-        print(f"{name}: mean distance to goal {s['start_mm']:.0f} -> {s['final_mm']:.0f} mm ({100 * s['reduction']:.0f}% closer), "
+        print(f"{name}: mean distance to goal {s['start_mm']:.0f} -> {s['final_mm']:.0f} mm ({change_text(s['start_mm'], s['final_mm'])}), "
               f"success {100 * s['success_rate']:.0f}%, {s['plan_ms_mean']:.1f} ms per decision")
     if args.rerun is not None:
         from kinet_manip.viz.rerun_episode import write_recording

@@ -62,8 +62,8 @@ def test_the_deterministic_variant_weighs_every_edge_one_and_has_no_kl():
 
 
 def test_the_no_ctr_variant_has_no_contrastive_loss():
-    assert float(small("kinet-no-ctr")(*batch()).losses["ctr"]) == 0.0
-    assert float(small("kinet")(*batch()).losses["ctr"]) > 0.0
+    assert float(small("kinet-no-ctr")(*batch()).losses["ctr"].detach()) == 0.0
+    assert float(small("kinet")(*batch()).losses["ctr"].detach()) > 0.0
 
 
 def test_permuting_keypoints_permutes_the_predictions():

@@ -42,6 +42,12 @@ def summarise(outcomes: dict[str, list[EpisodeOutcome]]) -> dict:
     return out
 
 
+def change_text(start_mm: float, final_mm: float) -> str:
+    """'57% closer' or '12% further': how the mean distance to goal changed."""
+    share = 1.0 - final_mm / start_mm if start_mm > 0 else 0.0
+    return f"{100 * share:.0f}% closer" if share >= 0 else f"{-100 * share:.0f}% further"
+
+
 def plot_distance(summary: dict, out_png: Path, title: str = "") -> Path:
     """Mean distance to goal against step, one line per planner with a +-1 std band; written atomically."""
     from kinet_manip.viz.figures import new_figure, save_png

@@ -23,7 +23,7 @@ from kinet_manip.data.writer import write_json_atomic
 from kinet_manip.errors import DatasetError, EpisodeError
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import EpisodeOutcome, write_episode
-from kinet_manip.planning.report import outcome_from_episode, plot_distance, summarise
+from kinet_manip.planning.report import change_text, outcome_from_episode, plot_distance, summarise
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
@@ -99,7 +99,7 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
             outcomes[planner].append(outcome)
             mean = outcome.distances.mean(axis=1) * 1e3
             report(f"{planner} episode {i + 1}/{config.episodes} {done}: {mean[0]:.0f} -> {mean[-1]:.0f} mm "
-                   f"({100 * (1 - mean[-1] / max(mean[0], 1e-9)):.0f}% closer), {len(outcome.pushes)} steps")
+                   f"({change_text(mean[0], mean[-1])}), {len(outcome.pushes)} steps")
     summary = summarise(outcomes)
     summary["config"] = config.to_json()
     write_json_atomic(out / SUMMARY, summary)
