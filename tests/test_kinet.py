@@ -136,5 +136,5 @@ def test_it_learns_the_keypoint_forward_model_on_a_handful_of_transitions():
         opt.zero_grad()
         out.losses["fwd"].backward()
         opt.step()
-        errors.append(float(out.losses["fwd"]))
+        errors.append(float(out.losses["fwd"].detach()))
     assert errors[-1] < errors[0] / 10, (errors[0], errors[-1])
