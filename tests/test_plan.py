@@ -186,7 +186,13 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
     out, rrd = tmp_path / "plan", tmp_path / "plan.rrd"
     args = ["--checkpoint", str(checkpoint), "--planner", "graphmpc,random", "--episodes", "1", "--steps", "2",
             "--candidates", "32", "--out", str(out), "--threads", "1"]
-    code, stdout, err = _cli([*args, "--rerun", str(rrd)], capsys)
+    import rerun as rr
+
+    rr.set_strict_mode(True)  # a value rerun cannot convert raises instead of being dropped with a warning
+    try:
+        code, stdout, err = _cli([*args, "--rerun", str(rrd)], capsys)
+    finally:
+        rr.set_strict_mode(False)
     assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
     for name in ("graphmpc", "random"):
@@ -204,6 +210,16 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
     assert (out / "distance.png").stat().st_size > 1000
     verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
+    rec = rr.dataframe.load_recording(rrd)  # episode 0 is graphmpc's, episode 1 random's
+    entities = {c.entity_path for c in rec.schema().component_columns()}
+    plan = "/episode_0/world/camera/top/image/plan"
+    assert {"/episode_0/planning/goal", "/episode_0/planning/goal/keypoints", f"{plan}/candidates", f"{plan}/chosen",
+            f"{plan}/keypoints", f"{plan}/goal_keypoints", f"{plan}/predicted", "/episode_1/planning/goal"} <= entities
+    view = rec.view(index="push", contents={f"{plan}/candidates": ["Vector2D"]})
+    col = view.schema().column_for(f"{plan}/candidates", "Vector2D")
+    first = view.filter_is_not_null(col).select(col).read_all().column(0).to_pylist()[0]
+    step0 = open_episode(out / "graphmpc" / "episode_000000.mcap").planning.steps[0]
+    np.testing.assert_allclose(first, np.asarray(step0["candidates"])[:, 2:] - np.asarray(step0["candidates"])[:, :2], atol=1e-4)
     code, stdout, err = _cli([*args, "--resume"], capsys)
     assert code == 0 and stdout.count("found finished") == 2, stdout
     again = json.loads((out / "summary.json").read_text())["planners"]
