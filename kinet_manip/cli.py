@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import NoReturn
 
 from kinet_manip.errors import KinetError
@@ -27,3 +28,16 @@ def fail(prog: str, exc: KinetError, options: dict[str, str] | None = None) -> i
         message = f"{options[head]}: {message}"
     print(f"{prog}: error: {message}", file=sys.stderr)
     return USAGE_ERROR
+
+
+def ycb_root_option(arena: str, root: Path | None) -> Path | None:
+    """--ycb-root resolved for --arena ycb (else passed through); YCBError naming the option if unusable."""
+    if arena != "ycb":
+        return root
+    from kinet_manip.errors import YCBError
+    from kinet_manip.sim.ycb import resolve_root
+
+    try:
+        return resolve_root(root).resolve()
+    except YCBError as exc:
+        raise YCBError(f"--ycb-root: {exc}") from None

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail
+from kinet_manip.cli import Parser, fail, ycb_root_option
 from kinet_manip.config import (
     ARENAS,
     BACKGROUNDS,
@@ -65,15 +65,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
     """The validated config and output folder; raises KinetError (nothing is written)."""
-    ycb_root = args.ycb_root
-    if args.arena == "ycb":
-        from kinet_manip.errors import YCBError
-        from kinet_manip.sim.ycb import resolve_root
-
-        try:
-            ycb_root = resolve_root(args.ycb_root).resolve()
-        except YCBError as exc:
-            raise YCBError(f"--ycb-root: {exc}") from None
+    ycb_root = ycb_root_option(args.arena, args.ycb_root)
     config = CollectConfig(
         arena=args.arena,
         objects=_objects(args.objects),

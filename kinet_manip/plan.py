@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail
+from kinet_manip.cli import Parser, fail, ycb_root_option
 from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, PLAN_SCORES, PLANNER_NAMES, PlanConfig
 from kinet_manip.errors import CheckpointError, KinetError
 
@@ -73,7 +73,7 @@ def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanC
     return PlanConfig(checkpoint=args.checkpoint, out=out, arena=args.arena, objects=args.objects, geometry=args.geometry,
                       background=args.background, camera=camera, image_size=model_size, steps=args.steps,
                       episodes=args.episodes, planners=planners, candidates=args.candidates, score=args.score, horizon=args.horizon,
-                      iterations=args.iterations, seed=args.seed, ycb_root=args.ycb_root)
+                      iterations=args.iterations, seed=args.seed, ycb_root=ycb_root_option(args.arena, args.ycb_root))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -161,6 +161,7 @@ def _cli(args: list[str], capsys) -> tuple[int, str, str]:
     (["--planner", "greedy"], "planner"),
     (["--candidates", "0"], "--candidates"),
     (["--steps", "0"], "--steps"),
+    (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
 ])
 def test_bad_input_exits_2_with_one_line(checkpoint, tmp_path, capsys, extra, needle):
     out = tmp_path / "out"
