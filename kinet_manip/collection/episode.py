@@ -171,8 +171,9 @@ def push_record(attempt: int, camera: str, model, push) -> dict:
     }
 
 
-def log_start(sink: EpisodeSink, world) -> None:
-    """The messages at t = 0: every camera's calibration, the static frames and the first boundary."""
+def log_start(sink: EpisodeSink, world) -> dict[str, np.ndarray]:
+    """The messages at t = 0: every camera's calibration, the static frames and the first boundary
+    (whose images it returns)."""
     for name, model in world.cameras.items():
         sink.calibration(0, name, model.calibration())
     base = world.model.body("robot0_base").id
@@ -181,7 +182,7 @@ def log_start(sink: EpisodeSink, world) -> None:
         {name: (m.position, m.quat_xyzw) for name, m in world.cameras.items()},
         (world.data.xpos[base].copy(), world.data.xquat[base].copy()),
     )
-    log_boundary(sink, world, 0)
+    return log_boundary(sink, world, 0)
 
 
 def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequence[str]):
@@ -201,11 +202,13 @@ def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequ
     return result, t_ns
 
 
-def log_boundary(sink: EpisodeSink, world, t_ns: int) -> None:
-    """Object poses and every camera's image and segmentation at a push boundary."""
+def log_boundary(sink: EpisodeSink, world, t_ns: int) -> dict[str, np.ndarray]:
+    """Object poses and every camera's image and segmentation at a push boundary; returns the images."""
     sink.objects(t_ns, world.object_poses())
-    for name in world.cameras:
-        sink.image(t_ns, name, world.render(name), world.segmentation(name, show_robot=False))
+    images = {name: world.render(name) for name in world.cameras}
+    for name, rgb in images.items():
+        sink.image(t_ns, name, rgb, world.segmentation(name, show_robot=False))
+    return images
 
 
 def write_episode(config: CollectConfig, index: int, out_dir: Path) -> EpisodeStats:

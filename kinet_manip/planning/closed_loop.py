@@ -96,11 +96,11 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         t0 = world.time
         attempts = 0
         with open_sink(metadata) as sink:
-            log_start(sink, world)
+            image = log_start(sink, world)[camera]
             sink.goal(0, camera, goal_image, goal_poses)
             for step in range(config.steps):
                 t_ns = seconds_to_ns(world.time - t0)
-                decision = planner.decide(world.render(camera), rng)
+                decision = planner.decide(image, rng)
                 t_ik = time.perf_counter()
                 chosen, plan, tried, rejected = None, None, 0, []
                 for i, c in enumerate(decision.candidates[:MAX_TRIES]):
@@ -141,7 +141,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                 attempts += 1
                 result, t_end = execute_logged(sink, pusher, plan, t0, joint_names)
                 t_render = time.perf_counter()
-                log_boundary(sink, world, t_end)
+                image = log_boundary(sink, world, t_end)[camera]
                 timing["render"].append(time.perf_counter() - t_render)
                 timing["sim"].append(result.wall_time)
                 pushes.append([round(float(v), 3) for v in decision.candidates[chosen]])
