@@ -61,6 +61,22 @@ class EpisodeOutcome:
         }
 
 
+def first_feasible(pusher, camera: str, candidates: np.ndarray):
+    """Try candidates (M, 4) pixels best first, at most MAX_TRIES, until the push primitive plans one.
+    Returns (its index or None, its PushPlan or None, how many were tried, [(Push, reason)] refused)."""
+    rejected = []
+    for i, c in enumerate(candidates[:MAX_TRIES]):
+        try:
+            push = pusher.push_from_pixels(camera, c[:2], c[2:])
+        except PushRejected:
+            continue  # a pixel off the table has no world point to log
+        try:
+            return i, pusher.plan(push), i + 1, rejected
+        except PushRejected as exc:
+            rejected.append((push, exc.reason))
+    return None, None, min(len(candidates), MAX_TRIES), rejected
+
+
 def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                 open_sink: Callable[[dict], EpisodeSink]) -> EpisodeOutcome:
     """Run episode `index` with one planner; every message goes to the sink `open_sink(metadata)` returns."""
@@ -102,21 +118,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                 t_ns = seconds_to_ns(world.time - t0)
                 decision = planner.decide(image, rng)
                 t_ik = time.perf_counter()
-                chosen, plan, tried, rejected = None, None, 0, []
-                for i, c in enumerate(decision.candidates[:MAX_TRIES]):
-                    tried += 1
-                    try:
-                        push = pusher.push_from_pixels(camera, c[:2], c[2:])
-                    except PushRejected:
-                        continue  # a pixel off the table has no world point to log
-                    try:
-                        plan = pusher.plan(push)
-                    except PushRejected as exc:
-                        rejected.append((push_record(attempts, camera, cam_model, push), exc.reason))
-                        attempts += 1
-                        continue
-                    chosen = i
-                    break
+                chosen, plan, tried, rejected = first_feasible(pusher, camera, decision.candidates)
                 ik_seconds = time.perf_counter() - t_ik
                 sink.plan_step(t_ns, {
                     "step": step, "planner": planner_name, "camera": camera,
@@ -127,8 +129,9 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                     "predicted_keypoints": decision.predicted.round(3).tolist(), "plan_seconds": decision.seconds,
                     "distances_before": distances[-1].tolist(), "history": decision.history,
                 })
-                for record, reason in rejected:
-                    sink.push(t_ns, record | {"executed": False, "reason": reason})
+                for push, reason in rejected:
+                    sink.push(t_ns, push_record(attempts, camera, cam_model, push) | {"executed": False, "reason": reason})
+                    attempts += 1
                 timing["plan"].append(decision.seconds)
                 timing["ik"].append(ik_seconds)
                 if plan is None:
