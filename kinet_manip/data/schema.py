@@ -108,6 +108,7 @@ JOINT_STATES_SCHEMA = {
 _PUSHES = {"type": "array", "items": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4}}
 _PIXELS = {"type": "array", "items": _POINT2}
 
+UNSCORED = -1e9  # a PlanStep score for a candidate that got none (the oracle could not try it): JSON has no -inf
 PLAN_STEP_SCHEMA_NAME = "kinet_manip.PlanStep"
 PLAN_STEP_SCHEMA = {
     "title": PLAN_STEP_SCHEMA_NAME,
@@ -119,7 +120,7 @@ PLAN_STEP_SCHEMA = {
         "planner": {"type": "string"},
         "camera": {"type": "string"},
         "candidates": _PUSHES,
-        "scores": _NUMBERS,
+        "scores": {**_NUMBERS, "description": "one per candidate; UNSCORED (-1e9) for one that got no score"},
         "chosen": {"type": ["integer", "null"], "description": "index into candidates of the executed push; null if none could be executed"},
         "tried": {"type": "integer", "description": "candidates tried (best first) until one passed the push primitive's checks"},
         "keypoints": _PIXELS,

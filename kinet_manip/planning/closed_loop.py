@@ -25,7 +25,7 @@ from kinet_manip.collection.episode import (
     world_metadata,
 )
 from kinet_manip.config import PlanConfig
-from kinet_manip.data.schema import seconds_to_ns
+from kinet_manip.data.schema import UNSCORED, seconds_to_ns
 from kinet_manip.errors import PushRejected
 from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
 from kinet_manip.model.kinet import KINet
@@ -123,7 +123,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                 sink.plan_step(t_ns, {
                     "step": step, "planner": planner_name, "camera": camera,
                     "candidates": decision.candidates.round(3).tolist(),
-                    "scores": [float(s) if np.isfinite(s) else -1e9 for s in decision.scores],
+                    "scores": [float(s) if np.isfinite(s) else UNSCORED for s in decision.scores],
                     "chosen": chosen, "tried": tried,
                     "keypoints": decision.keypoints.round(3).tolist(), "goal_keypoints": decision.goal_keypoints.round(3).tolist(),
                     "predicted_keypoints": decision.predicted.round(3).tolist(), "plan_seconds": decision.seconds,

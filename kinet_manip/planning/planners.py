@@ -16,17 +16,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kinet_manip.config import PLANNER_NAMES as PLANNERS
+from kinet_manip.config import PLANNER_NAMES
 from kinet_manip.errors import ConfigError, PushRejected
+from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.scoring import GraphScorer
+
 
 @dataclass(frozen=True)
 class PlannerSettings:
     """candidates: pushes scored per decision (CEM: its population); the oracle simulates each one,
     so it defaults to fewer. score: how the model planners compare a predicted graph with the goal's
-    (scoring.SCORES). horizon, iterations, elite_fraction: CEM's search (horizon 1 is one-step)."""
+    (config.PLAN_SCORES). horizon, iterations, elite_fraction: CEM's search (horizon 1 is one-step)."""
 
     candidates: int = 256
     score: str = "keypoints"
@@ -145,23 +147,22 @@ class OraclePlanner(Planner):
                  goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         super().__init__(model, goal_image, settings, valid)
         self.pusher, self.camera = pusher, camera
-        self.goal_xy = np.asarray(goal_poses)[:, :2]
+        self.goal_poses = np.asarray(goal_poses)
 
     def _rank(self, graph, candidates, rng):
         world = self.pusher.world
         snapshot = world.snapshot()
         scores = np.full(len(candidates), -np.inf)
-        try:
-            for i, c in enumerate(candidates):
-                try:
-                    plan = self.pusher.plan(self.pusher.push_from_pixels(self.camera, c[:2], c[2:]))
-                except PushRejected:
-                    continue
+        for i, c in enumerate(candidates):
+            try:
+                plan = self.pusher.plan(self.pusher.push_from_pixels(self.camera, c[:2], c[2:]))  # plans never move the world
+            except PushRejected:
+                continue
+            try:
                 self.pusher.execute(plan)
-                scores[i] = -float(np.linalg.norm(world.object_poses()[:, :2] - self.goal_xy, axis=1).mean())
+                scores[i] = -float(goal_distances(world.object_poses(), self.goal_poses).mean())
+            finally:
                 world.restore(snapshot)
-        finally:
-            world.restore(snapshot)
         return (*_ranked(candidates, scores), [])
 
 
@@ -176,5 +177,5 @@ def make_planner(name: str, model: KINet, goal_image: np.ndarray, settings: Plan
         return OraclePlanner(model, goal_image, settings, pusher, camera, goal_poses, valid)
     kinds = {"graphmpc": GraphMPC, "cem": CEMPlanner, "random": RandomPlanner}
     if name not in kinds:
-        raise ConfigError(f"planner must be one of {', '.join(PLANNERS)}, got {name!r}")
+        raise ConfigError(f"planner must be one of {', '.join(PLANNER_NAMES)}, got {name!r}")
     return kinds[name](model, goal_image, settings, valid)

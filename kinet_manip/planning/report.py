@@ -32,7 +32,7 @@ def summarise(outcomes: dict[str, list[EpisodeOutcome]]) -> dict:
             "std_distance_mm": curves.std(axis=0).round(3).tolist(),
             "start_mm": round(float(start.mean()), 3),
             "final_mm": round(float(final.mean()), 3),
-            "reduction": round(float(1.0 - final.mean() / start.mean()), 4) if start.mean() > 0 else 0.0,
+            "reduction": round(reduction(float(start.mean()), float(final.mean())), 4),
             "success_rate": round(float(np.mean([e.success for e in episodes])), 4),
             "no_push_steps": int(sum(p is None for e in episodes for p in e.pushes)),
             "plan_ms_mean": round(1e3 * float(np.mean(plan)), 3) if plan else None,
@@ -42,9 +42,14 @@ def summarise(outcomes: dict[str, list[EpisodeOutcome]]) -> dict:
     return out
 
 
+def reduction(start: float, final: float) -> float:
+    """The share of the distance to goal removed (negative when it grew)."""
+    return 1.0 - final / start if start > 0 else 0.0
+
+
 def change_text(start_mm: float, final_mm: float) -> str:
     """'57% closer' or '12% further': how the mean distance to goal changed."""
-    share = 1.0 - final_mm / start_mm if start_mm > 0 else 0.0
+    share = reduction(start_mm, final_mm)
     return f"{100 * share:.0f}% closer" if share >= 0 else f"{-100 * share:.0f}% further"
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kinet_manip.data.schema import UNSCORED
 from kinet_manip.viz.rerun_episode import RERUN_PIXEL_OFFSET, _rerun, _set_time
 from kinet_manip.viz.rerun_model import keypoint_colours
 
@@ -49,7 +50,7 @@ def log_plan(ep, rec, root: str) -> None:
                                                   labels=[f"k{i}" for i in range(len(kp))]))
         rec.log(f"{image}/goal_keypoints", rr.Points2D(goal, colors=colours // 2, radii=0.5, labels=[f"goal k{i}" for i in range(len(kp))]))
         scores = np.asarray(record["scores"], dtype=float)
-        finite = scores > -1e8
+        finite = scores != UNSCORED
         span = np.ptp(scores[finite]) if finite.any() else 0.0
         level = (scores - scores[finite].min()) / span if span > 0 else np.ones_like(scores)
         level = np.where(finite, level, 0.0)
