@@ -155,6 +155,8 @@ class ModelConfig:
         On by default: on blocks3k, validation coverage at step 1,680 was 0.86 with it and 0.19 without
         (and 0.94 on unseen episodes after 55 minutes, README); without it keypoints gather on one block
         or park off the objects (DESIGN.md section 6).
+    competition_strength: how hard a cell's share weighs (logits + strength * log-share). 1.0: the
+        measured default; below 1 a keypoint keeps some mass on cells another keypoint holds.
     bounded_residual: f_rec's residual goes through tanh, so no step can paint far outside [0, 1] (an
         unclipped run sent L_rec from 0.02 to 31 in one step); False adds it unsquashed.
     node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
@@ -176,6 +178,7 @@ class ModelConfig:
     sigma: float = 0.1
     appearance: bool = False
     competition: bool = True
+    competition_strength: float = 1.0
     bounded_residual: bool = True
     node_dim: int = 64
     hidden: int = 128
@@ -196,7 +199,7 @@ class ModelConfig:
         if not isinstance(self.image_size, int) or self.image_size < 16 or self.image_size % 4:
             raise ConfigError(f"image_size must be a multiple of 4 from 16, got {self.image_size!r}")
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
-        for name in ("sigma", "separation_width", "temperature"):
+        for name in ("sigma", "separation_width", "temperature", "competition_strength"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)!r}")
         for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation"):

@@ -53,7 +53,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="ramp the heatmap-concentration weight up to this (default: no ramp)")
     p.add_argument("--concentration-ramp", default="1000,2000", help="the ramp's first and last step (default 1000,2000)")
     p.add_argument("--linear-residual", action="store_true", help="f_rec adds its residual to I_0 without the tanh bound")
-    for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "separation_width", "sigma"):
+    for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "separation_width", "sigma",
+                 "competition_strength"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
                        help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
     return p.parse_args(argv)
@@ -64,7 +65,8 @@ def build(args: argparse.Namespace) -> TrainConfig:
                         w_infer=args.w_infer, w_ctr=args.w_ctr, w_concentration=args.w_concentration,
                         w_separation=args.w_separation, separation_width=args.separation_width, sigma=args.sigma,
                         appearance=args.appearance,
-                        competition=not args.no_competition, bounded_residual=not args.linear_residual)
+                        competition=not args.no_competition,
+                        competition_strength=args.competition_strength, bounded_residual=not args.linear_residual)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,

@@ -117,6 +117,9 @@ def test_competing_heatmaps_send_a_second_keypoint_to_another_object():
     a, b = 1 * 4 + 1, 2 * 4 + 3
     assert int(plain[0, 1].argmax()) == a and int(plain[0, 0].argmax()) == a
     assert int(fought[0, 1].argmax()) == b and int(fought[0, 0].argmax()) == a
+    # The strength scales the share: 0 is no competition, a weak one leaves keypoint 1 at A.
+    assert torch.equal(competing(logits, 0.0), logits)
+    assert int(torch.softmax(competing(logits, 0.25).flatten(2), -1)[0, 1].argmax()) == a
     model = small(competition=True)
     out = model(*batch())
     assert torch.isfinite(out.losses["total"]) and torch.allclose(out.kp0.heatmaps.sum((-2, -1)), torch.ones(B, K))

@@ -40,10 +40,11 @@ def gaussian_maps(xy: torch.Tensor, height: int, width: int, sigma: float, image
     return torch.exp(-d2 / (2.0 * sigma**2))
 
 
-def competing(logits: torch.Tensor) -> torch.Tensor:
+def competing(logits: torch.Tensor, strength: float = 1.0) -> torch.Tensor:
     """Heatmap logits (B, K, h, w) reweighed by each cell's share among the K keypoints (a softmax over
-    K): a cell one keypoint claims is dimmed for the others, so keypoints cannot all sit on one object."""
-    return logits + torch.log_softmax(logits, dim=1)
+    K), raised to `strength`: a cell one keypoint claims is dimmed for the others, so keypoints cannot
+    all sit on one object."""
+    return logits + strength * torch.log_softmax(logits, dim=1)
 
 
 @dataclass
@@ -62,9 +63,10 @@ class KeypointDetector(nn.Module):
     """Encoder (stride 4) plus a 1x1 heatmap head; `channels` = (c1, c2, C) at H, H/2 and H/4."""
 
     def __init__(self, keypoints: int, channels: tuple[int, int, int] = (16, 32, 64), image_size: int = 64,
-                 competition: bool = False) -> None:
+                 competition: bool = False, competition_strength: float = 1.0) -> None:
         super().__init__()
         self.competition = competition
+        self.competition_strength = competition_strength
         c1, c2, c3 = channels
         self.image_size = image_size
         self.keypoints = keypoints
@@ -82,7 +84,7 @@ class KeypointDetector(nn.Module):
         features = self.stage3(s2)
         logits = self.head(features)
         if self.competition:
-            logits = competing(logits)
+            logits = competing(logits, self.competition_strength)
         b, k, h, w = logits.shape
         heatmaps = torch.softmax(logits.view(b, k, h * w), dim=-1).view(b, k, h, w)
         ys = cell_centres(h, self.image_size, images.device)

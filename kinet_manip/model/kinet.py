@@ -44,7 +44,7 @@ class KINet(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.detector = KeypointDetector(c.keypoints, c.channels, c.image_size, c.competition)
+        self.detector = KeypointDetector(c.keypoints, c.channels, c.image_size, c.competition, c.competition_strength)
         self.reconstructor = Reconstructor(c.keypoints, c.channels, c.image_size, c.sigma, c.appearance, c.bounded_residual)
         self.node_encoder = NodeEncoder(c.channels[2], c.hidden, c.node_dim)
         self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic)
