@@ -133,7 +133,9 @@ class CollectConfig:
         return cls(**d)
 
 
-MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
+KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
+BASELINE_MODELS = ("forw", "forwinv", "in", "visin")
+MODELS = KINET_MODELS + BASELINE_MODELS
 
 
 @dataclass(frozen=True)
@@ -141,7 +143,8 @@ class ModelConfig:
     """KINet's architecture and loss weights; each default with the reason it has that value.
 
     model: "kinet" (probabilistic edges + contrastive loss), "kinet-deterministic" (every edge weight 1),
-        "kinet-no-ctr" (no contrastive loss).
+        "kinet-no-ctr" (no contrastive loss), or a baseline of the paper: "forw", "forwinv", "in",
+        "visin" (model/baselines; these read object ground truth in training).
     keypoints: K. 6 for 3 blocks, two per block (DESIGN.md section 6; 9 for YCB).
     image_size: square frame side; set from the data, never by hand.
     channels: encoder widths at H, H/2, H/4. (16, 32, 64) with one conv at full resolution: twice these
@@ -156,7 +159,9 @@ class ModelConfig:
         (and 0.94 on unseen episodes after 55 minutes, README); without it keypoints gather on one block
         or park off the objects (DESIGN.md section 6).
     competition_strength: how hard a cell's share weighs (logits + strength * log-share). 1.0: the
-        measured default; below 1 a keypoint keeps some mass on cells another keypoint holds.
+        measured default; below 1 a keypoint keeps some mass on cells another keypoint holds (0.5
+        measured worse: coverage 0.09 at step 840 against 0.47, README).
+    fine_heatmaps: heatmaps at H/2 instead of H/4 (four times the cells per block).
     bounded_residual: f_rec's residual goes through tanh, so no step can paint far outside [0, 1] (an
         unclipped run sent L_rec from 0.02 to 31 in one step); False adds it unsquashed.
     node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
@@ -169,6 +174,11 @@ class ModelConfig:
         (0.02, width 0.15) are the ones measured in DESIGN.md section 6. 0.05 for concentration is
         "small": a spread heatmap of variance 0.1 costs 0.005.
     temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
+    w_feature, w_inverse: forw / forwinv only: the feature-space forward loss (mean squared, features of
+        order 1, so 1.0 sets it level with L_rec) and the inverse model's push error (normalised units,
+        1.0 likewise). w_fwd weighs the baselines' object position loss as it weighs KINet's L_fwd.
+    crop_px: visin only: the side of the crop around each object, 16 px at 64 px: a block (about 9 px)
+        and a margin where contacts happen.
     """
 
     model: str = "kinet"
@@ -179,6 +189,7 @@ class ModelConfig:
     appearance: bool = False
     competition: bool = True
     competition_strength: float = 1.0
+    fine_heatmaps: bool = False
     bounded_residual: bool = True
     node_dim: int = 64
     hidden: int = 128
@@ -190,6 +201,9 @@ class ModelConfig:
     w_separation: float = 0.02
     separation_width: float = 0.15
     temperature: float = 0.1
+    w_feature: float = 1.0
+    w_inverse: float = 1.0
+    crop_px: int = 16
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -202,10 +216,17 @@ class ModelConfig:
         for name in ("sigma", "separation_width", "temperature", "competition_strength"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)!r}")
-        for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation"):
+        if isinstance(self.crop_px, bool) or not isinstance(self.crop_px, int) or not 4 <= self.crop_px <= self.image_size:
+            raise ConfigError(f"crop_px must be an integer from 4 to the image size {self.image_size}, got {self.crop_px!r}")
+        for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "w_feature", "w_inverse"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ConfigError(f"{name} must be a non-negative number, got {value!r}")
+
+    @property
+    def baseline(self) -> bool:
+        """A model of model/baselines (reads object ground truth in training), not a KINet variant."""
+        return self.model in BASELINE_MODELS
 
     @property
     def probabilistic(self) -> bool:

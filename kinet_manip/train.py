@@ -3,7 +3,7 @@
     python -m kinet_manip.train --data logs/collect/blocks-... --out logs/runs/first
     python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
 
-The run folder gets last.pt and best.pt (best validation coverage), metrics.jsonl (every step's
+The run folder gets last.pt and best.pt (best validation coverage; for a baseline, lowest position error), metrics.jsonl (every step's
 losses, and every epoch's validation), config.json and curves.png.
 """
 
@@ -52,11 +52,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--concentration-late", type=float, default=None,
                    help="ramp the heatmap-concentration weight up to this (default: no ramp)")
     p.add_argument("--concentration-ramp", default="1000,2000", help="the ramp's first and last step (default 1000,2000)")
+    p.add_argument("--fine-heatmaps", action="store_true", help="keypoint heatmaps at H/2 instead of H/4")
     p.add_argument("--linear-residual", action="store_true", help="f_rec adds its residual to I_0 without the tanh bound")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "separation_width", "sigma",
-                 "competition_strength"):
+                 "competition_strength", "w_feature", "w_inverse"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
                        help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
+    p.add_argument("--crop-px", type=int, default=M.crop_px, help=f"visin: crop side around each object (default {M.crop_px})")
     return p.parse_args(argv)
 
 
@@ -66,7 +68,8 @@ def build(args: argparse.Namespace) -> TrainConfig:
                         w_separation=args.w_separation, separation_width=args.separation_width, sigma=args.sigma,
                         appearance=args.appearance,
                         competition=not args.no_competition,
-                        competition_strength=args.competition_strength, bounded_residual=not args.linear_residual)
+                        competition_strength=args.competition_strength, w_feature=args.w_feature,
+                        w_inverse=args.w_inverse, fine_heatmaps=args.fine_heatmaps, crop_px=args.crop_px, bounded_residual=not args.linear_residual)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,

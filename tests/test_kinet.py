@@ -141,3 +141,16 @@ def test_it_learns_the_keypoint_forward_model_on_a_handful_of_transitions():
         opt.step()
         errors.append(float(out.losses["fwd"].detach()))
     assert errors[-1] < errors[0] / 10, (errors[0], errors[-1])
+
+
+def test_fine_heatmaps_are_twice_as_fine_and_pool_onto_the_feature_grid():
+    model = small(fine_heatmaps=True)
+    out = model(*batch())
+    h = out.kp0.features.shape[-1]
+    assert out.kp0.heatmaps.shape[-1] == 2 * h and torch.isfinite(out.losses["total"])
+    # A heatmap all on one fine cell pools exactly the feature cell that holds it.
+    kp = out.kp0
+    one = torch.zeros_like(kp.heatmaps)
+    one[:, :, 5, 7] = 1.0
+    pooled = type(kp)(kp.xy, one, kp.features, kp.skips).pooled()
+    assert torch.allclose(pooled, kp.features[:, :, 2, 3][:, None].expand_as(pooled))

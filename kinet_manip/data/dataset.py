@@ -37,7 +37,10 @@ from kinet_manip.data.reader import (
 )
 from kinet_manip.errors import CameraError, DatasetError, EpisodeError, NotAnEpisode
 
-__all__ = ["PushTransitions", "normalised_to_pixels", "pixels_to_normalised"]
+__all__ = ["PushTransitions", "collate_transitions", "normalised_to_pixels", "pixels_to_normalised"]
+
+# Item keys that hold one row per object: padded by `collate_transitions`.
+OBJECT_KEYS = ("state_0", "state_t", "state_t1", "uv_prev", "uv_t", "uv_t1")
 
 
 @dataclass
@@ -53,6 +56,11 @@ class _Episode:
     seg: np.ndarray | None = None  # (T + 1, H, W) uint8, with_states only
     camera: PinholeCamera | None = None  # the dataset camera's model, None if /tf lacks its frame
     camera_problem: str = ""  # why `camera` is None
+    uv: np.ndarray | None = None  # (T + 1, N, 2) float32 object origins in normalised image coordinates
+
+    @property
+    def objects(self) -> int | None:
+        return None if self.states is None else int(self.states.shape[1])
 
     @property
     def transitions(self) -> int:
@@ -104,6 +112,9 @@ def _scan(path: Path, camera: str, with_states: bool) -> _Episode:
         ep = open_episode(path, images=False)
         entry.states = ep.boundary_poses.astype(np.float32)
         entry.seg = np.ascontiguousarray(ep.segmentation[camera])
+        if entry.camera is not None:
+            px = entry.camera.project(entry.states[..., :3].astype(float))
+            entry.uv = pixels_to_normalised(px, width, height).astype(np.float32)
     return entry
 
 
@@ -140,7 +151,9 @@ class PushTransitions(Dataset):
         "state_t", "state_t1": float32 (N, 7), object positions (m) and xyzw quaternions at frames t, t+1.
         "seg_t", "seg_t1": uint8 (H, W), the segmentations at frames t, t+1 (robot hidden).
         "state_0": float32 (N, 7) and "seg_0": uint8 (H, W), the same at the episode's first frame I_0.
-    With object counts that vary between episodes, batch "state_*" with batch_size=1 or your own collate.
+        "uv_prev", "uv_t", "uv_t1": float32 (N, 2), the object origins at frames t - 1 (t for t = 0), t and
+            t + 1 projected into `camera`, in normalised image coordinates (the baselines' ground truth).
+    With object counts that vary between episodes, batch with `collate_transitions` (pads the objects).
 
     `camera(e)` gives episode e's camera model (data.camera.PinholeCamera), e.g. to map keypoints to
     the table plane in evaluation.
@@ -206,6 +219,11 @@ class PushTransitions(Dataset):
     def __len__(self) -> int:
         return len(self._t_of)
 
+    @property
+    def object_counts(self) -> list[int]:
+        """The distinct object counts of the episodes, sorted (with_states only; [] otherwise)."""
+        return sorted({e.objects for e in self._entries if e.objects is not None})
+
     def camera(self, episode: int) -> PinholeCamera:
         """The model of the dataset's camera in episode `episode` (an index of `self.episodes`; kept since construction).
 
@@ -246,6 +264,10 @@ class PushTransitions(Dataset):
             item["state_t1"] = torch.from_numpy(entry.states[t + 1].copy())
             item["seg_t"] = torch.from_numpy(entry.seg[t].copy())
             item["seg_t1"] = torch.from_numpy(entry.seg[t + 1].copy())
+            if entry.uv is None:
+                raise NotAnEpisode(entry.path, entry.camera_problem or f"no model of camera {self.camera_name!r}")
+            for key, k in (("uv_prev", max(0, t - 1)), ("uv_t", t), ("uv_t1", t + 1)):
+                item[key] = torch.from_numpy(entry.uv[k].copy())
         return item
 
     def __getstate__(self) -> dict:
@@ -259,3 +281,25 @@ class PushTransitions(Dataset):
             f"PushTransitions({len(self)} transitions, {len(self._entries)} episodes, camera={self.camera_name!r}, "
             f"{w}x{h}, skipped={len(self.skipped)})"
         )
+
+
+def collate_transitions(items: list[dict]) -> dict:
+    """Stack items into a batch; per-object arrays (OBJECT_KEYS) are zero-padded to the largest object
+    count and "object_mask" (B, N) bool says which rows are real."""
+    batch: dict = {}
+    counts = [len(it["uv_t"]) for it in items] if "uv_t" in items[0] else []
+    n = max(counts, default=0)
+    for key in items[0]:
+        values = [it[key] for it in items]
+        if key in OBJECT_KEYS:
+            padded = torch.zeros((len(items), n, values[0].shape[-1]), dtype=values[0].dtype)
+            for i, v in enumerate(values):
+                padded[i, : len(v)] = v
+            batch[key] = padded
+        elif isinstance(values[0], torch.Tensor):
+            batch[key] = torch.stack(values)
+        else:
+            batch[key] = torch.as_tensor(values)
+    if counts:
+        batch["object_mask"] = torch.arange(n)[None, :] < torch.as_tensor(counts)[:, None]
+    return batch

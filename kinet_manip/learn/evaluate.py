@@ -1,33 +1,48 @@
-"""A model scored on transitions with ground truth: every loss, and the DESIGN.md section 7 metrics."""
+"""A model scored on transitions with ground truth: every loss, and the DESIGN.md section 7 metrics.
+
+`evaluate_model` serves every model: KINet through its keypoints (`evaluate`), the baselines through
+the object positions they predict (`evaluate_objects`), both into the same MetricAccumulator.
+"""
 
 from __future__ import annotations
 
-import torch
+import math
 
+import torch
+from torch import nn
+
+from kinet_manip.config import ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels
-from kinet_manip.data.dataset import PushTransitions
-from kinet_manip.learn.metrics import MetricAccumulator
+from kinet_manip.data.dataset import PushTransitions, collate_transitions
+from kinet_manip.learn.metrics import MetricAccumulator, positions_from_pixels
+from kinet_manip.model.baselines import BaselineModel
 from kinet_manip.model.kinet import LOSS_NAMES, KINet
+
+
+def _batches(dataset: PushTransitions, batch_size: int, max_samples: int | None):
+    if not dataset.with_states:
+        raise ValueError("evaluation needs a PushTransitions built with with_states=True")
+    n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
+    for start in range(0, n, batch_size):
+        yield [dataset[i] for i in range(start, min(n, start + batch_size))]
 
 
 @torch.no_grad()
 def evaluate(model: KINet, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None) -> dict:
     """Mean losses and keypoint forward error (px), plus MetricAccumulator's report, over the first
     `max_samples` transitions of a with_states dataset (all of them by default), in eval mode."""
-    if not dataset.with_states:
-        raise ValueError("evaluate needs a PushTransitions built with with_states=True")
     model.eval()
     device = next(model.parameters()).device
-    n = len(dataset) if max_samples is None else min(len(dataset), max_samples)
     sums = {k: 0.0 for k in (*LOSS_NAMES, "kp_forward_px")}
     acc = MetricAccumulator()
     size = model.config.image_size
-    for start in range(0, n, batch_size):
-        items = [dataset[i] for i in range(start, min(n, start + batch_size))]
+    n = 0
+    for items in _batches(dataset, batch_size, max_samples):
         out = model(*(torch.stack([it[k] for it in items]).to(device) for k in ("I0", "It", "It1", "u")))
         for k in LOSS_NAMES:
             sums[k] += float(out.losses[k]) * len(items)
         sums["kp_forward_px"] += float(out.kp_error_px) * len(items)
+        n += len(items)
         kp_t, kp_pred, kp_t1 = (normalised_to_pixels(x.cpu().numpy(), size, size)
                                 for x in (out.kpt.xy, out.prediction.xy_next, out.kpt1.xy))
         for j, it in enumerate(items):
@@ -36,3 +51,43 @@ def evaluate(model: KINet, dataset: PushTransitions, batch_size: int = 32, max_s
     row = {k: v / max(1, n) for k, v in sums.items()}
     row.update(acc.report())
     return row
+
+
+@torch.no_grad()
+def evaluate_objects(model: BaselineModel, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None) -> dict:
+    """A baseline's mean losses and object forward error (px), plus MetricAccumulator's position report
+    (on_object and coverage are nan: a baseline has no keypoints)."""
+    model.eval()
+    device = next(model.parameters()).device
+    sums: dict[str, float] = {}
+    acc = MetricAccumulator()
+    size = model.config.image_size
+    n = 0
+    for items in _batches(dataset, batch_size, max_samples):
+        batch = {k: v.to(device) for k, v in collate_transitions(items).items()}
+        losses, extras = model.training_losses(batch)
+        for k, v in [*((k, float(v)) for k, v in losses.items()), *extras.items()]:
+            sums[k] = sums.get(k, 0.0) + v * len(items)
+        n += len(items)
+        uv_t, uv_pred = (normalised_to_pixels(x.cpu().numpy(), size, size) for x in (batch["uv_t"], model.predict_objects(batch)))
+        for j, it in enumerate(items):
+            count = len(it["state_t"])
+            predicted = positions_from_pixels(uv_t[j, :count], uv_pred[j, :count], it["state_t"].numpy(), dataset.camera(int(it["episode"])))
+            acc.add_positions(predicted, it["state_t"].numpy(), it["state_t1"].numpy())
+    row = {k: v / max(1, n) for k, v in sums.items()}
+    row.update(acc.report())
+    return row
+
+
+def evaluate_model(model: nn.Module, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None) -> dict:
+    """`evaluate` for KINet, `evaluate_objects` for a baseline."""
+    if isinstance(model, BaselineModel):
+        return evaluate_objects(model, dataset, batch_size, max_samples)
+    return evaluate(model, dataset, batch_size, max_samples)
+
+
+def selection_score(row: dict, config: ModelConfig) -> float:
+    """What best.pt maximises over validations: coverage for KINet (DESIGN.md section 7: the detector is
+    what stalls), minus the object position error for a baseline; -inf where it is nan."""
+    value = -row.get("position_error_mm", math.nan) if config.baseline else row.get("coverage", math.nan)
+    return float(value) if value == value else -math.inf

@@ -18,6 +18,7 @@ from kinet_manip.data.reader import Episode
 from kinet_manip.errors import CameraError, CheckpointError
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.model.kinet import KINet
+from kinet_manip.model.registry import build_model
 
 
 def checkpoint_path(path: str | Path) -> Path:
@@ -32,22 +33,32 @@ def checkpoint_path(path: str | Path) -> Path:
 
 
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> KINet:
-    """The model of a checkpoint, in eval mode; CheckpointError names the file if it cannot be used."""
+    """The KINet of a checkpoint, in eval mode; CheckpointError names the file if it cannot be used
+    or holds a baseline (load those with `load_any`)."""
     return load_trained(path, device)[0]
 
 
-def load_trained(path: str | Path, device: str | torch.device = "cpu") -> tuple[KINet, dict]:
-    """The model of a checkpoint (eval mode) and the training config it was saved with (its JSON form:
-    camera, data, ...); CheckpointError names the file if it cannot be used."""
+def load_any(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict]:
+    """The model of a checkpoint, KINet or baseline (eval mode), and the training config it was saved
+    with (its JSON form: camera, data, ...); CheckpointError names the file if it cannot be used."""
     file = checkpoint_path(path)
     state = load_checkpoint(file, map_location=device)
     try:
-        model = KINet(ModelConfig.from_json(state["config"]["model"]))
+        model = build_model(ModelConfig.from_json(state["config"]["model"]))
         model.load_state_dict(state["model"])
-    except (KeyError, TypeError, RuntimeError) as exc:
-        raise CheckpointError(f"{file}: not a KINet checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+    except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+        raise CheckpointError(f"{file}: not a kinet_manip checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     config = state["config"] if isinstance(state.get("config"), dict) else {}
     return model.to(device).eval(), config
+
+
+def load_trained(path: str | Path, device: str | torch.device = "cpu") -> tuple[KINet, dict]:
+    """`load_any` for a KINet checkpoint; a baseline's is a CheckpointError naming its model (it has no
+    keypoints to show or plan with)."""
+    model, config = load_any(path, device)
+    if not isinstance(model, KINet):
+        raise CheckpointError(f"{checkpoint_path(path)} holds a {model.config.model!r} baseline, not a KINet model")
+    return model, config
 
 
 @dataclass

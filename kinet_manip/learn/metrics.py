@@ -177,6 +177,16 @@ def object_position_error(
     return _xy_distance(pred, state_t1)
 
 
+def positions_from_pixels(uv_t: np.ndarray, uv_pred: np.ndarray, state_t: np.ndarray, camera: PlaneCamera) -> np.ndarray:
+    """(N, 2) xy positions at t + 1 of a model that predicts object positions in the image directly
+    (the baselines): each object's true position at t plus the displacement uv_t -> uv_pred (pixels,
+    (N, 2) each) mapped to the plane at its height, as `predicted_object_positions` does for keypoints."""
+    state_t = np.asarray(state_t, dtype=float)
+    z = state_t[:, 2]
+    step = camera.pixel_to_plane(np.asarray(uv_pred, dtype=float), z)[:, :2] - camera.pixel_to_plane(np.asarray(uv_t, dtype=float), z)[:, :2]
+    return state_t[:, :2] + np.where(np.isfinite(step), step, 0.0)
+
+
 def nothing_moves_error(state_t: np.ndarray, state_t1: np.ndarray) -> np.ndarray:
     """(N,) metres: the error of the baseline that predicts every object stays where it is at t."""
     return _xy_distance(state_t, state_t1)
@@ -248,6 +258,13 @@ class MetricAccumulator:
         self.pushed.append(self.baseline[-1] > self.pushed_threshold_m)
         if kp_t1_uv is not None:
             self.forward.append(keypoint_forward_error(kp_pred_uv, kp_t1_uv))
+
+    def add_positions(self, predicted_xy: np.ndarray, state_t: np.ndarray, state_t1: np.ndarray) -> None:
+        """One transition of a model that predicts object positions (N, 2) directly: the same errors and
+        baseline as `add_transition`, on the same pushed-object selection."""
+        self.errors.append(_xy_distance(predicted_xy, state_t1))
+        self.baseline.append(nothing_moves_error(state_t, state_t1))
+        self.pushed.append(self.baseline[-1] > self.pushed_threshold_m)
 
     def add(self, kp_t_uv: np.ndarray, kp_pred_uv: np.ndarray, seg_t: np.ndarray, state_0: np.ndarray, state_t: np.ndarray,
             state_t1: np.ndarray, camera: PlaneCamera, kp_t1_uv: np.ndarray | None = None) -> None:

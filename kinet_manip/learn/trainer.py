@@ -21,7 +21,7 @@ from torch.utils.data import DataLoader
 
 from kinet_manip.config import TrainConfig
 from kinet_manip.data import schema as S
-from kinet_manip.data.dataset import PushTransitions
+from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.data.writer import write_json_atomic
 from kinet_manip.errors import CheckpointError, ConfigError, DatasetError
 from kinet_manip.learn.checkpoint import (
@@ -33,8 +33,9 @@ from kinet_manip.learn.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from kinet_manip.learn.evaluate import evaluate
-from kinet_manip.model.kinet import KINet
+from kinet_manip.learn.evaluate import evaluate_model, selection_score
+from kinet_manip.model.baselines import BASELINES
+from kinet_manip.model.registry import build_model
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -98,7 +99,7 @@ def warmup(steps: int):
 class RunState:
     step: int = 0
     epoch: int = 0
-    best_coverage: float = -1.0
+    best_score: float = -math.inf  # the best validation `selection_score` so far (best.pt's)
 
 
 class Trainer:
@@ -115,9 +116,17 @@ class Trainer:
         self.files = files
         self.fingerprint = data_fingerprint(files)
         train_files, val_files = split_episodes(files, config.val_fraction, config.seed)
-        self.train_set = PushTransitions(train_files, camera=config.camera)
+        baseline = config.model.baseline
+        if baseline and config.concentration_late is not None:
+            raise ConfigError(f"--concentration-late shapes KINet's keypoint heatmaps; --model {config.model.model} has none")
+        self.train_set = PushTransitions(train_files, camera=config.camera, with_states=baseline)
         self.val_set = PushTransitions(val_files, camera=config.camera, with_states=True) if val_files else None
         width, height = self.train_set.image_size
+        if baseline and BASELINES[config.model.model].fixed_objects:
+            counts = sorted({*self.train_set.object_counts, *(self.val_set.object_counts if self.val_set else [])})
+            if len(counts) > 1:
+                raise DatasetError(f"--model {config.model.model} is built for one object count; --data {config.data} has episodes "
+                                   f"with {', '.join(map(str, counts))} objects (train it on a fixed-count dataset)")
         if width != height:
             raise DatasetError(f"--data {config.data}: frames are {width}x{height}; KINet needs square frames")
         checkpoint = None
@@ -140,7 +149,7 @@ class Trainer:
         self.out = out
         self.device = resolve_device(config.device)
         torch.manual_seed(config.seed)
-        self.model = KINet(config.model).to(self.device)
+        self.model = build_model(config.model).to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, warmup(config.warmup_steps))
         self.state = RunState()
@@ -148,7 +157,7 @@ class Trainer:
             self.model.load_state_dict(checkpoint["model"])
             self.optimizer.load_state_dict(checkpoint["optimizer"])
             self.scheduler.load_state_dict(checkpoint["scheduler"])
-            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint["best_coverage"])
+            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint.get("best_score", checkpoint.get("best_coverage", -math.inf)))
             set_rng_state(checkpoint["rng"])
         self.steps_per_epoch = len(self.train_set) // config.batch_size
         if self.steps_per_epoch < 1:
@@ -184,14 +193,14 @@ class Trainer:
             rng=rng_state(),
             step=self.state.step,
             epoch=self.state.epoch,
-            best_coverage=self.state.best_coverage,
+            best_score=self.state.best_score,
             config=self.config.to_json(),
             data_fingerprint=self.fingerprint,
         )
         return save_checkpoint(self.out / name, state)
 
-    def _batch(self, items: dict) -> tuple[torch.Tensor, ...]:
-        return tuple(items[k].to(self.device) for k in ("I0", "It", "It1", "u"))
+    def _batch(self, items: dict) -> dict[str, torch.Tensor]:
+        return {k: v.to(self.device) for k, v in items.items() if isinstance(v, torch.Tensor)}
 
     # --- training ---------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -206,7 +215,7 @@ class Trainer:
             epoch = self.state.step // self.steps_per_epoch
             self.state.epoch = epoch
             batches = epoch_order(len(self.train_set), cfg.seed, epoch, cfg.batch_size)[self.state.step % self.steps_per_epoch :]
-            loader = DataLoader(self.train_set, batch_sampler=batches, generator=loader_generator)
+            loader = DataLoader(self.train_set, batch_sampler=batches, generator=loader_generator, collate_fn=collate_transitions)
             t0 = time.perf_counter()
             for items in loader:
                 row = self._train_step(self._batch(items))
@@ -226,8 +235,9 @@ class Trainer:
                 last_val = self.validate()
                 self._log(last_val)
                 progress.note(last_val)
-                if last_val.get("coverage", float("nan")) > self.state.best_coverage:
-                    self.state.best_coverage = float(last_val["coverage"])
+                score = selection_score(last_val, self.config.model)
+                if score > self.state.best_score:
+                    self.state.best_score = score
                     self.save(BEST)
                 self.save()
         progress.close()
@@ -242,12 +252,12 @@ class Trainer:
         share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
         return base + share * (late - base)
 
-    def _train_step(self, batch: tuple[torch.Tensor, ...]) -> dict:
+    def _train_step(self, batch: dict[str, torch.Tensor]) -> dict:
         self.model.train()
-        out = self.model(*batch)
+        losses, extras = self.model.training_losses(batch)
         self.optimizer.zero_grad(set_to_none=True)
         extra = self.concentration_weight(self.state.step) - self.model.config.w_concentration
-        loss = out.losses["total"] + extra * out.losses["concentration"] if extra else out.losses["total"]
+        loss = losses["total"] + extra * losses["concentration"] if extra else losses["total"]
         loss.backward()
         norms = {}
         for part, limit in (("image", self.config.clip_image), ("graph", self.config.clip_graph)):
@@ -255,10 +265,10 @@ class Trainer:
             norms[part] = float(torch.nn.utils.clip_grad_norm_(params, limit if limit is not None else math.inf))
         self.optimizer.step()
         self.scheduler.step()
-        row = {k: float(v.detach()) for k, v in out.losses.items()}
+        row = {k: float(v.detach()) for k, v in losses.items()}
         if self.config.concentration_late is not None:
             row["total"], row["w_concentration"] = float(loss.detach()), self.concentration_weight(self.state.step)
-        row["kp_forward_px"] = float(out.kp_error_px)
+        row.update(extras)
         row["lr"] = self.scheduler.get_last_lr()[0]
         row["grad_norm_image"], row["grad_norm_graph"] = norms["image"], norms["graph"]
         return row
@@ -267,7 +277,7 @@ class Trainer:
         """Every loss and the keypoint forward error on held-out episodes, plus the section 7 metrics."""
         row: dict = {"split": "val", "step": self.state.step, "epoch": self.state.epoch}
         if self.val_set is not None:
-            row.update(evaluate(self.model, self.val_set, self.config.batch_size, MAX_VAL_SAMPLES))
+            row.update(evaluate_model(self.model, self.val_set, self.config.batch_size, MAX_VAL_SAMPLES))
         return row
 
 
@@ -286,8 +296,10 @@ class _Progress:
         done = step - self.first_step
         rate = done / max(1e-9, time.perf_counter() - self.start)
         eta = min((self.total - step) / rate if rate > 0 else math.inf, self.deadline - time.monotonic())
-        text = (f"step {step}/{self.total} loss {row['total']:.4f} rec {row['rec']:.4f} fwd {row['fwd']:.5f} "
-                f"ctr {row['ctr']:.3f} kp {row['kp_forward_px']:.2f}px {row['samples_per_s']:.0f} samples/s ETA {eta / 60:.1f} min")
+        losses = " ".join(f"{k} {row[k]:.4g}" for k in ("rec", "fwd", "ctr", "feature", "inverse", "position") if k in row)
+        px = " ".join(f"{name} {row[k]:.2f}px" for k, name in (("kp_forward_px", "kp"), ("object_forward_px", "objects")) if k in row)
+        text = (f"step {step}/{self.total} loss {row['total']:.4f} {losses} {px} {row['samples_per_s']:.0f} samples/s "
+                f"ETA {eta / 60:.1f} min")
         if self.tty:
             self.stream.write("\r" + text + "\x1b[K")
             self.stream.flush()
@@ -295,7 +307,7 @@ class _Progress:
             print(text, file=self.stream, flush=True)
 
     def note(self, row: dict) -> None:
-        keys = ("total", "rec", "kp_forward_px", "on_object", "coverage", "position_error_mm", "nothing_moves_mm")
+        keys = ("total", "rec", "kp_forward_px", "object_forward_px", "on_object", "coverage", "position_error_mm", "nothing_moves_mm")
         text = "val " + " ".join(f"{k} {row[k]:.4g}" for k in keys if isinstance(row.get(k), float))
         print(("\n" if self.tty else "") + f"step {row['step']}: {text}", file=self.stream, flush=True)
 

@@ -4,7 +4,7 @@ Shapes (B batch, K keypoints, H = W = image side, h = w = H / 4):
     images   (B, 3, H, W) float in [0, 1]
     features (B, C, h, w)   the encoder's map Phi(I), also what f_rec and the graph read
     skips    [(B, c1, H, W), (B, c2, H/2, W/2)]   for f_rec's skip connections
-    heatmaps (B, K, h, w)   softmax over h*w, sums to 1 per keypoint
+    heatmaps (B, K, h, w)   softmax over h*w, sums to 1 per keypoint (h = w = H / 2 when `fine`)
     xy       (B, K, 2)      expected (x, y) under the heatmap, in normalised image coordinates
                             (pixel centre u maps to 2u / (W - 1) - 1, kinet_manip.data.coords)
 
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 
 def conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
@@ -55,16 +56,24 @@ class Keypoints:
     skips: list[torch.Tensor]
 
     def pooled(self) -> torch.Tensor:
-        """(B, K, C): the encoder features averaged under each keypoint's heatmap (the node's visual part)."""
-        return torch.einsum("bkhw,bchw->bkc", self.heatmaps, self.features)
+        """(B, K, C): the encoder features averaged under each keypoint's heatmap (the node's visual part);
+        a finer heatmap is summed onto the feature grid first."""
+        heatmaps = self.heatmaps
+        factor = heatmaps.shape[-1] // self.features.shape[-1]
+        if factor > 1:
+            heatmaps = F.avg_pool2d(heatmaps, factor) * factor**2
+        return torch.einsum("bkhw,bchw->bkc", heatmaps, self.features)
 
 
 class KeypointDetector(nn.Module):
-    """Encoder (stride 4) plus a 1x1 heatmap head; `channels` = (c1, c2, C) at H, H/2 and H/4."""
+    """Encoder (stride 4) plus a 1x1 heatmap head; `channels` = (c1, c2, C) at H, H/2 and H/4. `fine`:
+    the head reads the H/4 features upsampled beside the H/2 stage and gives H/2 heatmaps (four times
+    the cells, so two keypoints fit on one block)."""
 
     def __init__(self, keypoints: int, channels: tuple[int, int, int] = (16, 32, 64), image_size: int = 64,
-                 competition: bool = False, competition_strength: float = 1.0) -> None:
+                 competition: bool = False, competition_strength: float = 1.0, fine: bool = False) -> None:
         super().__init__()
+        self.fine = fine
         self.competition = competition
         self.competition_strength = competition_strength
         c1, c2, c3 = channels
@@ -74,7 +83,7 @@ class KeypointDetector(nn.Module):
         self.stage1 = conv(3, c1)
         self.stage2 = nn.Sequential(conv(c1, c2, stride=2), conv(c2, c2))
         self.stage3 = nn.Sequential(conv(c2, c3, stride=2), conv(c3, c3), conv(c3, c3))
-        self.head = nn.Conv2d(c3, keypoints, 1)
+        self.head = nn.Conv2d(c3 + c2 if fine else c3, keypoints, 1)
         self.channels = channels
 
     def forward(self, images: torch.Tensor) -> Keypoints:
@@ -82,7 +91,11 @@ class KeypointDetector(nn.Module):
         s1 = self.stage1(x)
         s2 = self.stage2(s1)
         features = self.stage3(s2)
-        logits = self.head(features)
+        if self.fine:
+            up = F.interpolate(features, scale_factor=2, mode="bilinear", align_corners=False)
+            logits = self.head(torch.cat([up, s2], dim=1))
+        else:
+            logits = self.head(features)
         if self.competition:
             logits = competing(logits, self.competition_strength)
         b, k, h, w = logits.shape

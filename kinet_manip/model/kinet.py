@@ -44,7 +44,8 @@ class KINet(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.detector = KeypointDetector(c.keypoints, c.channels, c.image_size, c.competition, c.competition_strength)
+        self.detector = KeypointDetector(c.keypoints, c.channels, c.image_size, c.competition, c.competition_strength,
+                                          c.fine_heatmaps)
         self.reconstructor = Reconstructor(c.keypoints, c.channels, c.image_size, c.sigma, c.appearance, c.bounded_residual)
         self.node_encoder = NodeEncoder(c.channels[2], c.hidden, c.node_dim)
         self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic)
@@ -116,6 +117,11 @@ class KINet(nn.Module):
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy)).norm(dim=-1).mean().detach()
         return Output(parts, kp0, kpt, kpt1, rendered, prediction, error)
+
+    def training_losses(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
+        """The trainer's entry point, shared with the baselines: losses and the keypoint forward error."""
+        out = self(batch["I0"], batch["It"], batch["It1"], batch["u"])
+        return out.losses, {"kp_forward_px": float(out.kp_error_px)}
 
     def autoencoder_step(self, I0: torch.Tensor, It: torch.Tensor) -> torch.Tensor:
         """The keypoint autoencoder alone (f_kp on I0 and It, f_rec): the cost reference of the benchmark."""
