@@ -21,7 +21,7 @@ from pathlib import Path
 
 from kinet_manip.cli import Parser, fail, ycb_root_option
 from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, PLAN_SCORES, PLANNER_NAMES, PlanConfig
-from kinet_manip.errors import CheckpointError, KinetError
+from kinet_manip.errors import CheckpointError, ConfigError, KinetError
 
 PROG = "python -m kinet_manip.plan"
 OPTIONS = {"steps": "--steps", "episodes": "--episodes", "planner": "--planner", "candidates": "--candidates",
@@ -85,13 +85,15 @@ def main(argv: list[str] | None = None) -> int:
         np.finfo(dtype)
     torch.set_flush_denormal(True)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    from kinet_manip.learn.inference import load_trained
+    from kinet_manip.learn.inference import load_any
     from kinet_manip.planning.report import change_text
     from kinet_manip.planning.run import PLOT, SUMMARY, prepare_output, run_plan
 
     try:
-        model, trained = load_trained(args.checkpoint)
+        model, trained = load_any(args.checkpoint)
         config = build(args, model.config.image_size, trained.get("camera", "top"))
+        if model.config.baseline and "cem" in config.planners:
+            raise ConfigError(f"--planner cem: the {model.config.model!r} baseline plans one step at a time (use graphmpc or random)")
         if args.rerun is not None and args.rerun.suffix != ".rrd":
             raise KinetError(f"--rerun {args.rerun} must end in .rrd")
         prepare_output(config, args.resume)

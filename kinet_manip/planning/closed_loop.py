@@ -29,6 +29,7 @@ from kinet_manip.data.schema import UNSCORED, seconds_to_ns
 from kinet_manip.errors import PushRejected
 from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
 from kinet_manip.model.kinet import KINet
+from kinet_manip.planning.object_scoring import ObjectView
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 
 MAX_TRIES = 32  # candidates tried per step, best first, before the step is given up
@@ -96,7 +97,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                                    iterations=config.iterations)
         valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION)
         planner = make_planner(planner_name, model, goal_image, settings, pusher=pusher, camera=camera, goal_poses=goal_poses,
-                               valid=valid)
+                               valid=valid, objects=ObjectView(world, camera, goal_poses))
         rng = np.random.default_rng([seed, 3])
         metadata = {
             "index": index, "seed": seed, "run_seed": config.seed, "arena": config.arena, "geometry": config.geometry,

@@ -21,7 +21,7 @@ from kinet_manip.errors import ConfigError, PushRejected
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.candidates import PushSampler
-from kinet_manip.planning.scoring import GraphScorer
+from kinet_manip.planning.object_scoring import ObjectView, scorer_for
 
 
 @dataclass(frozen=True)
@@ -70,10 +70,10 @@ class Planner:
     name = "base"
 
     def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings,
-                 valid: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None) -> None:
         self.settings = settings
         self.valid = valid
-        self.scorer = GraphScorer(model, goal_image, settings.score)
+        self.scorer = scorer_for(model, goal_image, settings.score, objects)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
 
     def decide(self, image: np.ndarray, rng: np.random.Generator) -> Decision:
@@ -144,8 +144,9 @@ class OraclePlanner(Planner):
     name = "oracle"
 
     def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, pusher, camera: str,
-                 goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
-        super().__init__(model, goal_image, settings, valid)
+                 goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None,
+                 objects: ObjectView | None = None) -> None:
+        super().__init__(model, goal_image, settings, valid, objects)
         self.pusher, self.camera = pusher, camera
         self.goal_poses = np.asarray(goal_poses)
 
@@ -168,14 +169,15 @@ class OraclePlanner(Planner):
 
 def make_planner(name: str, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, *, pusher=None,
                  camera: str | None = None, goal_poses: np.ndarray | None = None,
-                 valid: Callable[[np.ndarray], np.ndarray] | None = None) -> Planner:
+                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None) -> Planner:
     """A planner by name; the oracle also needs the pusher (its world), the camera and the goal poses.
-    valid filters the candidates of every planner alike (PushSampler.sample)."""
+    valid filters the candidates of every planner alike (PushSampler.sample). objects: the true object
+    positions, which a baseline model plans from (planning.object_scoring)."""
     if name == "oracle":
         if pusher is None or camera is None or goal_poses is None:
             raise ConfigError("planner 'oracle' needs the simulator: pass pusher, camera and goal_poses")
-        return OraclePlanner(model, goal_image, settings, pusher, camera, goal_poses, valid)
+        return OraclePlanner(model, goal_image, settings, pusher, camera, goal_poses, valid, objects)
     kinds = {"graphmpc": GraphMPC, "cem": CEMPlanner, "random": RandomPlanner}
     if name not in kinds:
         raise ConfigError(f"planner must be one of {', '.join(PLANNER_NAMES)}, got {name!r}")
-    return kinds[name](model, goal_image, settings, valid)
+    return kinds[name](model, goal_image, settings, valid, objects)

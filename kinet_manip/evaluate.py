@@ -1,0 +1,132 @@
+"""Reproduce the seed paper's experiments at a scale this machine can run: Table 1 (single-step
+prediction error of KINet and the baselines), Table 2 (MPC with 1-5 objects, train and ood shapes),
+Figures 3(a), 3(b) and 6.
+
+    python -m kinet_manip.evaluate --scale tiny              # minutes: every table and figure, tiny data
+    python -m kinet_manip.evaluate --scale small             # the README's numbers (about two hours here)
+    python -m kinet_manip.evaluate --scale small --only table1,figure3a
+
+The same command continues an interrupted evaluation: datasets, training runs, scores and MPC episodes
+already in --out are reused. Each experiment writes <name>.json, <name>.md and (curves) <name>.png into
+--out; results.md gathers every finished one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from kinet_manip.cli import Parser, fail, ycb_root_option
+from kinet_manip.errors import ConfigError, KinetError
+
+PROG = "python -m kinet_manip.evaluate"
+CONFIG = "config.json"
+RESULTS = "results.md"
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    from kinet_manip.experiments.scales import SCALES
+    from kinet_manip.experiments.tables import EXPERIMENTS
+
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scale", default="tiny", choices=list(SCALES), help="how much data, training and MPC (default tiny)")
+    p.add_argument("--only", default=",".join(EXPERIMENTS), help=f"comma-separated, from {', '.join(EXPERIMENTS)} (default: all)")
+    p.add_argument("--out", type=Path, default=None, help="evaluation folder (default logs/evaluate/<scale>)")
+    p.add_argument("--ycb-root", type=Path, default=None,
+                   help="YCB objects for figure6 (default $KINET_YCB_ROOT, else ../shared/ycb beside this checkout)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
+    return p.parse_args(argv)
+
+
+def _experiments(text: str) -> list[str]:
+    from kinet_manip.experiments.tables import EXPERIMENTS
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if not names or unknown:
+        raise ConfigError(f"--only must name experiments from {', '.join(EXPERIMENTS)}, got {text!r}")
+    return names
+
+
+def _default_ycb(root: Path | None) -> Path | None:
+    """--ycb-root, else $KINET_YCB_ROOT, else the ../shared/ycb beside a source checkout, if there is one."""
+    if root is not None or os.environ.get("KINET_YCB_ROOT"):
+        return root
+    beside = Path(__file__).resolve().parents[2] / "shared" / "ycb"
+    return beside if beside.is_dir() else None
+
+
+def _check_folder(out: Path, settings: dict) -> None:
+    """Refuse a file, or a folder an evaluation at other settings wrote; writes nothing."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a folder")
+    path = out / CONFIG
+    if out.is_dir() and any(out.iterdir()):
+        try:
+            previous = json.loads(path.read_text())
+        except (OSError, ValueError):
+            raise ConfigError(f"--out {out} is not empty and holds no readable {CONFIG}: not an evaluation folder") from None
+        if previous != settings:
+            detail = ", ".join(f"{k}: {previous.get(k)!r} there, {v!r} now" for k, v in settings.items() if previous.get(k) != v)
+            raise ConfigError(f"--out {out} holds an evaluation at other settings ({detail}); choose another folder")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    try:
+        from kinet_manip.experiments.scales import scale_named
+        from kinet_manip.experiments.tables import EXPERIMENTS
+
+        scale = scale_named(args.scale)
+        names = _experiments(args.only)
+        out = args.out or Path("logs") / "evaluate" / scale.name
+        ycb_root = ycb_root_option("ycb", _default_ycb(args.ycb_root)) if "figure6" in names else args.ycb_root
+        settings = {"scale": scale.name}
+        _check_folder(out, settings)
+        if args.threads is not None and args.threads < 1:
+            raise ConfigError(f"--threads must be a positive integer, got {args.threads}")
+    except KinetError as exc:
+        return fail(PROG, exc)
+    import numpy as np
+    import torch
+
+    for dtype in (np.float32, np.float64):  # cache finfo before denormals flush, or numpy warns that they are zero
+        np.finfo(dtype)
+    torch.set_flush_denormal(True)
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    from kinet_manip.data.writer import write_json_atomic
+    from kinet_manip.experiments.work import Workspace
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / CONFIG, settings)
+    quiet = open(os.devnull, "w") if scale.name == "tiny" else None
+    ws = Workspace(scale, out, ycb_root, log=lambda line: print(line, flush=True), stream=quiet)
+    t0 = time.perf_counter()
+    try:
+        for name in names:
+            print(f"== {name} ({scale.name} scale)", flush=True)
+            EXPERIMENTS[name](ws)
+            print(f"{name}: {out / (name + '.md')}", flush=True)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished parts are kept in {out}. Run the same command to continue.", file=sys.stderr)
+        return 130
+    except KinetError as exc:
+        return fail(PROG, exc)
+    finally:
+        if quiet is not None:
+            quiet.close()
+    parts = [(out / f"{n}.md").read_text() for n in EXPERIMENTS if (out / f"{n}.md").is_file()]
+    tmp = out / f".{RESULTS}.tmp"
+    tmp.write_text(f"# Results at {scale.name} scale\n\n" + "\n".join(parts))
+    tmp.replace(out / RESULTS)
+    print(f"took {time.perf_counter() - t0:.0f} s; {out / RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
