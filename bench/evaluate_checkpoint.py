@@ -4,7 +4,7 @@
     .venv/bin/python bench/evaluate_checkpoint.py --run logs/runs/blocks3k-kinet --test logs/blocks-test
 
 Training validates on at most 256 transitions per epoch; this reads every held-out transition. best.pt
-is chosen by validation coverage, so its validation score is optimistic; --test scores every episode
+is chosen by validation coverage (a baseline's by position error), so its validation score is optimistic; --test scores every episode
 of a dataset the run never saw (another collection seed), which is not.
 """
 
@@ -17,11 +17,11 @@ from pathlib import Path
 import kinet_manip  # noqa: F401
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint
-from kinet_manip.learn.evaluate import evaluate
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.evaluate import evaluate_model
+from kinet_manip.learn.inference import load_any
 from kinet_manip.learn.trainer import episode_files
 
-KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec")
+KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec")  # nan for a baseline's keypoint ones
 
 
 def main() -> None:
@@ -45,10 +45,10 @@ def main() -> None:
         path = args.run / name
         if not path.is_file():
             continue
-        row = evaluate(load_model(path), ds)
+        row = evaluate_model(load_any(path)[0], ds)
         step = load_checkpoint(path)["step"]
         gain = 1 - row["position_error_mm"] / row["nothing_moves_mm"]
-        print(f"| {name} | {step} | " + " | ".join(f"{row[k]:.3g}" for k in KEYS) + f" | {gain * 100:.0f}% lower |")
+        print(f"| {name} | {step} | " + " | ".join(f"{row.get(k, float('nan')):.3g}" for k in KEYS) + f" | {gain * 100:.0f}% lower |")
 
 
 if __name__ == "__main__":

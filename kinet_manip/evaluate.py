@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         names = _experiments(args.only)
         out = args.out or Path("logs") / "evaluate" / scale.name
         ycb_root = ycb_root_option("ycb", _default_ycb(args.ycb_root)) if "figure6" in names else args.ycb_root
-        settings = {"scale": scale.name}
+        settings = scale.to_json()  # every size, so a scale redefined since is not mixed with old parts
         _check_folder(out, settings)
         if args.threads is not None and args.threads < 1:
             raise ConfigError(f"--threads must be a positive integer, got {args.threads}")

@@ -1,10 +1,10 @@
-"""Train KINet from a collect dataset: images and pushes only.
+"""Train KINet (images and pushes only) or a baseline of the paper (--model forw|forwinv|in|visin) from a collect dataset.
 
     python -m kinet_manip.train --data logs/collect/blocks-... --out logs/runs/first
     python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
 
-The run folder gets last.pt and best.pt (best validation coverage; for a baseline, lowest position error), metrics.jsonl (every step's
-losses, and every epoch's validation), config.json and curves.png.
+The run folder gets last.pt and best.pt (best validation coverage; for a baseline, lowest position
+error), metrics.jsonl (every step's losses, and every epoch's validation), config.json and curves.png.
 """
 
 from __future__ import annotations
@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     cfg = trainer.config
-    print(f"training {cfg.model.model} (K = {cfg.model.keypoints}, {sum(p.numel() for p in trainer.model.parameters()):,} parameters) "
+    keypoints = "" if cfg.model.baseline else f"K = {cfg.model.keypoints}, "
+    print(f"training {cfg.model.model} ({keypoints}{sum(p.numel() for p in trainer.model.parameters()):,} parameters) "
           f"on {len(trainer.train_set)} transitions, validating on {len(trainer.val_set) if trainer.val_set else 0}, "
           f"{trainer.device}, from step {trainer.state.step} to {trainer.total_steps}", flush=True)
     try:

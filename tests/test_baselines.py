@@ -157,3 +157,60 @@ def test_in_and_visin_refuse_a_varying_object_count(data, tmp_path, capsys):
     # forw pads the objects and trains on the same data.
     assert _code(["--data", str(mixed), "--out", str(tmp_path / "forw"), "--model", "forw", "--max-steps", "2",
                   "--batch-size", "4", "--val-fraction", "0.34", "--threads", "1"]) == 0
+
+
+# --- MPC with a baseline ----------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["in", "forw"])
+def test_the_object_scorer_ranks_pushes_by_the_model_own_goal_distance(name, three_blocks):
+    """Batched scores equal one-by-one scores; in scores by predicted object positions against the goal
+    positions, forw by predicted features against the goal image's; anchors are the true objects."""
+    from kinet_manip.planning.candidates import PushSampler
+    from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView
+    from kinet_manip.planning.scoring import image_tensor
+
+    world, pusher = three_blocks
+    pusher.reset()
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(model=name, image_size=64, channels=(8, 8, 16), node_dim=16, hidden=32)).eval()
+    goal_poses = world.object_poses().copy()
+    goal_poses[0, 0] += 0.05
+    view = ObjectView(world, "top", goal_poses)
+    image = world.render("top")
+    scorer = ObjectScorer(model, image, view)
+    state = scorer.encode(image)
+    assert np.allclose(scorer.keypoints_px(state), world.cameras["top"].project(world.object_poses()[:, :3]))
+    pushes = PushSampler().sample(np.random.default_rng(0), scorer.keypoints_px(state), 12)
+    scores = scorer.score(state, pushes)
+    assert np.allclose(scores, [scorer.score(state, p[None])[0] for p in pushes], atol=1e-5)
+    with torch.no_grad():
+        if name == "in":
+            predicted = torch.from_numpy(np.stack([scorer.predicted_keypoints(state, p) for p in pushes]))
+            goal = torch.from_numpy(view.goal_px)
+            expected = -((predicted - goal).norm(dim=-1) * 2 / 63).mean(dim=-1).numpy()
+        else:
+            phi = model.encode(image_tensor(image, torch.device("cpu")))
+            u = torch.from_numpy((pushes / 63.0 * 2 - 1)).float()
+            expected = -model.feature_distance(model.predict_features(phi, u), phi).numpy()  # goal image = start image
+    assert np.allclose(scores, expected, atol=1e-4)
+
+
+def test_plan_runs_a_baseline_checkpoint_and_refuses_cem_for_it(data, tmp_path, capsys):
+    from kinet_manip.plan import main as plan_main
+
+    run = tmp_path / "forw"
+    assert _code(["--data", str(data), "--out", str(run), "--model", "forw", "--max-steps", "2", "--batch-size", "4",
+                  "--threads", "1"]) == 0
+    capsys.readouterr()
+
+    def plan(*extra: str) -> int:
+        try:
+            return plan_main(["--checkpoint", str(run), "--episodes", "1", "--steps", "1", "--threads", "1", *extra])
+        except SystemExit as exc:
+            return int(exc.code)
+
+    assert plan("--planner", "cem", "--out", str(tmp_path / "cem")) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "plans one step at a time" in err and not (tmp_path / "cem").exists()
+    assert plan("--out", str(tmp_path / "mpc")) == 0
+    summary = json.loads((tmp_path / "mpc" / "summary.json").read_text())
+    assert summary["planners"]["graphmpc"]["steps"] == 1

@@ -36,12 +36,15 @@ class Scale:
     candidates: int
     workers: int
 
+    def to_json(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.__dict__.items()}
+
 
 SCALES = {
     "tiny": Scale("tiny", train_episodes=3, train_pushes=4, test_episodes=1, test_pushes=4, kinet_steps=3, baseline_steps=3,
                   batch_size=4, seeds=(0, 1), views=("top", "angled"), mpc_objects=(1, 2), mpc_geometries=("train", "ood"),
                   mpc_episodes=1, mpc_steps=2, figure_episodes=1, figure_steps=2, candidates=32, workers=1),
-    "small": Scale("small", train_episodes=40, train_pushes=30, test_episodes=6, test_pushes=30, kinet_steps=900,
+    "small": Scale("small", train_episodes=40, train_pushes=30, test_episodes=6, test_pushes=30, kinet_steps=500,
                    baseline_steps=300, batch_size=32, seeds=(0, 1, 2), views=("top", "angled"), mpc_objects=(1, 2, 3, 4, 5),
                    mpc_geometries=("train", "ood"), mpc_episodes=2, mpc_steps=15, figure_episodes=4, figure_steps=20,
                    candidates=256, workers=2),
