@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         if quiet is not None:
             quiet.close()
     parts = [(out / f"{n}.md").read_text() for n in EXPERIMENTS if (out / f"{n}.md").is_file()]
-    tmp = out / f".{RESULTS}.tmp"
+    tmp = out / f".{RESULTS}.{os.getpid()}.tmp"
     tmp.write_text(f"# Results at {scale.name} scale\n\n" + "\n".join(parts))
     tmp.replace(out / RESULTS)
     print(f"took {time.perf_counter() - t0:.0f} s; {out / RESULTS}")

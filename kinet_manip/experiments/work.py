@@ -8,7 +8,10 @@ last finished episode, a dataset from its last finished episode):
     out/runs/<model>-<data>-<view>-s<seed>/    train runs (last.pt, best.pt, metrics.jsonl, ...)
     out/scores/<run>.json               a run's best.pt scored on the test episodes (DESIGN.md section 7)
     out/mpc/<run>/<scene>/              plan runs (episodes, summary.json, distance.png)
-    out/ledger.json                     seconds each finished unit took here
+    out/ledger.jsonl                    seconds each finished unit took here, one line per unit and sitting
+
+Two evaluations may share a folder when they ask for disjoint units (e.g. `--only figure6` beside
+`--only table1`): every file is written atomically and the ledger is only ever appended to.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from kinet_manip.experiments.scales import Scale
 IMAGE_SIZE = 64
 KEYPOINTS = {"blocks": 6, "ycb": 9}  # the paper's K (section 4.3)
 MPC_SEED = 100  # MPC scenes are drawn apart from every collected dataset's seeds
-LEDGER = "ledger.json"
+LEDGER = "ledger.jsonl"
 
 
 class Workspace:
@@ -43,8 +46,16 @@ class Workspace:
 
     # --- bookkeeping ---------------------------------------------------------------------------------
     def ledger(self) -> dict[str, float]:
+        """Seconds per unit key, summed over sittings (a line cut short by a crash is skipped)."""
         path = self.out / LEDGER
-        return json.loads(path.read_text()) if path.is_file() else {}
+        totals: dict[str, float] = {}
+        for line in path.read_text().splitlines() if path.is_file() else []:
+            try:
+                row = json.loads(line)
+                totals[row["key"]] = totals.get(row["key"], 0.0) + float(row["seconds"])
+            except (ValueError, KeyError, TypeError):
+                continue
+        return totals
 
     def seconds_used(self) -> float:
         """Seconds the units in `used` took here, over every sitting (0 for any still unfinished)."""
@@ -52,9 +63,8 @@ class Workspace:
         return round(sum(ledger.get(k, 0.0) for k in self.used), 1)
 
     def _record(self, key: str, seconds: float) -> None:
-        ledger = self.ledger()
-        ledger[key] = round(ledger.get(key, 0.0) + seconds, 2)
-        write_json_atomic(self.out / LEDGER, ledger)
+        with open(self.out / LEDGER, "a") as f:  # one short appended line: safe beside another evaluation
+            f.write(json.dumps({"key": key, "seconds": round(seconds, 2)}) + "\n")
 
     # --- datasets ------------------------------------------------------------------------------------
     def dataset_config(self, name: str) -> CollectConfig:
