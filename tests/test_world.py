@@ -177,3 +177,15 @@ def test_bad_ycb_roots_raise_and_build_nothing(tmp_path, monkeypatch):
 def test_too_many_ycb_objects_for_the_pool(ycb_root):
     with pytest.raises(YCBError, match="pool holds 1"):
         PushWorld(WorldConfig(arena="ycb", objects=2, ycb_root=ycb_root, ycb_objects=("003_cracker_box",)), seed=0)
+
+
+def test_a_random_table_keeps_the_scene_of_the_fixed_one():
+    """The texture has its own random stream, so a background test faces the same objects and poses."""
+    from kinet_manip.sim.world import PushWorld
+
+    scenes = {}
+    for background in ("fixed", "random"):
+        with PushWorld(WorldConfig(objects=3, background=background), seed=7) as world:
+            scenes[background] = (world.object_poses(), [o.rgba for o in world.objects], world.table_texture)
+    assert np.allclose(scenes["fixed"][0], scenes["random"][0]) and scenes["fixed"][1] == scenes["random"][1]
+    assert scenes["fixed"][2] is None and scenes["random"][2] is not None

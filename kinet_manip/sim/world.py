@@ -61,7 +61,8 @@ class PushWorld:
         self._renderer: SceneRenderer | None = None
         try:
             self.objects = self._sample_objects()
-            self.table_texture = table_texture(config.background, self.rng, config.arena)
+            # Its own stream: a random table leaves the objects and poses of seed's fixed-table scene unchanged.
+            self.table_texture = table_texture(config.background, np.random.default_rng([self.seed, 11]), config.arena)
             self.env = PushTask(
                 self.objects,
                 self.table_texture,
