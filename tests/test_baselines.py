@@ -194,7 +194,7 @@ def test_the_object_scorer_ranks_pushes_by_the_model_own_goal_distance(name, thr
     assert np.allclose(scores, expected, atol=1e-4)
 
 
-def test_plan_runs_a_baseline_checkpoint_and_refuses_cem_for_it(data, tmp_path, capsys):
+def test_plan_runs_a_baseline_checkpoint_and_cem_and_replay_refuse_it(data, tmp_path, capsys):
     from kinet_manip.plan import main as plan_main
 
     run = tmp_path / "forw"
@@ -214,3 +214,12 @@ def test_plan_runs_a_baseline_checkpoint_and_refuses_cem_for_it(data, tmp_path, 
     assert plan("--out", str(tmp_path / "mpc")) == 0
     summary = json.loads((tmp_path / "mpc" / "summary.json").read_text())
     assert summary["planners"]["graphmpc"]["steps"] == 1
+    # replay --checkpoint draws keypoints, which a baseline has not: one line, nothing written.
+    from kinet_manip.replay import main as replay_main
+
+    try:
+        code = replay_main([str(data), "--checkpoint", str(run), "--rerun", str(tmp_path / "model.rrd")])
+    except SystemExit as exc:
+        code = int(exc.code)
+    err = capsys.readouterr().err
+    assert code == 2 and "holds a 'forw' baseline, not a KINet model" in err and not (tmp_path / "model.rrd").exists()
