@@ -85,6 +85,53 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(reference, tmp_path):
     assert json.loads((out / S.DATASET_INDEX).read_text())["complete"] is True
 
 
+def _workers_of(pid: int) -> list[int]:
+    """Pool worker processes (multiprocessing spawn children) of process `pid`, from /proc."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"spawn_main" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
+    """kill -9 of `collect --workers 2` leaves no worker writing on, so a resume is the only writer."""
+    out = tmp_path / "data"
+    proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", "--episodes", "4", "--pushes", "20", "--seed", "4",
+                             "--workers", "2", "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 180
+        while not list(out.glob(".*.partial")):
+            assert proc.poll() is None and time.monotonic() < deadline, "collect ended before an episode started"
+            time.sleep(0.05)
+        workers = _workers_of(proc.pid)
+        assert len(workers) == 2
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    deadline = time.monotonic() + 5
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers)
+    assert not list(out.glob(S.EPISODE_GLOB))  # the episodes in progress were never finished behind our back
+
+
 def test_resume_adopts_a_finished_unlisted_episode_and_drops_partials(reference, tmp_path):
     out = tmp_path / "data"
     out.mkdir()

@@ -86,6 +86,25 @@ def _adopt_finished(out: Path, index: DatasetIndex) -> list[int]:
     return adopted
 
 
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: end this worker when the collecting process is gone (kill -9, SIGTERM),
+    rather than finish an episode that a resume may be writing too. Its .partial file is left for
+    the resume to remove."""
+    import os
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _run_one(config_json: dict, index: int, out: str) -> EpisodeStats:
     """Worker entry point (module level so that spawned processes can import it)."""
     return write_episode(CollectConfig.from_json(config_json), index, Path(out))
@@ -128,7 +147,10 @@ def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = F
 
 def _run_pool(config: CollectConfig, out: Path, todo: list[int], workers: int, finished, result: CollectionResult) -> None:
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx)
+    import os
+
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_exit_with_parent,
+                               initargs=(os.getpid(),))
     pending: dict[Future, int] = {}
     queue = list(todo)
     try:
