@@ -93,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     for dtype in (np.float32, np.float64):  # cache finfo before denormals flush, or numpy warns that they are zero
         np.finfo(dtype)
     torch.set_flush_denormal(True)  # before set_num_threads: denormal tails cost 3x (DESIGN.md section 6)
-    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    processes = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))  # torchrun: share the cores among this machine's processes
+    torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // processes))
     from kinet_manip.learn.curves import plot_curves
     from kinet_manip.learn.trainer import CURVES, METRICS, Trainer
 
@@ -102,10 +103,15 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     cfg = trainer.config
+    if not trainer.dist.main:  # torchrun: process 0 reports for all
+        sys.stdout = open(os.devnull, "w")
     keypoints = "" if cfg.model.baseline else f"K = {cfg.model.keypoints}, "
+    parallel = (f", {trainer.dist.world} processes x {cfg.batch_size // trainer.dist.world} samples"
+                if trainer.dist.active else "")
     print(f"training {cfg.model.model} ({keypoints}{sum(p.numel() for p in trainer.model.parameters()):,} parameters) "
           f"on {len(trainer.train_set)} transitions, validating on {len(trainer.val_set) if trainer.val_set else 0}, "
-          f"{trainer.device}, from step {trainer.state.step} to {trainer.total_steps}", flush=True)
+          f"{trainer.device}, effective batch {cfg.batch_size}{parallel}, from step {trainer.state.step} to {trainer.total_steps}",
+          flush=True)
     try:
         result = trainer.run()
     except KeyboardInterrupt:
@@ -116,6 +122,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
+    finally:
+        trainer.dist.close()
+    if not trainer.dist.main:
+        return 0
     curves = plot_curves(cfg.out / METRICS, cfg.out / CURVES)
     try:
         from kinet_manip.viz.rerun_metrics import write_metrics_recording

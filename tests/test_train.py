@@ -181,3 +181,44 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     assert "no checkpoint at" in capsys.readouterr().err
     assert replay_main([str(episode), "--checkpoint", str(run)]) == 2
     assert "--rerun" in capsys.readouterr().err
+
+
+def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp_path):
+    """torchrun with 2 CPU processes (gloo) and batch 4 follows a single process with batch 4: every
+    step's losses within 1e-4. kinet-deterministic with w_ctr 0: no edge sampling, and no InfoNCE,
+    whose negatives are per process."""
+    import subprocess
+    import sys
+
+    common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--max-steps", "5", "--batch-size", "4",
+              "--val-fraction", "0.34", "--threads", "1", "--checkpoint-every", "2"]
+    env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
+    single = subprocess.run([sys.executable, "-m", "kinet_manip.train", *common, "--out", str(tmp_path / "one")],
+                            capture_output=True, text=True, env=env, timeout=300)
+    assert single.returncode == 0, single.stderr
+    double = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                             "-m", "kinet_manip.train", *common, "--out", str(tmp_path / "two")],
+                            capture_output=True, text=True, env=env, timeout=300)
+    assert double.returncode == 0, double.stderr
+    assert "effective batch 4, 2 processes x 2 samples" in double.stdout
+    rows = {}
+    for name in ("one", "two"):
+        rows[name] = [json.loads(line) for line in (tmp_path / name / METRICS).read_text().splitlines()]
+    train = {k: [r for r in v if r["split"] == "train"] for k, v in rows.items()}
+    assert [r["step"] for r in train["one"]] == [r["step"] for r in train["two"]] == [1, 2, 3, 4, 5]
+    for a, b in zip(train["one"], train["two"]):
+        for key in ("total", "rec", "fwd", "concentration", "separation"):
+            assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-7), (a["step"], key)
+    assert load_checkpoint(tmp_path / "two" / LAST)["step"] == 5
+    val = [r for r in rows["two"] if r["split"] == "val"]
+    assert val and val[-1]["step"] == 5  # validation and metrics written once, by process 0
+    # Resume under torchrun: 3 steps, then --resume to 5, repeats the uninterrupted run's losses exactly.
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "kinet_manip.train"]
+    part = [*common[:common.index("--max-steps")], "--batch-size", "4", "--val-fraction", "0.34", "--threads", "1",
+            "--checkpoint-every", "2", "--out", str(tmp_path / "resumed")]
+    for steps, extra in (("3", []), ("5", ["--resume"])):
+        run = subprocess.run([*torchrun, *part, "--max-steps", steps, *extra], capture_output=True, text=True, env=env, timeout=300)
+        assert run.returncode == 0, run.stderr
+    resumed = [json.loads(line) for line in (tmp_path / "resumed" / METRICS).read_text().splitlines()]
+    keys = ("step", "total", "rec", "fwd", "concentration", "separation")
+    assert [tuple(r[k] for k in keys) for r in resumed if r["split"] == "train"] == [tuple(r[k] for k in keys) for r in train["two"]]

@@ -33,6 +33,7 @@ from kinet_manip.learn.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from kinet_manip.learn import distributed
 from kinet_manip.learn.evaluate import evaluate_model, selection_score
 from kinet_manip.model.baselines import BASELINES
 from kinet_manip.model.registry import build_model
@@ -47,9 +48,11 @@ RESUMABLE = ("epochs", "max_steps", "device", "checkpoint_every", "out", "time_l
 MAX_VAL_SAMPLES = 256
 
 
-def resolve_device(name: str) -> torch.device:
+def resolve_device(name: str, local_rank: int = 0) -> torch.device:
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and torch.cuda.is_available():
+        return torch.device(f"cuda:{local_rank}")
     if name == "cuda" and not torch.cuda.is_available():
         raise ConfigError("--device cuda: no CUDA device is available here (use cpu or auto)")
     return torch.device(name)
@@ -107,6 +110,7 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, resume: bool = False, stream: TextIO | None = None) -> None:
         self.stream = stream or sys.stderr
+        self.dist = distributed.from_environment(config.device, config.batch_size)
         files = episode_files(config.data)
         out = Path(config.out)
         if out.exists() and not out.is_dir():
@@ -147,9 +151,10 @@ class Trainer:
             config = replace(config, model=replace(config.model, image_size=width))
         self.config = config
         self.out = out
-        self.device = resolve_device(config.device)
+        self.device = resolve_device(config.device, self.dist.local_rank)
         torch.manual_seed(config.seed)
         self.model = build_model(config.model).to(self.device)
+        self.step_module = distributed.wrap(self.model, self.dist, self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, warmup(config.warmup_steps))
         self.state = RunState()
@@ -167,9 +172,12 @@ class Trainer:
         self.total_steps = config.epochs * self.steps_per_epoch
         if config.max_steps is not None:
             self.total_steps = min(self.total_steps, config.max_steps)
+        self.dist.barrier()  # every process checked the run folder before process 0 writes into it
 
     # --- bookkeeping ------------------------------------------------------------------------------
     def _prepare_run_folder(self) -> None:
+        if not self.dist.main:
+            return
         self.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.out / RUN_CONFIG, {"train": self.config.to_json(), "data_fingerprint": self.fingerprint,
                                                   "train_episodes": [p.name for p in self.train_set.episodes],
@@ -182,10 +190,20 @@ class Trainer:
             tmp.replace(metrics)
 
     def _log(self, row: dict) -> None:
+        if not self.dist.main:
+            return
         with open(self.out / METRICS, "a") as f:
             f.write(json.dumps(row) + "\n")
 
     def save(self, name: str = LAST) -> Path:
+        """Process 0 writes `name`; every process returns once it is on disk."""
+        path = self.out / name
+        if self.dist.main:
+            self._write_checkpoint(path)
+        self.dist.barrier()
+        return path
+
+    def _write_checkpoint(self, path: Path) -> Path:
         state = make_state(
             model=self.model.state_dict(),
             optimizer=self.optimizer.state_dict(),
@@ -197,7 +215,7 @@ class Trainer:
             config=self.config.to_json(),
             data_fingerprint=self.fingerprint,
         )
-        return save_checkpoint(self.out / name, state)
+        return save_checkpoint(path, state)
 
     def _batch(self, items: dict) -> dict[str, torch.Tensor]:
         return {k: v.to(self.device) for k, v in items.items() if isinstance(v, torch.Tensor)}
@@ -210,17 +228,19 @@ class Trainer:
         last_val: dict = {}
         loader_generator = torch.Generator()
         deadline = time.monotonic() + 60 * cfg.time_limit_min if cfg.time_limit_min else math.inf
-        progress = _Progress(self.total_steps, self.stream, deadline)
+        progress = _Progress(self.total_steps, self.stream if self.dist.main else _Silent(), deadline)
         while self.state.step < self.total_steps:
             epoch = self.state.step // self.steps_per_epoch
             self.state.epoch = epoch
             batches = epoch_order(len(self.train_set), cfg.seed, epoch, cfg.batch_size)[self.state.step % self.steps_per_epoch :]
+            batches = [self.dist.shard(b) for b in batches]
             loader = DataLoader(self.train_set, batch_sampler=batches, generator=loader_generator, collate_fn=collate_transitions)
             t0 = time.perf_counter()
             for items in loader:
                 row = self._train_step(self._batch(items))
                 self.state.step += 1
-                row.update(split="train", step=self.state.step, epoch=epoch, samples_per_s=cfg.batch_size / (time.perf_counter() - t0))
+                row.update(split="train", step=self.state.step, epoch=epoch, samples_per_s=cfg.batch_size / (time.perf_counter() - t0),
+                           effective_batch=cfg.batch_size)
                 self._log(row)
                 progress.update(self.state.step, row)
                 t0 = time.perf_counter()
@@ -228,14 +248,15 @@ class Trainer:
                     self.save()
                 if self.state.step >= self.total_steps:
                     break
-                if time.monotonic() > deadline:
+                if self.dist.any(time.monotonic() > deadline):
                     self.total_steps = self.state.step
                     break
             if self.state.step % self.steps_per_epoch == 0 or self.state.step >= self.total_steps:
-                last_val = self.validate()
+                last_val = self.validate() if self.dist.main else {}
                 self._log(last_val)
-                progress.note(last_val)
-                score = selection_score(last_val, self.config.model)
+                if self.dist.main:
+                    progress.note(last_val)
+                score = self._shared_score(selection_score(last_val, self.config.model) if self.dist.main else -math.inf)
                 if score > self.state.best_score:
                     self.state.best_score = score
                     self.save(BEST)
@@ -252,9 +273,19 @@ class Trainer:
         share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
         return base + share * (late - base)
 
+    def _shared_score(self, score: float) -> float:
+        """Process 0's validation score on every process (so all agree on saving best.pt)."""
+        if not self.dist.active:
+            return score
+        t = torch.tensor([score], dtype=torch.float64)
+        torch.distributed.broadcast(t, src=0)
+        return float(t.item())
+
     def _train_step(self, batch: dict[str, torch.Tensor]) -> dict:
         self.model.train()
-        losses, extras = self.model.training_losses(batch)
+        if self.dist.active:  # each process's edge samples from (seed, step, rank): exact on resume
+            torch.manual_seed(self.config.seed * 1_000_003 + self.state.step * 1_009 + self.dist.rank)
+        losses, extras = self.step_module(batch)
         self.optimizer.zero_grad(set_to_none=True)
         extra = self.concentration_weight(self.state.step) - self.model.config.w_concentration
         loss = losses["total"] + extra * losses["concentration"] if extra else losses["total"]
@@ -269,6 +300,8 @@ class Trainer:
         if self.config.concentration_late is not None:
             row["total"], row["w_concentration"] = float(loss.detach()), self.concentration_weight(self.state.step)
         row.update(extras)
+        if self.dist.active:
+            row = self.dist.mean(row)
         row["lr"] = self.scheduler.get_last_lr()[0]
         row["grad_norm_image"], row["grad_norm_graph"] = norms["image"], norms["graph"]
         return row
@@ -279,6 +312,16 @@ class Trainer:
         if self.val_set is not None:
             row.update(evaluate_model(self.model, self.val_set, self.config.batch_size, MAX_VAL_SAMPLES))
         return row
+
+
+class _Silent:
+    """The progress stream of processes other than 0."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
 
 
 class _Progress:
