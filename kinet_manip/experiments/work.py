@@ -8,7 +8,7 @@ last finished episode, a dataset from its last finished episode):
     out/runs/<model>-<data>-<view>-s<seed>/    train runs (last.pt, best.pt, metrics.jsonl, ...)
     out/scores/<run>.json               a run's best.pt scored on the test episodes (DESIGN.md section 7)
     out/mpc/<run>/<scene>/              plan runs (episodes, summary.json, distance.png)
-    out/ledger.jsonl                    seconds each finished unit took here, one line per unit and sitting
+    out/ledger.jsonl                    seconds each unit took in the sitting that finished it
 
 Two evaluations may share a folder when they ask for disjoint units (e.g. `--only figure6` beside
 `--only table1`): every file is written atomically and the ledger is only ever appended to.
