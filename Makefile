@@ -13,7 +13,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "$(TORCH)"
-	$(PY) -m pip install -q -e '.[viz,dev]'
+	$(PY) -m pip install -q -e '.[viz,ray,dev]'
 	touch $@
 
 install: $(VENV)/.installed

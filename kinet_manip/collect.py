@@ -3,8 +3,9 @@
     python -m kinet_manip.collect                       # 3 blocks, top camera, 64x64: a small dataset in ~2 min
     python -m kinet_manip.collect --arena ycb --objects 2-4 --pushes 60 --episodes 100 --workers 2
     python -m kinet_manip.collect --out logs/mine --resume   # continue an interrupted run
+    python -m kinet_manip.collect --backend ray --ray-address auto --workers 64 --episodes 10000   # on a Ray cluster
 
-Each episode's content depends only on --seed and its index, not on --workers or on resuming.
+Each episode's content depends only on --seed and its index, not on --backend, --workers or on resuming.
 """
 
 from __future__ import annotations
@@ -56,7 +57,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--geometry", default=DEFAULTS.geometry, help=f"blocks: {' or '.join(GEOMETRIES)} shapes (default {DEFAULTS.geometry})")
     p.add_argument("--background", default=DEFAULTS.background, help=f"table: {' or '.join(BACKGROUNDS)} texture per episode (default {DEFAULTS.background})")
     p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects folder for --arena ycb (default $KINET_YCB_ROOT)")
-    p.add_argument("--workers", type=int, default=1, help="episodes run in this many processes at once (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="episodes run at once: local processes, or CPUs of a local Ray (default 1)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="local: this machine's processes; ray: Ray tasks, retried if a worker dies (the ray extra) (default local)")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="join the Ray cluster at ADDR (e.g. auto, or ray://head:10001) instead of starting a local one")
     p.add_argument("--seed", type=int, default=DEFAULTS.seed, help=f"run seed; episode i's seed derives from it and i (default {DEFAULTS.seed})")
     p.add_argument("--out", type=Path, default=None, help="dataset folder; must be new or empty unless --resume (default logs/collect/<arena>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the dataset in --out: finished episodes are kept, the rest written")
@@ -80,6 +86,12 @@ def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
     )
     if args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    if args.ray_address is not None and args.backend != "ray":
+        raise ConfigError(f"--ray-address {args.ray_address} needs --backend ray")
+    if args.backend == "ray":
+        from kinet_manip.collection.ray_backend import require_ray
+
+        require_ray()
     if args.resume and args.out is None:
         raise ConfigError("--resume needs --out: the folder of the dataset to continue")
     out = args.out or Path("logs/collect") / f"{args.arena}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -101,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
           flush=True)
     t0 = time.perf_counter()
     try:
-        result = collect(config, out, workers=args.workers, resume=args.resume)
+        result = collect(config, out, workers=args.workers, resume=args.resume, backend=args.backend, ray_address=args.ray_address)
     except KeyboardInterrupt:
         again = " ".join(shlex.quote(a) for a in given if a != "--resume")
         if "--out" not in given:

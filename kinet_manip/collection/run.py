@@ -110,9 +110,21 @@ def _run_one(config_json: dict, index: int, out: str) -> EpisodeStats:
     return write_episode(CollectConfig.from_json(config_json), index, Path(out))
 
 
-def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = False, progress: Progress | None = None) -> CollectionResult:
-    """Write episodes 0..config.episodes-1 that `out` does not hold yet; returns what was done."""
+BACKENDS = ("local", "ray")
+
+
+def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = False, progress: Progress | None = None,
+            backend: str = "local", ray_address: str | None = None) -> CollectionResult:
+    """Write episodes 0..config.episodes-1 that `out` does not hold yet; returns what was done.
+    backend "local": this process (workers 1) or a process pool; "ray": Ray tasks (collection.ray_backend),
+    on a local Ray with `workers` CPUs or on the cluster at `ray_address`."""
     out = Path(out)
+    if backend not in BACKENDS:
+        raise DatasetError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "ray":
+        from kinet_manip.collection.ray_backend import require_ray
+
+        require_ray()  # before anything is written
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise DatasetError(f"--workers must be a positive integer, got {workers!r}")
     index = prepare_output(config, out, resume)
@@ -132,7 +144,12 @@ def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = F
         progress.update(stats)
 
     try:
-        if workers == 1 or len(todo) <= 1:
+        if backend == "ray":
+            from kinet_manip.collection.ray_backend import run_ray
+
+            if todo:
+                run_ray(config, out, todo, workers, finished, result.failed, ray_address)
+        elif workers == 1 or len(todo) <= 1:
             for i in todo:
                 try:
                     finished(write_episode(config, i, out))

@@ -1,0 +1,96 @@
+"""Episodes as Ray tasks (`collect --backend ray [--ray-address ADDR]`), for a machine or a cluster.
+
+A task records episode i into a private temporary folder on whichever node runs it and returns the
+finished file's bytes with its stats. Only this process writes into the dataset folder, through a
+.partial name, fsync and rename, exactly as the local backend's episodes are finished, so a cluster
+needs no shared file system, and episode i is the same file whatever the backend and the workers.
+A task whose worker dies (killed, out of memory, node lost) is retried by Ray up to MAX_RETRIES
+times; a task that raises is not retried (the error is the episode's, and would repeat).
+
+Ray is an optional extra: pip install 'kinet_manip[ray]'.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from kinet_manip.collection.episode import EpisodeStats, write_episode
+from kinet_manip.config import CollectConfig
+from kinet_manip.data import schema as S
+from kinet_manip.data.writer import fsync_dir
+from kinet_manip.errors import ConfigError, KinetError
+
+MAX_RETRIES = 3
+TASK_NAME = "kinet_manip_collect_episode"  # what `ray list tasks` (and the worker's process title) shows
+
+
+def require_ray():
+    """The ray module, or a ConfigError saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--backend ray needs Ray: pip install 'kinet_manip[ray]' (or pip install ray)") from None
+    return ray
+
+
+def record_in_temp(config_json: dict, index: int) -> tuple[EpisodeStats, bytes]:
+    """The task: episode `index` recorded in a temporary folder; its stats and the file's bytes."""
+    with tempfile.TemporaryDirectory(prefix="kinet_ray_") as tmp:
+        stats = write_episode(CollectConfig.from_json(config_json), index, Path(tmp))
+        return stats, (Path(tmp) / S.episode_name(index)).read_bytes()
+
+
+def place(out: Path, stats: EpisodeStats, data: bytes) -> EpisodeStats:
+    """Write a task's file into `out` as the local writer finishes one: .partial, fsync, rename."""
+    final = out / S.episode_name(stats.index)
+    partial = out / S.partial_name(stats.index)
+    with open(partial, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(partial, final)
+    fsync_dir(out)
+    return EpisodeStats(**(stats.to_json() | {"path": str(final)}))
+
+
+def run_ray(config: CollectConfig, out: Path, todo: list[int], workers: int, finished: Callable[[EpisodeStats], None],
+            failed: dict[int, str], address: str | None = None) -> None:
+    """Run episodes `todo` as Ray tasks, at most 2 x workers in flight, calling `finished` in this
+    process as each file lands. address None starts a local Ray with `workers` CPUs; else it joins the
+    cluster at `address` ("auto": the one this machine belongs to)."""
+    ray = require_ray()
+    started = not ray.is_initialized()
+    if started:
+        try:
+            ray.init(address=address, num_cpus=workers if address is None else None, include_dashboard=False,
+                     log_to_driver=False, logging_level="ERROR")
+        except (ConnectionError, ValueError, RuntimeError) as exc:
+            raise ConfigError(f"--ray-address {address}: cannot join a Ray cluster there ({exc})") from None
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(record_in_temp).options(name=TASK_NAME)
+    queue, pending = list(todo), {}
+    try:
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:
+                i = queue.pop(0)
+                pending[task.remote(config.to_json(), i)] = i
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                i = pending.pop(ref)
+                try:
+                    stats, data = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    cause = exc.cause if isinstance(exc.cause, KinetError) else exc
+                    failed[i] = str(cause).splitlines()[0]
+                    continue
+                except ray.exceptions.RayError as exc:  # retries used up: the worker kept dying
+                    failed[i] = f"{type(exc).__name__} after {MAX_RETRIES} retries: {str(exc).splitlines()[0]}"
+                    continue
+                finished(place(out, stats, data))
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
