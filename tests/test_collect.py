@@ -169,6 +169,8 @@ BAD = [
     (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
     (["--arena", "moon"], "--arena"),
     (["--workers", "0"], "--workers"),
+    (["--ray-address", "auto"], "--ray-address"),
+    (["--backend", "mars"], "--backend"),
 ]
 
 

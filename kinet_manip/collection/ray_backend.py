@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from kinet_manip.collection.episode import EpisodeStats, write_episode
@@ -56,11 +57,12 @@ def place(out: Path, stats: EpisodeStats, data: bytes) -> EpisodeStats:
     return EpisodeStats(**(stats.to_json() | {"path": str(final)}))
 
 
-def run_ray(config: CollectConfig, out: Path, todo: list[int], workers: int, finished: Callable[[EpisodeStats], None],
-            failed: dict[int, str], address: str | None = None) -> None:
-    """Run episodes `todo` as Ray tasks, at most 2 x workers in flight, calling `finished` in this
-    process as each file lands. address None starts a local Ray with `workers` CPUs; else it joins the
-    cluster at `address` ("auto": the one this machine belongs to)."""
+@contextmanager
+def session(workers: int, address: str | None = None) -> Iterator[None]:
+    """Ray for the length of a collection: address None starts a local Ray with `workers` CPUs, else
+    it joins the cluster at `address` ("auto": the one this machine belongs to). Entered before the
+    dataset folder is touched, so a cluster that cannot be reached leaves nothing behind. An already
+    initialised Ray (e.g. a caller's) is used as it is and left running."""
     ray = require_ray()
     started = not ray.is_initialized()
     if started:
@@ -69,6 +71,18 @@ def run_ray(config: CollectConfig, out: Path, todo: list[int], workers: int, fin
                      log_to_driver=False, logging_level="ERROR")
         except (ConnectionError, ValueError, RuntimeError) as exc:
             raise ConfigError(f"--ray-address {address}: cannot join a Ray cluster there ({exc})") from None
+    try:
+        yield
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_ray(config: CollectConfig, out: Path, todo: list[int], workers: int, finished: Callable[[EpisodeStats], None],
+            failed: dict[int, str]) -> None:
+    """Run episodes `todo` as Ray tasks inside a `session`, at most 2 x workers in flight, calling
+    `finished` in this process as each file lands."""
+    ray = require_ray()
     task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(record_in_temp).options(name=TASK_NAME)
     queue, pending = list(todo), {}
     try:
@@ -92,5 +106,3 @@ def run_ray(config: CollectConfig, out: Path, todo: list[int], workers: int, fin
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()

@@ -121,13 +121,19 @@ def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = F
     out = Path(out)
     if backend not in BACKENDS:
         raise DatasetError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if backend == "ray":
-        from kinet_manip.collection.ray_backend import require_ray
-
-        require_ray()  # before anything is written
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise DatasetError(f"--workers must be a positive integer, got {workers!r}")
     index = prepare_output(config, out, resume)
+    if backend == "ray":
+        from kinet_manip.collection.ray_backend import session
+
+        with session(workers, ray_address):  # joined before anything is written
+            return _collect(config, out, workers, index, progress, backend)
+    return _collect(config, out, workers, index, progress, backend)
+
+
+def _collect(config: CollectConfig, out: Path, workers: int, index: DatasetIndex, progress: Progress | None,
+             backend: str) -> CollectionResult:
     out.mkdir(parents=True, exist_ok=True)
     result = CollectionResult(out=out, index=index)
     result.adopted = _adopt_finished(out, index)
@@ -148,7 +154,7 @@ def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = F
             from kinet_manip.collection.ray_backend import run_ray
 
             if todo:
-                run_ray(config, out, todo, workers, finished, result.failed, ray_address)
+                run_ray(config, out, todo, workers, finished, result.failed)
         elif workers == 1 or len(todo) <= 1:
             for i in todo:
                 try:
