@@ -23,3 +23,8 @@ def test_data_modules_import_neither_torch_nor_robosuite():
 def test_the_dataset_imports_torch_but_not_robosuite():
     loaded = _loaded_after("import kinet_manip.data.dataset")
     assert "torch" in loaded and "robosuite" not in loaded
+
+
+def test_every_model_and_baseline_knows_nothing_of_robosuite():
+    loaded = _loaded_after("import kinet_manip.model.registry, kinet_manip.model.baselines")
+    assert "torch" in loaded and "robosuite" not in loaded and "mujoco" not in loaded
