@@ -12,8 +12,6 @@ Only one-step scoring exists: visin would need a predicted image to roll a secon
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import torch
 
@@ -98,7 +96,7 @@ class ObjectScorer:
         return normalised_to_pixels(predicted[0].cpu().numpy(), self.size, self.size)
 
 
-def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None) -> Callable:
+def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None):
     """GraphScorer for KINet, ObjectScorer for a baseline (which needs the simulator's ObjectView)."""
     from kinet_manip.planning.scoring import GraphScorer
 
