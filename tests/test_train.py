@@ -196,9 +196,8 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     single = subprocess.run([sys.executable, "-m", "kinet_manip.train", *common, "--out", str(tmp_path / "one")],
                             capture_output=True, text=True, env=env, timeout=300)
     assert single.returncode == 0, single.stderr
-    double = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-                             "-m", "kinet_manip.train", *common, "--out", str(tmp_path / "two")],
-                            capture_output=True, text=True, env=env, timeout=300)
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "kinet_manip.train"]
+    double = subprocess.run([*torchrun, *common, "--out", str(tmp_path / "two")], capture_output=True, text=True, env=env, timeout=300)
     assert double.returncode == 0, double.stderr
     assert "effective batch 4, 2 processes x 2 samples" in double.stdout
     rows = {}
@@ -213,11 +212,9 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     val = [r for r in rows["two"] if r["split"] == "val"]
     assert val and val[-1]["step"] == 5  # validation and metrics written once, by process 0
     # Resume under torchrun: 3 steps, then --resume to 5, repeats the uninterrupted run's losses exactly.
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "kinet_manip.train"]
-    part = [*common[:common.index("--max-steps")], "--batch-size", "4", "--val-fraction", "0.34", "--threads", "1",
-            "--checkpoint-every", "2", "--out", str(tmp_path / "resumed")]
     for steps, extra in (("3", []), ("5", ["--resume"])):
-        run = subprocess.run([*torchrun, *part, "--max-steps", steps, *extra], capture_output=True, text=True, env=env, timeout=300)
+        argv = [*common, "--out", str(tmp_path / "resumed"), "--max-steps", steps, *extra]  # the last --max-steps wins
+        run = subprocess.run([*torchrun, *argv], capture_output=True, text=True, env=env, timeout=300)
         assert run.returncode == 0, run.stderr
     resumed = [json.loads(line) for line in (tmp_path / "resumed" / METRICS).read_text().splitlines()]
     keys = ("step", "total", "rec", "fwd", "concentration", "separation")

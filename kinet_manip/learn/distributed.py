@@ -60,6 +60,14 @@ class Context:
         torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
         return bool(t.item() > 0)
 
+    def from_main(self, value: float) -> float:
+        """Process 0's `value` on every process (e.g. its validation score, so all agree on best.pt)."""
+        if not self.active:
+            return value
+        t = torch.tensor([value], dtype=torch.float64)
+        torch.distributed.broadcast(t, src=0)
+        return float(t.item())
+
     def close(self) -> None:
         if self.active and torch.distributed.is_initialized():
             torch.distributed.destroy_process_group()

@@ -256,7 +256,7 @@ class Trainer:
                 self._log(last_val)
                 if self.dist.main:
                     progress.note(last_val)
-                score = self._shared_score(selection_score(last_val, self.config.model) if self.dist.main else -math.inf)
+                score = self.dist.from_main(selection_score(last_val, self.config.model) if self.dist.main else -math.inf)
                 if score > self.state.best_score:
                     self.state.best_score = score
                     self.save(BEST)
@@ -272,14 +272,6 @@ class Trainer:
         start, end = self.config.concentration_ramp
         share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
         return base + share * (late - base)
-
-    def _shared_score(self, score: float) -> float:
-        """Process 0's validation score on every process (so all agree on saving best.pt)."""
-        if not self.dist.active:
-            return score
-        t = torch.tensor([score], dtype=torch.float64)
-        torch.distributed.broadcast(t, src=0)
-        return float(t.item())
 
     def _train_step(self, batch: dict[str, torch.Tensor]) -> dict:
         self.model.train()

@@ -90,13 +90,19 @@ class Forw(BaselineModel):
     def _position(self, batch: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_next: torch.Tensor) -> torch.Tensor:
         return batch["uv_t"] + self.probe(phi_t.detach(), phi_next.detach(), batch["uv_t"])
 
+    def _extra_loss(self, parts: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_t1: torch.Tensor,
+                    batch: dict[str, torch.Tensor]) -> torch.Tensor | float:
+        """A subclass's further weighted term of the total (ForwInv: the inverse model); none here."""
+        return 0.0
+
     def training_losses(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
         c = self.config
-        parts, phi_t, phi_next, _ = self._parts(batch)
+        parts, phi_t, phi_next, phi_t1 = self._parts(batch)
+        extra = self._extra_loss(parts, phi_t, phi_t1, batch)
         predicted = self._position(batch, phi_t, phi_next)
         mask = object_mask(batch)
         parts["position"] = position_loss(predicted, batch["uv_t1"], mask)
-        parts["total"] = c.w_rec * parts["rec"] + c.w_feature * parts["feature"] + c.w_fwd * parts["position"]
+        parts["total"] = c.w_rec * parts["rec"] + c.w_feature * parts["feature"] + extra + c.w_fwd * parts["position"]
         return parts, {"object_forward_px": position_error_px(predicted.detach(), batch["uv_t1"], mask, c.image_size)}
 
     def predict_objects(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -10,7 +10,6 @@ import torch
 from torch import nn
 
 from kinet_manip.config import ModelConfig
-from kinet_manip.model.baselines.common import object_mask, position_error_px, position_loss
 from kinet_manip.model.baselines.forw import Forw
 from kinet_manip.model.graph import mlp
 from kinet_manip.model.keypoints import conv
@@ -37,13 +36,7 @@ class ForwInv(Forw):
     def image_parameters(self) -> list[nn.Parameter]:
         return [*super().image_parameters(), *self.inverse.parameters()]
 
-    def training_losses(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
-        c = self.config
-        parts, phi_t, phi_next, phi_t1 = self._parts(batch)
+    def _extra_loss(self, parts: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_t1: torch.Tensor,
+                    batch: dict[str, torch.Tensor]) -> torch.Tensor:
         parts["inverse"] = ((self.inverse(phi_t, phi_t1) - batch["u"]) ** 2).sum(-1).mean()
-        predicted = self._position(batch, phi_t, phi_next)
-        mask = object_mask(batch)
-        parts["position"] = position_loss(predicted, batch["uv_t1"], mask)
-        parts["total"] = (c.w_rec * parts["rec"] + c.w_feature * parts["feature"] + c.w_inverse * parts["inverse"]
-                          + c.w_fwd * parts["position"])
-        return parts, {"object_forward_px": position_error_px(predicted.detach(), batch["uv_t1"], mask, c.image_size)}
+        return self.config.w_inverse * parts["inverse"]
