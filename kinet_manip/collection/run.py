@@ -7,6 +7,9 @@ any moment loses at most the episodes in progress; their .partial files are remo
 from __future__ import annotations
 
 import multiprocessing
+import os
+import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,10 +96,6 @@ def _exit_with_parent(parent: int) -> None:
     """Worker initializer: end this worker when the collecting process is gone (kill -9, SIGTERM),
     rather than finish an episode that a resume may be writing too. Its .partial file is left for
     the resume to remove."""
-    import os
-    import threading
-    import time
-
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(PARENT_POLL_S)
@@ -170,8 +169,6 @@ def _collect(config: CollectConfig, out: Path, workers: int, index: DatasetIndex
 
 def _run_pool(config: CollectConfig, out: Path, todo: list[int], workers: int, finished, result: CollectionResult) -> None:
     ctx = multiprocessing.get_context("spawn")
-    import os
-
     pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_exit_with_parent,
                                initargs=(os.getpid(),))
     pending: dict[Future, int] = {}

@@ -129,6 +129,13 @@ def moved_since_reference(state_0: np.ndarray, state_t: np.ndarray, threshold_m:
     return _xy_distance(state_0, state_t) > threshold_m
 
 
+def plane_step(camera: PlaneCamera, uv_from: np.ndarray, uv_to: np.ndarray, z: float | np.ndarray) -> np.ndarray:
+    """(M, 2) table-plane xy displacement of pixels uv_from -> uv_to (M, 2 each), both mapped to height z
+    (NaN where a ray misses the plane)."""
+    to = camera.pixel_to_plane(np.asarray(uv_to, dtype=float), z)[:, :2]
+    return to - camera.pixel_to_plane(np.asarray(uv_from, dtype=float), z)[:, :2]
+
+
 def predicted_object_positions(
     kp_t_uv: np.ndarray,
     kp_pred_uv: np.ndarray,
@@ -156,7 +163,7 @@ def predicted_object_positions(
     for i in np.unique(owners[owners >= 0]):
         mine = owners == i
         z = state_t[i, 2]
-        step = camera.pixel_to_plane(kp_pred[mine], z)[:, :2] - camera.pixel_to_plane(kp_t[mine], z)[:, :2]
+        step = plane_step(camera, kp_t[mine], kp_pred[mine], z)
         step = step[np.isfinite(step).all(axis=1)]
         if len(step):
             pred[i] += step.mean(axis=0)
@@ -182,8 +189,7 @@ def positions_from_pixels(uv_t: np.ndarray, uv_pred: np.ndarray, state_t: np.nda
     (the baselines): each object's true position at t plus the displacement uv_t -> uv_pred (pixels,
     (N, 2) each) mapped to the plane at its height, as `predicted_object_positions` does for keypoints."""
     state_t = np.asarray(state_t, dtype=float)
-    z = state_t[:, 2]
-    step = camera.pixel_to_plane(np.asarray(uv_pred, dtype=float), z)[:, :2] - camera.pixel_to_plane(np.asarray(uv_t, dtype=float), z)[:, :2]
+    step = plane_step(camera, uv_t, uv_pred, state_t[:, 2])
     return state_t[:, :2] + np.where(np.isfinite(step), step, 0.0)
 
 
@@ -253,15 +259,13 @@ class MetricAccumulator:
     def add_transition(self, kp_t_uv: np.ndarray, kp_pred_uv: np.ndarray, seg_t: np.ndarray, state_t: np.ndarray,
                        state_t1: np.ndarray, camera: PlaneCamera, kp_t1_uv: np.ndarray | None = None) -> None:
         """One predicted transition: object position errors, the nothing-moves baseline, the forward error."""
-        self.errors.append(object_position_error(kp_t_uv, kp_pred_uv, seg_t, state_t, state_t1, camera, self.tol_px))
-        self.baseline.append(nothing_moves_error(state_t, state_t1))
-        self.pushed.append(self.baseline[-1] > self.pushed_threshold_m)
+        self.add_positions(predicted_object_positions(kp_t_uv, kp_pred_uv, seg_t, state_t, camera, self.tol_px), state_t, state_t1)
         if kp_t1_uv is not None:
             self.forward.append(keypoint_forward_error(kp_pred_uv, kp_t1_uv))
 
     def add_positions(self, predicted_xy: np.ndarray, state_t: np.ndarray, state_t1: np.ndarray) -> None:
-        """One transition of a model that predicts object positions (N, 2) directly: the same errors and
-        baseline as `add_transition`, on the same pushed-object selection."""
+        """One transition's predicted object positions (N, 2) at t + 1: the position errors and the
+        nothing-moves baseline, on the same pushed-object selection for every model."""
         self.errors.append(_xy_distance(predicted_xy, state_t1))
         self.baseline.append(nothing_moves_error(state_t, state_t1))
         self.pushed.append(self.baseline[-1] > self.pushed_threshold_m)
