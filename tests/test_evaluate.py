@@ -52,16 +52,20 @@ def test_tiny_scale_writes_every_table_and_figure_with_finite_numbers(evaluation
             assert cell["mean_mm"] == pytest.approx(sum(cell["per_seed_mm"]) / 2)
     table2 = json.loads((evaluation / "table2.json").read_text())
     assert set(table2["cells"]["angled"]["forw"]["ood"]) == {"1", "2"}
+    assert "| objects | start train | start ood | kinet train |" in (evaluation / "table2.md").read_text()
     results = (evaluation / "results.md").read_text()
     assert all(f"![{n}]({n}.png)" in results for n in ("figure3a", "figure3b", "figure6")) and "Table 1" in results
 
 
 def test_a_rerun_reuses_every_part(evaluation, ycb_root, capsys):
     before = {p: p.stat().st_mtime_ns for p in evaluation.rglob("*.pt")}
+    seconds = {n: json.loads((evaluation / f"{n}.json").read_text())["seconds"] for n in ("table1", "figure3b")}
     assert _code(["--scale", "tiny", "--out", str(evaluation), "--ycb-root", str(ycb_root), "--only", "table1,figure3b"]) == 0
     out = capsys.readouterr().out
     assert "training" not in out and "collecting" not in out and "MPC" not in out
     assert {p: p.stat().st_mtime_ns for p in evaluation.rglob("*.pt")} == before
+    # the compute a table states still counts the datasets behind its reused runs
+    assert {n: json.loads((evaluation / f"{n}.json").read_text())["seconds"] for n in seconds} == seconds
 
 
 def test_mean_and_sample_std_skip_missing_values():

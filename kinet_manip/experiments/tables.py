@@ -111,10 +111,11 @@ def table2(ws: Workspace) -> str:
     for view in s.views:
         cells[view] = {}
         header = " | ".join(f"{m} {g}" for m in TABLE2_MODELS for g in s.mpc_geometries)
-        lines += ["", f"**{view} view**", "", f"| objects | start | {header} | paper kinet train | paper forw train |",
-                  "|---|---|" + "---|" * (len(TABLE2_MODELS) * len(s.mpc_geometries) + 2)]
+        starts_header = " | ".join(f"start {g}" for g in s.mpc_geometries)
+        lines += ["", f"**{view} view**", "", f"| objects | {starts_header} | {header} | paper kinet train | paper forw train |",
+                  "|---|" + "---|" * (len(TABLE2_MODELS) * len(s.mpc_geometries) + len(s.mpc_geometries) + 2)]
         for n in s.mpc_objects:
-            row, starts = [], []
+            row, starts = [], {g: [] for g in s.mpc_geometries}
             for model in TABLE2_MODELS:
                 run = ws.trained(model, view, 0)
                 for g in s.mpc_geometries:
@@ -123,9 +124,10 @@ def table2(ws: Workspace) -> str:
                         "final_mm": r["final_mm"], "std_mm": r["std_distance_mm"][-1], "start_mm": r["start_mm"],
                         "success_rate": r["success_rate"], "mean_distance_mm": r["mean_distance_mm"]}
                     row.append(_pm(r["final_mm"], r["std_distance_mm"][-1], 0))
-                    starts.append(r["start_mm"])
+                    starts[g].append(r["start_mm"])
             refs = " | ".join(_paper(paper.table2(view, m, "train", n)) for m in ("kinet", "forw"))
-            lines.append(f"| {n} | {np.mean(starts):.0f} | {' | '.join(row)} | {refs} |")
+            start = " | ".join(f"{np.mean(v):.0f}" for v in starts.values())
+            lines.append(f"| {n} | {start} | {' | '.join(row)} | {refs} |")
     return _write(ws, "table2", {"cells": cells}, "\n".join(lines) + "\n")
 
 

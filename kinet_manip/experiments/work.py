@@ -113,7 +113,7 @@ class Workspace:
 
         name = self.run_name(model, data, view, seed)
         run = self.out / "runs" / name
-        self.used.add(f"runs/{name}")
+        self.used.update({f"runs/{name}", f"data/{data}"})  # the dataset counts even when the run is reused
         arena = "ycb" if data == "ycb" else "blocks"
         model_config = ModelConfig(model=model, keypoints=KEYPOINTS[arena])
         steps = self.scale.baseline_steps if model_config.baseline else self.scale.kinet_steps
