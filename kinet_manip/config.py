@@ -12,6 +12,7 @@ GEOMETRIES = ("train", "ood")
 BACKGROUNDS = ("fixed", "random")
 CAMERAS = ("top", "angled")
 MAX_OBJECTS = 5
+RAMPED = ("concentration", "separation")  # the detector regularisers whose weight TrainConfig can ramp
 
 
 @dataclass(frozen=True)
@@ -270,6 +271,11 @@ class TrainConfig:
         weight from the start gathers keypoints on one block (DESIGN.md section 6, and measured here);
         once they have spread, it makes the keypoints that won no object sharpen on one. (1000, 2000):
         competing keypoints had spread over the blocks by step 1000 on blocks3k (README).
+    separation_late, separation_ramp: likewise move the separation weight from the model's w_separation
+        to separation_late between these two steps. Early repulsion spreads the keypoints over the
+        blocks (without it they gather on one: README), but once they have spread it holds a second
+        keypoint a block's width away from the first, beside the block; lowering it late lets that
+        keypoint onto the block. The ramp window's default is concentration's, for the same reason.
     """
 
     data: Path
@@ -290,15 +296,19 @@ class TrainConfig:
     clip_graph: float | None = 100.0
     concentration_late: float | None = None
     concentration_ramp: tuple[int, int] = (1000, 2000)
+    separation_late: float | None = None
+    separation_ramp: tuple[int, int] = (1000, 2000)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
-        ramp = tuple(self.concentration_ramp)
-        if len(ramp) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in ramp) or not 0 <= ramp[0] <= ramp[1]:
-            raise ConfigError(f"concentration_ramp must be two steps 0 <= start <= end, got {self.concentration_ramp!r}")
-        object.__setattr__(self, "concentration_ramp", ramp)
-        if self.concentration_late is not None and not self.concentration_late >= 0:
-            raise ConfigError(f"concentration_late must be a non-negative number, got {self.concentration_late!r}")
+        for name in RAMPED:
+            ramp = tuple(getattr(self, f"{name}_ramp"))
+            if len(ramp) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in ramp) or not 0 <= ramp[0] <= ramp[1]:
+                raise ConfigError(f"{name}_ramp must be two steps 0 <= start <= end, got {getattr(self, f'{name}_ramp')!r}")
+            object.__setattr__(self, f"{name}_ramp", ramp)
+            late = getattr(self, f"{name}_late")
+            if late is not None and not late >= 0:
+                raise ConfigError(f"{name}_late must be a non-negative number, got {late!r}")
         for name in ("clip_image", "clip_graph"):
             value = getattr(self, name)
             if value is not None and not value > 0:

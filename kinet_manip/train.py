@@ -52,6 +52,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--concentration-late", type=float, default=None,
                    help="ramp the heatmap-concentration weight up to this (default: no ramp)")
     p.add_argument("--concentration-ramp", default="1000,2000", help="the ramp's first and last step (default 1000,2000)")
+    p.add_argument("--separation-late", type=float, default=None,
+                   help="ramp the keypoint-separation weight to this, e.g. 0 (default: no ramp)")
+    p.add_argument("--separation-ramp", default="1000,2000", help="that ramp's first and last step (default 1000,2000)")
     p.add_argument("--fine-heatmaps", action="store_true", help="keypoint heatmaps at H/2 instead of H/4")
     p.add_argument("--linear-residual", action="store_true", help="f_rec adds its residual to I_0 without the tanh bound")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "separation_width", "sigma",
@@ -75,14 +78,15 @@ def build(args: argparse.Namespace) -> TrainConfig:
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
                        time_limit_min=args.time_limit, clip_image=args.clip_image,
                        clip_graph=args.clip_graph, concentration_late=args.concentration_late,
-                       concentration_ramp=_steps(args.concentration_ramp))
+                       concentration_ramp=_steps(args.concentration_ramp, "concentration"),
+                       separation_late=args.separation_late, separation_ramp=_steps(args.separation_ramp, "separation"))
 
 
-def _steps(text: str) -> tuple[int, ...]:
+def _steps(text: str, name: str) -> tuple[int, ...]:
     try:
         return tuple(int(v) for v in text.split(","))
     except ValueError:
-        raise ConfigError(f"concentration_ramp must be two steps START,END, got {text!r}") from None
+        raise ConfigError(f"--{name}-ramp must be two steps START,END, got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -78,19 +78,21 @@ def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     assert {"model", "optimizer", "scheduler", "rng", "data_fingerprint", "config"} <= set(ckpt)
 
 
-def test_the_concentration_weight_ramps_from_the_model_weight_to_the_late_one(data, tmp_path):
-    trainer = Trainer(config(data, tmp_path / "ramp", concentration_late=0.45, concentration_ramp=(2, 6)))
-    base = TINY.w_concentration
-    weights = [trainer.concentration_weight(s) for s in (0, 2, 4, 6, 100)]
-    assert weights == pytest.approx([base, base, (base + 0.45) / 2, 0.45, 0.45])
+@pytest.mark.parametrize(("name", "late"), [("concentration", 0.45), ("separation", 0.0)])
+def test_a_regulariser_weight_ramps_from_the_model_weight_to_the_late_one(data, tmp_path, name, late):
+    trainer = Trainer(config(data, tmp_path / "ramp", **{f"{name}_late": late, f"{name}_ramp": (2, 6)}))
+    base = getattr(TINY, f"w_{name}")
+    weights = [trainer.regulariser_weight(name, s) for s in (0, 2, 4, 6, 100)]
+    assert weights == pytest.approx([base, base, (base + late) / 2, late, late])
     trainer.run()
     rows = [json.loads(line) for line in (tmp_path / "ramp" / METRICS).read_text().splitlines()]
     train = [r for r in rows if r["split"] == "train"]
-    assert [r["w_concentration"] for r in train] == pytest.approx([trainer.concentration_weight(r["step"] - 1) for r in train])
-    first = train[0]  # the logged total is the loss that was optimised, with the ramped weight
-    assert first["total"] == pytest.approx(sum(w * first[k] for k, w in (
-        ("rec", TINY.w_rec), ("fwd", TINY.w_fwd), ("infer", TINY.w_infer), ("ctr", TINY.w_ctr),
-        ("concentration", first["w_concentration"]), ("separation", TINY.w_separation))), rel=1e-4)
+    assert [r[f"w_{name}"] for r in train] == pytest.approx([trainer.regulariser_weight(name, r["step"] - 1) for r in train])
+    last = train[-1]  # the logged total is the loss that was optimised, with the ramped weight
+    weights = {"rec": TINY.w_rec, "fwd": TINY.w_fwd, "infer": TINY.w_infer, "ctr": TINY.w_ctr,
+               "concentration": TINY.w_concentration, "separation": TINY.w_separation, name: last[f"w_{name}"]}
+    assert last["w_" + name] != base
+    assert last["total"] == pytest.approx(sum(w * last[k] for k, w in weights.items()), rel=1e-4)
 
 
 def _code(argv: list[str]) -> int:

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from kinet_manip.config import TrainConfig
+from kinet_manip.config import RAMPED, TrainConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.data.writer import write_json_atomic
@@ -121,8 +121,9 @@ class Trainer:
         self.fingerprint = data_fingerprint(files)
         train_files, val_files = split_episodes(files, config.val_fraction, config.seed)
         baseline = config.model.baseline
-        if baseline and config.concentration_late is not None:
-            raise ConfigError(f"--concentration-late shapes KINet's keypoint heatmaps; --model {config.model.model} has none")
+        for name in RAMPED:
+            if baseline and getattr(config, f"{name}_late") is not None:
+                raise ConfigError(f"--{name}-late shapes KINet's keypoint heatmaps; --model {config.model.model} has none")
         self.train_set = PushTransitions(train_files, camera=config.camera, with_states=baseline)
         self.val_set = PushTransitions(val_files, camera=config.camera, with_states=True) if val_files else None
         width, height = self.train_set.image_size
@@ -264,12 +265,13 @@ class Trainer:
         progress.close()
         return last_val
 
-    def concentration_weight(self, step: int) -> float:
-        """The heatmap-concentration weight at `step`: the model's, ramped to concentration_late if set."""
-        base, late = self.model.config.w_concentration, self.config.concentration_late
+    def regulariser_weight(self, name: str, step: int) -> float:
+        """The weight of detector regulariser `name` (RAMPED) at `step`: the model's w_<name>, ramped
+        linearly to the config's <name>_late over <name>_ramp if that is set."""
+        base, late = getattr(self.model.config, f"w_{name}"), getattr(self.config, f"{name}_late")
         if late is None:
             return base
-        start, end = self.config.concentration_ramp
+        start, end = getattr(self.config, f"{name}_ramp")
         share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
         return base + share * (late - base)
 
@@ -279,8 +281,11 @@ class Trainer:
             torch.manual_seed(self.config.seed * 1_000_003 + self.state.step * 1_009 + self.dist.rank)
         losses, extras = self.step_module(batch)
         self.optimizer.zero_grad(set_to_none=True)
-        extra = self.concentration_weight(self.state.step) - self.model.config.w_concentration
-        loss = losses["total"] + extra * losses["concentration"] if extra else losses["total"]
+        loss = losses["total"]
+        for name in RAMPED:
+            extra = self.regulariser_weight(name, self.state.step) - getattr(self.model.config, f"w_{name}")
+            if extra:
+                loss = loss + extra * losses[name]
         loss.backward()
         norms = {}
         for part, limit in (("image", self.config.clip_image), ("graph", self.config.clip_graph)):
@@ -289,8 +294,9 @@ class Trainer:
         self.optimizer.step()
         self.scheduler.step()
         row = {k: float(v.detach()) for k, v in losses.items()}
-        if self.config.concentration_late is not None:
-            row["total"], row["w_concentration"] = float(loss.detach()), self.concentration_weight(self.state.step)
+        for name in RAMPED:
+            if getattr(self.config, f"{name}_late") is not None:
+                row["total"], row[f"w_{name}"] = float(loss.detach()), self.regulariser_weight(name, self.state.step)
         row.update(extras)
         if self.dist.active:
             row = self.dist.mean(row)
