@@ -230,6 +230,9 @@ def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(re
     proc = subprocess.Popen(
         [sys.executable, "-m", "kinet_manip.collect", *RUN, "--out", str(out)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        # as at a terminal: a shell without job control starts background jobs with SIGINT ignored,
+        # which the child would inherit, and then no Ctrl-C reaches it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 180
     while not (out / S.partial_name(1)).exists():
