@@ -274,8 +274,10 @@ class TrainConfig:
     separation_late, separation_ramp: likewise move the separation weight from the model's w_separation
         to separation_late between these two steps. Early repulsion spreads the keypoints over the
         blocks (without it they gather on one: README), but once they have spread it holds a second
-        keypoint a block's width away from the first, beside the block; lowering it late lets that
-        keypoint onto the block. The ramp window's default is concentration's, for the same reason.
+        keypoint a block's width away from the first, beside the block; lowering it late is meant to let
+        that keypoint onto the block. The window's default is concentration's, for the same reason.
+        Measured on blocks3k: a ramp to 0 made the detector diverge at step 1,145 (README), so no
+        ramp is the default.
     """
 
     data: Path
