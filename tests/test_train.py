@@ -130,6 +130,9 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
         (["--data", str(data), "--out", str(trained), "--resume", "--keypoints", "5"], "keypoints: 4 in the checkpoint, 5 now"),
         (["--data", str(data), "--out", str(fresh), "--epochs", "0"], "--epochs"),
         (["--data", str(data), "--out", str(fresh), "--model", "kinet-huge"], "--model"),
+        (["--data", str(data), "--out", str(fresh), "--separation-ramp", "5,x"], "--separation-ramp must be two steps"),
+        (["--data", str(data), "--out", str(fresh), "--separation-ramp", "9,5"], "0 <= start <= end, got (9, 5)"),
+        (["--data", str(data), "--out", str(fresh), "--model", "forw", "--separation-late", "0"], "--separation-late shapes"),
     ]
     for argv, expected in cases:
         code = _code(argv)
