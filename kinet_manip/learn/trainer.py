@@ -281,9 +281,11 @@ class Trainer:
             torch.manual_seed(self.config.seed * 1_000_003 + self.state.step * 1_009 + self.dist.rank)
         losses, extras = self.step_module(batch)
         self.optimizer.zero_grad(set_to_none=True)
+        ramped = {name: self.regulariser_weight(name, self.state.step) for name in RAMPED
+                  if getattr(self.config, f"{name}_late") is not None}
         loss = losses["total"]
-        for name in RAMPED:
-            extra = self.regulariser_weight(name, self.state.step) - getattr(self.model.config, f"w_{name}")
+        for name, weight in ramped.items():
+            extra = weight - getattr(self.model.config, f"w_{name}")
             if extra:
                 loss = loss + extra * losses[name]
         loss.backward()
@@ -294,9 +296,9 @@ class Trainer:
         self.optimizer.step()
         self.scheduler.step()
         row = {k: float(v.detach()) for k, v in losses.items()}
-        for name in RAMPED:
-            if getattr(self.config, f"{name}_late") is not None:
-                row["total"], row[f"w_{name}"] = float(loss.detach()), self.regulariser_weight(name, self.state.step)
+        if ramped:
+            row["total"] = float(loss.detach())
+            row.update({f"w_{name}": weight for name, weight in ramped.items()})
         row.update(extras)
         if self.dist.active:
             row = self.dist.mean(row)
