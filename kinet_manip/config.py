@@ -15,6 +15,12 @@ MAX_OBJECTS = 5
 RAMPED = ("concentration", "separation")  # the detector regularisers whose weight TrainConfig can ramp
 
 
+def ramp(step: int, start: int, end: int, base: float, late: float) -> float:
+    """`base` until step `start`, then linearly to `late` at step `end` and after."""
+    share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
+    return base + share * (late - base)
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """What one push world holds and how it is simulated.
@@ -278,6 +284,9 @@ class TrainConfig:
         that keypoint onto the block. The window's default is concentration's, for the same reason.
         Measured on blocks3k: a ramp to 0 made the detector diverge at step 1,145 (README), so no
         ramp is the default.
+    lr_late, lr_ramp: likewise move Adam's step from lr to lr_late between these two steps (after the
+        warmup; None: constant lr). Both regulariser ramps above diverged at lr 1e-3 once the keypoints
+        had spread; a smaller late step is the usual cure for a run that is stable only while it moves.
     """
 
     data: Path
@@ -300,17 +309,19 @@ class TrainConfig:
     concentration_ramp: tuple[int, int] = (1000, 2000)
     separation_late: float | None = None
     separation_ramp: tuple[int, int] = (1000, 2000)
+    lr_late: float | None = None
+    lr_ramp: tuple[int, int] = (1000, 2000)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
-        for name in RAMPED:
-            ramp = tuple(getattr(self, f"{name}_ramp"))
-            if len(ramp) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in ramp) or not 0 <= ramp[0] <= ramp[1]:
+        for name in (*RAMPED, "lr"):
+            window = tuple(getattr(self, f"{name}_ramp"))
+            if len(window) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in window) or not 0 <= window[0] <= window[1]:
                 raise ConfigError(f"{name}_ramp must be two steps 0 <= start <= end, got {getattr(self, f'{name}_ramp')!r}")
-            object.__setattr__(self, f"{name}_ramp", ramp)
+            object.__setattr__(self, f"{name}_ramp", window)
             late = getattr(self, f"{name}_late")
-            if late is not None and not late >= 0:
-                raise ConfigError(f"{name}_late must be a non-negative number, got {late!r}")
+            if late is not None and not (late > 0 if name == "lr" else late >= 0):
+                raise ConfigError(f"{name}_late must be a {'positive' if name == 'lr' else 'non-negative'} number, got {late!r}")
         for name in ("clip_image", "clip_graph"):
             value = getattr(self, name)
             if value is not None and not value > 0:

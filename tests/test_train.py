@@ -95,6 +95,17 @@ def test_a_regulariser_weight_ramps_from_the_model_weight_to_the_late_one(data, 
     assert last["total"] == pytest.approx(sum(w * last[k] for k, w in weights.items()), rel=1e-4)
 
 
+def test_the_learning_rate_warms_up_then_ramps_to_the_late_rate_and_resumes_on_it(data, tmp_path):
+    settings = dict(lr=1e-3, warmup_steps=2, lr_late=1e-4, lr_ramp=(3, 5), max_steps=7)
+    Trainer(config(data, tmp_path / "whole", **settings)).run()
+    rows = [json.loads(line) for line in (tmp_path / "whole" / METRICS).read_text().splitlines()]
+    lrs = [r["lr"] for r in rows if r["split"] == "train"]  # the rate for the step after each row's
+    assert lrs == pytest.approx([1e-3, 1e-3, 1e-3, 5.5e-4, 1e-4, 1e-4, 1e-4])
+    Trainer(config(data, tmp_path / "cut", **{**settings, "max_steps": 4})).run()
+    Trainer(config(data, tmp_path / "cut", **settings), resume=True).run()
+    assert train_rows(tmp_path / "cut") == train_rows(tmp_path / "whole")
+
+
 def _code(argv: list[str]) -> int:
     try:
         return train_main(argv)
@@ -133,6 +144,8 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
         (["--data", str(data), "--out", str(fresh), "--separation-ramp", "5,x"], "--separation-ramp must be two steps"),
         (["--data", str(data), "--out", str(fresh), "--separation-ramp", "9,5"], "0 <= start <= end, got (9, 5)"),
         (["--data", str(data), "--out", str(fresh), "--model", "forw", "--separation-late", "0"], "--separation-late shapes"),
+        (["--data", str(data), "--out", str(fresh), "--lr-late", "0"], "lr_late must be a positive number, got 0.0"),
+        (["--data", str(data), "--out", str(fresh), "--lr-ramp", "3"], "lr_ramp must be two steps"),
     ]
     for argv, expected in cases:
         code = _code(argv)

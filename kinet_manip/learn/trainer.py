@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from kinet_manip.config import RAMPED, TrainConfig
+from kinet_manip.config import RAMPED, TrainConfig, ramp
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.data.writer import write_json_atomic
@@ -94,8 +94,15 @@ def _step_of(line: str) -> float:
         return math.inf
 
 
-def warmup(steps: int):
-    return lambda step: min(1.0, (step + 1) / steps) if steps else 1.0
+def lr_factor(config: TrainConfig):
+    """LambdaLR's factor at a step: a linear warmup over warmup_steps, times the lr ramp's lr_late / lr."""
+    steps = config.warmup_steps
+    late = 1.0 if config.lr_late is None else config.lr_late / config.lr
+
+    def factor(step: int) -> float:
+        return (min(1.0, (step + 1) / steps) if steps else 1.0) * ramp(step, *config.lr_ramp, 1.0, late)
+
+    return factor
 
 
 @dataclass
@@ -157,7 +164,7 @@ class Trainer:
         self.model = build_model(config.model).to(self.device)
         self.step_module = distributed.wrap(self.model, self.dist, self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, warmup(config.warmup_steps))
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config))
         self.state = RunState()
         if checkpoint is not None:
             self.model.load_state_dict(checkpoint["model"])
@@ -271,9 +278,7 @@ class Trainer:
         base, late = getattr(self.model.config, f"w_{name}"), getattr(self.config, f"{name}_late")
         if late is None:
             return base
-        start, end = getattr(self.config, f"{name}_ramp")
-        share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
-        return base + share * (late - base)
+        return ramp(step, *getattr(self.config, f"{name}_ramp"), base, late)
 
     def _train_step(self, batch: dict[str, torch.Tensor]) -> dict:
         self.model.train()
