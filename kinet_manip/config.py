@@ -287,6 +287,8 @@ class TrainConfig:
     lr_late, lr_ramp: likewise move Adam's step from lr to lr_late between these two steps (after the
         warmup; None: constant lr). Both regulariser ramps above diverged at lr 1e-3 once the keypoints
         had spread; a smaller late step is the usual cure for a run that is stable only while it moves.
+    lr_late_image_only: ramp only the image part's rate (f_kp, f_rec; the part the regulariser ramps
+        shape) and keep lr for the graph part, whose position error is still falling at step 1,000.
     """
 
     data: Path
@@ -311,6 +313,7 @@ class TrainConfig:
     separation_ramp: tuple[int, int] = (1000, 2000)
     lr_late: float | None = None
     lr_ramp: tuple[int, int] = (1000, 2000)
+    lr_late_image_only: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
@@ -322,6 +325,8 @@ class TrainConfig:
             late = getattr(self, f"{name}_late")
             if late is not None and not (late > 0 if name == "lr" else late >= 0):
                 raise ConfigError(f"{name}_late must be a {'positive' if name == 'lr' else 'non-negative'} number, got {late!r}")
+        if self.lr_late_image_only and self.lr_late is None:
+            raise ConfigError("lr_late_image_only ramps the image part's rate to lr_late; set lr_late too")
         for name in ("clip_image", "clip_graph"):
             value = getattr(self, name)
             if value is not None and not value > 0:

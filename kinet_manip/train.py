@@ -57,6 +57,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--separation-ramp", default="1000,2000", help="that ramp's first and last step (default 1000,2000)")
     p.add_argument("--lr-late", type=float, default=None, help="ramp the learning rate to this, e.g. 1e-4 (default: constant)")
     p.add_argument("--lr-ramp", default="1000,2000", help="that ramp's first and last step (default 1000,2000)")
+    p.add_argument("--lr-late-image-only", action="store_true", help="the lr ramp lowers f_kp's and f_rec's rate only")
     p.add_argument("--fine-heatmaps", action="store_true", help="keypoint heatmaps at H/2 instead of H/4")
     p.add_argument("--linear-residual", action="store_true", help="f_rec adds its residual to I_0 without the tanh bound")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "separation_width", "sigma",
@@ -82,7 +83,8 @@ def build(args: argparse.Namespace) -> TrainConfig:
                        clip_graph=args.clip_graph, concentration_late=args.concentration_late,
                        concentration_ramp=_steps(args.concentration_ramp, "concentration"),
                        separation_late=args.separation_late, separation_ramp=_steps(args.separation_ramp, "separation"),
-                       lr_late=args.lr_late, lr_ramp=_steps(args.lr_ramp, "lr"))
+                       lr_late=args.lr_late, lr_ramp=_steps(args.lr_ramp, "lr"),
+                       lr_late_image_only=args.lr_late_image_only)
 
 
 def _steps(text: str, name: str) -> tuple[int, ...]:

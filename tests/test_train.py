@@ -106,6 +106,18 @@ def test_the_learning_rate_warms_up_then_ramps_to_the_late_rate_and_resumes_on_i
     assert train_rows(tmp_path / "cut") == train_rows(tmp_path / "whole")
 
 
+def test_an_image_only_lr_ramp_keeps_the_graph_rate_and_its_parts_apart(data, tmp_path):
+    trainer = Trainer(config(data, tmp_path / "split", lr=1e-3, warmup_steps=0, lr_late=1e-4, lr_ramp=(0, 2),
+                             max_steps=3, lr_late_image_only=True))
+    image, graph = ({id(p) for p in group["params"]} for group in trainer.optimizer.param_groups)
+    assert image == {id(p) for p in trainer.model.image_parameters()} and graph == {id(p) for p in trainer.model.graph_parameters()}
+    assert image | graph == {id(p) for p in trainer.model.parameters()}
+    trainer.run()
+    rows = [json.loads(line) for line in (tmp_path / "split" / METRICS).read_text().splitlines() if '"train"' in line]
+    assert [r["lr"] for r in rows] == pytest.approx([5.5e-4, 1e-4, 1e-4])
+    assert [r["lr_graph"] for r in rows] == pytest.approx([1e-3] * 3)
+
+
 def _code(argv: list[str]) -> int:
     try:
         return train_main(argv)
@@ -146,6 +158,7 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
         (["--data", str(data), "--out", str(fresh), "--model", "forw", "--separation-late", "0"], "--separation-late shapes"),
         (["--data", str(data), "--out", str(fresh), "--lr-late", "0"], "lr_late must be a positive number, got 0.0"),
         (["--data", str(data), "--out", str(fresh), "--lr-ramp", "3"], "lr_ramp must be two steps"),
+        (["--data", str(data), "--out", str(fresh), "--lr-late-image-only"], "set lr_late too"),
     ]
     for argv, expected in cases:
         code = _code(argv)

@@ -94,10 +94,11 @@ def _step_of(line: str) -> float:
         return math.inf
 
 
-def lr_factor(config: TrainConfig):
-    """LambdaLR's factor at a step: a linear warmup over warmup_steps, times the lr ramp's lr_late / lr."""
+def lr_factor(config: TrainConfig, ramped: bool = True):
+    """LambdaLR's factor at a step: a linear warmup over warmup_steps, times (when `ramped`) the lr
+    ramp's lr_late / lr."""
     steps = config.warmup_steps
-    late = 1.0 if config.lr_late is None else config.lr_late / config.lr
+    late = 1.0 if config.lr_late is None or not ramped else config.lr_late / config.lr
 
     def factor(step: int) -> float:
         return (min(1.0, (step + 1) / steps) if steps else 1.0) * ramp(step, *config.lr_ramp, 1.0, late)
@@ -163,8 +164,14 @@ class Trainer:
         torch.manual_seed(config.seed)
         self.model = build_model(config.model).to(self.device)
         self.step_module = distributed.wrap(self.model, self.dist, self.device)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config))
+        if config.lr_late_image_only:  # group 0 ramps, group 1 (the graph part) keeps lr
+            groups = [{"params": self.model.image_parameters()}, {"params": self.model.graph_parameters()}]
+            self.optimizer = torch.optim.Adam(groups, lr=config.lr)
+            factors = [lr_factor(config), lr_factor(config, ramped=False)]
+        else:
+            self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+            factors = [lr_factor(config)]
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, factors)
         self.state = RunState()
         if checkpoint is not None:
             self.model.load_state_dict(checkpoint["model"])
@@ -308,6 +315,8 @@ class Trainer:
         if self.dist.active:
             row = self.dist.mean(row)
         row["lr"] = self.scheduler.get_last_lr()[0]
+        if self.config.lr_late_image_only:
+            row["lr_graph"] = self.scheduler.get_last_lr()[1]
         row["grad_norm_image"], row["grad_norm_graph"] = norms["image"], norms["graph"]
         return row
 

@@ -1,0 +1,60 @@
+"""Where each keypoint of a trained KINet sits: on which share of frames it is on an object, how far it
+is from the nearest one, and how peaked its heatmap is (DESIGN.md section 7's 3 px tolerance).
+
+    .venv/bin/python bench/keypoint_placement.py --checkpoint logs/runs/comp/best.pt --test logs/blocks-test
+
+The on-object share of section 7 is the mean of the first column over keypoints; this splits it by
+keypoint, to tell a keypoint that never found an object from one that sits just off its object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import kinet_manip  # noqa: F401
+from kinet_manip.data.coords import normalised_to_pixels
+from kinet_manip.data.dataset import PushTransitions
+from kinet_manip.learn.inference import load_trained
+from kinet_manip.learn.metrics import TOL_PX, object_distances
+from kinet_manip.learn.trainer import episode_files
+
+
+@torch.no_grad()
+def placement(model, dataset: PushTransitions, batch_size: int = 64) -> dict[str, np.ndarray]:
+    """Per frame and keypoint: distance (px) to the nearest object mask, and the heatmap's largest cell."""
+    model.eval()
+    size = model.config.image_size
+    dist, peak = [], []
+    for start in range(0, len(dataset), batch_size):
+        items = [dataset[i] for i in range(start, min(len(dataset), start + batch_size))]
+        kp = model.detector(torch.stack([it["It"] for it in items]))
+        uv = normalised_to_pixels(kp.xy.numpy(), size, size)
+        peak.append(kp.heatmaps.flatten(2).amax(-1).numpy())
+        dist += [object_distances(uv[j], it["seg_t"].numpy()).min(axis=1) for j, it in enumerate(items)]
+    return {"distance_px": np.stack(dist), "peak": np.concatenate(peak)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--test", type=Path, required=True, help="a dataset folder to score every episode of")
+    args = p.parse_args()
+    model, _ = load_trained(args.checkpoint)
+    meta = json.loads((args.checkpoint.parent / "config.json").read_text())
+    data = PushTransitions(episode_files(args.test), camera=meta["train"]["camera"], with_states=True)
+    found = placement(model, data)
+    d, peak = found["distance_px"], found["peak"]
+    print(f"{args.checkpoint} on {len(data)} frames of {args.test}: on object {np.mean(d <= TOL_PX):.3f}\n")
+    print("| keypoint | on object | median distance (px) | 90th percentile (px) | heatmap peak (mean) |")
+    print("|---|---|---|---|---|")
+    for k in np.argsort(-np.mean(d <= TOL_PX, axis=0)):
+        print(f"| {k} | {np.mean(d[:, k] <= TOL_PX):.2f} | {np.median(d[:, k]):.1f} | {np.percentile(d[:, k], 90):.1f} | {peak[:, k].mean():.3f} |")
+
+
+if __name__ == "__main__":
+    main()
