@@ -282,8 +282,9 @@ class TrainConfig:
         blocks (without it they gather on one: README), but once they have spread it holds a second
         keypoint a block's width away from the first, beside the block; lowering it late is meant to let
         that keypoint onto the block. The window's default is concentration's, for the same reason.
-        Measured on blocks3k: a ramp to 0 made the detector diverge at step 1,145 (README), so no
-        ramp is the default.
+        Measured on blocks3k: at lr 1e-3 a ramp to 0 made the detector diverge at step 1,145; with the
+        lr lowered first (lr_late) it was stable, but keypoints doubled up on blocks and coverage fell
+        (README), so no ramp is the default.
     lr_late, lr_ramp: likewise move Adam's step from lr to lr_late between these two steps (after the
         warmup; None: constant lr). Both regulariser ramps above diverged at lr 1e-3 once the keypoints
         had spread; a smaller late step is the usual cure for a run that is stable only while it moves.
