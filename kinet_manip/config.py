@@ -13,6 +13,7 @@ BACKGROUNDS = ("fixed", "random")
 CAMERAS = ("top", "angled")
 MAX_OBJECTS = 5
 RAMPED = ("concentration", "separation")  # the detector regularisers whose weight TrainConfig can ramp
+SELECTIONS = ("coverage", "targets")  # what best.pt maximises for KINet (TrainConfig.select)
 
 
 def ramp(step: int, start: int, end: int, base: float, late: float) -> float:
@@ -290,6 +291,10 @@ class TrainConfig:
         had spread; a smaller late step is the usual cure for a run that is stable only while it moves.
     lr_late_image_only: ramp only the image part's rate (f_kp, f_rec; the part the regulariser ramps
         shape) and keep lr for the graph part, whose position error is still falling at step 1,000.
+    select: what best.pt maximises over validations (learn.evaluate.selection_score): "coverage", the
+        metric that stalls (DESIGN.md section 6), or "targets", the weakest of on object, coverage and
+        position gain over its target. Coverage by default, which the documented runs used; with the
+        schedules it picks a checkpoint from before they act (README), "targets" one after.
     """
 
     data: Path
@@ -315,6 +320,7 @@ class TrainConfig:
     lr_late: float | None = None
     lr_ramp: tuple[int, int] = (1000, 2000)
     lr_late_image_only: bool = False
+    select: str = "coverage"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
@@ -326,6 +332,8 @@ class TrainConfig:
             late = getattr(self, f"{name}_late")
             if late is not None and not (late > 0 if name == "lr" else late >= 0):
                 raise ConfigError(f"{name}_late must be a {'positive' if name == 'lr' else 'non-negative'} number, got {late!r}")
+        if self.select not in SELECTIONS:
+            raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}, got {self.select!r}")
         if self.lr_late_image_only and self.lr_late is None:
             raise ConfigError("lr_late_image_only ramps the image part's rate to lr_late; set lr_late too")
         for name in ("clip_image", "clip_graph"):

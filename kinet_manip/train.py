@@ -3,8 +3,8 @@
     python -m kinet_manip.train --data logs/collect/blocks-... --out logs/runs/first
     python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
 
-The run folder gets last.pt and best.pt (best validation coverage; for a baseline, lowest position
-error), metrics.jsonl (every step's losses, and every epoch's validation), config.json and curves.png.
+The run folder gets last.pt and best.pt (best validation coverage, or with --select targets the best
+weakest target; for a baseline, lowest position error), metrics.jsonl (every step's losses, and every epoch's validation), config.json and curves.png.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from kinet_manip.cli import Parser, fail
-from kinet_manip.config import MODELS, ModelConfig, TrainConfig
+from kinet_manip.config import MODELS, SELECTIONS, ModelConfig, TrainConfig
 from kinet_manip.errors import ConfigError, KinetError
 
 PROG = "python -m kinet_manip.train"
@@ -58,6 +58,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--lr-late", type=float, default=None, help="ramp the learning rate to this, e.g. 1e-4 (default: constant)")
     p.add_argument("--lr-ramp", default="1000,2000", help="that ramp's first and last step (default 1000,2000)")
     p.add_argument("--lr-late-image-only", action="store_true", help="the lr ramp lowers f_kp's and f_rec's rate only")
+    p.add_argument("--select", default=T.select, choices=SELECTIONS,
+                   help=f"what best.pt maximises on validation: coverage, or the weakest of the targets (default {T.select})")
     p.add_argument("--fine-heatmaps", action="store_true", help="keypoint heatmaps at H/2 instead of H/4")
     p.add_argument("--linear-residual", action="store_true", help="f_rec adds its residual to I_0 without the tanh bound")
     for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "separation_width", "sigma",
@@ -84,7 +86,7 @@ def build(args: argparse.Namespace) -> TrainConfig:
                        concentration_ramp=_steps(args.concentration_ramp, "concentration"),
                        separation_late=args.separation_late, separation_ramp=_steps(args.separation_ramp, "separation"),
                        lr_late=args.lr_late, lr_ramp=_steps(args.lr_ramp, "lr"),
-                       lr_late_image_only=args.lr_late_image_only)
+                       lr_late_image_only=args.lr_late_image_only, select=args.select)
 
 
 def _steps(text: str, name: str) -> tuple[int, ...]:

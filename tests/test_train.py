@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from kinet_manip.collection.episode import write_episode
 from kinet_manip.config import CollectConfig, ModelConfig, TrainConfig
 from kinet_manip.learn import trainer as trainer_module
+from kinet_manip.errors import CheckpointError
 from kinet_manip.learn.checkpoint import load_checkpoint
+from kinet_manip.learn.evaluate import selection_score, target_margin
 from kinet_manip.learn.trainer import LAST, METRICS, Trainer
 from kinet_manip.train import main as train_main
 
@@ -118,6 +122,42 @@ def test_an_image_only_lr_ramp_keeps_the_graph_rate_and_its_parts_apart(data, tm
     assert [r["lr_graph"] for r in rows] == pytest.approx([1e-3] * 3)
 
 
+def test_target_margin_is_the_weakest_target_met_and_baselines_still_select_by_position():
+    row = {"on_object": 0.77, "coverage": 0.9, "position_error_mm": 20.0, "nothing_moves_mm": 40.0}
+    assert target_margin(row) == pytest.approx(min(0.77 / 0.7, 0.9 / 0.6, 0.5 / 0.5))  # the position gain, 0.5
+    assert target_margin({**row, "coverage": 0.3}) == pytest.approx(0.5)  # coverage now the weakest
+    assert target_margin({**row, "position_error_mm": math.nan}) == pytest.approx(0.77 / 0.7)  # unmeasured: left out
+    assert selection_score({}, TINY, "targets") == -math.inf
+    assert selection_score(row, TINY, "coverage") == 0.9
+    assert selection_score(row, ModelConfig(model="forw"), "targets") == -20.0
+
+
+@pytest.mark.parametrize(("select", "best_epoch"), [("coverage", 0), ("targets", 2)])
+def test_best_pt_is_the_validation_that_select_ranks_first(data, tmp_path, monkeypatch, select, best_epoch):
+    scripted = iter([dict(on_object=0.5, coverage=0.9, position_error_mm=40.0), dict(on_object=0.9, coverage=0.5, position_error_mm=10.0),
+                     dict(on_object=0.75, coverage=0.7, position_error_mm=25.0), dict(on_object=0.75, coverage=0.7, position_error_mm=25.0),
+                     dict(on_object=0.8, coverage=0.8, position_error_mm=31.0)])  # margins 0.4, 0.83, 1.0 (the first of a tie), 1.0, 0.76
+    real_validate = Trainer.validate
+    monkeypatch.setattr(Trainer, "validate", lambda self: {**real_validate(self), **next(scripted), "nothing_moves_mm": 50.0})
+    run = tmp_path / select
+    Trainer(config(data, run, select=select)).run()
+    val_steps = [json.loads(line)["step"] for line in (run / METRICS).read_text().splitlines() if '"val"' in line]
+    assert len(val_steps) == 5
+    assert load_checkpoint(run / "best.pt")["step"] == val_steps[best_epoch]
+
+
+def test_a_checkpoint_from_before_select_resumes_as_coverage(data, tmp_path):
+    run = tmp_path / "old"
+    Trainer(config(data, run, max_steps=2)).run()
+    saved = torch.load(run / LAST, weights_only=True)
+    del saved["config"]["select"]
+    torch.save(saved, run / LAST)
+    with pytest.raises(CheckpointError, match="select: 'coverage' in the checkpoint, 'targets' now"):
+        Trainer(config(data, run, max_steps=4, select="targets"), resume=True)
+    Trainer(config(data, run, max_steps=4), resume=True).run()
+    assert load_checkpoint(run / LAST)["step"] == 4
+
+
 def _code(argv: list[str]) -> int:
     try:
         return train_main(argv)
@@ -159,6 +199,7 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
         (["--data", str(data), "--out", str(fresh), "--lr-late", "0"], "lr_late must be a positive number, got 0.0"),
         (["--data", str(data), "--out", str(fresh), "--lr-ramp", "3"], "lr_ramp must be two steps"),
         (["--data", str(data), "--out", str(fresh), "--lr-late-image-only"], "set lr_late too"),
+        (["--data", str(data), "--out", str(fresh), "--select", "loss"], "invalid choice: 'loss'"),
     ]
     for argv, expected in cases:
         code = _code(argv)

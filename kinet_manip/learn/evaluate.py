@@ -11,7 +11,7 @@ import math
 import torch
 from torch import nn
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.config import SELECTIONS, ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.learn.metrics import MetricAccumulator, positions_from_pixels
@@ -86,8 +86,30 @@ def evaluate_model(model: nn.Module, dataset: PushTransitions, batch_size: int =
     return evaluate(model, dataset, batch_size, max_samples)
 
 
-def selection_score(row: dict, config: ModelConfig) -> float:
-    """What best.pt maximises over validations: coverage for KINet (DESIGN.md section 7: the detector is
-    what stalls), minus the object position error for a baseline; -inf where it is nan."""
-    value = -row.get("position_error_mm", math.nan) if config.baseline else row.get("coverage", math.nan)
+TARGETS = {"on_object": 0.7, "coverage": 0.6, "position_gain": 0.5}
+"""Issue 4's targets on validation: keypoints on objects, moved objects carrying one, and how far the
+object position error falls below nothing-moves' (position_gain = 1 - KINet's error / nothing-moves')."""
+
+
+def target_margin(row: dict) -> float:
+    """The smallest of each TARGETS metric over its target (1.0: the weakest one just meets it), over the
+    metrics the row measures; nan where it measures none."""
+    gain = 1.0 - row.get("position_error_mm", math.nan) / row.get("nothing_moves_mm", math.nan) \
+        if row.get("nothing_moves_mm", 0.0) else math.nan
+    values = {"on_object": row.get("on_object", math.nan), "coverage": row.get("coverage", math.nan), "position_gain": gain}
+    ratios = [values[k] / t for k, t in TARGETS.items() if values[k] == values[k]]
+    return min(ratios) if ratios else math.nan
+
+
+def selection_score(row: dict, config: ModelConfig, select: str = "coverage") -> float:
+    """What best.pt maximises over validations; -inf where it is nan. A baseline: minus the object
+    position error. KINet: coverage (select "coverage", DESIGN.md section 7: the detector is what
+    stalls), or `target_margin` (select "targets"), which keeps a checkpoint only when its weakest
+    target improves, so no single metric is bought with another."""
+    if select not in SELECTIONS:
+        raise ValueError(f"select must be one of {', '.join(SELECTIONS)}, got {select!r}")
+    if config.baseline:
+        value = -row.get("position_error_mm", math.nan)
+    else:
+        value = row.get("coverage", math.nan) if select == "coverage" else target_margin(row)
     return float(value) if value == value else -math.inf

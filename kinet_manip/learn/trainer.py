@@ -151,6 +151,7 @@ class Trainer:
                     f"{out / LAST}: trained on {saved['model']['image_size']} px frames, --data {config.data} has {width} px"
                 )
             config = replace(config, model=replace(config.model, image_size=width))
+            saved = {"select": "coverage", **saved}  # checkpoints from before select chose best.pt by coverage
             diffs = config_differences(saved, config.to_json(), ignore=RESUMABLE)
             if diffs:
                 raise CheckpointError(f"--resume: {out / LAST} was trained with other settings: {'; '.join(diffs)}")
@@ -271,7 +272,7 @@ class Trainer:
                 self._log(last_val)
                 if self.dist.main:
                     progress.note(last_val)
-                score = self.dist.from_main(selection_score(last_val, self.config.model) if self.dist.main else -math.inf)
+                score = self.dist.from_main(selection_score(last_val, self.config.model, self.config.select) if self.dist.main else -math.inf)
                 if score > self.state.best_score:
                     self.state.best_score = score
                     self.save(BEST)
