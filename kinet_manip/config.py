@@ -293,8 +293,9 @@ class TrainConfig:
         shape) and keep lr for the graph part, whose position error is still falling at step 1,000.
     select: what best.pt maximises over validations (learn.evaluate.selection_score): "coverage", the
         metric that stalls (DESIGN.md section 6), or "targets", the weakest of on object, coverage and
-        position gain over its target. Coverage by default, which the documented runs used; with the
-        schedules it picks a checkpoint from before they act (README), "targets" one after.
+        position gain over its target. Coverage by default, as the experiments (issue 6) use it; with
+        the rate and separation schedules it picks a checkpoint from before they act, "targets" one
+        after (README).
     """
 
     data: Path

@@ -4,7 +4,8 @@
     python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
 
 The run folder gets last.pt and best.pt (best validation coverage, or with --select targets the best
-weakest target; for a baseline, lowest position error), metrics.jsonl (every step's losses, and every epoch's validation), config.json and curves.png.
+weakest target; for a baseline, lowest position error), metrics.jsonl (every step's losses, and every
+epoch's validation), config.json and curves.png.
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ import torch
 
 from kinet_manip.collection.episode import write_episode
 from kinet_manip.config import CollectConfig, ModelConfig, TrainConfig
-from kinet_manip.learn import trainer as trainer_module
 from kinet_manip.errors import CheckpointError
+from kinet_manip.learn import trainer as trainer_module
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.learn.evaluate import selection_score, target_margin
 from kinet_manip.learn.trainer import LAST, METRICS, Trainer

@@ -272,7 +272,8 @@ class Trainer:
                 self._log(last_val)
                 if self.dist.main:
                     progress.note(last_val)
-                score = self.dist.from_main(selection_score(last_val, self.config.model, self.config.select) if self.dist.main else -math.inf)
+                score = selection_score(last_val, self.config.model, self.config.select) if self.dist.main else -math.inf
+                score = self.dist.from_main(score)
                 if score > self.state.best_score:
                     self.state.best_score = score
                     self.save(BEST)
