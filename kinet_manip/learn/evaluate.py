@@ -94,8 +94,8 @@ object position error falls below nothing-moves' (position_gain = 1 - KINet's er
 def target_margin(row: dict) -> float:
     """The smallest of each TARGETS metric over its target (1.0: the weakest one just meets it), over the
     metrics the row measures; nan where it measures none."""
-    gain = 1.0 - row.get("position_error_mm", math.nan) / row.get("nothing_moves_mm", math.nan) \
-        if row.get("nothing_moves_mm", 0.0) else math.nan
+    nothing = row.get("nothing_moves_mm", math.nan)
+    gain = 1.0 - row.get("position_error_mm", math.nan) / nothing if nothing else math.nan  # nothing moved: unmeasured
     values = {"on_object": row.get("on_object", math.nan), "coverage": row.get("coverage", math.nan), "position_gain": gain}
     ratios = [values[k] / t for k, t in TARGETS.items() if values[k] == values[k]]
     return min(ratios) if ratios else math.nan
