@@ -4,8 +4,9 @@
     .venv/bin/python bench/evaluate_checkpoint.py --run logs/runs/blocks3k-kinet --test logs/blocks-test
 
 Training validates on at most 256 transitions per epoch; this reads every held-out transition. best.pt
-is chosen by validation coverage (a baseline's by position error), so its validation score is optimistic; --test scores every episode
-of a dataset the run never saw (another collection seed), which is not.
+is chosen on validation (by coverage or, with train --select targets, the weakest target; a baseline's
+by position error), so its validation score is optimistic; --test scores every episode of a dataset the
+run never saw (another collection seed), which is not.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 import kinet_manip  # noqa: F401
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint
-from kinet_manip.learn.evaluate import evaluate_model
+from kinet_manip.learn.evaluate import evaluate_model, position_gain
 from kinet_manip.learn.inference import load_any
 from kinet_manip.learn.trainer import episode_files
 
@@ -47,8 +48,8 @@ def main() -> None:
             continue
         row = evaluate_model(load_any(path)[0], ds)
         step = load_checkpoint(path)["step"]
-        gain = 1 - row["position_error_mm"] / row["nothing_moves_mm"]
-        print(f"| {name} | {step} | " + " | ".join(f"{row.get(k, float('nan')):.3g}" for k in KEYS) + f" | {gain * 100:.0f}% lower |")
+        print(f"| {name} | {step} | " + " | ".join(f"{row.get(k, float('nan')):.3g}" for k in KEYS)
+              + f" | {position_gain(row) * 100:.0f}% lower |")
 
 
 if __name__ == "__main__":

@@ -91,12 +91,18 @@ TARGETS = {"on_object": 0.7, "coverage": 0.6, "position_gain": 0.5}
 object position error falls below nothing-moves' (position_gain = 1 - KINet's error / nothing-moves')."""
 
 
+def position_gain(row: dict) -> float:
+    """1 - the object position error / nothing-moves' error on pushed objects (0.6: 60% lower); nan where
+    either is unmeasured or nothing-moves' error is 0."""
+    nothing = row.get("nothing_moves_mm", math.nan)
+    return 1.0 - row.get("position_error_mm", math.nan) / nothing if nothing else math.nan
+
+
 def target_margin(row: dict) -> float:
     """The smallest of each TARGETS metric over its target (1.0: the weakest one just meets it), over the
     metrics the row measures; nan where it measures none."""
-    nothing = row.get("nothing_moves_mm", math.nan)
-    gain = 1.0 - row.get("position_error_mm", math.nan) / nothing if nothing else math.nan  # nothing moved: unmeasured
-    values = {"on_object": row.get("on_object", math.nan), "coverage": row.get("coverage", math.nan), "position_gain": gain}
+    values = {"on_object": row.get("on_object", math.nan), "coverage": row.get("coverage", math.nan),
+              "position_gain": position_gain(row)}
     ratios = [values[k] / t for k, t in TARGETS.items() if values[k] == values[k]]
     return min(ratios) if ratios else math.nan
 
