@@ -3,6 +3,13 @@
 Cameras: `top` looks straight down at the push region; `angled` looks at it from the front,
 55 degrees above the table. Both see the whole push region (tests check the corners project
 inside the image) and neither sees the arm at home.
+
+Lighting: one shadowless directional light and no headlight. MuJoCo's default headlight shines
+from each camera (diffuse 0.4, specular 0.5) and, added to robosuite's light (diffuse 0.7), lit
+the faces the top camera sees at about 1.5x their colour, clipping most block pixels there while
+the angled view's side faces stayed dark. Here faces pointing up or towards the angled camera
+get ambient + diffuse x cos 45 = 1.0 times their colour in both views, faces turned away at
+least the ambient 0.65; no specular term adds white.
 """
 
 from __future__ import annotations
@@ -35,6 +42,10 @@ RANDOM_TABLE_TEXTURES = (
     "white-bricks",
 )
 WOOD_TABLE_TEXTURE = "light-wood"
+
+LIGHT_AMBIENT = 0.65
+LIGHT_DIFFUSE = 0.5
+LIGHT_ELEVATION_DEG = 45.0  # from the angled camera's side (+x): tops and front faces lit alike
 
 
 @dataclass(frozen=True)
@@ -81,6 +92,39 @@ def table_texture(background: str, rng: np.random.Generator, arena: str) -> str 
     return WOOD_TABLE_TEXTURE if arena == "ycb" else None
 
 
+def light_direction() -> np.ndarray:
+    elevation = np.deg2rad(LIGHT_ELEVATION_DEG)
+    return -np.array([np.cos(elevation), 0.0, np.sin(elevation)])
+
+
+def light_task(root: ET.Element) -> None:
+    """Switch off the headlight in a task model's <visual> (the arena cannot: robosuite merges only
+    the arena's bodies and assets into the task)."""
+    visual = root.find("visual")
+    if visual is None:
+        visual = ET.SubElement(root, "visual")
+    headlight = visual.find("headlight")
+    if headlight is None:
+        headlight = ET.SubElement(visual, "headlight")
+    headlight.attrib.update(ambient="0 0 0", diffuse="0 0 0", specular="0 0 0", active="0")
+
+
+def _set_light(arena: TableArena) -> None:
+    light = arena.worldbody.find("light")
+    if light is None:
+        light = ET.SubElement(arena.worldbody, "light")
+    light.attrib.update(
+        name="kinet_light",
+        directional="true",
+        castshadow="false",
+        pos="1.0 0.0 1.5",
+        dir=" ".join(f"{v:.6g}" for v in light_direction()),
+        ambient=" ".join([f"{LIGHT_AMBIENT:g}"] * 3),
+        diffuse=" ".join([f"{LIGHT_DIFFUSE:g}"] * 3),
+        specular="0 0 0",
+    )
+
+
 def build_arena(texture: str | None) -> TableArena:
     """robosuite's table arena, its table re-skinned and our two cameras added."""
     arena = TableArena(
@@ -100,6 +144,7 @@ def build_arena(texture: str | None) -> TableArena:
         material.set("texture", "kinet_table_tex")
         material.set("texrepeat", "2 2")
         material.set("texuniform", "true")
+    _set_light(arena)
     visual = arena.worldbody.find(".//geom[@name='table_visual']")
     visual.set("material", "kinet_table_mat")
     for placement in camera_placements().values():

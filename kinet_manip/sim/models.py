@@ -63,7 +63,10 @@ def _write_mesh_xml(spec: ObjectSpec, workdir: Path) -> Path:
     ET.SubElement(asset, "mesh", name="visual_mesh", file=str(src.visual_mesh))
     material = "mat"
     if src.texture is not None:
-        ET.SubElement(asset, "texture", name="tex", type="2d", file=str(src.texture))
+        # colorspace linear: MuJoCo draws without converting back to sRGB, so a texture it decoded
+        # from sRGB (its default for PNGs that say so) would come out about half as bright.
+        flip = {"vflip": "true"} if src.texture_vflip else {}
+        ET.SubElement(asset, "texture", name="tex", type="2d", file=str(src.texture), colorspace="linear", **flip)
         ET.SubElement(asset, "material", name=material, texture="tex", specular="0.2", shininess="0.1")
     else:
         ET.SubElement(asset, "material", name=material, rgba=_fmt(spec.rgba), specular="0.2", shininess="0.1")

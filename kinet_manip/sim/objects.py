@@ -34,7 +34,9 @@ class MeshSource:
 
     collision is "box" (size = half sizes), "cylinder" (size = radius, half height) or "hull"
     (the convex hull of `collision_mesh`, or of the visual mesh when that is None).
-    Positions are offsets in the object's body frame.
+    Positions are offsets in the object's body frame. texture_vflip: the mesh's texture
+    coordinates count rows from the image's top (not OBJ's bottom-up v), so the texture is loaded
+    upside down to match.
     """
 
     visual_mesh: Path
@@ -44,6 +46,7 @@ class MeshSource:
     collision_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     visual_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     collision_mesh: Path | None = None
+    texture_vflip: bool = False
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from robosuite.controllers import load_composite_controller_config
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.tasks import ManipulationTask
 
-from kinet_manip.sim.arena import build_arena
+from kinet_manip.sim.arena import build_arena, light_task
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.objects import ObjectSpec
 from kinet_manip.sim.workspace import TABLE_FULL_SIZE
@@ -75,6 +75,7 @@ class PushTask(ManipulationEnv):
             mujoco_robots=[robot_model],
             mujoco_objects=self.mujoco_objects,
         )
+        light_task(self.model.root)
         contact = self.model.root.find("contact")
         if contact is None:
             contact = ET.SubElement(self.model.root, "contact")

@@ -9,6 +9,7 @@ to collide), else the convex hull of the mesh; looks always use the textured mes
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import replace
@@ -27,6 +28,11 @@ HULL_DENSITY = 400.0  # kg/m^3, for objects the manifest does not weigh
 # (In ../shared/ycb this leaves 002, 005, 007, 008, 009 and 010.) Name others explicitly.
 DEFAULT_MAX_HEIGHT = 0.15
 DEFAULT_MAX_RADIUS = 0.09
+# A texture atlas leaves its unused area black. Texture coordinates that land there for most
+# vertices are read in the wrong row order (meshes converted from MuJoCo's .msh keep MuJoCo's
+# top-down v, where OBJ counts v from the bottom): the texture is then loaded flipped.
+BACKGROUND_TEXEL = 10  # a texel whose channels are all below this is atlas background
+FLIPPED_BACKGROUND_SHARE = 0.2
 
 
 def resolve_root(root: str | Path | None) -> Path:
@@ -67,6 +73,38 @@ def _obj_vertices(path: Path) -> np.ndarray:
     if not rows:
         raise YCBError(f"mesh {str(path)!r} has no vertices")
     return np.asarray(rows, dtype=float)
+
+
+def _obj_texcoords(path: Path) -> np.ndarray:
+    rows = [line.split()[1:3] for line in path.read_text().splitlines() if line.startswith("vt ")]
+    return np.asarray(rows, dtype=float).reshape(-1, 2)
+
+
+@functools.lru_cache(maxsize=64)
+def _texcoords_top_down(mesh: Path, texture: Path, stamp: tuple) -> bool:
+    """Whether `mesh`'s texture coordinates count rows from the top of `texture` (see
+    FLIPPED_BACKGROUND_SHARE). `stamp` (sizes and mtimes) keys the cache to the files' contents."""
+    from PIL import Image
+
+    uv = _obj_texcoords(mesh)
+    if len(uv) == 0:
+        return False
+    with Image.open(texture) as image:
+        texels = np.asarray(image.convert("RGB"))
+    h, w = texels.shape[:2]
+    cols = np.clip((uv[:, 0] % 1.0 * w).astype(int), 0, w - 1)
+
+    def background_share(rows: np.ndarray) -> float:
+        return float(np.mean(texels[np.clip(rows.astype(int), 0, h - 1), cols].max(axis=1) < BACKGROUND_TEXEL))
+
+    bottom_up = background_share((1.0 - uv[:, 1] % 1.0) * h)
+    top_down = background_share(uv[:, 1] % 1.0 * h)
+    return bottom_up > FLIPPED_BACKGROUND_SHARE and top_down < bottom_up / 4
+
+
+def texcoords_top_down(mesh: Path, texture: Path) -> bool:
+    stamp = tuple((p.stat().st_size, p.stat().st_mtime_ns) for p in (mesh, texture))
+    return _texcoords_top_down(Path(mesh).resolve(), Path(texture).resolve(), stamp)
 
 
 def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
@@ -112,6 +150,7 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
         mesh=MeshSource(
             visual_mesh=mesh,
             texture=texture if texture.is_file() else None,
+            texture_vflip=texture.is_file() and texcoords_top_down(mesh, texture),
             collision=kind,
             collision_size=size,
             collision_pos=collision_pos,
