@@ -89,6 +89,8 @@ def _write_mesh_xml(spec: ObjectSpec, workdir: Path) -> Path:
         hull_file = src.collision_mesh or src.visual_mesh
         ET.SubElement(asset, "mesh", name="hull_mesh", file=str(hull_file))
         collision.update(type="mesh", mesh="hull_mesh")
+    turn = {} if src.quat is None else {"quat": _fmt(src.quat)}
+    collision.update(turn)
     ET.SubElement(body, "geom", name="collision", **collision)
     ET.SubElement(
         body,
@@ -98,6 +100,7 @@ def _write_mesh_xml(spec: ObjectSpec, workdir: Path) -> Path:
         mesh="visual_mesh",
         material=material,
         pos=_fmt(src.visual_pos),
+        **turn,
         group="1",
         contype="0",
         conaffinity="0",

@@ -36,7 +36,8 @@ class MeshSource:
     (the convex hull of `collision_mesh`, or of the visual mesh when that is None).
     Positions are offsets in the object's body frame. texture_vflip: the mesh's texture
     coordinates count rows from the image's top (not OBJ's bottom-up v), so the texture is loaded
-    upside down to match.
+    upside down to match. quat (wxyz), if given, turns both the collision shape and the visual
+    mesh in the body frame (the rest pose an object is placed in).
     """
 
     visual_mesh: Path
@@ -47,6 +48,7 @@ class MeshSource:
     visual_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     collision_mesh: Path | None = None
     texture_vflip: bool = False
+    quat: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from kinet_manip.errors import YCBError
@@ -23,10 +24,15 @@ from kinet_manip.sim.objects import MeshSource, ObjectSpec
 YCB_ROOT_ENV = "KINET_YCB_ROOT"
 MESH_SUBDIR = "google_16k"
 HULL_DENSITY = 400.0  # kg/m^3, for objects the manifest does not weigh
-# The default draw keeps to objects a 2 cm-high push slides rather than topples, and that fit
-# five at a time in the push region: at most 15 cm tall, footprint radius at most 9 cm.
-# (In ../shared/ycb this leaves 002, 005, 007, 008, 009 and 010.) Name others explicitly.
-DEFAULT_MAX_HEIGHT = 0.15
+# The default draw keeps to objects that only the fingers touch. While the grip site pushes 2 cm
+# above the table the gripper's palm (a 5 cm-radius cylinder) starts 6 cm above it: a taller
+# object is pushed by the palm, high up, and topples (cans then roll about, and the descending
+# palm lands on them). Boxes rest on their largest face (see load_object), so the draw is: at
+# most 5.5 cm tall as it rests, with a footprint radius of at most 9 cm.
+# In ../shared/ycb this leaves 007, 008, 009 and 010 (lying): at most four at a time (the sugar
+# box, lying, is 5.5 cm tall but 10 cm in radius: five objects with it do not fit the push region).
+# Name others explicitly.
+DEFAULT_MAX_HEIGHT = 0.055
 DEFAULT_MAX_RADIUS = 0.09
 # A texture atlas leaves its unused area black. Texture coordinates that land there for most
 # vertices are read in the wrong row order (meshes converted from MuJoCo's .msh keep MuJoCo's
@@ -107,8 +113,15 @@ def texcoords_top_down(mesh: Path, texture: Path) -> bool:
     return _texcoords_top_down(Path(mesh).resolve(), Path(texture).resolve(), stamp)
 
 
+# Rotations (wxyz) that turn a box's x or y axis upright.
+_REST_QUATS = {0: (np.sqrt(0.5), 0.0, -np.sqrt(0.5), 0.0), 1: (np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0)}
+
+
 def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
-    """The ObjectSpec of YCB object `object_id` under `root`, named `name` in the scene."""
+    """The ObjectSpec of YCB object `object_id` under `root`, named `name` in the scene.
+
+    A box primitive rests on its largest face (standing on a small one, a box topples at the first
+    push); a cylinder stands (lying, it would roll); a hull keeps the mesh's own orientation."""
     folder = root / object_id / MESH_SUBDIR
     mesh = folder / "textured.obj"
     if not mesh.is_file():
@@ -138,7 +151,19 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
         mass = HULL_DENSITY * float(trimesh.Trimesh(vertices=verts).convex_hull.volume)
     else:
         mass = HULL_DENSITY * float(np.prod(2 * half))
-    collision_pos = tuple(float(v) for v in (pos if kind != "hull" else col.get("pos", visual_pos)))
+    collision_pos = np.array(pos if kind != "hull" else col.get("pos", visual_pos), dtype=float)
+    visual = np.array(visual_pos)
+    quat = None
+    if kind == "box" and int(np.argmin(half)) != 2:
+        # A box rests on its largest face: turn its shortest axis upright, its centre over the origin.
+        quat = _REST_QUATS[int(np.argmin(half))]
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, np.array(quat))
+        rot = rot.reshape(3, 3)
+        half = np.abs(rot) @ half
+        shift = np.array([0.0, 0.0, half[2]]) - rot @ pos
+        pos = rot @ pos + shift
+        collision_pos, visual = pos, rot @ visual + shift
     return ObjectSpec(
         name=name,
         kind="ycb",
@@ -153,8 +178,9 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
             texture_vflip=texture.is_file() and texcoords_top_down(mesh, texture),
             collision=kind,
             collision_size=size,
-            collision_pos=collision_pos,
-            visual_pos=visual_pos,
+            collision_pos=tuple(float(v) for v in collision_pos),
+            visual_pos=tuple(float(v) for v in visual),
+            quat=quat,
         ),
     )
 
