@@ -1,12 +1,11 @@
-"""Score a training run's checkpoints on all of its held-out episodes (DESIGN.md section 7 metrics).
+"""Score a training run's checkpoints on all of its held-out episodes (the metrics of kinet_manip.learn.metrics).
 
     .venv/bin/python bench/evaluate_checkpoint.py --run logs/runs/blocks3k-kinet --data logs/blocks3k
     .venv/bin/python bench/evaluate_checkpoint.py --run logs/runs/blocks3k-kinet --test logs/blocks-test
 
 Training validates on at most 256 transitions per epoch; this reads every held-out transition. best.pt
-is chosen on validation (by coverage or, with train --select targets, the weakest target; a baseline's
-by position error), so its validation score is optimistic; --test scores every episode of a dataset the
-run never saw (another collection seed), which is not.
+is chosen on validation (KINet's by loss, a baseline's by position error); --test scores every episode
+of a dataset the run never saw (another collection seed).
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ from kinet_manip.learn.evaluate import evaluate_model, position_gain
 from kinet_manip.learn.inference import load_any
 from kinet_manip.learn.trainer import episode_files
 
-KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec")  # nan for a baseline's keypoint ones
+KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec", "render_mse", "copy_mse")  # nan for a baseline's keypoint ones
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 """Where each keypoint of a trained KINet sits: on which share of frames it is on an object, how far it
-is from the nearest one, and how peaked its heatmap is (DESIGN.md section 7's 3 px tolerance).
+is from the nearest one, and how peaked its heatmap is (the 3 px tolerance of kinet_manip.learn.metrics).
 
-    .venv/bin/python bench/keypoint_placement.py --checkpoint logs/runs/img-sep1-targets/best.pt --test logs/blocks-test
+    .venv/bin/python bench/keypoint_placement.py --checkpoint logs/sweeps/defaults/seed0/last.pt --test logs/blocks-test
 
 The on-object share of section 7 is the mean of the first column over keypoints; this splits it by
 keypoint, to tell a keypoint that never found an object from one that sits just off its object.

@@ -2,8 +2,8 @@
 
     .venv/bin/python bench/train_throughput.py --data logs/blocks3k [--device cpu|cuda] [--batch-size 32]
 
-The floor is the keypoint autoencoder (f_kp on I_0 and I_t, f_rec, its two regularisers): the part any
-keypoint model pays. The target is that the whole model (plus f_kp on I_t+1, the graph, the IN and the
+The floor is the keypoint autoencoder (f_kp on I_t and I_t+1, the transport bottleneck, the decoder):
+the part any keypoint model pays. The target is that the whole model (plus the graph, the IN and the
 contrastive loss) costs at most 1.5x it. Rounds alternate between the two so that machine noise hits
 both; each round is --steps optimizer steps on real batches.
 """
@@ -40,7 +40,7 @@ def rate(model: KINet, opt, data, whole: bool, device) -> float:
         torch.cuda.synchronize()
     t0 = time.perf_counter()
     for I0, It, It1, u in data:
-        loss = model(I0, It, It1, u).losses["total"] if whole else model.autoencoder_step(I0, It)
+        loss = model(I0, It, It1, u).losses["total"] if whole else model.autoencoder_step(It, It1)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

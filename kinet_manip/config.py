@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 from kinet_manip.errors import ArenaError, CameraError, ConfigError
@@ -12,14 +12,6 @@ GEOMETRIES = ("train", "ood")
 BACKGROUNDS = ("fixed", "random")
 CAMERAS = ("top", "angled")
 MAX_OBJECTS = 5
-RAMPED = ("concentration", "separation")  # the detector regularisers whose weight TrainConfig can ramp
-SELECTIONS = ("coverage", "targets")  # what best.pt maximises for KINet (TrainConfig.select)
-
-
-def ramp(step: int, start: int, end: int, base: float, late: float) -> float:
-    """`base` until step `start`, then linearly to `late` at step `end` and after."""
-    share = 1.0 if step >= end else max(0.0, (step - start) / max(1, end - start))
-    return base + share * (late - base)
 
 
 @dataclass(frozen=True)
@@ -146,41 +138,33 @@ BASELINE_MODELS = ("forw", "forwinv", "in", "visin")
 MODELS = KINET_MODELS + BASELINE_MODELS
 
 
+PAIRS = ("consecutive", "first")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
-    """KINet's architecture and loss weights; each default with the reason it has that value.
+    """KINet's architecture and loss weights; each default with the reason it has that value
+    (docs/notes/keypoint-detector.md has the sweeps behind them).
 
     model: "kinet" (probabilistic edges + contrastive loss), "kinet-deterministic" (every edge weight 1),
         "kinet-no-ctr" (no contrastive loss), or a baseline of the paper: "forw", "forwinv", "in",
         "visin" (model/baselines; these read object ground truth in training).
-    keypoints: K. 6 for 3 blocks, two per block (DESIGN.md section 6; 9 for YCB).
+    keypoints: K. 6 for 3 blocks, two per block; 9 for YCB.
     image_size: square frame side; set from the data, never by hand.
-    channels: encoder widths at H, H/2, H/4. (16, 32, 64) with one conv at full resolution: twice these
-        widths and two full-resolution convs trained at 5-10 samples/s on this CPU; the prototype of
-        DESIGN.md section 6 ran at 90-100.
-    sigma: Gaussian map width in normalised units. 0.1 is about 3 px at 64 px, a third of a block.
-    appearance: f_rec also draws each keypoint's I_0 look (pooled features) at its I_t position. Off by
-        default: DESIGN.md section 6 measured it worse in a prototype; our own measurement is in the README.
-    competition: heatmaps compete for cells (each cell's softmax share among the K keypoints weighs
-        every keypoint's heatmap there), so keypoints that found one object are pushed on to others.
-        On by default: on blocks3k, validation coverage at step 1,680 was 0.86 with it and 0.19 without
-        (and 0.94 on unseen episodes after 55 minutes, README); without it keypoints gather on one block
-        or park off the objects (DESIGN.md section 6).
-    competition_strength: how hard a cell's share weighs (logits + strength * log-share). 1.0: the
-        measured default; below 1 a keypoint keeps some mass on cells another keypoint holds (0.5
-        measured worse: coverage 0.09 at step 840 against 0.47, README).
-    fine_heatmaps: heatmaps at H/2 instead of H/4 (four times the cells per block).
-    bounded_residual: f_rec's residual goes through tanh, so no step can paint far outside [0, 1] (an
-        unclipped run sent L_rec from 0.02 to 31 in one step); False adds it unsquashed.
+    feature_channels, map_size: Transporter's feature map, C channels on a map_size x map_size grid
+        (the image side over 2, 4 or 8; None: over 4). 32 channels at 16 x 16 for 64 px frames: a
+        32 x 32 map with 16 channels put fewer keypoints on the objects.
+    sigma: std of the keypoints' Gaussian maps in normalised units (0.1: about 3 px at 64 px, a third
+        of a block).
+    pairs: which frames the bottleneck draws: "consecutive" draws I_t+1 from I_t (Transporter's pairs:
+        only what the push moved differs), "first" draws I_t from the episode's first frame I_0.
+    channels: encoder widths of the forw, forwinv and visin baselines at H, H/2 and H/4.
     node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
         encoder's cost.
     w_rec, w_fwd, w_infer, w_ctr: the loss weights. The image and graph losses train disjoint parameters,
         so only the three graph weights trade off. w_fwd = 100 puts a 1 px error (0.03 normalised) near 0.1
         per keypoint. w_infer = 0.01 keeps the KL from closing every edge. w_ctr = 0.1 keeps InfoNCE
         (about log B) from drowning the forward loss.
-    w_concentration, w_separation, separation_width: detector regularisers. The separation values
-        (0.02, width 0.15) are the ones measured in DESIGN.md section 6. 0.05 for concentration is
-        "small": a spread heatmap of variance 0.1 costs 0.005.
     temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
     w_feature, w_inverse: forw / forwinv only: the feature-space forward loss (mean squared, features of
         order 1, so 1.0 sets it level with L_rec) and the inverse model's push error (normalised units,
@@ -192,22 +176,17 @@ class ModelConfig:
     model: str = "kinet"
     keypoints: int = 6
     image_size: int = 64
-    channels: tuple[int, int, int] = (16, 32, 64)
+    feature_channels: int = 32
+    map_size: int | None = None
     sigma: float = 0.1
-    appearance: bool = False
-    competition: bool = True
-    competition_strength: float = 1.0
-    fine_heatmaps: bool = False
-    bounded_residual: bool = True
+    pairs: str = "consecutive"
+    channels: tuple[int, int, int] = (16, 32, 64)
     node_dim: int = 64
     hidden: int = 128
     w_rec: float = 1.0
     w_fwd: float = 100.0
     w_infer: float = 0.01
     w_ctr: float = 0.1
-    w_concentration: float = 0.05
-    w_separation: float = 0.02
-    separation_width: float = 0.15
     temperature: float = 0.1
     w_feature: float = 1.0
     w_inverse: float = 1.0
@@ -216,20 +195,34 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise ConfigError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
+        if self.pairs not in PAIRS:
+            raise ConfigError(f"pairs must be one of {', '.join(PAIRS)}, got {self.pairs!r}")
         if isinstance(self.keypoints, bool) or not isinstance(self.keypoints, int) or not 1 <= self.keypoints <= 64:
             raise ConfigError(f"keypoints must be an integer from 1 to 64, got {self.keypoints!r}")
         if not isinstance(self.image_size, int) or self.image_size < 16 or self.image_size % 4:
             raise ConfigError(f"image_size must be a multiple of 4 from 16, got {self.image_size!r}")
+        sides = [self.image_size // 2**n for n in (1, 2, 3) if self.image_size % 2**n == 0]
+        if self.map_size is not None and (isinstance(self.map_size, bool) or self.map_size not in sides):
+            raise ConfigError(f"map_size must be the image side over 2, 4 or 8 (for {self.image_size} px: "
+                              f"{', '.join(map(str, sides))}), got {self.map_size!r}")
+        if isinstance(self.feature_channels, bool) or not isinstance(self.feature_channels, int) or not 2 <= self.feature_channels <= 512 \
+                or self.feature_channels % 2:
+            raise ConfigError(f"feature_channels must be an even integer from 2 to 512, got {self.feature_channels!r}")
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
-        for name in ("sigma", "separation_width", "temperature", "competition_strength"):
+        for name in ("sigma", "temperature"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)!r}")
         if isinstance(self.crop_px, bool) or not isinstance(self.crop_px, int) or not 4 <= self.crop_px <= self.image_size:
             raise ConfigError(f"crop_px must be an integer from 4 to the image size {self.image_size}, got {self.crop_px!r}")
-        for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "w_feature", "w_inverse"):
+        for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_feature", "w_inverse"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ConfigError(f"{name} must be a non-negative number, got {value!r}")
+
+    @property
+    def map_cells(self) -> int:
+        """The feature map's side: map_size, or a quarter of the image side."""
+        return self.map_size or self.image_size // 4
 
     @property
     def baseline(self) -> bool:
@@ -249,6 +242,10 @@ class ModelConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> "ModelConfig":
+        unknown = sorted(set(d) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ConfigError(f"model settings {', '.join(unknown)} belong to an earlier keypoint detector that this version "
+                              "no longer builds; train the model again")
         return cls(**{**d, "channels": tuple(d["channels"])})
 
 
@@ -269,33 +266,10 @@ class TrainConfig:
     camera: which camera's frames the model learns from.
     time_limit_min: stop (validate, save, plot) after this many minutes of this process's training.
     clip_image, clip_graph: gradient-norm limits of the image part (f_kp, f_rec) and of the graph part
-        (node encoder, IN), clipped apart because their typical norms differ 500-fold (0.03-0.13 against
-        15-45, measured on checkpoints). Without clipping, one step at 4,300 (lr 1e-3) sent L_rec from 0.02
-        to 31, and coverage fell from 0.55 to 0.1 and had not recovered 1,500 steps later. One global limit
-        of 1.0 scaled the detector's steps by the graph's noise and trained worse.
-    concentration_late, concentration_ramp: raise the heatmap-concentration weight linearly from the
-        model's w_concentration to concentration_late between these two steps (None: no ramp). A strong
-        weight from the start gathers keypoints on one block (DESIGN.md section 6, and measured here);
-        once they have spread, it makes the keypoints that won no object sharpen on one. (1000, 2000):
-        competing keypoints had spread over the blocks by step 1000 on blocks3k (README).
-    separation_late, separation_ramp: likewise move the separation weight from the model's w_separation
-        to separation_late between these two steps. Early repulsion spreads the keypoints over the
-        blocks (without it they gather on one: README), but once they have spread it holds a second
-        keypoint a block's width away from the first, beside the block; lowering it late is meant to let
-        that keypoint onto the block. The window's default is concentration's, for the same reason.
-        Measured on blocks3k: at lr 1e-3 a ramp to 0 made the detector diverge at step 1,145; with the
-        lr lowered first (lr_late) it was stable, but keypoints doubled up on blocks and coverage fell
-        (README), so no ramp is the default.
-    lr_late, lr_ramp: likewise move Adam's step from lr to lr_late between these two steps (after the
-        warmup; None: constant lr). Both regulariser ramps above diverged at lr 1e-3 once the keypoints
-        had spread; a smaller late step is the usual cure for a run that is stable only while it moves.
-    lr_late_image_only: ramp only the image part's rate (f_kp, f_rec; the part the regulariser ramps
-        shape) and keep lr for the graph part, whose position error is still falling at step 1,000.
-    select: what best.pt maximises over validations (learn.evaluate.selection_score): "coverage", the
-        metric that stalls (DESIGN.md section 6), or "targets", the weakest of on object, coverage and
-        position gain over its target. Coverage by default, as the experiments (issue 6) use it; with
-        the rate and separation schedules it picks a checkpoint from before they act, "targets" one
-        after (README).
+        (node encoder, IN), clipped apart because their typical norms differ by orders of magnitude; None
+        leaves a part unclipped. The graph's limit of 100 is a guard against single bad steps.
+    best.pt is the validation with the lowest L_rec (images only; for a baseline, which trains on object
+    ground truth, the lowest object position error): learn.evaluate.selection_score says why.
     """
 
     data: Path
@@ -312,31 +286,11 @@ class TrainConfig:
     checkpoint_every: int = 200
     camera: str = "top"
     time_limit_min: float | None = None
-    clip_image: float | None = 1.0
+    clip_image: float | None = None
     clip_graph: float | None = 100.0
-    concentration_late: float | None = None
-    concentration_ramp: tuple[int, int] = (1000, 2000)
-    separation_late: float | None = None
-    separation_ramp: tuple[int, int] = (1000, 2000)
-    lr_late: float | None = None
-    lr_ramp: tuple[int, int] = (1000, 2000)
-    lr_late_image_only: bool = False
-    select: str = "coverage"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "data", Path(self.data))
-        for name in (*RAMPED, "lr"):
-            window = tuple(getattr(self, f"{name}_ramp"))
-            if len(window) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in window) or not 0 <= window[0] <= window[1]:
-                raise ConfigError(f"{name}_ramp must be two steps 0 <= start <= end, got {getattr(self, f'{name}_ramp')!r}")
-            object.__setattr__(self, f"{name}_ramp", window)
-            late = getattr(self, f"{name}_late")
-            if late is not None and not (late > 0 if name == "lr" else late >= 0):
-                raise ConfigError(f"{name}_late must be a {'positive' if name == 'lr' else 'non-negative'} number, got {late!r}")
-        if self.select not in SELECTIONS:
-            raise ConfigError(f"select must be one of {', '.join(SELECTIONS)}, got {self.select!r}")
-        if self.lr_late_image_only and self.lr_late is None:
-            raise ConfigError("lr_late_image_only ramps the image part's rate to lr_late; set lr_late too")
         for name in ("clip_image", "clip_graph"):
             value = getattr(self, name)
             if value is not None and not value > 0:

@@ -3,9 +3,8 @@
     python -m kinet_manip.train --data logs/collect/blocks-... --out logs/runs/first
     python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
 
-The run folder gets last.pt and best.pt (best validation coverage, or with --select targets the best
-weakest target; for a baseline, lowest position error), metrics.jsonl (every step's losses, and every
-epoch's validation), config.json and curves.png.
+The run folder gets last.pt and best.pt (lowest validation L_rec; for a baseline, lowest object position
+error), metrics.jsonl (every step's losses, and every epoch's validation), config.json and curves.png.
 """
 
 from __future__ import annotations
@@ -17,7 +16,7 @@ import sys
 from pathlib import Path
 
 from kinet_manip.cli import Parser, fail
-from kinet_manip.config import MODELS, SELECTIONS, ModelConfig, TrainConfig
+from kinet_manip.config import MODELS, PAIRS, ModelConfig, TrainConfig
 from kinet_manip.errors import ConfigError, KinetError
 
 PROG = "python -m kinet_manip.train"
@@ -47,24 +46,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="stop after this many minutes of training, then validate, save and plot")
     p.add_argument("--clip-image", type=float, default=T.clip_image, help=f"gradient-norm limit of f_kp + f_rec (default {T.clip_image})")
     p.add_argument("--clip-graph", type=float, default=T.clip_graph, help=f"gradient-norm limit of the graph part (default {T.clip_graph})")
-    p.add_argument("--appearance", action="store_true", help="f_rec also draws each keypoint's I_0 look where it moved")
-    p.add_argument("--no-competition", action="store_true",
-                   help="keypoint heatmaps do not compete for image cells (by default they do, which spreads keypoints over objects)")
-    p.add_argument("--concentration-late", type=float, default=None,
-                   help="ramp the heatmap-concentration weight up to this (default: no ramp)")
-    p.add_argument("--concentration-ramp", default="1000,2000", help="the ramp's first and last step (default 1000,2000)")
-    p.add_argument("--separation-late", type=float, default=None,
-                   help="ramp the keypoint-separation weight to this, e.g. 0 (default: no ramp)")
-    p.add_argument("--separation-ramp", default="1000,2000", help="that ramp's first and last step (default 1000,2000)")
-    p.add_argument("--lr-late", type=float, default=None, help="ramp the learning rate to this, e.g. 1e-4 (default: constant)")
-    p.add_argument("--lr-ramp", default="1000,2000", help="that ramp's first and last step (default 1000,2000)")
-    p.add_argument("--lr-late-image-only", action="store_true", help="the lr ramp lowers f_kp's and f_rec's rate only")
-    p.add_argument("--select", default=T.select, choices=SELECTIONS,
-                   help=f"what best.pt maximises on validation: coverage, or the weakest of the targets (default {T.select})")
-    p.add_argument("--fine-heatmaps", action="store_true", help="keypoint heatmaps at H/2 instead of H/4")
-    p.add_argument("--linear-residual", action="store_true", help="f_rec adds its residual to I_0 without the tanh bound")
-    for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_concentration", "w_separation", "separation_width", "sigma",
-                 "competition_strength", "w_feature", "w_inverse"):
+    p.add_argument("--feature-channels", type=int, default=M.feature_channels,
+                   help=f"channels of the keypoint feature map (default {M.feature_channels})")
+    p.add_argument("--map-size", type=int, default=M.map_size,
+                   help="side of the keypoint feature map in cells: the image side over 2, 4 or 8 (default: over 4)")
+    p.add_argument("--pairs", default=M.pairs, choices=PAIRS,
+                   help=f"frames the keypoint bottleneck draws: I_t+1 from I_t, or I_t from I_0 (default {M.pairs})")
+    for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "sigma", "w_feature", "w_inverse"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
                        help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
     p.add_argument("--crop-px", type=int, default=M.crop_px, help=f"visin: crop side around each object (default {M.crop_px})")
@@ -72,29 +60,14 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 def build(args: argparse.Namespace) -> TrainConfig:
-    model = ModelConfig(model=args.model, keypoints=args.keypoints, w_rec=args.w_rec, w_fwd=args.w_fwd,
-                        w_infer=args.w_infer, w_ctr=args.w_ctr, w_concentration=args.w_concentration,
-                        w_separation=args.w_separation, separation_width=args.separation_width, sigma=args.sigma,
-                        appearance=args.appearance,
-                        competition=not args.no_competition,
-                        competition_strength=args.competition_strength, w_feature=args.w_feature,
-                        w_inverse=args.w_inverse, fine_heatmaps=args.fine_heatmaps, crop_px=args.crop_px, bounded_residual=not args.linear_residual)
+    model = ModelConfig(model=args.model, keypoints=args.keypoints, feature_channels=args.feature_channels,
+                        map_size=args.map_size, sigma=args.sigma, pairs=args.pairs, w_rec=args.w_rec, w_fwd=args.w_fwd,
+                        w_infer=args.w_infer, w_ctr=args.w_ctr, w_feature=args.w_feature, w_inverse=args.w_inverse,
+                        crop_px=args.crop_px)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
-                       time_limit_min=args.time_limit, clip_image=args.clip_image,
-                       clip_graph=args.clip_graph, concentration_late=args.concentration_late,
-                       concentration_ramp=_steps(args.concentration_ramp, "concentration"),
-                       separation_late=args.separation_late, separation_ramp=_steps(args.separation_ramp, "separation"),
-                       lr_late=args.lr_late, lr_ramp=_steps(args.lr_ramp, "lr"),
-                       lr_late_image_only=args.lr_late_image_only, select=args.select)
-
-
-def _steps(text: str, name: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise ConfigError(f"--{name}-ramp must be two steps START,END, got {text!r}") from None
+                       time_limit_min=args.time_limit, clip_image=args.clip_image, clip_graph=args.clip_graph)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""KINet's parts: where each loss's gradients go, the KL, the deterministic variant, equivariance, learning."""
+"""KINet's parts: where each loss's gradients go, the bottleneck, the KL, the deterministic variant, equivariance, learning."""
 
 from __future__ import annotations
 
@@ -8,14 +8,15 @@ import torch
 from kinet_manip.config import ModelConfig
 from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.kinet import KINet
-from kinet_manip.model.keypoints import cell_centres, competing, gaussian_maps
+from kinet_manip.model.keypoints import cell_centres, gaussian_maps
+from kinet_manip.model.reconstruction import carry, transport
 
 B, K, S = 4, 5, 32
 
 
 def small(model: str = "kinet", **kw) -> KINet:
     torch.manual_seed(0)
-    return KINet(ModelConfig(model=model, keypoints=K, image_size=S, channels=(8, 8, 16), node_dim=16, hidden=32, **kw))
+    return KINet(ModelConfig(model=model, keypoints=K, image_size=S, feature_channels=8, map_size=8, node_dim=16, hidden=32, **kw))
 
 
 def batch(seed: int = 1):
@@ -105,31 +106,46 @@ def test_keypoints_sit_where_the_heatmap_peaks():
     assert abs(2 * col / 31 - 1 - 0.25) < 2 / 31 and abs(2 * row / 31 - 1 + 0.5) < 2 / 31
 
 
-def test_competing_heatmaps_send_a_second_keypoint_to_another_object():
-    """Two keypoints both respond most to cell A (keypoint 0 more strongly); keypoint 1 also responds to B.
-    Alone, keypoint 1 peaks at A; competing for cells, it moves to B while keypoint 0 keeps A."""
-    logits = torch.zeros(1, 2, 4, 4)
-    logits[0, 0, 1, 1] = 8.0  # A
-    logits[0, 1, 1, 1] = 6.0
-    logits[0, 1, 2, 3] = 5.0  # B
-    plain = torch.softmax(logits.flatten(2), -1)
-    fought = torch.softmax(competing(logits).flatten(2), -1)
-    a, b = 1 * 4 + 1, 2 * 4 + 3
-    assert int(plain[0, 1].argmax()) == a and int(plain[0, 0].argmax()) == a
-    assert int(fought[0, 1].argmax()) == b and int(fought[0, 0].argmax()) == a
-    # The strength scales the share: 0 is no competition, a weak one leaves keypoint 1 at A.
-    assert torch.equal(competing(logits, 0.0), logits)
-    assert int(torch.softmax(competing(logits, 0.25).flatten(2), -1)[0, 1].argmax()) == a
-    model = small(competition=True)
-    out = model(*batch())
-    assert torch.isfinite(out.losses["total"]) and torch.allclose(out.kp0.heatmaps.sum((-2, -1)), torch.ones(B, K))
+def test_transport_swaps_in_the_target_features_under_the_keypoints_only():
+    source, target = torch.zeros(1, 2, 8, 8), torch.ones(1, 2, 8, 8)
+    maps_s, maps_t = torch.zeros(1, 3, 8, 8), torch.zeros(1, 3, 8, 8)
+    maps_s[0, 1, 2, 2] = 1.0  # where a keypoint was: source features removed, nothing put back
+    maps_t[0, 2, 5, 6] = 1.0  # where a keypoint is: the target's features
+    maps_t[0, 0, 4, 4] = 0.25
+    out = transport(source + 3.0, target, maps_s, maps_t)
+    assert torch.all(out[0, :, 2, 2] == 0.0) and torch.all(out[0, :, 5, 6] == 1.0)
+    assert torch.allclose(out[0, :, 4, 4], torch.full((2,), 0.75 * 3.0 + 0.25))
+    assert float(out[0, :, 0, 0].min()) == 3.0  # far from every keypoint: the source
+
+
+def test_carry_moves_a_keypoints_patch_with_it():
+    """One keypoint moved by whole cells: where it lands, the carried features are the source's from
+    where it was; where it was, the source features are gone."""
+    image, cells = 32, 8
+    features = torch.rand(1, 4, cells, cells, generator=torch.Generator().manual_seed(0))
+    centres = cell_centres(cells, image)
+    was = torch.tensor([[[centres[2], centres[3]]]])  # cell (row 3, col 2)
+    now = torch.tensor([[[centres[5], centres[1]]]])  # cell (row 1, col 5)
+    out = carry(features, was, now, sigma=0.05, image_size=image)
+    torch.testing.assert_close(out[0, :, 1, 5], features[0, :, 3, 2], atol=1e-4, rtol=0)
+    assert float(out[0, :, 3, 2].abs().max()) < 1e-4
+    torch.testing.assert_close(carry(features, was, was, 0.05, image), transport(features, features, *[gaussian_maps(
+        was, cells, cells, 0.05, image)] * 2))
+
+
+def test_rendering_with_unmoved_keypoints_is_the_bottleneck_drawing_of_the_same_frame():
+    model = small()
+    model.eval()
+    I0 = batch()[0]
+    kp = model.detect(I0)
+    torch.testing.assert_close(model.render(I0, kp.xy, kp), model.draw(kp, kp), atol=1e-5, rtol=0)
 
 
 def test_it_learns_the_keypoint_forward_model_on_a_handful_of_transitions():
     """Frozen detector on fixed frames: the forward error of the graph falls more than tenfold."""
     model = small()
     I0, It, It1, u = batch(5)
-    for p in (*model.detector.parameters(), *model.reconstructor.parameters()):
+    for p in model.image_parameters():
         p.requires_grad_(False)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=3e-3)
     torch.manual_seed(0)
@@ -141,16 +157,3 @@ def test_it_learns_the_keypoint_forward_model_on_a_handful_of_transitions():
         opt.step()
         errors.append(float(out.losses["fwd"].detach()))
     assert errors[-1] < errors[0] / 10, (errors[0], errors[-1])
-
-
-def test_fine_heatmaps_are_twice_as_fine_and_pool_onto_the_feature_grid():
-    model = small(fine_heatmaps=True)
-    out = model(*batch())
-    h = out.kp0.features.shape[-1]
-    assert out.kp0.heatmaps.shape[-1] == 2 * h and torch.isfinite(out.losses["total"])
-    # A heatmap all on one fine cell pools exactly the feature cell that holds it.
-    kp = out.kp0
-    one = torch.zeros_like(kp.heatmaps)
-    one[:, :, 5, 7] = 1.0
-    pooled = type(kp)(kp.xy, one, kp.features, kp.skips).pooled()
-    assert torch.allclose(pooled, kp.features[:, :, 2, 3][:, None].expand_as(pooled))

@@ -22,7 +22,7 @@ from kinet_manip.planning.planners import PlannerSettings, make_planner
 from kinet_manip.planning.scoring import GraphScorer
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 
-SMALL = ModelConfig(keypoints=4, channels=(8, 8, 16), node_dim=16, hidden=32)
+SMALL = ModelConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
 
 
 @pytest.fixture(scope="module")

@@ -15,12 +15,12 @@ from kinet_manip.config import CollectConfig, ModelConfig, TrainConfig
 from kinet_manip.errors import CheckpointError
 from kinet_manip.learn import trainer as trainer_module
 from kinet_manip.learn.checkpoint import load_checkpoint
-from kinet_manip.learn.evaluate import selection_score, target_margin
+from kinet_manip.learn.evaluate import selection_score
 from kinet_manip.learn.trainer import LAST, METRICS, Trainer
 from kinet_manip.train import main as train_main
 
-TINY = ModelConfig(keypoints=4, channels=(8, 8, 16), node_dim=16, hidden=32)
-LOSSES = ("total", "rec", "fwd", "infer", "ctr", "concentration", "separation", "kp_forward_px")
+TINY = ModelConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
+LOSSES = ("total", "rec", "fwd", "infer", "ctr", "kp_forward_px")
 
 
 @pytest.fixture(scope="module")
@@ -82,80 +82,43 @@ def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     assert {"model", "optimizer", "scheduler", "rng", "data_fingerprint", "config"} <= set(ckpt)
 
 
-@pytest.mark.parametrize(("name", "late"), [("concentration", 0.45), ("separation", 0.0)])
-def test_a_regulariser_weight_ramps_from_the_model_weight_to_the_late_one(data, tmp_path, name, late):
-    trainer = Trainer(config(data, tmp_path / "ramp", **{f"{name}_late": late, f"{name}_ramp": (2, 6)}))
-    base = getattr(TINY, f"w_{name}")
-    weights = [trainer.regulariser_weight(name, s) for s in (0, 2, 4, 6, 100)]
-    assert weights == pytest.approx([base, base, (base + late) / 2, late, late])
-    trainer.run()
-    rows = [json.loads(line) for line in (tmp_path / "ramp" / METRICS).read_text().splitlines()]
-    train = [r for r in rows if r["split"] == "train"]
-    assert [r[f"w_{name}"] for r in train] == pytest.approx([trainer.regulariser_weight(name, r["step"] - 1) for r in train])
-    last = train[-1]  # the logged total is the loss that was optimised, with the ramped weight
-    weights = {"rec": TINY.w_rec, "fwd": TINY.w_fwd, "infer": TINY.w_infer, "ctr": TINY.w_ctr,
-               "concentration": TINY.w_concentration, "separation": TINY.w_separation, name: last[f"w_{name}"]}
-    assert last["w_" + name] != base
-    assert last["total"] == pytest.approx(sum(w * last[k] for k, w in weights.items()), rel=1e-4)
-
-
-def test_the_learning_rate_warms_up_then_ramps_to_the_late_rate_and_resumes_on_it(data, tmp_path):
-    settings = dict(lr=1e-3, warmup_steps=2, lr_late=1e-4, lr_ramp=(3, 5), max_steps=7)
-    Trainer(config(data, tmp_path / "whole", **settings)).run()
+def test_the_learning_rate_warms_up_then_holds(data, tmp_path):
+    Trainer(config(data, tmp_path / "whole", lr=1e-3, warmup_steps=4, max_steps=6)).run()
     rows = [json.loads(line) for line in (tmp_path / "whole" / METRICS).read_text().splitlines()]
     lrs = [r["lr"] for r in rows if r["split"] == "train"]  # the rate for the step after each row's
-    assert lrs == pytest.approx([1e-3, 1e-3, 1e-3, 5.5e-4, 1e-4, 1e-4, 1e-4])
-    Trainer(config(data, tmp_path / "cut", **{**settings, "max_steps": 4})).run()
-    Trainer(config(data, tmp_path / "cut", **settings), resume=True).run()
-    assert train_rows(tmp_path / "cut") == train_rows(tmp_path / "whole")
+    assert lrs == pytest.approx([5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3, 1e-3])
 
 
-def test_an_image_only_lr_ramp_keeps_the_graph_rate_and_its_parts_apart(data, tmp_path):
-    trainer = Trainer(config(data, tmp_path / "split", lr=1e-3, warmup_steps=0, lr_late=1e-4, lr_ramp=(0, 2),
-                             max_steps=3, lr_late_image_only=True))
-    image, graph = ({id(p) for p in group["params"]} for group in trainer.optimizer.param_groups)
-    assert image == {id(p) for p in trainer.model.image_parameters()} and graph == {id(p) for p in trainer.model.graph_parameters()}
-    assert image | graph == {id(p) for p in trainer.model.parameters()}
-    trainer.run()
-    rows = [json.loads(line) for line in (tmp_path / "split" / METRICS).read_text().splitlines() if '"train"' in line]
-    assert [r["lr"] for r in rows] == pytest.approx([5.5e-4, 1e-4, 1e-4])
-    assert [r["lr_graph"] for r in rows] == pytest.approx([1e-3] * 3)
+def test_selection_reads_the_image_loss_for_kinet_and_positions_for_a_baseline():
+    row = {"rec": 0.25, "total": 3.0, "coverage": 0.9, "on_object": 0.8, "position_error_mm": 20.0}
+    assert selection_score(row, TINY) == -0.25
+    assert selection_score({**row, "coverage": 0.1, "position_error_mm": 90.0, "total": 0.1}, TINY) == -0.25  # nor ground truth
+    assert selection_score({}, TINY) == -math.inf
+    assert selection_score(row, ModelConfig(model="forw")) == -20.0
 
 
-def test_target_margin_is_the_weakest_target_met_and_baselines_still_select_by_position():
-    row = {"on_object": 0.77, "coverage": 0.9, "position_error_mm": 20.0, "nothing_moves_mm": 40.0}
-    assert target_margin(row) == pytest.approx(min(0.77 / 0.7, 0.9 / 0.6, 0.5 / 0.5))  # the position gain, 0.5
-    assert target_margin({**row, "coverage": 0.3}) == pytest.approx(0.5)  # coverage now the weakest
-    assert target_margin({**row, "position_error_mm": math.nan}) == pytest.approx(0.77 / 0.7)  # unmeasured: left out
-    assert selection_score({}, TINY, "targets") == -math.inf
-    assert selection_score(row, TINY, "coverage") == 0.9
-    assert selection_score(row, ModelConfig(model="forw"), "targets") == -20.0
-
-
-@pytest.mark.parametrize(("select", "best_epoch"), [("coverage", 0), ("targets", 2)])
-def test_best_pt_is_the_validation_that_select_ranks_first(data, tmp_path, monkeypatch, select, best_epoch):
-    scripted = iter([dict(on_object=0.5, coverage=0.9, position_error_mm=40.0), dict(on_object=0.9, coverage=0.5, position_error_mm=10.0),
-                     dict(on_object=0.75, coverage=0.7, position_error_mm=25.0), dict(on_object=0.75, coverage=0.7, position_error_mm=25.0),
-                     dict(on_object=0.8, coverage=0.8, position_error_mm=31.0)])  # margins 0.4, 0.83, 1.0 (the first of a tie), 1.0, 0.76
+def test_best_pt_is_the_validation_with_the_lowest_image_loss(data, tmp_path, monkeypatch):
+    scripted = iter([dict(rec=0.5, coverage=0.9), dict(rec=0.3, coverage=0.1), dict(rec=0.3, coverage=0.95),
+                     dict(rec=0.4, coverage=1.0), dict(rec=0.35, coverage=1.0)])  # the first of a tie wins
     real_validate = Trainer.validate
-    monkeypatch.setattr(Trainer, "validate", lambda self: {**real_validate(self), **next(scripted), "nothing_moves_mm": 50.0})
-    run = tmp_path / select
-    Trainer(config(data, run, select=select)).run()
+    monkeypatch.setattr(Trainer, "validate", lambda self: {**real_validate(self), **next(scripted)})
+    run = tmp_path / "best"
+    Trainer(config(data, run)).run()
     val_steps = [json.loads(line)["step"] for line in (run / METRICS).read_text().splitlines() if '"val"' in line]
     assert len(val_steps) == 5
-    assert load_checkpoint(run / "best.pt")["step"] == val_steps[best_epoch]
+    assert load_checkpoint(run / "best.pt")["step"] == val_steps[1]
 
 
-def test_a_checkpoint_from_before_select_resumes_as_coverage(data, tmp_path):
+def test_a_checkpoint_of_an_earlier_detector_is_refused_by_name(data, tmp_path):
+    from kinet_manip.learn.inference import load_model
+
     run = tmp_path / "old"
     Trainer(config(data, run, max_steps=2)).run()
     saved = torch.load(run / LAST, weights_only=True)
-    del saved["config"]["select"]
+    saved["config"]["model"]["competition"] = True
     torch.save(saved, run / LAST)
-    with pytest.raises(CheckpointError, match="select: 'coverage' in the checkpoint, 'targets' now"):
-        Trainer(config(data, run, max_steps=4, select="targets"), resume=True)
-    Trainer(config(data, run, max_steps=4), resume=True).run()
-    assert load_checkpoint(run / LAST)["step"] == 4
+    with pytest.raises(CheckpointError, match="model settings competition belong to an earlier keypoint detector"):
+        load_model(run / LAST)
 
 
 def _code(argv: list[str]) -> int:
@@ -193,13 +156,9 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
         (["--data", str(data), "--out", str(trained), "--resume", "--keypoints", "5"], "keypoints: 4 in the checkpoint, 5 now"),
         (["--data", str(data), "--out", str(fresh), "--epochs", "0"], "--epochs"),
         (["--data", str(data), "--out", str(fresh), "--model", "kinet-huge"], "--model"),
-        (["--data", str(data), "--out", str(fresh), "--separation-ramp", "5,x"], "--separation-ramp must be two steps"),
-        (["--data", str(data), "--out", str(fresh), "--separation-ramp", "9,5"], "0 <= start <= end, got (9, 5)"),
-        (["--data", str(data), "--out", str(fresh), "--model", "forw", "--separation-late", "0"], "--separation-late shapes"),
-        (["--data", str(data), "--out", str(fresh), "--lr-late", "0"], "lr_late must be a positive number, got 0.0"),
-        (["--data", str(data), "--out", str(fresh), "--lr-ramp", "3"], "lr_ramp must be two steps"),
-        (["--data", str(data), "--out", str(fresh), "--lr-late-image-only"], "set lr_late too"),
-        (["--data", str(data), "--out", str(fresh), "--select", "loss"], "invalid choice: 'loss'"),
+        (["--data", str(data), "--out", str(fresh), "--map-size", "12"], "--map-size: map_size must be the image side over 2, 4 or 8 (for 64 px: 32, 16, 8), got 12"),
+        (["--data", str(data), "--out", str(fresh), "--pairs", "random"], "invalid choice: 'random'"),
+        (["--data", str(data), "--out", str(fresh), "--feature-channels", "7"], "feature_channels must be an even integer"),
     ]
     for argv, expected in cases:
         code = _code(argv)
@@ -278,7 +237,7 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     train = {k: [r for r in v if r["split"] == "train"] for k, v in rows.items()}
     assert [r["step"] for r in train["one"]] == [r["step"] for r in train["two"]] == [1, 2, 3, 4, 5]
     for a, b in zip(train["one"], train["two"]):
-        for key in ("total", "rec", "fwd", "concentration", "separation"):
+        for key in ("total", "rec", "fwd"):
             assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-7), (a["step"], key)
     assert load_checkpoint(tmp_path / "two" / LAST)["step"] == 5
     val = [r for r in rows["two"] if r["split"] == "val"]
@@ -289,5 +248,5 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
         run = subprocess.run([*torchrun, *argv], capture_output=True, text=True, env=env, timeout=300)
         assert run.returncode == 0, run.stderr
     resumed = [json.loads(line) for line in (tmp_path / "resumed" / METRICS).read_text().splitlines()]
-    keys = ("step", "total", "rec", "fwd", "concentration", "separation")
+    keys = ("step", "total", "rec", "fwd")
     assert [tuple(r[k] for k in keys) for r in resumed if r["split"] == "train"] == [tuple(r[k] for k in keys) for r in train["two"]]

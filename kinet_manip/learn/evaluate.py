@@ -11,12 +11,13 @@ import math
 import torch
 from torch import nn
 
-from kinet_manip.config import SELECTIONS, ModelConfig
+from kinet_manip.config import ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.learn.metrics import MetricAccumulator, positions_from_pixels
 from kinet_manip.model.baselines import BaselineModel
 from kinet_manip.model.kinet import LOSS_NAMES, KINet
+from kinet_manip.model.losses import reconstruction
 
 
 def _batches(dataset: PushTransitions, batch_size: int, max_samples: int | None):
@@ -30,18 +31,25 @@ def _batches(dataset: PushTransitions, batch_size: int, max_samples: int | None)
 @torch.no_grad()
 def evaluate(model: KINet, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None) -> dict:
     """Mean losses and keypoint forward error (px), plus MetricAccumulator's report, over the first
-    `max_samples` transitions of a with_states dataset (all of them by default), in eval mode."""
+    `max_samples` transitions of a with_states dataset (all of them by default), in eval mode.
+
+    Also how well the model draws I_t+1 from I_t and f_kp(I_t+1) alone (`render_mse`, KINet.render:
+    what predicted keypoints are drawn with), beside the bottleneck's own drawing (the loss `rec`) and
+    copying I_t (`copy_mse`), all as L_rec measures them."""
     model.eval()
     device = next(model.parameters()).device
-    sums = {k: 0.0 for k in (*LOSS_NAMES, "kp_forward_px")}
+    sums = {k: 0.0 for k in (*LOSS_NAMES, "kp_forward_px", "render_mse", "copy_mse")}
     acc = MetricAccumulator()
     size = model.config.image_size
     n = 0
     for items in _batches(dataset, batch_size, max_samples):
-        out = model(*(torch.stack([it[k] for it in items]).to(device) for k in ("I0", "It", "It1", "u")))
+        I0, It, It1, u = (torch.stack([it[k] for it in items]).to(device) for k in ("I0", "It", "It1", "u"))
+        out = model(I0, It, It1, u)
         for k in LOSS_NAMES:
             sums[k] += float(out.losses[k]) * len(items)
         sums["kp_forward_px"] += float(out.kp_error_px) * len(items)
+        sums["render_mse"] += float(reconstruction(It1, model.render(It, out.kpt1.xy, out.kpt))) * len(items)
+        sums["copy_mse"] += float(reconstruction(It1, It)) * len(items)
         n += len(items)
         kp_t, kp_pred, kp_t1 = (normalised_to_pixels(x.cpu().numpy(), size, size)
                                 for x in (out.kpt.xy, out.prediction.xy_next, out.kpt1.xy))
@@ -86,9 +94,14 @@ def evaluate_model(model: nn.Module, dataset: PushTransitions, batch_size: int =
     return evaluate(model, dataset, batch_size, max_samples)
 
 
-TARGETS = {"on_object": 0.7, "coverage": 0.6, "position_gain": 0.5}
-"""Issue 4's targets on validation: keypoints on objects, moved objects carrying one, and how far the
-object position error falls below nothing-moves' (position_gain = 1 - KINet's error / nothing-moves')."""
+def selection_score(row: dict, config: ModelConfig) -> float:
+    """What best.pt maximises over validations; -inf where it is nan. KINet: minus the validation L_rec
+    (images only: ground truth never chooses a KINet checkpoint). Not the total: the graph losses
+    are measured on the detector's own keypoints, and keypoints that never move predict themselves
+    perfectly (measured: the total rose from 0.43 to 4.9 as keypoints moved onto the blocks). A
+    baseline, which trains on object ground truth: minus the object position error."""
+    value = -row.get("position_error_mm", math.nan) if config.baseline else -row.get("rec", math.nan)
+    return float(value) if value == value else -math.inf
 
 
 def position_gain(row: dict) -> float:
@@ -96,26 +109,3 @@ def position_gain(row: dict) -> float:
     either is unmeasured or nothing-moves' error is 0."""
     nothing = row.get("nothing_moves_mm", math.nan)
     return 1.0 - row.get("position_error_mm", math.nan) / nothing if nothing else math.nan
-
-
-def target_margin(row: dict) -> float:
-    """The smallest of each TARGETS metric over its target (1.0: the weakest one just meets it), over the
-    metrics the row measures; nan where it measures none."""
-    values = {"on_object": row.get("on_object", math.nan), "coverage": row.get("coverage", math.nan),
-              "position_gain": position_gain(row)}
-    ratios = [values[k] / t for k, t in TARGETS.items() if values[k] == values[k]]
-    return min(ratios) if ratios else math.nan
-
-
-def selection_score(row: dict, config: ModelConfig, select: str = "coverage") -> float:
-    """What best.pt maximises over validations; -inf where it is nan. A baseline: minus the object
-    position error. KINet: coverage (select "coverage", DESIGN.md section 7: the detector is what
-    stalls), or `target_margin` (select "targets"), which keeps a checkpoint only when its weakest
-    target improves, so no single metric is bought with another."""
-    if select not in SELECTIONS:
-        raise ValueError(f"select must be one of {', '.join(SELECTIONS)}, got {select!r}")
-    if config.baseline:
-        value = -row.get("position_error_mm", math.nan)
-    else:
-        value = row.get("coverage", math.nan) if select == "coverage" else target_margin(row)
-    return float(value) if value == value else -math.inf

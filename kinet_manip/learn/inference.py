@@ -15,7 +15,7 @@ import torch
 from kinet_manip.config import ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.data.reader import Episode
-from kinet_manip.errors import CameraError, CheckpointError
+from kinet_manip.errors import CameraError, CheckpointError, ConfigError
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.registry import build_model
@@ -46,6 +46,8 @@ def load_any(path: str | Path, device: str | torch.device = "cpu") -> tuple[torc
     try:
         model = build_model(ModelConfig.from_json(state["config"]["model"]))
         model.load_state_dict(state["model"])
+    except ConfigError as exc:
+        raise CheckpointError(f"{file}: {exc}") from None
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:
         raise CheckpointError(f"{file}: not a kinet_manip checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     config = state["config"] if isinstance(state.get("config"), dict) else {}
@@ -70,7 +72,7 @@ class EpisodePredictions:
     predicted: np.ndarray  # (T, K, 2) x^_t+1 from frame t and push t
     edge_prob: np.ndarray  # (T, K, K) the edge weights used for that prediction
     reconstructed: np.ndarray  # (T + 1, H, W, 3) uint8: I^_t from I_0 and f_kp(I_t)
-    predicted_frames: np.ndarray  # (T, H, W, 3) uint8: rendered from I_0 and x^_t+1
+    predicted_frames: np.ndarray  # (T, H, W, 3) uint8: rendered from I_t and x^_t+1
 
 
 def _uint8(images: torch.Tensor) -> np.ndarray:
@@ -96,10 +98,10 @@ def predict_episode(model: KINet, ep: Episode, camera: str | None = None) -> Epi
     pushes = pixels_to_normalised(ep.executed_pushes(camera), size, size)
     t = len(pushes)
     u = torch.from_numpy(pushes).float().to(device)
-    graph = model.graph(type(kp)(kp.xy[:t], kp.heatmaps[:t], kp.features[:t], [s[:t] for s in kp.skips]))
+    graph = model.graph(kp[:t])
     prediction = model.predict(graph, u) if t else None
     predicted_xy = prediction.xy_next if prediction is not None else kp.xy[:0]
-    predicted_frames = model.render(reference, predicted_xy, reference_kp) if t else reconstructed[:0]
+    predicted_frames = model.render(images[:t], predicted_xy, kp[:t]) if t else reconstructed[:0]
     return EpisodePredictions(
         camera=camera,
         keypoints=normalised_to_pixels(kp.xy.cpu().numpy(), size, size),

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from kinet_manip.config import RAMPED, TrainConfig, ramp
+from kinet_manip.config import TrainConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.data.writer import write_json_atomic
@@ -94,14 +94,12 @@ def _step_of(line: str) -> float:
         return math.inf
 
 
-def lr_factor(config: TrainConfig, ramped: bool = True):
-    """LambdaLR's factor at a step: a linear warmup over warmup_steps, times (when `ramped`) the lr
-    ramp's lr_late / lr."""
+def lr_factor(config: TrainConfig):
+    """LambdaLR's factor at a step: a linear warmup over warmup_steps, then 1."""
     steps = config.warmup_steps
-    late = 1.0 if config.lr_late is None or not ramped else config.lr_late / config.lr
 
     def factor(step: int) -> float:
-        return (min(1.0, (step + 1) / steps) if steps else 1.0) * ramp(step, *config.lr_ramp, 1.0, late)
+        return min(1.0, (step + 1) / steps) if steps else 1.0
 
     return factor
 
@@ -129,9 +127,6 @@ class Trainer:
         self.fingerprint = data_fingerprint(files)
         train_files, val_files = split_episodes(files, config.val_fraction, config.seed)
         baseline = config.model.baseline
-        for name in RAMPED:
-            if baseline and getattr(config, f"{name}_late") is not None:
-                raise ConfigError(f"--{name}-late shapes KINet's keypoint heatmaps; --model {config.model.model} has none")
         self.train_set = PushTransitions(train_files, camera=config.camera, with_states=baseline)
         self.val_set = PushTransitions(val_files, camera=config.camera, with_states=True) if val_files else None
         width, height = self.train_set.image_size
@@ -151,7 +146,6 @@ class Trainer:
                     f"{out / LAST}: trained on {saved['model']['image_size']} px frames, --data {config.data} has {width} px"
                 )
             config = replace(config, model=replace(config.model, image_size=width))
-            saved = {"select": "coverage", **saved}  # checkpoints from before select chose best.pt by coverage
             diffs = config_differences(saved, config.to_json(), ignore=RESUMABLE)
             if diffs:
                 raise CheckpointError(f"--resume: {out / LAST} was trained with other settings: {'; '.join(diffs)}")
@@ -165,14 +159,8 @@ class Trainer:
         torch.manual_seed(config.seed)
         self.model = build_model(config.model).to(self.device)
         self.step_module = distributed.wrap(self.model, self.dist, self.device)
-        if config.lr_late_image_only:  # group 0 ramps, group 1 (the graph part) keeps lr
-            groups = [{"params": self.model.image_parameters()}, {"params": self.model.graph_parameters()}]
-            self.optimizer = torch.optim.Adam(groups, lr=config.lr)
-            factors = [lr_factor(config), lr_factor(config, ramped=False)]
-        else:
-            self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
-            factors = [lr_factor(config)]
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, factors)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config))
         self.state = RunState()
         if checkpoint is not None:
             self.model.load_state_dict(checkpoint["model"])
@@ -272,7 +260,7 @@ class Trainer:
                 self._log(last_val)
                 if self.dist.main:
                     progress.note(last_val)
-                score = selection_score(last_val, self.config.model, self.config.select) if self.dist.main else -math.inf
+                score = selection_score(last_val, self.config.model) if self.dist.main else -math.inf
                 score = self.dist.from_main(score)
                 if score > self.state.best_score:
                     self.state.best_score = score
@@ -281,28 +269,13 @@ class Trainer:
         progress.close()
         return last_val
 
-    def regulariser_weight(self, name: str, step: int) -> float:
-        """The weight of detector regulariser `name` (RAMPED) at `step`: the model's w_<name>, ramped
-        linearly to the config's <name>_late over <name>_ramp if that is set."""
-        base, late = getattr(self.model.config, f"w_{name}"), getattr(self.config, f"{name}_late")
-        if late is None:
-            return base
-        return ramp(step, *getattr(self.config, f"{name}_ramp"), base, late)
-
     def _train_step(self, batch: dict[str, torch.Tensor]) -> dict:
         self.model.train()
         if self.dist.active:  # each process's edge samples from (seed, step, rank): exact on resume
             torch.manual_seed(self.config.seed * 1_000_003 + self.state.step * 1_009 + self.dist.rank)
         losses, extras = self.step_module(batch)
         self.optimizer.zero_grad(set_to_none=True)
-        ramped = {name: self.regulariser_weight(name, self.state.step) for name in RAMPED
-                  if getattr(self.config, f"{name}_late") is not None}
-        loss = losses["total"]
-        for name, weight in ramped.items():
-            extra = weight - getattr(self.model.config, f"w_{name}")
-            if extra:
-                loss = loss + extra * losses[name]
-        loss.backward()
+        losses["total"].backward()
         norms = {}
         for part, limit in (("image", self.config.clip_image), ("graph", self.config.clip_graph)):
             params = self.model.image_parameters() if part == "image" else self.model.graph_parameters()
@@ -310,15 +283,10 @@ class Trainer:
         self.optimizer.step()
         self.scheduler.step()
         row = {k: float(v.detach()) for k, v in losses.items()}
-        if ramped:
-            row["total"] = float(loss.detach())
-            row.update({f"w_{name}": weight for name, weight in ramped.items()})
         row.update(extras)
         if self.dist.active:
             row = self.dist.mean(row)
         row["lr"] = self.scheduler.get_last_lr()[0]
-        if self.config.lr_late_image_only:
-            row["lr_graph"] = self.scheduler.get_last_lr()[1]
         row["grad_norm_image"], row["grad_norm_graph"] = norms["image"], norms["graph"]
         return row
 

@@ -1,12 +1,21 @@
-"""f_rec: renders frame I_t from the reference frame I_0 and the keypoints of I_0 and I_t.
+"""f_rec: Transporter's bottleneck and the decoder that draws an image from a feature map.
 
-It reads I_0's encoder features and skip connections and the Gaussian maps of both keypoint sets
-(at every decoder scale), never I_t itself, so a frame can be rendered from predicted keypoints.
-The output is I_0 plus a learned residual (squashed into (-1, 1) when bounded): what did not move is copied,
-keypoints explain changes.
+Training (`transport`): the target frame is drawn from the source frame's features, with the features
+under the source and target keypoints replaced by the target frame's own:
 
-Shapes: reference (B, 3, H, W); features (B, C, H/4, W/4); skips [(B, c1, H, W), (B, c2, H/2, W/2)];
-xy_ref, xy (B, K, 2) normalised; output (B, 3, H, W).
+    Phi^ = (1 - H_s)(1 - H_t) Phi(I_s) + H_t Phi(I_t),    H = max over k of the Gaussian map of keypoint k
+
+so the only way to explain what changed is to put keypoints on it (Kulkarni et al. 2019).
+
+Rendering from keypoints alone (`carry`, used for predicted keypoints, which have no frame): the
+target frame's features are not there, so each keypoint carries the source features found where it
+was to where it is now, a rigid shift of the patch under its Gaussian:
+
+    Phi^ = (1 - H_s)(1 - H_t) Phi(I_s) + H_t sum_k g_t^k shift_k(Phi(I_s)) / sum_k g_t^k
+
+The decoder is trained on `transport` only; docs/training.md measures how well it draws from `carry`.
+
+Shapes: features (B, C, h, w); maps (B, K, h, w); xy (B, K, 2) normalised; images (B, 3, H, W).
 """
 
 from __future__ import annotations
@@ -15,46 +24,52 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from kinet_manip.model.keypoints import conv, gaussian_maps
+from kinet_manip.model.keypoints import conv_block, downsampling, gaussian_maps
 
 
-class Reconstructor(nn.Module):
-    """appearance=True also splats each keypoint's I_0 feature vector (pooled under its I_0 heatmap) at
-    its I_t position, so that a moved object's look can be drawn where it went (Transporter-like)."""
+def transport(source: torch.Tensor, target: torch.Tensor, maps_source: torch.Tensor, maps_target: torch.Tensor) -> torch.Tensor:
+    """Phi^ of the training bottleneck (module docstring)."""
+    h_s = maps_source.amax(dim=1, keepdim=True)
+    h_t = maps_target.amax(dim=1, keepdim=True)
+    return (1 - h_s) * (1 - h_t) * source + h_t * target
 
-    def __init__(self, keypoints: int, channels: tuple[int, int, int], image_size: int, sigma: float, appearance: bool = False,
-                 bounded: bool = True) -> None:
+
+def carry(source: torch.Tensor, xy_source: torch.Tensor, xy: torch.Tensor, sigma: float, image_size: int) -> torch.Tensor:
+    """Phi^ drawn from the source features and keypoints alone (module docstring)."""
+    b, c, h, w = source.shape
+    k = xy.shape[1]
+    g_s = gaussian_maps(xy_source, h, w, sigma, image_size)
+    g_t = gaussian_maps(xy, h, w, sigma, image_size)
+    # Sample grid of the map's own cells (align_corners=False), shifted back by each keypoint's move.
+    # A move of d normalised image units is d (W - 1) / W in grid units (cell edges span [-1, 1]).
+    theta = torch.eye(2, 3, device=source.device).expand(b * k, 2, 3)
+    grid = F.affine_grid(theta, [b * k, c, h, w], align_corners=False)
+    move = (xy - xy_source).reshape(b * k, 1, 1, 2) * ((image_size - 1) / image_size)
+    shifted = F.grid_sample(source.repeat_interleave(k, dim=0), grid - move, padding_mode="border", align_corners=False)
+    shifted = shifted.view(b, k, c, h, w)
+    look = (g_t[:, :, None] * shifted).sum(dim=1) / g_t.sum(dim=1, keepdim=True).clamp_min(1e-6)
+    h_s, h_t = g_s.amax(dim=1, keepdim=True), g_t.amax(dim=1, keepdim=True)
+    return (1 - h_s) * (1 - h_t) * source + h_t * look
+
+
+class Decoder(nn.Module):
+    """A feature map (B, C, h, w) to an image (B, 3, H, W): conv blocks between 2x bilinear upsamplings,
+    C/2 channels from the last, then one conv block and a 3x3 conv to RGB at full resolution
+    (unbounded; the loss is pixel MSE). Nothing wider than C/2 runs at full resolution, where a conv
+    costs 16x what it does on a 16 x 16 map; without the full-resolution block, edges came out blurred."""
+
+    def __init__(self, channels: int, image_size: int, map_size: int) -> None:
         super().__init__()
-        self.bounded = bounded
-        c1, c2, c3 = channels
-        k2 = 2 * keypoints
-        self.sigma = sigma
-        self.image_size = image_size
-        self.appearance = appearance
-        self.block3 = nn.Sequential(conv(c3 + k2 + (c3 if appearance else 0), c3), conv(c3, c2))
-        self.block2 = conv(c2 + c2 + k2, c1)
-        self.block1 = nn.Sequential(conv(c1 + c1 + k2, c1), nn.Conv2d(c1, 3, 1))
+        halvings = downsampling(image_size, map_size)
+        layers: list[nn.Module] = [conv_block(channels, channels)]
+        if halvings == 1:
+            layers.append(conv_block(channels, channels // 2))
+        for i in range(halvings):
+            layers.append(nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False))
+            if i < halvings - 1:
+                layers.append(conv_block(channels, channels // 2 if i == halvings - 2 else channels))
+        layers += [conv_block(channels // 2, channels // 2), nn.Conv2d(channels // 2, 3, 3, padding=1, padding_mode="replicate")]
+        self.net = nn.Sequential(*layers)
 
-    def _maps(self, xy_ref: torch.Tensor, xy: torch.Tensor, size: int) -> torch.Tensor:
-        g = lambda p: gaussian_maps(p, size, size, self.sigma, self.image_size)  # noqa: E731
-        return torch.cat([g(xy_ref), g(xy)], dim=1)
-
-    def forward(
-        self, reference: torch.Tensor, features: torch.Tensor, skips: list[torch.Tensor], xy_ref: torch.Tensor, xy: torch.Tensor,
-        looks: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """looks (B, K, C): each keypoint's pooled I_0 features, used when appearance=True."""
-        s1, s2 = skips
-        size = features.shape[-1]
-        inputs = [features, self._maps(xy_ref, xy, size)]
-        if self.appearance:
-            if looks is None:
-                raise ValueError("appearance=True needs the keypoints' pooled I_0 features (looks)")
-            at = gaussian_maps(xy, size, size, self.sigma, self.image_size)
-            inputs.append(torch.einsum("bkhw,bkc->bchw", at, looks))
-        h3 = self.block3(torch.cat(inputs, dim=1))
-        h2 = F.interpolate(h3, scale_factor=2, mode="bilinear", align_corners=False)
-        h2 = self.block2(torch.cat([h2, s2, self._maps(xy_ref, xy, s2.shape[-1])], dim=1))
-        h1 = F.interpolate(h2, scale_factor=2, mode="bilinear", align_corners=False)
-        residual = self.block1(torch.cat([h1, s1, self._maps(xy_ref, xy, s1.shape[-1])], dim=1))
-        return reference + (torch.tanh(residual) if self.bounded else residual)
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return self.net(features) + 0.5

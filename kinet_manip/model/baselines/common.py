@@ -12,7 +12,12 @@ from torch import nn
 from torch.nn import functional as F
 
 from kinet_manip.config import ModelConfig
-from kinet_manip.model.keypoints import conv, gaussian_maps
+from kinet_manip.model.keypoints import gaussian_maps
+
+
+def conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
+    """3x3 conv with replicate padding and LeakyReLU: the baselines' building block."""
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.1))
 
 
 class BaselineModel(nn.Module):

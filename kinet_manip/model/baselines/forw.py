@@ -20,6 +20,7 @@ from kinet_manip.config import ModelConfig
 from kinet_manip.model.baselines.common import (
     BaselineModel,
     ImageDecoder,
+    conv,
     image_encoder,
     object_mask,
     position_error_px,
@@ -28,7 +29,6 @@ from kinet_manip.model.baselines.common import (
     sample_around,
 )
 from kinet_manip.model.graph import mlp
-from kinet_manip.model.keypoints import conv
 from kinet_manip.model.losses import reconstruction
 
 PROBE_TAPS = 5

@@ -10,9 +10,9 @@ import torch
 from torch import nn
 
 from kinet_manip.config import ModelConfig
+from kinet_manip.model.baselines.common import conv
 from kinet_manip.model.baselines.forw import Forw
 from kinet_manip.model.graph import mlp
-from kinet_manip.model.keypoints import conv
 
 
 class InverseModel(nn.Module):

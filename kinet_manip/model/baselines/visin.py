@@ -12,9 +12,8 @@ import torch
 from torch import nn
 
 from kinet_manip.config import ModelConfig
-from kinet_manip.model.baselines.common import crops
+from kinet_manip.model.baselines.common import conv, crops
 from kinet_manip.model.baselines.state_in import StateIN
-from kinet_manip.model.keypoints import conv
 
 
 class VisIN(StateIN):
