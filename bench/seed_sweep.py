@@ -5,7 +5,8 @@
 
 Each seed trains as `python -m kinet_manip.train --seed N --threads 1 --time-limit M` (plus any train
 options after `--`), `--parallel` at a time (two: one per core). A seed whose run folder already holds a
-finished run is scored again, not retrained. last.pt is scored on every transition of --test (a
+finished run is scored again, not retrained; with --extend it resumes for another M minutes first
+(--extend --minutes 10 on a 10-minute sweep: last.pt after 20 minutes). last.pt is scored on every transition of --test (a
 collection the runs never saw) with the metrics of kinet_manip.learn.metrics; the table has one row per
 seed, then the median and the worst of each column. It is also written to <out>/sweep.md and sweep.json.
 """
@@ -29,7 +30,7 @@ from kinet_manip.learn.inference import load_any
 from kinet_manip.learn.trainer import episode_files
 
 # (key, header, better): the worst of a column is its minimum where higher is better, else its maximum.
-COLUMNS = (("steps", "steps", "high"), ("coverage", "coverage", "high"), ("on_object", "on object", "high"),
+COLUMNS = (("minutes", "minutes", "high"), ("steps", "steps", "high"), ("coverage", "coverage", "high"), ("on_object", "on object", "high"),
            ("position_error_mm", "position error (mm)", "low"), ("nothing_moves_mm", "nothing moves (mm)", "low"),
            ("gain", "below nothing moves", "high"), ("kp_forward_px", "keypoint forward (px)", "low"))
 
@@ -43,14 +44,14 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def train(data: Path, run: Path, seed: int, minutes: float, extra: list[str]) -> None:
-    if (run / "last.pt").is_file() and (run / "curves.png").is_file():
+def train(data: Path, run: Path, seed: int, minutes: float, extra: list[str], extend: bool = False) -> None:
+    if (run / "last.pt").is_file() and (run / "curves.png").is_file() and not extend:
         return  # finished earlier: score it again
     command = [sys.executable, "-m", "kinet_manip.train", "--data", str(data), "--out", str(run), "--seed", str(seed),
                "--threads", "1", "--time-limit", str(minutes), "--epochs", "100000", *extra]
     if run.exists():
         command.append("--resume")
-    with open(run.parent / f"seed{seed}.log", "w") as log:
+    with open(run.parent / f"seed{seed}.log", "a") as log:
         subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, check=True)
 
 
@@ -58,14 +59,25 @@ def score(run: Path, test: PushTransitions) -> dict:
     path = run / "last.pt"
     row = evaluate_model(load_any(path)[0], test)
     row["steps"] = load_checkpoint(path)["step"]
+    row["minutes"] = training_minutes(run)
     row["gain"] = position_gain(row)
     return row
+
+
+def training_minutes(run: Path) -> float:
+    """Minutes spent in optimizer steps behind last.pt, summed from metrics.jsonl's train rows (every
+    sitting of a resumed run; validation and start-up not counted)."""
+    step = load_checkpoint(run / "last.pt")["step"]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    return sum(r["effective_batch"] / r["samples_per_s"] for r in rows if r.get("split") == "train" and r["step"] <= step) / 60
 
 
 def table(rows: dict[int, dict]) -> str:
     def cell(key: str, value: float) -> str:
         if key == "steps":
             return f"{value:,.0f}"
+        if key == "minutes":
+            return f"{value:.1f}"
         return f"{value * 100:.0f}%" if key == "gain" else f"{value:.3g}"
 
     head = "| seed | " + " | ".join(h for _, h, _ in COLUMNS) + " |\n|---|" + "---|" * len(COLUMNS) + "\n"
@@ -93,6 +105,7 @@ def main() -> None:
     p.add_argument("--parallel", type=int, default=2, help="seeds trained at once, one thread each (default 2)")
     p.add_argument("--name", default="defaults", help="the sweep's folder under --out (default defaults)")
     p.add_argument("--out", type=Path, default=Path("logs/sweeps"), help="where sweeps go (default logs/sweeps)")
+    p.add_argument("--extend", action="store_true", help="resume finished seeds for another --minutes before scoring")
     argv = sys.argv[1:]
     extra = argv[argv.index("--") + 1:] if "--" in argv else []
     args = p.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
@@ -100,10 +113,10 @@ def main() -> None:
     folder = args.out / args.name
     folder.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(args.parallel) as pool:
-        list(pool.map(lambda s: train(args.data, folder / f"seed{s}", s, args.minutes, extra), seeds))
+        list(pool.map(lambda s: train(args.data, folder / f"seed{s}", s, args.minutes, extra, args.extend), seeds))
     test = PushTransitions(episode_files(args.test), camera="top", with_states=True)
     rows = {s: score(folder / f"seed{s}", test) for s in seeds}
-    text = (f"{args.name}: {args.minutes:g} min of one thread per seed, train options {' '.join(extra) or '(defaults)'}; "
+    text = (f"{args.name}: {args.minutes:g} min{' more' if args.extend else ''} of one thread per seed, train options {' '.join(extra) or '(defaults)'}; "
             f"last.pt on {len(test)} transitions of {args.test}\n\n" + table(rows))
     (folder / "sweep.md").write_text(text)
     (folder / "sweep.json").write_text(json.dumps({str(s): {k: r[k] for k, _, _ in COLUMNS} for s, r in rows.items()}, indent=1))
