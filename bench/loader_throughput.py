@@ -1,8 +1,8 @@
 """Transitions per second out of PushTransitions (cold, cached, DataLoader) against the training rate.
 
 The reference is what the data path must not throttle: a training step. --train-rate (samples/s,
-default 25: a Transporter-sized keypoint autoencoder at 64x64, batch 32, on this machine's CPU,
-DESIGN.md section 8). Target: every rate >= 20x it. Each case is the median of --repeats passes.
+default 25: a Transporter-sized keypoint autoencoder at 64x64, batch 32, on this machine's CPU).
+Target: every rate >= 20x it. Each case is the median of --repeats passes.
 
     cold:    a fresh dataset object (construction: every file read and checked) and its first full pass,
              which decodes every PNG

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 
 # MuJoCo picks its GL backend at import time; headless EGL is the one that works here
-# (DESIGN.md section 2). A user's own choice wins.
+# (OSMesa is not installed). A user's own choice wins.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 

@@ -25,7 +25,7 @@ class WorldConfig:
     cameras: which of "top" and "angled" to render.
     image_size: square image side in pixels (16-512); 64 is what KINet learns from.
     ycb_root: YCB root (None: $KINET_YCB_ROOT); ycb_objects: restrict the draw to these ids.
-    kp: joint-position gain; 1000 tracks a push to about 1 mm (DESIGN.md pitfall 8).
+    kp: joint-position gain; 1000 tracks a push to about 1 mm (control/pusher.py).
     control_freq: IK and controller update rate in Hz; 20 keeps mink under 10% of a push.
     """
 
@@ -259,7 +259,7 @@ class TrainConfig:
     data: a collect dataset folder. out: the run folder (checkpoints, metrics.jsonl, curves).
     model: the KINet config; its image_size comes from the data.
     epochs / max_steps: stop after whichever comes first (max_steps None: epochs only).
-    batch_size: 32, the size the speed floors of DESIGN.md section 8 were measured at.
+    batch_size: 32, the size the training benchmarks measure at.
     lr: Adam's step, 1e-3, the usual rate for conv autoencoders of this size; warmup_steps ramp it linearly.
     val_fraction: share of episodes held out, chosen by seed (never split an episode).
     checkpoint_every: steps between checkpoints (one is also written every epoch and at the end).

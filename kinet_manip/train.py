@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
 
     for dtype in (np.float32, np.float64):  # cache finfo before denormals flush, or numpy warns that they are zero
         np.finfo(dtype)
-    torch.set_flush_denormal(True)  # before set_num_threads: denormal tails cost 3x (DESIGN.md section 6)
+    torch.set_flush_denormal(True)  # before set_num_threads: denormal tails cost 3x
     processes = int(os.environ.get("LOCAL_WORLD_SIZE", "1"))  # torchrun: share the cores among this machine's processes
     torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // processes))
     from kinet_manip.learn.curves import plot_curves

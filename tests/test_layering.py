@@ -1,4 +1,4 @@
-"""Rules of the house (DESIGN.md section 4): data/ stays free of torch and robosuite, except the dataset."""
+"""Rules of the house: data/ stays free of torch and robosuite, except the dataset."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 home -> above the start -> down to push height -> straight to the end -> up -> home (-> hold).
 The whole motion is planned kinematically with mink first (one IK iteration per control step,
-the target sent 2/sqrt(kp) ahead to cancel the controller's lag, DESIGN.md pitfall 8) and checked:
+the target sent 2/sqrt(kp) ahead to cancel the controller's lag) and checked:
 reachable, no contact with the table or itself, not landing on an object. Only a plan that
 passes is executed, through robosuite's JOINT_POSITION controller in absolute mode.
 """

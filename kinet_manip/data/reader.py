@@ -133,7 +133,7 @@ def read_raw(path: str | Path) -> RawEpisode:
 
 # --- contract ---------------------------------------------------------------------------------------
 def contract_problems(raw: RawEpisode) -> list[str]:
-    """What in `raw` breaks DESIGN.md section 5: missing topics, wrong schemas, inconsistent counts."""
+    """What in `raw` breaks the episode contract of data/schema.py: missing topics, wrong schemas, inconsistent counts."""
     problems: list[str] = []
     try:
         cameras = json.loads(raw.metadata["cameras"])

@@ -1,4 +1,4 @@
-"""The MCAP episode contract (DESIGN.md section 5), defined once: topics, schemas, names, units.
+"""The MCAP episode contract, defined once: topics, schemas, names, units.
 
 Every writer, reader, checker and viewer takes its names from here. Imports neither torch nor
 robosuite.

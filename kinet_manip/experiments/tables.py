@@ -83,7 +83,7 @@ def table1(ws: Workspace) -> str:
                                  "coverage": mean_std([r.get("coverage") for r in scores])[0],
                                  "pushed_objects": scores[0]["pushed_objects"]}
     views = s.views
-    lines = [f"Table 1: single-step object position error on pushed objects (mm, DESIGN.md section 7), best.pt of each run "
+    lines = [f"Table 1: single-step object position error on pushed objects (mm, learn/metrics.py), best.pt of each run "
              f"on {_plural(s.test_episodes, 'unseen test episode')}, mean ± std over seeds {', '.join(map(str, s.seeds))}. "
              "Paper: Table 1 as printed (x1e-3, its own units).", "",
              "| model | supervision | " + " | ".join(f"{v} (mm)" for v in views) + " | " + " | ".join(f"paper {v}" for v in views) + " |",

@@ -6,7 +6,7 @@ last finished episode, a dataset from its last finished episode):
 
     out/data/<name>/                    collected datasets (dataset.json + episodes)
     out/runs/<model>-<data>-<view>-s<seed>/    train runs (last.pt, best.pt, metrics.jsonl, ...)
-    out/scores/<run>.json               a run's best.pt scored on the test episodes (DESIGN.md section 7)
+    out/scores/<run>.json               a run's best.pt scored on the test episodes (learn/metrics.py)
     out/mpc/<run>/<scene>/              plan runs (episodes, summary.json, distance.png)
     out/ledger.jsonl                    seconds each unit took in the sitting that finished it
 

@@ -1,4 +1,4 @@
-"""A model scored on transitions with ground truth: every loss, and the DESIGN.md section 7 metrics.
+"""A model scored on transitions with ground truth: every loss, and the metrics of learn/metrics.py.
 
 `evaluate_model` serves every model: KINet through its keypoints (`evaluate`), the baselines through
 the object positions they predict (`evaluate_objects`), both into the same MetricAccumulator.

@@ -1,4 +1,4 @@
-"""The evaluation metrics of DESIGN.md section 7, defined once as pure functions on numpy arrays.
+"""The evaluation metrics, defined once as pure functions on numpy arrays.
 
 Every keypoint here is in PIXELS (u, v) = (column, row), pixel centres at integer values, as the
 segmentations index them; convert a model's normalised keypoints with data.coords.normalised_to_pixels.
@@ -144,7 +144,7 @@ def predicted_object_positions(
     camera: PlaneCamera,
     tol_px: float = TOL_PX,
 ) -> np.ndarray:
-    """(N, 2) xy positions at t + 1 predicted from keypoint motion (DESIGN.md section 7).
+    """(N, 2) xy positions at t + 1 predicted from keypoint motion.
 
     The keypoints on object i at time t (`keypoints_near_objects` on seg_t with `tol_px`; the default 3 px is
     the coverage tolerance, so the keypoints counted as marking an object are the ones that carry it) move

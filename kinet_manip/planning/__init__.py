@@ -1,1 +1,1 @@
-"""Planning pushes toward a goal image: candidate sampling, planners and the closed loop (issue 5)."""
+"""Planning pushes toward a goal image: candidate sampling, planners and the closed loop."""

@@ -1,7 +1,7 @@
 """Candidate pushes in image space, drawn the same way for every planner.
 
 A candidate starts a little behind an anchor point (a detected keypoint) and runs through it in a
-random direction, as GraphMPC samples them (DESIGN.md section 6: start near a keypoint, random
+random direction, as GraphMPC samples them (the paper: start near a keypoint, random
 direction and length); a quarter of them pass through a random image point instead. Lengths and
 gaps default to the collection policy's, in pixels of a 64 px top view (4-15 cm pushes are 3.5-16 px
 there, measured on logs/blocks3k), and scale with the image size.

@@ -49,7 +49,7 @@ class EpisodeOutcome:
 
     @property
     def success(self) -> bool:
-        """Every object within GOAL_TOLERANCE_M of its goal at the end (DESIGN.md section 7)."""
+        """Every object within GOAL_TOLERANCE_M of its goal at the end (learn/metrics.py)."""
         return bool(np.all(self.distances[-1] <= GOAL_TOLERANCE_M))
 
     def to_json(self) -> dict:

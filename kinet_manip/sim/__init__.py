@@ -21,5 +21,5 @@ finally:
     logging.disable(logging.NOTSET)
 logging.getLogger("robosuite_logs").setLevel(logging.WARNING)
 
-# Images come out upside down otherwise (DESIGN.md pitfall 2).
+# Images come out upside down otherwise.
 macros.IMAGE_CONVENTION = "opencv"

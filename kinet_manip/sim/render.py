@@ -1,8 +1,9 @@
 """Offscreen rendering with a raw mujoco.Renderer: colour images and segmentation masks.
 
-One rendering path only (robosuite's own offscreen renderer is never created, DESIGN.md pitfall
-13). The arm and its mount are moved to a geom group that colour renders leave out: out of view
-at home, they would still cost about 60 ms a frame to draw (pitfall 12).
+One rendering path only (robosuite's own offscreen renderer is never created: once a
+mujoco.Renderer exists, its images come back wrong without an error). The arm and its mount are
+moved to a geom group that colour renders leave out: out of view at home, they would still cost
+about 60 ms a frame to draw.
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from kinet_manip.sim.workspace import TABLE_FULL_SIZE
 ROBOT = "Sawyer"
 EE_SITE = "gripper0_right_grip_site"
 # Sawyer's base collision cylinder touches link 0's sphere; under joint-position control the
-# contact friction locks joint 0 (DESIGN.md pitfall 1).
+# contact friction locks joint 0.
 CONTACT_EXCLUDES = (("robot0_right_arm_base_link", "robot0_right_l0"),)
 
 

@@ -2,7 +2,7 @@
 
 Building a world is the only step that touches robosuite's model classes; after that, stepping
 goes through `sim.step1(); robot.control(...); sim.step2()` (what env.step does, without the
-observation bookkeeping: same states, about 10% faster, DESIGN.md pitfall 12).
+observation bookkeeping: same states, about 10% faster).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@
 Unlike KINet they read object ground truth in training (forw and forwinv only through a position probe
 on detached features, so their representation is learned from images and pushes alone). Every one
 predicts each object's next position in image coordinates (`predict_objects`), scored with the same
-DESIGN.md section 7 metric as KINet's keypoints.
+metric (learn/metrics.py) as KINet's keypoints.
 """
 
 from kinet_manip.model.baselines.common import BaselineModel
