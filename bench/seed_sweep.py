@@ -119,7 +119,9 @@ def main() -> None:
     text = (f"{args.name}: {args.minutes:g} min{' more' if args.extend else ''} of one thread per seed, train options {' '.join(extra) or '(defaults)'}; "
             f"last.pt on {len(test)} transitions of {args.test}\n\n" + table(rows))
     (folder / "sweep.md").write_text(text)
-    (folder / "sweep.json").write_text(json.dumps({str(s): {k: r[k] for k, _, _ in COLUMNS} for s, r in rows.items()}, indent=1))
+    extra_keys = ("rec", "render_mse", "copy_mse")  # how well it draws: the bottleneck, from keypoints alone, copying I_t
+    (folder / "sweep.json").write_text(json.dumps({str(s): {k: r[k] for k in (*(c for c, _, _ in COLUMNS), *extra_keys)}
+                                                   for s, r in rows.items()}, indent=1))
     print(text)
 
 

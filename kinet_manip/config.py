@@ -165,6 +165,10 @@ class ModelConfig:
         so only the three graph weights trade off. w_fwd = 100 puts a 1 px error (0.03 normalised) near 0.1
         per keypoint. w_infer = 0.01 keeps the KL from closing every edge. w_ctr = 0.1 keeps InfoNCE
         (about log B) from drowning the forward loss.
+    w_spread: weight of the heatmap spread term (losses.spread), which charges a heatmap for its width
+        beyond sqrt(2) sigma. Without it, a keypoint that found no object to take keeps a flat heatmap
+        and sits on the table; 0.001 put 98-99% of keypoints on blocks where 0 left 82-93%, and 0.01
+        made the heatmaps peak before the keypoints had found what moves (coverage 0.07-0.09).
     temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
     w_feature, w_inverse: forw / forwinv only: the feature-space forward loss (mean squared, features of
         order 1, so 1.0 sets it level with L_rec) and the inverse model's push error (normalised units,
@@ -184,6 +188,7 @@ class ModelConfig:
     node_dim: int = 64
     hidden: int = 128
     w_rec: float = 1.0
+    w_spread: float = 0.001
     w_fwd: float = 100.0
     w_infer: float = 0.01
     w_ctr: float = 0.1
@@ -214,7 +219,7 @@ class ModelConfig:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)!r}")
         if isinstance(self.crop_px, bool) or not isinstance(self.crop_px, int) or not 4 <= self.crop_px <= self.image_size:
             raise ConfigError(f"crop_px must be an integer from 4 to the image size {self.image_size}, got {self.crop_px!r}")
-        for name in ("w_rec", "w_fwd", "w_infer", "w_ctr", "w_feature", "w_inverse"):
+        for name in ("w_rec", "w_spread", "w_fwd", "w_infer", "w_ctr", "w_feature", "w_inverse"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ConfigError(f"{name} must be a non-negative number, got {value!r}")

@@ -8,7 +8,8 @@ import torch
 from kinet_manip.config import ModelConfig
 from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.kinet import KINet
-from kinet_manip.model.keypoints import cell_centres, gaussian_maps
+from kinet_manip.model import losses
+from kinet_manip.model.keypoints import cell_centres, gaussian_maps, moments
 from kinet_manip.model.reconstruction import carry, transport
 
 B, K, S = 4, 5, 32
@@ -38,6 +39,8 @@ def test_only_the_image_losses_reach_the_detector_and_the_decoder():
     out = model(*batch())
     rec = grads_of(model, out.losses["rec"])
     assert rec == {"detector": True, "reconstructor": True, "node_encoder": False, "dynamics": False}
+    spread = grads_of(model, out.losses["spread"])
+    assert spread == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
     for name in ("fwd", "ctr", "infer"):
         reached = grads_of(model, out.losses[name])
         assert not reached["detector"] and not reached["reconstructor"], name
@@ -104,6 +107,21 @@ def test_keypoints_sit_where_the_heatmap_peaks():
     maps = gaussian_maps(xy, 32, 32, 0.05, 32)
     row, col = divmod(int(maps.flatten().argmax()), 32)
     assert abs(2 * col / 31 - 1 - 0.25) < 2 / 31 and abs(2 * row / 31 - 1 + 0.5) < 2 / 31
+
+
+def test_a_flat_heatmap_pays_the_spread_term_and_a_peaked_one_does_not():
+    """Spread is sqrt(var x + var y) under the heatmap: sqrt(2/3 ...) for a flat map over [-1, 1]^2,
+    zero for one cell; the term charges only what exceeds sqrt(2) sigma."""
+    flat = torch.full((1, 1, 16, 16), 1 / 256)
+    centres = cell_centres(16, 64)
+    _, spread = moments(flat, 64)
+    assert float(spread) == pytest.approx(float((2 * centres.pow(2).mean()).sqrt()), rel=1e-4)
+    one = torch.zeros(1, 1, 16, 16)
+    one[0, 0, 3, 5] = 1
+    xy, peaked = moments(one, 64)
+    assert float(peaked) < 1e-3 and torch.allclose(xy, torch.stack([centres[5], centres[3]]).view(1, 1, 2))
+    both = torch.cat([spread, peaked], dim=1)
+    assert float(losses.spread(both, 0.1)) == pytest.approx(float(spread) - 0.1 * 2**0.5, rel=1e-4)
 
 
 def test_transport_swaps_in_the_target_features_under_the_keypoints_only():

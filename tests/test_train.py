@@ -20,7 +20,7 @@ from kinet_manip.learn.trainer import LAST, METRICS, Trainer
 from kinet_manip.train import main as train_main
 
 TINY = ModelConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
-LOSSES = ("total", "rec", "fwd", "infer", "ctr", "kp_forward_px")
+LOSSES = ("total", "rec", "spread", "fwd", "infer", "ctr", "kp_forward_px")
 
 
 @pytest.fixture(scope="module")

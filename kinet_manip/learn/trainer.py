@@ -323,7 +323,7 @@ class _Progress:
         done = step - self.first_step
         rate = done / max(1e-9, time.perf_counter() - self.start)
         eta = min((self.total - step) / rate if rate > 0 else math.inf, self.deadline - time.monotonic())
-        losses = " ".join(f"{k} {row[k]:.4g}" for k in ("rec", "fwd", "ctr", "feature", "inverse", "position") if k in row)
+        losses = " ".join(f"{k} {row[k]:.4g}" for k in ("rec", "spread", "fwd", "ctr", "feature", "inverse", "position") if k in row)
         px = " ".join(f"{name} {row[k]:.2f}px" for k, name in (("kp_forward_px", "kp"), ("object_forward_px", "objects")) if k in row)
         text = (f"step {step}/{self.total} loss {row['total']:.4f} {losses} {px} {row['samples_per_s']:.0f} samples/s "
                 f"ETA {eta / 60:.1f} min")

@@ -10,6 +10,8 @@ Shapes (B batch, K keypoints, H = W = image side, h = w = map side, C feature ch
     heatmaps (B, K, h, w)   softmax over h*w, sums to 1 per keypoint
     xy       (B, K, 2)      expected (x, y) under the heatmap, in normalised image coordinates
                             (pixel centre u maps to 2u / (W - 1) - 1, kinet_manip.data.coords)
+    spread   (B, K)         sqrt(var x + var y) under the heatmap, normalised units: about 0.8 for a
+                            flat heatmap, under 0.15 for one that sits on a block
 """
 
 from __future__ import annotations
@@ -58,11 +60,24 @@ def gaussian_maps(xy: torch.Tensor, height: int, width: int, sigma: float, image
     return torch.exp(-d2 / (2.0 * sigma**2))
 
 
+def moments(heatmaps: torch.Tensor, image_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Heatmaps (B, K, h, w) summing to 1 to their means xy (B, K, 2) and spreads sqrt(var x + var y)
+    (B, K), in normalised image coordinates."""
+    _, _, h, w = heatmaps.shape
+    ys = cell_centres(h, image_size, heatmaps.device)
+    xs = cell_centres(w, image_size, heatmaps.device)
+    px, py = heatmaps.sum(dim=2), heatmaps.sum(dim=3)
+    x_mean, y_mean = (px * xs).sum(dim=-1), (py * ys).sum(dim=-1)
+    var = (px * xs**2).sum(dim=-1) - x_mean**2 + (py * ys**2).sum(dim=-1) - y_mean**2
+    return torch.stack([x_mean, y_mean], dim=-1), var.clamp_min(1e-8).sqrt()
+
+
 @dataclass
 class Keypoints:
     xy: torch.Tensor  # (B, K, 2)
     heatmaps: torch.Tensor  # (B, K, h, w)
     features: torch.Tensor  # (B, C, h, w)
+    spread: torch.Tensor  # (B, K)
 
     def pooled(self) -> torch.Tensor:
         """(B, K, C): Phi averaged under each keypoint's heatmap (the node's visual part)."""
@@ -70,11 +85,12 @@ class Keypoints:
 
     def __getitem__(self, index: slice) -> Keypoints:
         """The keypoints of a slice of the batch."""
-        return Keypoints(self.xy[index], self.heatmaps[index], self.features[index])
+        return Keypoints(self.xy[index], self.heatmaps[index], self.features[index], self.spread[index])
 
     def expand(self, n: int) -> Keypoints:
         """A batch of one repeated n times (a view, no copy)."""
-        return Keypoints(self.xy.expand(n, -1, -1), self.heatmaps.expand(n, -1, -1, -1), self.features.expand(n, -1, -1, -1))
+        return Keypoints(self.xy.expand(n, -1, -1), self.heatmaps.expand(n, -1, -1, -1), self.features.expand(n, -1, -1, -1),
+                         self.spread.expand(n, -1))
 
 
 class KeypointDetector(nn.Module):
@@ -94,8 +110,5 @@ class KeypointDetector(nn.Module):
         logits = self.psi(x)
         b, k, h, w = logits.shape
         heatmaps = torch.softmax(logits.view(b, k, h * w), dim=-1).view(b, k, h, w)
-        ys = cell_centres(h, self.image_size, images.device)
-        xs = cell_centres(w, self.image_size, images.device)
-        x_mean = (heatmaps.sum(dim=2) * xs).sum(dim=-1)
-        y_mean = (heatmaps.sum(dim=3) * ys).sum(dim=-1)
-        return Keypoints(torch.stack([x_mean, y_mean], dim=-1), heatmaps, features)
+        xy, spread = moments(heatmaps, self.image_size)
+        return Keypoints(xy, heatmaps, features, spread)

@@ -6,7 +6,7 @@
     p = model.predict(g, pushes)           # one graph and M pushes (M, 4), or B graphs and B pushes
     img = model.render(It, p.xy_next)      # the frame those keypoints describe, drawn from It
 
-Only L_rec trains f_kp and f_rec. The graph modules see detached keypoints and features (the paper:
+Only the image losses (L_rec and the heatmap spread term) train f_kp and f_rec. The graph modules see detached keypoints and features (the paper:
 detector errors are not backpropagated into the reasoning modules, nor the other way).
 """
 
@@ -24,7 +24,7 @@ from kinet_manip.model.interaction import InteractionNetwork, Prediction
 from kinet_manip.model.keypoints import KeypointDetector, Keypoints, gaussian_maps
 from kinet_manip.model.reconstruction import Decoder, carry, transport
 
-LOSS_NAMES = ("total", "rec", "fwd", "infer", "ctr")
+LOSS_NAMES = ("total", "rec", "spread", "fwd", "infer", "ctr")
 
 
 @dataclass
@@ -117,11 +117,12 @@ class KINet(nn.Module):
         zero = I0.new_zeros(())
         parts = {
             "rec": losses.reconstruction(target, rendered),
+            "spread": losses.spread(torch.cat([kpt.spread, kpt1.spread] if c.pairs == "consecutive" else [kp0.spread, kpt.spread]), c.sigma),
             "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
             "infer": prediction.kl,
             "ctr": losses.contrastive(prediction.nodes_next, self.graph(kpt1).nodes, c.temperature) if c.contrastive and b > 1 else zero,
         }
-        weights = {"rec": c.w_rec, "fwd": c.w_fwd, "infer": c.w_infer, "ctr": c.w_ctr}
+        weights = {"rec": c.w_rec, "spread": c.w_spread, "fwd": c.w_fwd, "infer": c.w_infer, "ctr": c.w_ctr}
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()
         return Output(parts, kpt, kpt1, rendered, prediction, error)

@@ -1,6 +1,6 @@
 """KINet's losses, each on (B, ...) tensors and returning a scalar.
 
-L_rec (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py), L_ctr (InfoNCE over
+L_rec and L_spread (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py), L_ctr (InfoNCE over
 graphs).
 """
 
@@ -13,6 +13,13 @@ from torch.nn import functional as F
 def reconstruction(target: torch.Tensor, rendered: torch.Tensor) -> torch.Tensor:
     """||I_t - I^_t||^2: squared error summed over channels, averaged over pixels and batch."""
     return ((target - rendered) ** 2).sum(dim=1).mean()
+
+
+def spread(spreads: torch.Tensor, sigma: float) -> torch.Tensor:
+    """sum_k max(0, spread_k - sqrt(2) sigma) averaged over the batch: a heatmap wider than the Gaussian
+    it is drawn as costs what it exceeds it by. A keypoint on the table (a flat heatmap: nothing there
+    to explain) pays, so the term pulls it onto structure; one that sits on an object pays nothing."""
+    return torch.relu(spreads - sigma * 2**0.5).sum(dim=1).mean()
 
 
 def forward_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
