@@ -167,8 +167,9 @@ class ModelConfig:
         (about log B) from drowning the forward loss.
     w_spread: weight of the heatmap spread term (losses.spread), which charges a heatmap for its width
         beyond sqrt(2) sigma. Without it, a keypoint that found no object to take keeps a flat heatmap
-        and sits on the table; 0.001 put 98-99% of keypoints on blocks where 0 left 82-93%, and 0.01
-        made the heatmaps peak before the keypoints had found what moves (coverage 0.07-0.09).
+        and sits on the table. On seeds 1 and 2 of blocks3k, 0.001 gave coverage 1.0 and 1.0, on object
+        0.99 and 0.98; 0 gave 0.93 and 0.97, 0.99 and 0.85; 0.01 made the heatmaps peak before the
+        keypoints had found what moves (coverage below 0.1).
     temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
     w_feature, w_inverse: forw / forwinv only: the feature-space forward loss (mean squared, features of
         order 1, so 1.0 sets it level with L_rec) and the inverse model's push error (normalised units,
