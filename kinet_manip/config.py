@@ -170,6 +170,10 @@ class ModelConfig:
         and sits on the table. On seeds 1 and 2 of blocks3k, 0.001 gave coverage 1.0 and 1.0, on object
         0.99 and 0.98; 0 gave 0.93 and 0.97, 0.99 and 0.85; 0.01 made the heatmaps peak before the
         keypoints had found what moves (coverage below 0.1).
+    w_separation: weight of a repulsion between the keypoints of one frame (losses.separation, scale
+        sigma); off by default. On 3 blocks on random tables (seed 0, 20 min) 0.001 raised coverage from
+        0.19 to 0.68 but pushed the spare keypoints onto the table texture (on object 0.89 -> 0.61);
+        docs/notes/keypoint-detector.md has the rows.
     temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
     w_feature, w_inverse: forw / forwinv only: the feature-space forward loss (mean squared, features of
         order 1, so 1.0 sets it level with L_rec) and the inverse model's push error (normalised units,
@@ -190,6 +194,7 @@ class ModelConfig:
     hidden: int = 128
     w_rec: float = 1.0
     w_spread: float = 0.001
+    w_separation: float = 0.0
     w_fwd: float = 100.0
     w_infer: float = 0.01
     w_ctr: float = 0.1
@@ -220,7 +225,7 @@ class ModelConfig:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)!r}")
         if isinstance(self.crop_px, bool) or not isinstance(self.crop_px, int) or not 4 <= self.crop_px <= self.image_size:
             raise ConfigError(f"crop_px must be an integer from 4 to the image size {self.image_size}, got {self.crop_px!r}")
-        for name in ("w_rec", "w_spread", "w_fwd", "w_infer", "w_ctr", "w_feature", "w_inverse"):
+        for name in ("w_rec", "w_spread", "w_separation", "w_fwd", "w_infer", "w_ctr", "w_feature", "w_inverse"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ConfigError(f"{name} must be a non-negative number, got {value!r}")

@@ -52,7 +52,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="side of the keypoint feature map in cells: the image side over 2, 4 or 8 (default: over 4)")
     p.add_argument("--pairs", default=M.pairs, choices=PAIRS,
                    help=f"frames the keypoint bottleneck draws: I_t+1 from I_t, or I_t from I_0 (default {M.pairs})")
-    for name in ("w_rec", "w_spread", "w_fwd", "w_infer", "w_ctr", "sigma", "w_feature", "w_inverse"):
+    for name in ("w_rec", "w_spread", "w_separation", "w_fwd", "w_infer", "w_ctr", "sigma", "w_feature", "w_inverse"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
                        help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
     p.add_argument("--crop-px", type=int, default=M.crop_px, help=f"visin: crop side around each object (default {M.crop_px})")
@@ -61,7 +61,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> TrainConfig:
     model = ModelConfig(model=args.model, keypoints=args.keypoints, feature_channels=args.feature_channels,
-                        map_size=args.map_size, sigma=args.sigma, pairs=args.pairs, w_rec=args.w_rec, w_spread=args.w_spread, w_fwd=args.w_fwd,
+                        map_size=args.map_size, sigma=args.sigma, pairs=args.pairs, w_rec=args.w_rec, w_spread=args.w_spread, w_separation=args.w_separation, w_fwd=args.w_fwd,
                         w_infer=args.w_infer, w_ctr=args.w_ctr, w_feature=args.w_feature, w_inverse=args.w_inverse,
                         crop_px=args.crop_px)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,

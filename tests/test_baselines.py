@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from kinet_manip.collection.episode import write_episode
-from kinet_manip.config import BASELINE_MODELS, CollectConfig, ModelConfig
+from kinet_manip.config import BASELINE_MODELS, CollectConfig, ModelConfig, TrainConfig
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.errors import CheckpointError
@@ -86,11 +86,12 @@ def test_crops_and_feature_taps_read_where_they_are_centred():
 
 @pytest.mark.parametrize(("name", "factor"), [("forw", 2), ("forwinv", 2), ("in", 10), ("visin", 10)])
 def test_each_baseline_learns_the_object_motion_of_a_few_transitions(name, factor, batch):
-    """On eight fixed transitions the object position error falls `factor`-fold in 300 steps (forw and
-    forwinv read it through a probe of features that are still learning, so they are slower)."""
+    """On eight fixed transitions the object position error falls `factor`-fold in 300 steps at the
+    trainer's learning rate (forw and forwinv read it through a probe of features that are still
+    learning, so they are slower; at 3e-3 forw diverged after 150 steps)."""
     torch.manual_seed(0)
     model = build_model(tiny(name))
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=TrainConfig(data=Path("."), out=Path(".")).lr)
     errors = []
     for _ in range(300):
         losses, extras = model.training_losses(batch)

@@ -39,8 +39,8 @@ def test_only_the_image_losses_reach_the_detector_and_the_decoder():
     out = model(*batch())
     rec = grads_of(model, out.losses["rec"])
     assert rec == {"detector": True, "reconstructor": True, "node_encoder": False, "dynamics": False}
-    spread = grads_of(model, out.losses["spread"])
-    assert spread == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
+    for name in ("spread", "separation"):
+        assert grads_of(model, out.losses[name]) == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
     for name in ("fwd", "ctr", "infer"):
         reached = grads_of(model, out.losses[name])
         assert not reached["detector"] and not reached["reconstructor"], name
@@ -122,6 +122,16 @@ def test_a_flat_heatmap_pays_the_spread_term_and_a_peaked_one_does_not():
     assert float(peaked) < 1e-3 and torch.allclose(xy, torch.stack([centres[5], centres[3]]).view(1, 1, 2))
     both = torch.cat([spread, peaked], dim=1)
     assert float(losses.spread(both, 0.1)) == pytest.approx(float(spread) - 0.1 * 2**0.5, rel=1e-4)
+
+
+def test_separation_charges_keypoints_drawn_on_top_of_each_other():
+    together = torch.zeros(1, 3, 2)
+    apart = torch.tensor([[[-0.8, 0.0], [0.0, 0.0], [0.8, 0.0]]])
+    assert float(losses.separation(together, 0.1)) == pytest.approx(3.0)  # three pairs at distance 0
+    assert float(losses.separation(apart, 0.1)) < 1e-6
+    near = torch.tensor([[[0.0, 0.0], [0.05, 0.0]]], requires_grad=True)
+    losses.separation(near, 0.1).backward()
+    assert float(near.grad[0, 0, 0]) > 0 > float(near.grad[0, 1, 0])  # descent moves them apart
 
 
 def test_transport_swaps_in_the_target_features_under_the_keypoints_only():

@@ -24,7 +24,7 @@ from kinet_manip.model.interaction import InteractionNetwork, Prediction
 from kinet_manip.model.keypoints import KeypointDetector, Keypoints, gaussian_maps
 from kinet_manip.model.reconstruction import Decoder, carry, transport
 
-LOSS_NAMES = ("total", "rec", "spread", "fwd", "infer", "ctr")
+LOSS_NAMES = ("total", "rec", "spread", "separation", "fwd", "infer", "ctr")
 
 
 @dataclass
@@ -106,6 +106,7 @@ class KINet(nn.Module):
             kpt, kpt1 = both[:b], both[b:]
             rendered = self.draw(kpt, kpt1)
             target = It1
+            drawn = (kpt, kpt1)
         else:
             both = self.detect(torch.cat([I0, It], dim=0))
             kp0, kpt = both[:b], both[b:]
@@ -113,16 +114,18 @@ class KINet(nn.Module):
                 kpt1 = self.detect(It1)
             rendered = self.draw(kp0, kpt)
             target = It
+            drawn = (kp0, kpt)
         prediction = self.dynamics(self.graph(kpt), u)
         zero = I0.new_zeros(())
         parts = {
             "rec": losses.reconstruction(target, rendered),
-            "spread": losses.spread(torch.cat([kpt.spread, kpt1.spread] if c.pairs == "consecutive" else [kp0.spread, kpt.spread]), c.sigma),
+            "spread": losses.spread(torch.cat([a.spread for a in drawn]), c.sigma),
+            "separation": losses.separation(torch.cat([a.xy for a in drawn]), c.sigma),
             "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
             "infer": prediction.kl,
             "ctr": losses.contrastive(prediction.nodes_next, self.graph(kpt1).nodes, c.temperature) if c.contrastive and b > 1 else zero,
         }
-        weights = {"rec": c.w_rec, "spread": c.w_spread, "fwd": c.w_fwd, "infer": c.w_infer, "ctr": c.w_ctr}
+        weights = {"rec": c.w_rec, "spread": c.w_spread, "separation": c.w_separation, "fwd": c.w_fwd, "infer": c.w_infer, "ctr": c.w_ctr}
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()
         return Output(parts, kpt, kpt1, rendered, prediction, error)

@@ -22,6 +22,15 @@ def spread(spreads: torch.Tensor, sigma: float) -> torch.Tensor:
     return torch.relu(spreads - sigma * 2**0.5).sum(dim=1).mean()
 
 
+def separation(xy: torch.Tensor, sigma: float) -> torch.Tensor:
+    """sum over keypoint pairs of exp(-d^2 / (2 sigma^2)) within each frame, averaged over the batch: keypoints
+    drawn on top of each other pay, so they do not all gather on one object."""
+    d2 = (xy[:, :, None] - xy[:, None]).pow(2).sum(-1)
+    k = xy.shape[1]
+    pairs = torch.triu(torch.ones(k, k, dtype=torch.bool, device=xy.device), diagonal=1)
+    return torch.exp(-d2[:, pairs] / (2 * sigma**2)).sum(-1).mean()
+
+
 def forward_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """sum_k ||x^_k - f_kp(I_t+1)_k||^2 averaged over the batch; the target is detached."""
     return ((predicted - target.detach()) ** 2).sum(dim=(1, 2)).mean()
