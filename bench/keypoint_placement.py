@@ -3,8 +3,10 @@ is from the nearest one, and how peaked its heatmap is (the 3 px tolerance of ki
 
     .venv/bin/python bench/keypoint_placement.py --checkpoint logs/sweeps/defaults/seed0/last.pt --test logs/blocks-test
 
-The on-object share of section 7 is the mean of the first column over keypoints; this splits it by
-keypoint, to tell a keypoint that never found an object from one that sits just off its object.
+The on-object share is the mean of the first column over keypoints; this splits it by keypoint, to
+tell a keypoint that never found an object from one that sits just off its object. Then how the
+keypoints share the objects: how many each object holds (sorted, so gathering on one object shows),
+and how many moved objects hold none (what coverage counts).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import kinet_manip  # noqa: F401
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.inference import load_trained
-from kinet_manip.learn.metrics import TOL_PX, object_distances
+from kinet_manip.learn.metrics import TOL_PX, moved_since_reference, object_distances
 from kinet_manip.learn.trainer import episode_files
 
 
@@ -29,14 +31,22 @@ def placement(model, dataset: PushTransitions, batch_size: int = 64) -> dict[str
     """Per frame and keypoint: distance (px) to the nearest object mask, and the heatmap's largest cell."""
     model.eval()
     size = model.config.image_size
-    dist, peak = [], []
+    dist, peak, per_object, bare = [], [], [], [0, 0]
     for start in range(0, len(dataset), batch_size):
         items = [dataset[i] for i in range(start, min(len(dataset), start + batch_size))]
         kp = model.detector(torch.stack([it["It"] for it in items]))
         uv = normalised_to_pixels(kp.xy.numpy(), size, size)
         peak.append(kp.heatmaps.flatten(2).amax(-1).numpy())
-        dist += [object_distances(uv[j], it["seg_t"].numpy()).min(axis=1) for j, it in enumerate(items)]
-    return {"distance_px": np.stack(dist), "peak": np.concatenate(peak)}
+        for j, it in enumerate(items):
+            d = object_distances(uv[j], it["seg_t"].numpy(), len(it["state_t"]))  # (K, N)
+            dist.append(d.min(axis=1))
+            near = (d <= TOL_PX).sum(axis=0)
+            per_object.append(np.sort(near)[::-1])
+            moved = moved_since_reference(it["state_0"].numpy(), it["state_t"].numpy())
+            bare[0] += int((moved & (near == 0)).sum())
+            bare[1] += int(moved.sum())
+    return {"distance_px": np.stack(dist), "peak": np.concatenate(peak), "per_object": np.stack(per_object),
+            "moved_bare": np.array(bare)}
 
 
 def main() -> None:
@@ -54,6 +64,11 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for k in np.argsort(-np.mean(d <= TOL_PX, axis=0)):
         print(f"| {k} | {np.mean(d[:, k] <= TOL_PX):.2f} | {np.median(d[:, k]):.1f} | {np.percentile(d[:, k], 90):.1f} | {peak[:, k].mean():.3f} |")
+    counts = found["per_object"].mean(axis=0)
+    bare, moved = found["moved_bare"]
+    print(f"\nkeypoints within {TOL_PX:g} px of each object, most-held first (mean over frames): "
+          + ", ".join(f"{c:.2f}" for c in counts)
+          + f"\nobjects moved since the first frame that carry no keypoint: {bare} of {moved} ({bare / max(1, moved):.0%})")
 
 
 if __name__ == "__main__":
