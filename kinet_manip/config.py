@@ -172,8 +172,8 @@ class ModelConfig:
         keypoints had found what moves (coverage below 0.1).
     w_separation: weight of a repulsion between the keypoints of one frame (losses.separation, scale
         sigma); off by default. On 3 blocks on random tables (seed 0, 20 min) 0.001 raised coverage from
-        0.19 to 0.68 but pushed the spare keypoints onto the table texture (on object 0.89 -> 0.61);
-        docs/notes/keypoint-detector.md has the rows.
+        0.19 to 0.68 but pushed the spare keypoints onto the table texture (on object 0.89 -> 0.61); on
+        blocks3k it lowered on object to 0.68 (seed 2). docs/notes/keypoint-detector.md has the rows.
     temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
     w_feature, w_inverse: forw / forwinv only: the feature-space forward loss (mean squared, features of
         order 1, so 1.0 sets it level with L_rec) and the inverse model's push error (normalised units,
