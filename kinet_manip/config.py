@@ -168,8 +168,8 @@ class ModelConfig:
     w_spread: weight of the heatmap spread term (losses.spread), which charges a heatmap for its width
         beyond sqrt(2) sigma. Without it, a keypoint that found no object to take keeps a flat heatmap
         and sits on the table. On seeds 1 and 2 of blocks3k, 0.001 gave coverage 1.0 and 1.0, on object
-        0.99 and 0.98; 0 gave 0.93 and 0.97, 0.99 and 0.85; 0.01 made the heatmaps peak before the
-        keypoints had found what moves (coverage below 0.1).
+        0.99 and 0.98; 0 gave coverage 0.93 and 0.97, on object 0.99 and 0.85; 0.01 made the heatmaps
+        peak before the keypoints had found what moves (coverage below 0.1).
     w_separation: weight of a repulsion between the keypoints of one frame (losses.separation, scale
         sigma); off by default. On 3 blocks on random tables (seed 0, 20 min) 0.001 raised coverage from
         0.19 to 0.68 but pushed the spare keypoints onto the table texture (on object 0.89 -> 0.61); on

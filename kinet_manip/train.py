@@ -61,9 +61,9 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> TrainConfig:
     model = ModelConfig(model=args.model, keypoints=args.keypoints, feature_channels=args.feature_channels,
-                        map_size=args.map_size, sigma=args.sigma, pairs=args.pairs, w_rec=args.w_rec, w_spread=args.w_spread, w_separation=args.w_separation, w_fwd=args.w_fwd,
-                        w_infer=args.w_infer, w_ctr=args.w_ctr, w_feature=args.w_feature, w_inverse=args.w_inverse,
-                        crop_px=args.crop_px)
+                        map_size=args.map_size, sigma=args.sigma, pairs=args.pairs, w_rec=args.w_rec, w_spread=args.w_spread,
+                        w_separation=args.w_separation, w_fwd=args.w_fwd, w_infer=args.w_infer, w_ctr=args.w_ctr,
+                        w_feature=args.w_feature, w_inverse=args.w_inverse, crop_px=args.crop_px)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
                        batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,

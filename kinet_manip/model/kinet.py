@@ -6,8 +6,9 @@
     p = model.predict(g, pushes)           # one graph and M pushes (M, 4), or B graphs and B pushes
     img = model.render(It, p.xy_next)      # the frame those keypoints describe, drawn from It
 
-Only the image losses (L_rec and the heatmap spread term) train f_kp and f_rec. The graph modules see detached keypoints and features (the paper:
-detector errors are not backpropagated into the reasoning modules, nor the other way).
+Only the image losses (L_rec, and the spread and separation terms on the heatmaps) train f_kp and
+f_rec. The graph modules see detached keypoints and features (the paper: detector errors are not
+backpropagated into the reasoning modules, nor the other way).
 """
 
 from __future__ import annotations

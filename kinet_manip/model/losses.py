@@ -1,7 +1,7 @@
 """KINet's losses, each on (B, ...) tensors and returning a scalar.
 
-L_rec and L_spread (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py), L_ctr (InfoNCE over
-graphs).
+L_rec, spread and separation (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py),
+L_ctr (InfoNCE over graphs).
 """
 
 from __future__ import annotations
