@@ -91,7 +91,7 @@ def test_each_baseline_learns_the_object_motion_of_a_few_transitions(name, facto
     learning, so they are slower; at 3e-3 forw diverged after 150 steps)."""
     torch.manual_seed(0)
     model = build_model(tiny(name))
-    opt = torch.optim.Adam(model.parameters(), lr=TrainConfig(data=Path("."), out=Path(".")).lr)
+    opt = torch.optim.Adam(model.parameters(), lr=TrainConfig.lr)
     errors = []
     for _ in range(300):
         losses, extras = model.training_losses(batch)
