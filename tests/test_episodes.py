@@ -268,3 +268,10 @@ def write_mcap(path: Path, metadata: dict) -> None:
     writer.add_metadata(S.METADATA_NAME, metadata)
     writer.finish()
     path.write_bytes(buf.getvalue())
+
+
+def test_a_writer_interrupted_while_opening_leaves_no_partial_file(tmp_path):
+    """Ctrl-C (or any error) inside the constructor comes before __enter__, so __exit__ cannot clean up."""
+    with pytest.raises(TypeError):
+        EpisodeWriter(tmp_path, 0, {"not json": object()})
+    assert list(tmp_path.iterdir()) == []

@@ -61,14 +61,19 @@ class EpisodeWriter:
         self.index = index
         self.final_path = self.out_dir / S.episode_name(index)
         self.partial_path = self.out_dir / S.partial_name(index)
-        self._file = open(self.partial_path, "wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
-        self._writer.start(profile="", library=f"kinet_manip episode v{S.FORMAT_VERSION}")
         self._channels: dict[str, int] = {}
         self._json_schemas: dict[str, int] = {}
         self._proto_schemas: dict[str, int] = {}
-        self._writer.add_metadata(S.METADATA_NAME, self._metadata_record(metadata))
         self.bytes_by_topic: dict[str, int] = {}
+        self._file = None
+        try:  # a Ctrl-C here comes before __enter__, so __exit__ would never remove the file
+            self._file = open(self.partial_path, "wb")
+            self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
+            self._writer.start(profile="", library=f"kinet_manip episode v{S.FORMAT_VERSION}")
+            self._writer.add_metadata(S.METADATA_NAME, self._metadata_record(metadata))
+        except BaseException:
+            self.discard()
+            raise
 
     @staticmethod
     def _metadata_record(metadata: dict) -> dict[str, str]:
@@ -200,7 +205,7 @@ class EpisodeWriter:
         return self.final_path
 
     def discard(self) -> None:
-        if not self._file.closed:
+        if self._file is not None and not self._file.closed:
             self._file.close()
         self.partial_path.unlink(missing_ok=True)
 
