@@ -5,7 +5,8 @@
 
 Training validates on at most 256 transitions per epoch; this reads every held-out transition. best.pt
 is chosen on validation (KINet's by loss, a baseline's by position error); --test scores every episode
-of a dataset the run never saw (another collection seed).
+of a dataset the run never saw (another collection seed). For KINet, a second table: the keypoint
+error after 1, 2, 3 and 5 predicted pushes fed back (learn.rollouts), against nothing-moves.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.learn.evaluate import evaluate_model, position_gain
 from kinet_manip.learn.inference import load_any
+from kinet_manip.learn.rollouts import rollout_errors
+from kinet_manip.model.kinet import KINet
 from kinet_manip.learn.trainer import episode_files
 
 KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec", "render_mse", "copy_mse")  # nan for a baseline's keypoint ones
@@ -41,14 +44,22 @@ def main() -> None:
     print(f"{args.run}: {len(files)} {what}, {len(ds)} transitions\n")
     print("| checkpoint | step | " + " | ".join(KEYS) + " | position error vs nothing moves |")
     print("|---|---|" + "---|" * len(KEYS) + "---|")
+    models = {}
     for name in ("best.pt", "last.pt"):
         path = args.run / name
         if not path.is_file():
             continue
-        row = evaluate_model(load_any(path)[0], ds)
+        models[name] = load_any(path)[0]
+        row = evaluate_model(models[name], ds)
         step = load_checkpoint(path)["step"]
         print(f"| {name} | {step} | " + " | ".join(f"{row.get(k, float('nan')):.3g}" for k in KEYS)
               + f" | {position_gain(row) * 100:.0f}% lower |")
+    kinet = {name: m for name, m in models.items() if isinstance(m, KINet)}
+    if kinet:
+        print("\n| checkpoint | pushes fed back | keypoint error (px) | nothing moves (px) | starts |\n|---|---|---|---|---|")
+    for name, model in kinet.items():
+        for h, r in rollout_errors(model, ds).items():
+            print(f"| {name} | {h} | {r['predicted_px']:.2f} | {r['nothing_moves_px']:.2f} | {r['starts']} |")
 
 
 if __name__ == "__main__":

@@ -1,13 +1,14 @@
 """Transitions per second out of PushTransitions (cold, cached, DataLoader) against the training rate.
 
 The reference is what the data path must not throttle: a training step. --train-rate (samples/s,
-default 25: a Transporter-sized keypoint autoencoder at 64x64, batch 32, on this machine's CPU).
+default 80: the whole KINet at 64x64, batch 32, on one CPU thread, as bench/train_throughput.py
+measures it; a faster device needs the loader's workers).
 Target: every rate >= 20x it. Each case is the median of --repeats passes.
 
     cold:    a fresh dataset object (construction: every file read and checked) and its first full pass,
              which decodes every PNG
     cached:  a second full pass over the same object (frames decoded already)
-    no cache: a full pass with cache=False (three PNGs decoded per item)
+    no cache: a full pass with cache=False (two PNGs decoded per item)
     loader:  one epoch of DataLoader(batch_size=32) over a cached dataset, num_workers 0 and 2
              (worker start-up included; forked workers inherit the parent's cache)
 
@@ -30,7 +31,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL=egl before mujoco loads)
-from kinet_manip.data.dataset import PushTransitions
+from kinet_manip.data.dataset import PushTransitions, collate_transitions
+from kinet_manip.learn.trainer import epoch_order
 
 TARGET_MULTIPLE = 20
 
@@ -53,9 +55,15 @@ def full_pass(ds: PushTransitions) -> None:
         ds[i]
 
 
-def loader_epoch(ds: PushTransitions, workers: int) -> int:
+def loader_epoch(ds: PushTransitions, workers: int, runs: bool = False) -> int:
+    """One epoch; runs=True batches as the trainer does (learn.trainer.epoch_order, runs of 4 pushes)."""
     n = 0
-    for batch in torch.utils.data.DataLoader(ds, batch_size=32, shuffle=False, num_workers=workers):
+    if runs:
+        order = epoch_order(ds.lengths, seed=0, epoch=0, batch_size=32, window=4)
+        loader = torch.utils.data.DataLoader(ds, batch_sampler=order, num_workers=workers, collate_fn=collate_transitions)
+    else:
+        loader = torch.utils.data.DataLoader(ds, batch_size=32, shuffle=False, num_workers=workers)
+    for batch in loader:
         n += len(batch["t"])
     return n
 
@@ -76,7 +84,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="where to collect (default: a new temp folder)")
     parser.add_argument("--reuse", type=Path, default=None, help="measure an existing dataset folder instead")
-    parser.add_argument("--train-rate", type=float, default=25.0, help="training samples/s to compare with")
+    parser.add_argument("--train-rate", type=float, default=80.0, help="training samples/s to compare with")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
@@ -106,6 +114,9 @@ def main() -> None:
     for workers in (0, 2):
         assert loader_epoch(cached, workers) == n
         rates[f"DataLoader b32, {workers} workers"] = n / median_seconds(lambda w=workers: loader_epoch(cached, w), args.repeats)
+    served = loader_epoch(cached, 0, runs=True)
+    rates["DataLoader, the trainer's batches (runs of 4), 0 workers"] = served / median_seconds(
+        lambda: loader_epoch(cached, 0, runs=True), args.repeats)
 
     episodes = len(probe.episodes)
     print(f"dataset: {root} ({episodes} episodes, {n} transitions, {probe.image_size[0]}x{probe.image_size[1]}, "

@@ -30,7 +30,7 @@ def batches(ds: PushTransitions, batch_size: int, count: int, device) -> list[tu
     for _ in range(count):
         idx = torch.randint(len(ds), (batch_size,), generator=g).tolist()
         items = [ds[i] for i in idx]
-        out.append(tuple(torch.stack([it[k] for it in items]).to(device) for k in ("I0", "It", "It1", "u")))
+        out.append(tuple(torch.stack([it[k] for it in items]).to(device) for k in ("It", "It1", "u")))
     return out
 
 
@@ -39,8 +39,8 @@ def rate(model: KINet, opt, data, whole: bool, device) -> float:
     if device.type == "cuda":
         torch.cuda.synchronize()
     t0 = time.perf_counter()
-    for I0, It, It1, u in data:
-        loss = model(I0, It, It1, u).losses["total"] if whole else model.autoencoder_step(It, It1)
+    for It, It1, u in data:
+        loss = model(It, It1, u).losses["total"] if whole else model.autoencoder_step(It, It1)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -23,7 +23,7 @@ class WorldConfig:
     geometry: "train" (moderate cuboids) or "ood" (bars, L, T and prism shapes); blocks only.
     background: "fixed" (white table; wood for YCB) or "random" (one of 10 table textures).
     cameras: which of "top" and "angled" to render.
-    image_size: square image side in pixels (16-512); 64 is what KINet learns from.
+    image_size: square image side in pixels, a multiple of 4 from 16 to 512; 64 is what KINet learns from.
     ycb_root: YCB root (None: $KINET_YCB_ROOT); ycb_objects: restrict the draw to these ids.
     kp: joint-position gain; 1000 tracks a push to about 1 mm (control/pusher.py).
     control_freq: IK and controller update rate in Hz; 20 keeps mink under 10% of a push.
@@ -47,14 +47,18 @@ class WorldConfig:
             raise ArenaError(f"objects must be an integer from 1 to {MAX_OBJECTS}, got {self.objects!r}")
         if self.geometry not in GEOMETRIES:
             raise ArenaError(f"geometry must be one of {', '.join(GEOMETRIES)}, got {self.geometry!r}")
+        if self.arena != "blocks" and self.geometry != "train":
+            raise ArenaError(f"geometry {self.geometry!r} shapes blocks only; arena {self.arena!r} takes its shapes from its objects")
         if self.background not in BACKGROUNDS:
             raise ArenaError(f"background must be one of {', '.join(BACKGROUNDS)}, got {self.background!r}")
         cams = tuple(self.cameras)
         if not cams or len(set(cams)) != len(cams) or any(c not in CAMERAS for c in cams):
             raise CameraError(f"cameras must be distinct names from {', '.join(CAMERAS)}, got {list(cams)!r}")
         object.__setattr__(self, "cameras", cams)
-        if isinstance(self.image_size, bool) or not isinstance(self.image_size, int) or not 16 <= self.image_size <= 512:
-            raise ConfigError(f"image_size must be an integer from 16 to 512, got {self.image_size!r}")
+        if isinstance(self.image_size, bool) or not isinstance(self.image_size, int) or not 16 <= self.image_size <= 512 \
+                or self.image_size % 4:
+            raise ConfigError(f"image_size must be a multiple of 4 from 16 to 512 (KINet's maps are a quarter of the "
+                              f"side), got {self.image_size!r}")
         if not 50.0 <= float(self.kp) <= 2000.0:
             raise ConfigError(f"kp must be between 50 and 2000, got {self.kp!r}")
         if not isinstance(self.control_freq, int) or self.control_freq not in (10, 20, 25, 50, 100):
@@ -136,9 +140,7 @@ class CollectConfig:
 KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
 BASELINE_MODELS = ("forw", "forwinv", "in", "visin")
 MODELS = KINET_MODELS + BASELINE_MODELS
-
-
-PAIRS = ("consecutive", "first")
+NEGATIVES = ("episode", "others", "both")
 
 
 @dataclass(frozen=True)
@@ -156,8 +158,6 @@ class ModelConfig:
         32 x 32 map with 16 channels put fewer keypoints on the objects.
     sigma: std of the keypoints' Gaussian maps in normalised units (0.1: about 3 px at 64 px, a third
         of a block).
-    pairs: which frames the bottleneck draws: "consecutive" draws I_t+1 from I_t (Transporter's pairs:
-        only what the push moved differs), "first" draws I_t from the episode's first frame I_0.
     channels: encoder widths of the forw, forwinv and visin baselines at H, H/2 and H/4.
     node_dim, hidden: graph embedding and MLP widths. 64 / 128 keep the graph under a tenth of the
         encoder's cost.
@@ -170,11 +170,12 @@ class ModelConfig:
         and sits on the table. On seeds 1 and 2 of blocks3k, 0.001 gave coverage 1.0 and 1.0, on object
         0.99 and 0.98; 0 gave coverage 0.93 and 0.97, on object 0.99 and 0.85; 0.01 made the heatmaps
         peak before the keypoints had found what moves (coverage below 0.1).
-    w_separation: weight of a repulsion between the keypoints of one frame (losses.separation, scale
-        sigma); off by default. On 3 blocks on random tables (seed 0, 20 min) 0.001 raised coverage from
-        0.19 to 0.68 but pushed the spare keypoints onto the table texture (on object 0.89 -> 0.61); on
-        blocks3k it lowered on object to 0.68 (seed 2). docs/notes/keypoint-detector.md has the rows.
     temperature: of the cosine graph similarity in InfoNCE. 0.1 is the usual contrastive choice.
+    negatives: InfoNCE's negatives for a sample's G_t+1 (model/losses.candidates): the batch's other
+        frames of the same episode ("episode", the paper's: they differ from the positive only in where
+        things are, so S must learn positions), of other episodes ("others"), or both.
+    w_rollout: weight of L_rollout, the forward error of predictions fed back over the following
+        pushes of the same episode (TrainConfig.window of them in a batch); the same per step as w_fwd.
     w_feature, w_inverse: forw / forwinv only: the feature-space forward loss (mean squared, features of
         order 1, so 1.0 sets it level with L_rec) and the inverse model's push error (normalised units,
         1.0 likewise). w_fwd weighs the baselines' object position loss as it weighs KINet's L_fwd.
@@ -188,17 +189,17 @@ class ModelConfig:
     feature_channels: int = 32
     map_size: int | None = None
     sigma: float = 0.1
-    pairs: str = "consecutive"
     channels: tuple[int, int, int] = (16, 32, 64)
     node_dim: int = 64
     hidden: int = 128
     w_rec: float = 1.0
     w_spread: float = 0.001
-    w_separation: float = 0.0
     w_fwd: float = 100.0
     w_infer: float = 0.01
     w_ctr: float = 0.1
     temperature: float = 0.1
+    negatives: str = "episode"
+    w_rollout: float = 100.0
     w_feature: float = 1.0
     w_inverse: float = 1.0
     crop_px: int = 16
@@ -206,8 +207,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise ConfigError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
-        if self.pairs not in PAIRS:
-            raise ConfigError(f"pairs must be one of {', '.join(PAIRS)}, got {self.pairs!r}")
+        if self.negatives not in NEGATIVES:
+            raise ConfigError(f"negatives must be one of {', '.join(NEGATIVES)}, got {self.negatives!r}")
         if isinstance(self.keypoints, bool) or not isinstance(self.keypoints, int) or not 1 <= self.keypoints <= 64:
             raise ConfigError(f"keypoints must be an integer from 1 to 64, got {self.keypoints!r}")
         if not isinstance(self.image_size, int) or self.image_size < 16 or self.image_size % 4:
@@ -225,7 +226,7 @@ class ModelConfig:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)!r}")
         if isinstance(self.crop_px, bool) or not isinstance(self.crop_px, int) or not 4 <= self.crop_px <= self.image_size:
             raise ConfigError(f"crop_px must be an integer from 4 to the image size {self.image_size}, got {self.crop_px!r}")
-        for name in ("w_rec", "w_spread", "w_separation", "w_fwd", "w_infer", "w_ctr", "w_feature", "w_inverse"):
+        for name in ("w_rec", "w_spread", "w_fwd", "w_rollout", "w_infer", "w_ctr", "w_feature", "w_inverse"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0):
                 raise ConfigError(f"{name} must be a non-negative number, got {value!r}")
@@ -269,8 +270,12 @@ class TrainConfig:
 
     data: a collect dataset folder. out: the run folder (checkpoints, metrics.jsonl, curves).
     model: the KINet config; its image_size comes from the data.
-    epochs / max_steps: stop after whichever comes first (max_steps None: epochs only).
+    epochs / max_steps: train `epochs` passes over the training episodes, or exactly `max_steps` steps
+        when it is given (epochs are then only counted).
     batch_size: 32, the size the training benchmarks measure at.
+    window: a batch is batch_size / window runs of `window` consecutive pushes of one episode each
+        (learn.trainer.epoch_order): the same-episode negatives of L_ctr and the fed-back steps of
+        L_rollout come from these runs. 4: four negatives per sample, eight episodes per batch.
     lr: Adam's step, 1e-3, the usual rate for conv autoencoders of this size; warmup_steps ramp it linearly.
     val_fraction: share of episodes held out, chosen by seed (never split an episode).
     checkpoint_every: steps between checkpoints (one is also written every epoch and at the end).
@@ -289,6 +294,7 @@ class TrainConfig:
     epochs: int = 20
     max_steps: int | None = None
     batch_size: int = 32
+    window: int = 4
     lr: float = 1e-3
     warmup_steps: int = 100
     device: str = "auto"
@@ -309,10 +315,12 @@ class TrainConfig:
         if self.time_limit_min is not None and not self.time_limit_min > 0:
             raise ConfigError(f"time_limit_min must be positive, got {self.time_limit_min!r}")
         object.__setattr__(self, "out", Path(self.out))
-        for name, low in (("epochs", 1), ("batch_size", 2), ("checkpoint_every", 1), ("warmup_steps", 0)):
+        for name, low in (("epochs", 1), ("batch_size", 2), ("window", 1), ("checkpoint_every", 1), ("warmup_steps", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"{name} must be an integer of at least {low}, got {value!r}")
+        if self.batch_size % self.window:
+            raise ConfigError(f"batch_size must be a multiple of window {self.window}, got {self.batch_size!r}")
         if self.max_steps is not None and (not isinstance(self.max_steps, int) or self.max_steps < 1):
             raise ConfigError(f"max_steps must be a positive integer, got {self.max_steps!r}")
         if not (isinstance(self.lr, (int, float)) and 0 < self.lr < 1):

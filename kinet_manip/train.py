@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from kinet_manip.cli import Parser, fail
-from kinet_manip.config import MODELS, PAIRS, ModelConfig, TrainConfig
+from kinet_manip.config import MODELS, NEGATIVES, ModelConfig, TrainConfig
 from kinet_manip.errors import ConfigError, KinetError
 
 PROG = "python -m kinet_manip.train"
@@ -32,8 +32,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt, bit for bit on CPU")
     p.add_argument("--model", default=M.model, choices=MODELS, help=f"variant (default {M.model})")
     p.add_argument("--epochs", type=int, default=T.epochs, help=f"passes over the training episodes (default {T.epochs})")
-    p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps (default: epochs only)")
+    p.add_argument("--max-steps", type=int, default=None, help="train exactly this many optimizer steps, however many epochs that takes (default: --epochs decides)")
     p.add_argument("--batch-size", type=int, default=T.batch_size, help=f"transitions per step (default {T.batch_size})")
+    p.add_argument("--window", type=int, default=T.window,
+                   help=f"consecutive pushes of one episode per run; a batch is batch-size / window runs (default {T.window})")
+    p.add_argument("--negatives", default=M.negatives, choices=NEGATIVES,
+                   help=f"contrastive negatives: other frames of the same episode, of other episodes, or both (default {M.negatives})")
     p.add_argument("--lr", type=float, default=T.lr, help=f"Adam learning rate (default {T.lr})")
     p.add_argument("--keypoints", type=int, default=M.keypoints, help=f"K (default {M.keypoints}; 9 for YCB)")
     p.add_argument("--device", default=T.device, help=f"cpu, cuda or auto (default {T.device})")
@@ -50,9 +54,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help=f"channels of the keypoint feature map (default {M.feature_channels})")
     p.add_argument("--map-size", type=int, default=M.map_size,
                    help="side of the keypoint feature map in cells: the image side over 2, 4 or 8 (default: over 4)")
-    p.add_argument("--pairs", default=M.pairs, choices=PAIRS,
-                   help=f"frames the keypoint bottleneck draws: I_t+1 from I_t, or I_t from I_0 (default {M.pairs})")
-    for name in ("w_rec", "w_spread", "w_separation", "w_fwd", "w_infer", "w_ctr", "sigma", "w_feature", "w_inverse"):
+    for name in ("w_rec", "w_spread", "w_fwd", "w_rollout", "w_infer", "w_ctr", "sigma", "w_feature", "w_inverse"):
         p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
                        help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
     p.add_argument("--crop-px", type=int, default=M.crop_px, help=f"visin: crop side around each object (default {M.crop_px})")
@@ -61,11 +63,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> TrainConfig:
     model = ModelConfig(model=args.model, keypoints=args.keypoints, feature_channels=args.feature_channels,
-                        map_size=args.map_size, sigma=args.sigma, pairs=args.pairs, w_rec=args.w_rec, w_spread=args.w_spread,
-                        w_separation=args.w_separation, w_fwd=args.w_fwd, w_infer=args.w_infer, w_ctr=args.w_ctr,
+                        map_size=args.map_size, sigma=args.sigma, w_rec=args.w_rec, w_spread=args.w_spread,
+                        w_fwd=args.w_fwd, w_rollout=args.w_rollout, negatives=args.negatives, w_infer=args.w_infer, w_ctr=args.w_ctr,
                         w_feature=args.w_feature, w_inverse=args.w_inverse, crop_px=args.crop_px)
     return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
-                       batch_size=args.batch_size, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
+                       batch_size=args.batch_size, window=args.window, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
                        val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
                        time_limit_min=args.time_limit, clip_image=args.clip_image, clip_graph=args.clip_graph)
 

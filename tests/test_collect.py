@@ -165,6 +165,8 @@ BAD = [
     (["--objects", "many"], "--objects"),
     (["--cameras", "top,left"], "--cameras"),
     (["--image-size", "0"], "--image-size"),
+    (["--image-size", "65"], "--image-size: image_size must be a multiple of 4"),
+    (["--arena", "ycb", "--ycb-root", str(REPO.parent / "shared" / "ycb"), "--geometry", "ood"], "--geometry: geometry 'ood' shapes blocks only"),
     (["--pushes", "zero"], "--pushes"),
     (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
     (["--arena", "moon"], "--arena"),

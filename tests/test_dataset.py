@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 import warnings
 from pathlib import Path
@@ -63,7 +64,7 @@ def test_items_match_the_reader(folder, episodes):
         e, t = item["episode"], item["t"]
         ep = episodes[e]
         frames = ep.images["top"]
-        for key, k in (("I0", 0), ("It", t), ("It1", t + 1)):
+        for key, k in (("It", t), ("It1", t + 1)):
             assert item[key].dtype == torch.float32 and item[key].shape == (3, 64, 64)
             assert torch.equal(item[key], torch.from_numpy(_as_float(frames[k])))
         u = pixels_to_normalised(ep.executed_pushes("top")[t], 64, 64).astype(np.float32)
@@ -85,7 +86,7 @@ def test_with_states_and_no_cache(folder, episodes):
     np.testing.assert_array_equal(item["state_t1"].numpy(), ep.boundary_poses[t + 1].astype(np.float32))
     np.testing.assert_array_equal(item["seg_t"].numpy(), ep.segmentation["top"][t])
     cached = PushTransitions(folder)[3]
-    for key in ("I0", "It", "It1", "u"):
+    for key in ("It", "It1", "u"):
         assert torch.equal(item[key], cached[key])
 
 
@@ -226,7 +227,7 @@ def test_dataloader_batches_are_the_same_with_workers(folder):
     serial = list(torch.utils.data.DataLoader(ds, batch_size=4, num_workers=0))
     assert len(serial) == 1
     batch = serial[0]
-    assert batch["I0"].shape == (4, 3, 64, 64) and batch["u"].shape == (4, 4) and batch["t"].tolist() == [0, 1, 0, 1]
+    assert batch["It"].shape == (4, 3, 64, 64) and "I0" not in batch and batch["u"].shape == (4, 4) and batch["t"].tolist() == [0, 1, 0, 1]
     parallel = list(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=2))
     serial = list(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=0))
     assert len(parallel) == len(serial) == 2
@@ -245,3 +246,34 @@ def test_coords_round_trip_and_ends():
     np.testing.assert_allclose(pixels_to_normalised(np.stack([np.arange(w), np.zeros(w)], 1), w, h)[:, 0], grid, atol=1e-6)
     with pytest.raises(ValueError):
         pixels_to_normalised(np.zeros(3), w, h)
+
+
+def test_rollout_errors_feed_predictions_back_through_the_episode(folder):
+    """Two episodes of two pushes: h = 1 is the one-step keypoint error of every transition, h = 2 the
+    prediction of I_2 from I_0 through both pushes, fed back; nothing-moves compares the frames' keypoints."""
+    from kinet_manip.config import ModelConfig
+    from kinet_manip.learn.rollouts import rollout_errors
+    from kinet_manip.model.kinet import KINet
+
+    torch.manual_seed(0)
+    model = KINet(ModelConfig(model="kinet-deterministic", keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)).eval()
+    ds = PushTransitions(folder)
+    errors = rollout_errors(model, ds, horizons=(1, 2, 5))
+    one_step, still, second, still2 = [], [], [], []
+    with torch.no_grad():
+        for e in range(2):
+            frames, u = ds.episode_frames(e)
+            kp = model.to_pixels(model.detect(frames).xy)
+            graph = model.encode(frames[:2])
+            first = model.predict(graph, u)
+            one_step += list((model.to_pixels(first.xy_next) - kp[1:]).norm(dim=-1).mean(dim=-1))
+            still += list((kp[:2] - kp[1:]).norm(dim=-1).mean(dim=-1))
+            again = model.predict(model.node_encoder(first.xy_next[:1], graph.visual[:1]), u[1:]).xy_next
+            second.append((model.to_pixels(again) - kp[2:]).norm(dim=-1).mean())
+            still2.append((kp[0] - kp[2]).norm(dim=-1).mean())
+    assert errors[1]["starts"] == 4 and errors[2]["starts"] == 2 and errors[5]["starts"] == 0
+    assert errors[1]["predicted_px"] == pytest.approx(float(sum(one_step)) / 4, rel=1e-5)
+    assert errors[1]["nothing_moves_px"] == pytest.approx(float(sum(still)) / 4, rel=1e-5)
+    assert errors[2]["predicted_px"] == pytest.approx(float(sum(second)) / 2, rel=1e-5)
+    assert errors[2]["nothing_moves_px"] == pytest.approx(float(sum(still2)) / 2, rel=1e-5)
+    assert math.isnan(errors[5]["predicted_px"])

@@ -22,8 +22,8 @@ def small(model: str = "kinet", **kw) -> KINet:
 
 def batch(seed: int = 1):
     g = torch.Generator().manual_seed(seed)
-    I0, It, It1 = torch.rand(3, B, 3, S, S, generator=g)
-    return I0, It, It1, torch.rand(B, 4, generator=g) * 2 - 1
+    It, It1 = torch.rand(2, B, 3, S, S, generator=g)
+    return It, It1, torch.rand(B, 4, generator=g) * 2 - 1
 
 
 def grads_of(model: KINet, loss: torch.Tensor) -> dict[str, bool]:
@@ -36,12 +36,12 @@ def grads_of(model: KINet, loss: torch.Tensor) -> dict[str, bool]:
 def test_only_the_image_losses_reach_the_detector_and_the_decoder():
     model = small()
     model.train()
-    out = model(*batch())
+    out = model(*batch(), torch.tensor([0, 0, 0, 1, 1, 1, 2, 2])[:B], torch.tensor([0, 1, 2, 0, 1, 2, 0, 1])[:B])
+    assert float(out.losses["rollout"].detach()) > 0
     rec = grads_of(model, out.losses["rec"])
     assert rec == {"detector": True, "reconstructor": True, "node_encoder": False, "dynamics": False}
-    for name in ("spread", "separation"):
-        assert grads_of(model, out.losses[name]) == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
-    for name in ("fwd", "ctr", "infer"):
+    assert grads_of(model, out.losses["spread"]) == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
+    for name in ("fwd", "rollout", "ctr", "infer"):
         reached = grads_of(model, out.losses[name])
         assert not reached["detector"] and not reached["reconstructor"], name
         assert reached["dynamics"], name
@@ -73,7 +73,7 @@ def test_the_no_ctr_variant_has_no_contrastive_loss():
 def test_permuting_keypoints_permutes_the_predictions():
     model = small()
     model.eval()
-    I0, It, _, u = batch()
+    It, _, u = batch()
     graph = model.encode(It)
     perm = torch.randperm(K, generator=torch.Generator().manual_seed(3))
     permuted = type(graph)(graph.xy[:, perm], graph.visual[:, perm], graph.nodes[:, perm], graph.edges[:, perm][:, :, perm])
@@ -86,14 +86,14 @@ def test_permuting_keypoints_permutes_the_predictions():
 def test_one_graph_many_pushes_in_one_batch_and_rendering():
     model = small()
     model.eval()
-    I0, It, _, _ = batch()
+    It, _, _ = batch()
     graph = model.encode(It[:1])
     pushes = torch.rand(7, 4) * 2 - 1
     many = model.predict(graph, pushes)
     assert many.xy_next.shape == (7, K, 2)
     one = model.predict(graph, pushes[3:4])
     torch.testing.assert_close(many.xy_next[3:4], one.xy_next)
-    frames = model.render(I0[:1], many.xy_next)
+    frames = model.render(It[:1], many.xy_next)
     assert frames.shape == (7, 3, S, S)
     with pytest.raises(ValueError):
         model.predict(model.encode(It[:2]), pushes)
@@ -122,16 +122,6 @@ def test_a_flat_heatmap_pays_the_spread_term_and_a_peaked_one_does_not():
     assert float(peaked) < 1e-3 and torch.allclose(xy, torch.stack([centres[5], centres[3]]).view(1, 1, 2))
     both = torch.cat([spread, peaked], dim=1)
     assert float(losses.spread(both, 0.1)) == pytest.approx(float(spread) - 0.1 * 2**0.5, rel=1e-4)
-
-
-def test_separation_charges_keypoints_drawn_on_top_of_each_other():
-    together = torch.zeros(1, 3, 2)
-    apart = torch.tensor([[[-0.8, 0.0], [0.0, 0.0], [0.8, 0.0]]])
-    assert float(losses.separation(together, 0.1)) == pytest.approx(3.0)  # three pairs at distance 0
-    assert float(losses.separation(apart, 0.1)) < 1e-6
-    near = torch.tensor([[[0.0, 0.0], [0.05, 0.0]]], requires_grad=True)
-    losses.separation(near, 0.1).backward()
-    assert float(near.grad[0, 0, 0]) > 0 > float(near.grad[0, 1, 0])  # descent moves them apart
 
 
 def test_transport_swaps_in_the_target_features_under_the_keypoints_only():
@@ -164,24 +154,64 @@ def test_carry_moves_a_keypoints_patch_with_it():
 def test_rendering_with_unmoved_keypoints_is_the_bottleneck_drawing_of_the_same_frame():
     model = small()
     model.eval()
-    I0 = batch()[0]
-    kp = model.detect(I0)
-    torch.testing.assert_close(model.render(I0, kp.xy, kp), model.draw(kp, kp), atol=1e-5, rtol=0)
+    It = batch()[0]
+    kp = model.detect(It)
+    torch.testing.assert_close(model.render(It, kp.xy, kp), model.draw(kp, kp), atol=1e-5, rtol=0)
 
 
 def test_it_learns_the_keypoint_forward_model_on_a_handful_of_transitions():
     """Frozen detector on fixed frames: the forward error of the graph falls more than tenfold."""
     model = small()
-    I0, It, It1, u = batch(5)
+    It, It1, u = batch(5)
     for p in model.image_parameters():
         p.requires_grad_(False)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=3e-3)
     torch.manual_seed(0)
     errors = []
     for _ in range(300):
-        out = model(I0, It, It1, u)
+        out = model(It, It1, u)
         opt.zero_grad()
         out.losses["fwd"].backward()
         opt.step()
         errors.append(float(out.losses["fwd"].detach()))
     assert errors[-1] < errors[0] / 10, (errors[0], errors[-1])
+
+
+def test_contrastive_candidates_are_the_other_frames_of_the_episode_or_of_the_others():
+    """Two episodes, runs of two consecutive pushes: columns are [frames t of the 4 samples, frames t + 1]."""
+    episode, t = torch.tensor([0, 0, 1, 1]), torch.tensor([3, 4, 0, 1])
+    # frames per column: (0,3) (0,4) (1,0) (1,1) | (0,4) (0,5) (1,1) (1,2); columns 4 and 6 repeat 1 and 3
+    positive, allowed = losses.candidates(episode, t, "episode")
+    assert positive.tolist() == [1, 5, 3, 7]  # a repeated frame is scored once, at its first column
+    assert allowed[0].nonzero().flatten().tolist() == [0, 1, 5]  # frames 3 (itself at t), 4 (positive), 5
+    assert allowed[3].nonzero().flatten().tolist() == [2, 3, 7]
+    others = losses.candidates(episode, t, "others")[1]
+    assert others[0].nonzero().flatten().tolist() == [1, 2, 3, 7]  # the positive and episode 1's frames
+    both = losses.candidates(episode, t, "both")[1]
+    assert both[0].nonzero().flatten().tolist() == [0, 1, 2, 3, 5, 7]
+    nodes = torch.randn(8, 3, 5)
+    predicted = nodes[positive] + 0.01 * torch.randn(4, 3, 5)
+    right = losses.contrastive(predicted, nodes, positive, allowed, 0.1)
+    wrong = losses.contrastive(predicted, nodes, torch.tensor([0, 4, 2, 6]), allowed, 0.1)
+    assert float(right) < 0.1 < float(wrong)
+
+
+def test_the_rollout_loss_feeds_predictions_back_along_an_episode():
+    """Three consecutive pushes of one episode and one lone sample: the loss is the mean of the two
+    fed-back steps' forward errors, computed here by hand."""
+    model = small("kinet-deterministic")
+    model.eval()
+    It, It1, u = batch()
+    It, It1, u = It[:4], It1[:4], u[:4]
+    episode, t = torch.tensor([5, 5, 5, 9]), torch.tensor([0, 1, 2, 0])
+    assert losses.successors(episode, t).tolist() == [1, 2, -1, -1]
+    with torch.no_grad():
+        out = model(It, It1, u, episode, t)
+        target = out.kpt1.xy
+        graph = model.graph(out.kpt)
+        first = model.predict(graph, u).xy_next
+        second = model.predict(model.node_encoder(first[:2], graph.visual[:2]), u[1:3]).xy_next
+        third = model.predict(model.node_encoder(second[:1], graph.visual[:1]), u[2:3]).xy_next
+        expected = (losses.forward_error(second, target[1:3]) + losses.forward_error(third, target[2:3])) / 2
+        assert float(out.losses["rollout"]) == pytest.approx(float(expected), rel=1e-5)
+        assert float(model(It, It1, u).losses["rollout"]) == 0.0  # no episode ids: no successors

@@ -19,7 +19,7 @@ from kinet_manip.plan import main as plan_main
 from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.closed_loop import run_episode
 from kinet_manip.planning.planners import PlannerSettings, make_planner
-from kinet_manip.planning.scoring import GraphScorer
+from kinet_manip.planning.scoring import GraphScorer, match
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 
 SMALL = ModelConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
@@ -110,17 +110,32 @@ def test_graphmpc_executes_its_best_candidate_scored_in_one_batch(model, scene, 
     np.testing.assert_allclose(one_by_one, decision.scores[:8], rtol=1e-5, atol=1e-6)
 
 
-def test_the_keypoint_score_is_the_distance_of_corresponding_keypoints(model, scene):
+def test_the_keypoint_score_is_the_distance_of_matched_keypoints(model, scene):
     _, goal, image = scene
-    """The score is minus the mean distance from each predicted keypoint to the same keypoint of the goal."""
+    """The score is minus the mean distance from each predicted keypoint to the goal keypoint matched to it."""
     scorer = GraphScorer(model, goal, "keypoints")
     here = scorer.encode(image)
+    columns = match(here, scorer.goal)
+    assert sorted(columns) == list(range(SMALL.keypoints))
     pushes = np.random.default_rng(0).uniform(0, 63, (16, 4))
     with torch.no_grad():
         xy = model.predict(here, torch.from_numpy(pixels_to_normalised(pushes, 64, 64)).float()).xy_next
-    expected = -(xy - scorer.goal.xy).norm(dim=-1).mean(dim=-1).numpy()
+    expected = -(xy - scorer.goal.xy[:, columns]).norm(dim=-1).mean(dim=-1).numpy()
     np.testing.assert_allclose(scorer.score(here, pushes), expected, rtol=1e-5, atol=1e-7)
     assert len(set(np.round(expected, 6))) > 1  # pushes differ in how close they bring the keypoints
+
+
+@pytest.mark.parametrize("score", ["keypoints", "graph"])
+def test_a_swap_of_the_goal_keypoint_indices_changes_no_score(model, scene, score):
+    _, goal, image = scene
+    scorer = GraphScorer(model, goal, score)
+    here = scorer.encode(image)
+    pushes = np.random.default_rng(2).uniform(0, 63, (16, 4))
+    before = scorer.score(here, pushes)
+    perm = torch.tensor([2, 0, 3, 1])
+    g = scorer.goal
+    scorer.goal = type(g)(g.xy[:, perm], g.visual[:, perm], g.nodes[:, perm], g.edges[:, perm][:, :, perm])
+    np.testing.assert_allclose(scorer.score(here, pushes), before, rtol=1e-6, atol=1e-7)
 
 
 def test_every_planner_draws_the_same_candidates(model, scene):

@@ -7,6 +7,7 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -20,7 +21,7 @@ from kinet_manip.learn.trainer import LAST, METRICS, Trainer
 from kinet_manip.train import main as train_main
 
 TINY = ModelConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
-LOSSES = ("total", "rec", "spread", "fwd", "infer", "ctr", "kp_forward_px")
+LOSSES = ("total", "rec", "spread", "fwd", "rollout", "infer", "ctr", "kp_forward_px")
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +35,8 @@ def data(tmp_path_factory) -> Path:
 
 
 def config(data: Path, out: Path, **kw) -> TrainConfig:
-    return TrainConfig(data=data, out=out, model=TINY, batch_size=4, epochs=5, checkpoint_every=3, val_fraction=0.34,
-                       device="cpu", **kw)
+    return TrainConfig(data=data, out=out, **{"model": TINY, "batch_size": 4, "epochs": 5, "checkpoint_every": 3,
+                                              "val_fraction": 0.34, "device": "cpu", **kw})
 
 
 def train_rows(run: Path) -> list[tuple]:
@@ -80,6 +81,15 @@ def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     ckpt = load_checkpoint(run / LAST)
     assert ckpt["step"] == rows[-1]["step"] and ckpt["config"]["model"]["image_size"] == 32
     assert {"model", "optimizer", "scheduler", "rng", "data_fingerprint", "config"} <= set(ckpt)
+
+
+def test_max_steps_trains_that_many_steps_past_the_epochs(data, tmp_path):
+    trainer = Trainer(config(data, tmp_path / "long", max_steps=13, epochs=1))
+    assert trainer.steps_per_epoch * 1 < 13
+    trainer.run()
+    rows = [json.loads(line) for line in (tmp_path / "long" / METRICS).read_text().splitlines()]
+    assert [r["step"] for r in rows if r["split"] == "train"] == list(range(1, 14))
+    assert load_checkpoint(tmp_path / "long" / LAST)["step"] == 13
 
 
 def test_the_learning_rate_warms_up_then_holds(data, tmp_path):
@@ -157,7 +167,7 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
         (["--data", str(data), "--out", str(fresh), "--epochs", "0"], "--epochs"),
         (["--data", str(data), "--out", str(fresh), "--model", "kinet-huge"], "--model"),
         (["--data", str(data), "--out", str(fresh), "--map-size", "12"], "--map-size: map_size must be the image side over 2, 4 or 8 (for 64 px: 32, 16, 8), got 12"),
-        (["--data", str(data), "--out", str(fresh), "--pairs", "random"], "invalid choice: 'random'"),
+        (["--data", str(data), "--out", str(fresh), "--negatives", "random"], "invalid choice: 'random'"),
         (["--data", str(data), "--out", str(fresh), "--feature-channels", "7"], "feature_channels must be an even integer"),
     ]
     for argv, expected in cases:
@@ -217,11 +227,11 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
 def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp_path):
     """torchrun with 2 CPU processes (gloo) and batch 4 follows a single process with batch 4: every
     step's losses within 1e-4. kinet-deterministic with w_ctr 0: no edge sampling, and no InfoNCE,
-    whose negatives are per process."""
+    whose negatives are per process; window 2, so that each process's share is one whole run."""
     import subprocess
     import sys
 
-    common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--max-steps", "5", "--batch-size", "4",
+    common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--max-steps", "5", "--batch-size", "4", "--window", "2",
               "--val-fraction", "0.34", "--threads", "1", "--checkpoint-every", "2"]
     env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
     single = subprocess.run([sys.executable, "-m", "kinet_manip.train", *common, "--out", str(tmp_path / "one")],
@@ -237,7 +247,7 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     train = {k: [r for r in v if r["split"] == "train"] for k, v in rows.items()}
     assert [r["step"] for r in train["one"]] == [r["step"] for r in train["two"]] == [1, 2, 3, 4, 5]
     for a, b in zip(train["one"], train["two"]):
-        for key in ("total", "rec", "fwd"):
+        for key in ("total", "rec", "fwd", "rollout"):
             assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-7), (a["step"], key)
     assert load_checkpoint(tmp_path / "two" / LAST)["step"] == 5
     val = [r for r in rows["two"] if r["split"] == "val"]
@@ -250,3 +260,21 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     resumed = [json.loads(line) for line in (tmp_path / "resumed" / METRICS).read_text().splitlines()]
     keys = ("step", "total", "rec", "fwd")
     assert [tuple(r[k] for k in keys) for r in resumed if r["split"] == "train"] == [tuple(r[k] for k in keys) for r in train["two"]]
+
+
+def test_batches_are_runs_of_consecutive_pushes_of_one_episode():
+    lengths = [5, 30, 7, 2]
+    a = trainer_module.epoch_order(lengths, seed=3, epoch=1, batch_size=8, window=4)
+    assert a == trainer_module.epoch_order(lengths, seed=3, epoch=1, batch_size=8, window=4)
+    assert a != trainer_module.epoch_order(lengths, seed=3, epoch=2, batch_size=8, window=4)
+    starts = np.cumsum([0, *lengths])
+    episode_of = np.repeat(np.arange(len(lengths)), lengths)
+    runs = [run for batch in a for run in (batch[:4], batch[4:])]
+    assert len(a) == (1 + 7 + 1) // 2 and all(len(b) == 8 for b in a)  # 9 runs of 4, the last one left over
+    for run in runs:
+        assert len(set(episode_of[run])) == 1 and np.all(np.diff(run) == 1)
+    flat = [i for b in a for i in b]
+    assert len(set(flat)) == len(flat) and not set(flat) & set(range(starts[3], starts[4]))  # too short for a run
+    plain = trainer_module.epoch_order(lengths, seed=3, epoch=1, batch_size=8, window=1)
+    flat = [i for b in plain for i in b]
+    assert len(plain) == sum(lengths) // 8 and len(set(flat)) == len(flat) and set(flat) <= set(range(sum(lengths)))

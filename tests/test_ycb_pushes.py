@@ -85,3 +85,13 @@ def test_a_short_ycb_episode_reaches_its_pushes_with_few_rejections_and_nothing_
     poses = np.stack(sink.boundaries)  # (pushes + 1, N, 7), MuJoCo's wxyz
     assert len(poses) == config.pushes + 1
     assert np.all(_tilt_deg(poses[..., 3:]) <= TILTED_DEG), np.round(_tilt_deg(poses[..., 3:]), 1)
+
+
+def test_a_relative_ycb_root_is_read_from_the_working_directory(ycb_root, tmp_path, monkeypatch):
+    """MuJoCo reads mesh paths against the model's folder, so the root must reach it absolute."""
+    monkeypatch.chdir(ycb_root.parent)
+    resolved = ycb.resolve_root(ycb_root.name)
+    assert resolved.is_absolute() and resolved == ycb_root.resolve()
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ycb.YCBError, match=repr(ycb_root.name)):
+        ycb.resolve_root(ycb_root.name)

@@ -1,7 +1,7 @@
-"""Push transitions (I_0, I_t, u_t, I_t+1) of MCAP episodes as a torch Dataset.
+"""Push transitions (I_t, u_t, I_t+1) of MCAP episodes as a torch Dataset.
 
     ds = PushTransitions("logs/collect/run", camera="top")
-    item = ds[0]        # {"I0", "It", "It1": (3, H, W) float32 in [0, 1], "u": (4,) float32, "episode", "t"}
+    item = ds[0]        # {"It", "It1": (3, H, W) float32 in [0, 1], "u": (4,) float32, "episode", "t"}
     loader = torch.utils.data.DataLoader(ds, batch_size=32, shuffle=True, num_workers=2)
 
 Construction reads every file once (every CRC and the episode contract checked, as `read_raw` does)
@@ -132,25 +132,24 @@ def _episode_files(root: str | Path | Sequence[str | Path]) -> list[Path]:
 
 
 class PushTransitions(Dataset):
-    """Every executed push t of every episode as one transition (I_0, I_t, u_t, I_t+1), seen by `camera`.
+    """Every executed push t of every episode as one transition (I_t, u_t, I_t+1), seen by `camera`.
 
     root: a dataset folder (its `episode_*.mcap`, sorted; dataset.json is not needed), one episode
         file, or a list of files and folders.
     with_states: also return ground truth for evaluation (object poses, segmentations).
-    cache: keep each episode's decoded frames (uint8) after its first access; False decodes the three
+    cache: keep each episode's decoded frames (uint8) after its first access; False decodes the two
         PNGs of every item anew (slower, memory = the compressed frames only). Every DataLoader worker
         fills its own cache, and a pickled dataset (spawned workers) starts with an empty one.
 
     An item is a dict:
-        "I0", "It", "It1": float32 (3, H, W) in [0, 1], the episode's first frame and the frames
-            before and after push t (RGB, channels first).
+        "It", "It1": float32 (3, H, W) in [0, 1], the frames before and after push t (RGB, channels first).
         "u": float32 (4,), the push start and end (x0, y0, x1, y1) in normalised image coordinates of
             `camera` (data.coords: pixel centres 0 .. W - 1 -> -1 .. 1).
         "episode": int, the position of the episode in `self.episodes`; "t": int, the push index.
     with_states=True adds:
         "state_t", "state_t1": float32 (N, 7), object positions (m) and xyzw quaternions at frames t, t+1.
         "seg_t", "seg_t1": uint8 (H, W), the segmentations at frames t, t+1 (robot hidden).
-        "state_0": float32 (N, 7) and "seg_0": uint8 (H, W), the same at the episode's first frame I_0.
+        "state_0": float32 (N, 7) and "seg_0": uint8 (H, W), the same at the episode's first frame.
         "uv_prev", "uv_t", "uv_t1": float32 (N, 2), the object origins at frames t - 1 (t for t = 0), t and
             t + 1 projected into `camera`, in normalised image coordinates (the baselines' ground truth).
     With object counts that vary between episodes, batch with `collate_transitions` (pads the objects).
@@ -220,6 +219,11 @@ class PushTransitions(Dataset):
         return len(self._t_of)
 
     @property
+    def lengths(self) -> list[int]:
+        """Transitions per episode, in index order; an episode's items follow each other (t = 0, 1, ...)."""
+        return [e.transitions for e in self._entries]
+
+    @property
     def object_counts(self) -> list[int]:
         """The distinct object counts of the episodes, sorted (with_states only; [] otherwise)."""
         return sorted({e.objects for e in self._entries if e.objects is not None})
@@ -248,6 +252,12 @@ class PushTransitions(Dataset):
             return [stack[k] for k in frames]
         return [decode_png(self._entries[e].pngs[k]).transpose(2, 0, 1) for k in frames]
 
+    def episode_frames(self, episode: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every frame of one episode (T + 1, 3, H, W) float32 in [0, 1] and its pushes (T, 4), normalised."""
+        entry = self._entries[episode]
+        frames = np.stack(self._decoded(episode, range(entry.transitions + 1)))
+        return torch.from_numpy(frames.astype(np.float32) / np.float32(255)), torch.from_numpy(entry.u.copy())
+
     def __getitem__(self, index: int) -> dict:
         n = len(self)
         if not -n <= index < n:
@@ -255,8 +265,8 @@ class PushTransitions(Dataset):
         index = int(index) % n
         e, t = int(self._episode_of[index]), int(self._t_of[index])
         entry = self._entries[e]
-        i0, it, it1 = (torch.from_numpy(f.astype(np.float32) / np.float32(255)) for f in self._decoded(e, (0, t, t + 1)))
-        item = {"I0": i0, "It": it, "It1": it1, "u": torch.from_numpy(entry.u[t].copy()), "episode": e, "t": t}
+        it, it1 = (torch.from_numpy(f.astype(np.float32) / np.float32(255)) for f in self._decoded(e, (t, t + 1)))
+        item = {"It": it, "It1": it1, "u": torch.from_numpy(entry.u[t].copy()), "episode": e, "t": t}
         if self.with_states:
             item["state_0"] = torch.from_numpy(entry.states[0].copy())
             item["seg_0"] = torch.from_numpy(entry.seg[0].copy())

@@ -36,8 +36,12 @@ class Context:
         return self.rank == 0
 
     def shard(self, batch: list[int]) -> list[int]:
-        """This process's samples of a global batch."""
-        return batch[self.rank :: self.world] if self.active else batch
+        """This process's samples of a global batch: a contiguous share, so that the runs of consecutive
+        pushes a batch is made of (TrainConfig.window) stay whole when the share is a multiple of them."""
+        if not self.active:
+            return batch
+        n = len(batch) // self.world
+        return batch[self.rank * n : (self.rank + 1) * n]
 
     def barrier(self) -> None:
         if self.active:

@@ -43,8 +43,9 @@ def evaluate(model: KINet, dataset: PushTransitions, batch_size: int = 32, max_s
     size = model.config.image_size
     n = 0
     for items in _batches(dataset, batch_size, max_samples):
-        I0, It, It1, u = (torch.stack([it[k] for it in items]).to(device) for k in ("I0", "It", "It1", "u"))
-        out = model(I0, It, It1, u)
+        It, It1, u = (torch.stack([it[k] for it in items]).to(device) for k in ("It", "It1", "u"))
+        episode, t = (torch.tensor([it[k] for it in items]) for k in ("episode", "t"))
+        out = model(It, It1, u, episode, t)
         for k in LOSS_NAMES:
             sums[k] += float(out.losses[k]) * len(items)
         sums["kp_forward_px"] += float(out.kp_error_px) * len(items)

@@ -79,11 +79,22 @@ def episode_files(data: Path) -> list[Path]:
     return files
 
 
-def epoch_order(n: int, seed: int, epoch: int, batch_size: int) -> list[list[int]]:
-    """The batches of an epoch: a permutation from (seed, epoch) alone, the last partial batch dropped."""
+def epoch_order(lengths: list[int], seed: int, epoch: int, batch_size: int, window: int = 1) -> list[list[int]]:
+    """The batches of an epoch over episodes of `lengths` transitions (stored one episode after the
+    other, as PushTransitions holds them), from (seed, epoch) alone: each episode is cut into runs of
+    `window` consecutive transitions at an offset drawn per episode (the remainder is left for that
+    epoch), the runs are shuffled, and batch_size / window runs make a batch; the last partial batch
+    is dropped. window 1 is a plain permutation of the transitions."""
     g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
-    perm = torch.randperm(n, generator=g).tolist()
-    return [perm[i : i + batch_size] for i in range(0, n - batch_size + 1, batch_size)]
+    runs, start = [], 0
+    for n in lengths:
+        spare = n % window
+        offset = int(torch.randint(spare + 1, (1,), generator=g)) if spare else 0
+        runs += [list(range(start + s, start + s + window)) for s in range(offset, n - window + 1, window)]
+        start += n
+    order = torch.randperm(len(runs), generator=g).tolist()
+    per_batch = batch_size // window
+    return [[i for r in order[b : b + per_batch] for i in runs[r]] for b in range(0, len(order) - per_batch + 1, per_batch)]
 
 
 def _step_of(line: str) -> float:
@@ -168,14 +179,12 @@ class Trainer:
             self.scheduler.load_state_dict(checkpoint["scheduler"])
             self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint.get("best_score", checkpoint.get("best_coverage", -math.inf)))
             set_rng_state(checkpoint["rng"])
-        self.steps_per_epoch = len(self.train_set) // config.batch_size
+        self.steps_per_epoch = len(epoch_order(self.train_set.lengths, config.seed, 0, config.batch_size, config.window))
         if self.steps_per_epoch < 1:
             raise DatasetError(
-                f"--data {config.data}: {len(self.train_set)} training transitions, fewer than one batch of {config.batch_size}"
+                f"--data {config.data}: {len(self.train_set)} training transitions, fewer than one batch of {config.batch_size} in runs of {config.window} pushes"
             )
-        self.total_steps = config.epochs * self.steps_per_epoch
-        if config.max_steps is not None:
-            self.total_steps = min(self.total_steps, config.max_steps)
+        self.total_steps = config.epochs * self.steps_per_epoch if config.max_steps is None else config.max_steps
         self.dist.barrier()  # every process checked the run folder before process 0 writes into it
 
     # --- bookkeeping ------------------------------------------------------------------------------
@@ -236,7 +245,7 @@ class Trainer:
         while self.state.step < self.total_steps:
             epoch = self.state.step // self.steps_per_epoch
             self.state.epoch = epoch
-            batches = epoch_order(len(self.train_set), cfg.seed, epoch, cfg.batch_size)[self.state.step % self.steps_per_epoch :]
+            batches = epoch_order(self.train_set.lengths, cfg.seed, epoch, cfg.batch_size, cfg.window)[self.state.step % self.steps_per_epoch :]
             batches = [self.dist.shard(b) for b in batches]
             loader = DataLoader(self.train_set, batch_sampler=batches, generator=loader_generator, collate_fn=collate_transitions)
             t0 = time.perf_counter()

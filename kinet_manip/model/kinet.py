@@ -1,12 +1,12 @@
 """KINet: keypoints (f_kp), Transporter's bottleneck (f_rec), the keypoint graph and the probabilistic IN.
 
     model = KINet(ModelConfig())
-    out = model(I0, It, It1, u)            # training: out.losses["total"], out.kp_error_px, ...
+    out = model(It, It1, u, episode, t)    # training: out.losses["total"], out.kp_error_px, ...
     g = model.encode(images)               # planning: images (B, 3, H, W) -> Graph
     p = model.predict(g, pushes)           # one graph and M pushes (M, 4), or B graphs and B pushes
     img = model.render(It, p.xy_next)      # the frame those keypoints describe, drawn from It
 
-Only the image losses (L_rec, and the spread and separation terms on the heatmaps) train f_kp and
+Only the image losses (L_rec and the spread term on the heatmaps) train f_kp and
 f_rec. The graph modules see detached keypoints and features (the paper: detector errors are not
 backpropagated into the reasoning modules, nor the other way).
 """
@@ -25,7 +25,7 @@ from kinet_manip.model.interaction import InteractionNetwork, Prediction
 from kinet_manip.model.keypoints import KeypointDetector, Keypoints, gaussian_maps
 from kinet_manip.model.reconstruction import Decoder, carry, transport
 
-LOSS_NAMES = ("total", "rec", "spread", "separation", "fwd", "infer", "ctr")
+LOSS_NAMES = ("total", "rec", "spread", "fwd", "rollout", "infer", "ctr")
 
 
 @dataclass
@@ -97,43 +97,60 @@ class KINet(nn.Module):
         return (normalised + 1.0) * (self.config.image_size - 1) / 2.0
 
     # --- training --------------------------------------------------------------------------------
-    def forward(self, I0: torch.Tensor, It: torch.Tensor, It1: torch.Tensor, u: torch.Tensor) -> Output:
-        """Images (B, 3, H, W) in [0, 1] and pushes u (B, 4) normalised; returns losses and outputs.
-        L_rec draws I_t+1 from I_t (pairs "consecutive") or I_t from I_0 (pairs "first")."""
+    def forward(self, It: torch.Tensor, It1: torch.Tensor, u: torch.Tensor, episode: torch.Tensor | None = None,
+                t: torch.Tensor | None = None) -> Output:
+        """Images (B, 3, H, W) in [0, 1], pushes u (B, 4) normalised, and which episode and push index
+        each sample is (B,) (None: every sample its own episode at t = 0); returns losses and outputs.
+        L_rec draws I_t+1 from I_t (Transporter's pairs: only what the push moved differs). L_ctr takes
+        its negatives from the batch's other frames (config.negatives); L_rollout feeds predictions
+        back along the transitions of one episode that follow each other in the batch."""
         c = self.config
-        b = I0.shape[0]
-        if c.pairs == "consecutive":
-            both = self.detect(torch.cat([It, It1], dim=0))
-            kpt, kpt1 = both[:b], both[b:]
-            rendered = self.draw(kpt, kpt1)
-            target = It1
-            drawn = (kpt, kpt1)
-        else:
-            both = self.detect(torch.cat([I0, It], dim=0))
-            kp0, kpt = both[:b], both[b:]
-            with torch.no_grad():
-                kpt1 = self.detect(It1)
-            rendered = self.draw(kp0, kpt)
-            target = It
-            drawn = (kp0, kpt)
-        prediction = self.dynamics(self.graph(kpt), u)
-        zero = I0.new_zeros(())
+        b = It.shape[0]
+        episode = torch.arange(b, device=It.device) if episode is None else episode.to(It.device).long()
+        t = torch.zeros(b, dtype=torch.long, device=It.device) if t is None else t.to(It.device).long()
+        both = self.detect(torch.cat([It, It1], dim=0))
+        kpt, kpt1 = both[:b], both[b:]
+        rendered = self.draw(kpt, kpt1)
+        graph = self.graph(kpt)
+        prediction = self.dynamics(graph, u)
+        zero = It.new_zeros(())
+        if c.contrastive:
+            positive, allowed = losses.candidates(episode, t, c.negatives)
+            ctr = losses.contrastive(prediction.nodes_next, self.graph(both).nodes, positive, allowed, c.temperature)
         parts = {
-            "rec": losses.reconstruction(target, rendered),
-            "spread": losses.spread(torch.cat([a.spread for a in drawn]), c.sigma),
-            "separation": losses.separation(torch.cat([a.xy for a in drawn]), c.sigma),
+            "rec": losses.reconstruction(It1, rendered),
+            "spread": losses.spread(both.spread, c.sigma),
             "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
+            "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), losses.successors(episode, t)),
             "infer": prediction.kl,
-            "ctr": losses.contrastive(prediction.nodes_next, self.graph(kpt1).nodes, c.temperature) if c.contrastive and b > 1 else zero,
+            "ctr": ctr if c.contrastive else zero,
         }
-        weights = {"rec": c.w_rec, "spread": c.w_spread, "separation": c.w_separation, "fwd": c.w_fwd, "infer": c.w_infer, "ctr": c.w_ctr}
+        weights = {"rec": c.w_rec, "spread": c.w_spread, "fwd": c.w_fwd, "rollout": c.w_rollout, "infer": c.w_infer, "ctr": c.w_ctr}
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()
         return Output(parts, kpt, kpt1, rendered, prediction, error)
 
+    def rollout_error(self, graph: Graph, prediction: Prediction, u: torch.Tensor, target_xy: torch.Tensor,
+                      successor: torch.Tensor) -> torch.Tensor:
+        """L_rollout: from each sample, its prediction fed back (node_encoder on the predicted positions
+        and the start frame's features, as the planner rolls a sequence) through the pushes of the
+        transitions that follow it in the batch; the mean over steps 2, 3, ... of each step's
+        forward error against the detected keypoints. Zero when no sample has a successor."""
+        terms = []
+        index = torch.arange(len(successor), device=successor.device)
+        xy, visual = prediction.xy_next, graph.visual
+        while True:
+            keep = successor[index] >= 0
+            if not bool(keep.any()):
+                break
+            index, xy, visual = successor[index[keep]], xy[keep], visual[keep]
+            xy = self.dynamics(self.node_encoder(xy, visual), u[index]).xy_next
+            terms.append(losses.forward_error(xy, target_xy[index]))
+        return torch.stack(terms).mean() if terms else u.new_zeros(())
+
     def training_losses(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], dict[str, float]]:
         """The trainer's entry point, shared with the baselines: losses and the keypoint forward error."""
-        out = self(batch["I0"], batch["It"], batch["It1"], batch["u"])
+        out = self(batch["It"], batch["It1"], batch["u"], batch.get("episode"), batch.get("t"))
         return out.losses, {"kp_forward_px": float(out.kp_error_px)}
 
     def autoencoder_step(self, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -1,6 +1,6 @@
 """KINet's losses, each on (B, ...) tensors and returning a scalar.
 
-L_rec, spread and separation (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py),
+L_rec and spread (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py),
 L_ctr (InfoNCE over graphs).
 """
 
@@ -22,15 +22,6 @@ def spread(spreads: torch.Tensor, sigma: float) -> torch.Tensor:
     return torch.relu(spreads - sigma * 2**0.5).sum(dim=1).mean()
 
 
-def separation(xy: torch.Tensor, sigma: float) -> torch.Tensor:
-    """sum over keypoint pairs of exp(-d^2 / (2 sigma^2)) within each frame, averaged over the batch: keypoints
-    drawn on top of each other pay, so they do not all gather on one object."""
-    d2 = (xy[:, :, None] - xy[:, None]).pow(2).sum(-1)
-    k = xy.shape[1]
-    pairs = torch.triu(torch.ones(k, k, dtype=torch.bool, device=xy.device), diagonal=1)
-    return torch.exp(-d2[:, pairs] / (2 * sigma**2)).sum(-1).mean()
-
-
 def forward_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """sum_k ||x^_k - f_kp(I_t+1)_k||^2 averaged over the batch; the target is detached."""
     return ((predicted - target.detach()) ** 2).sum(dim=(1, 2)).mean()
@@ -43,7 +34,35 @@ def graph_similarity(a: torch.Tensor, b: torch.Tensor, temperature: float) -> to
     return torch.einsum("ikd,jkd->ij", a, b) / (a.shape[1] * temperature)
 
 
-def contrastive(predicted_nodes: torch.Tensor, next_nodes: torch.Tensor, temperature: float) -> torch.Tensor:
-    """InfoNCE: the predicted G^_t+1 of sample i should match the encoded G_t+1 of sample i, not of j."""
-    logits = graph_similarity(predicted_nodes, next_nodes, temperature)
-    return F.cross_entropy(logits, torch.arange(len(logits), device=logits.device))
+def candidates(episode: torch.Tensor, t: torch.Tensor, negatives: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """InfoNCE's candidate graphs for a batch whose graphs are [G_t of every sample, G_t+1 of every
+    sample] (2B columns). Returns each sample's positive column (B,), the first column that holds its
+    frame t + 1, and which columns it is scored against (B, 2B) bool: the positive and, as negatives,
+    every other frame once: of the same episode ("episode", the paper's G_tau, tau != t + 1), of other
+    episodes ("others"), or both."""
+    episode, t = episode.long(), t.long()
+    b = len(t)
+    col_episode = torch.cat([episode, episode])
+    col_frame = torch.cat([t, t + 1])
+    same_frame = (col_episode[:, None] == col_episode[None]) & (col_frame[:, None] == col_frame[None])
+    first = ~torch.tril(same_frame, diagonal=-1).any(dim=1)  # a frame seen twice counts once
+    is_next = (col_episode[None] == episode[:, None]) & (col_frame[None] == t[:, None] + 1)  # (B, 2B)
+    positive = (is_next & first[None]).float().argmax(dim=1)
+    same = col_episode[None] == episode[:, None]
+    pool = {"episode": same, "others": ~same, "both": torch.ones_like(same)}[negatives]
+    allowed = (pool & first[None] & ~is_next) | (torch.arange(2 * b, device=t.device)[None] == positive[:, None])
+    return positive, allowed
+
+
+def contrastive(predicted_nodes: torch.Tensor, graph_nodes: torch.Tensor, positive: torch.Tensor, allowed: torch.Tensor,
+                temperature: float) -> torch.Tensor:
+    """InfoNCE: the predicted G^_t+1 of sample i (B, K, D) should match its encoded G_t+1, column
+    positive[i] of graph_nodes (N, K, D), against the columns allowed[i] (`candidates`)."""
+    logits = graph_similarity(predicted_nodes, graph_nodes, temperature).masked_fill(~allowed, float("-inf"))
+    return F.cross_entropy(logits, positive)
+
+
+def successors(episode: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """(B,) the batch position of each sample's next transition (same episode, t + 1), or -1."""
+    match = (episode[:, None] == episode[None]) & (t[None] == t[:, None] + 1)
+    return torch.where(match.any(dim=1), match.float().argmax(dim=1), torch.full_like(t, -1)).long()

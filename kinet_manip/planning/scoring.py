@@ -1,9 +1,11 @@
 """Scores image-space pushes with a trained KINet: predicted graphs against the goal graph.
 
-The planner ranks pushes by how close the graph it predicts comes to the goal's: by corresponding
-keypoint positions, or by S(G^, G_goal), the similarity the contrastive loss trains
-(model/losses.graph_similarity). Every candidate of
-a step is predicted in one batched forward pass; sequences roll the prediction forward, re-encoding
+The planner ranks pushes by how close the graph it predicts comes to the goal's: by S(G^, G_goal),
+the similarity the contrastive loss trains (model/losses.graph_similarity), or by the distance of
+corresponding keypoints. Both compare keypoint k with the goal keypoint it is matched to: an
+assignment (Hungarian, on appearance and position) between the current keypoints and the goal's,
+since nothing makes the detector give an object the same index in two images. Every candidate of a
+step is predicted in one batched forward pass; sequences roll the prediction forward, re-encoding
 each predicted node from its predicted position and the current visual feature.
 """
 
@@ -11,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
+from torch.nn import functional as F
 
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.config import PLAN_SCORES
@@ -18,6 +22,16 @@ from kinet_manip.errors import ConfigError
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
+
+
+def match(graph: Graph, goal: Graph) -> np.ndarray:
+    """(K,) the goal keypoint matched to each keypoint of `graph` (one graph each): the assignment that
+    minimises the summed cosine distance of the pooled features plus half the position distance
+    (normalised units), so that appearance decides and position breaks ties between look-alikes."""
+    visual = 1.0 - F.normalize(graph.visual[0], dim=-1) @ F.normalize(goal.visual[0], dim=-1).T
+    distance = torch.cdist(graph.xy[0], goal.xy[0])
+    _, columns = linear_sum_assignment((visual + 0.5 * distance).cpu().numpy())
+    return columns
 
 
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -28,12 +42,10 @@ def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
 class GraphScorer:
     """A model and a goal: encodes observations and scores candidate pushes (higher is closer).
 
-    score "keypoints" (default): minus the mean distance between each predicted keypoint and the same
-    keypoint of the goal graph (normalised units); it relies on keypoint k marking the same object in
-    both images, which the detector learns (colour decides which keypoint takes an object). "graph":
-    S(G^, G_goal), the paper's similarity of node embeddings. Its contrastive training tells samples of
-    different episodes apart mostly by appearance, so it barely sees where things are: in closed loop
-    it moved objects away from their goals (README)."""
+    score "graph" (config.PLAN_SCORES): S(G^, G_goal), the paper's similarity of node embeddings, which
+    the contrastive loss trains to tell a graph from the other time steps of its episode. "keypoints":
+    minus the mean distance between each predicted keypoint and its matched goal keypoint
+    (normalised units). Either way the goal's keypoints are matched to the current ones (`match`)."""
 
     def __init__(self, model: KINet, goal_image: np.ndarray, score: str = "keypoints") -> None:
         if score not in PLAN_SCORES:
@@ -62,10 +74,15 @@ class GraphScorer:
 
     @torch.no_grad()
     def score_sequences(self, graph: Graph, sequences_px: np.ndarray) -> np.ndarray:
-        """(M,) scores of push sequences (M, H, 4) pixels: the graph after the last push against the goal."""
+        """(M,) scores of push sequences (M, H, 4) pixels from one graph: the graph after the last push
+        against the goal, keypoint k against the goal keypoint matched to k."""
+        if graph.xy.shape[0] != 1:
+            raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
+        columns = torch.from_numpy(match(graph, self.goal)).to(self.device)
+        goal_xy, goal_nodes = self.goal.xy[:, columns], self.goal.nodes[:, columns]
         m, horizon, _ = sequences_px.shape
         pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
-        current = graph.repeat(m) if graph.xy.shape[0] == 1 else graph
+        current = graph.repeat(m)
         prediction = None
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
@@ -73,8 +90,8 @@ class GraphScorer:
                 current = self.model.node_encoder(prediction.xy_next, current.visual)
         assert prediction is not None
         if self.score_kind == "keypoints":
-            return -(prediction.xy_next - self.goal.xy).norm(dim=-1).mean(dim=-1).cpu().numpy()
-        return graph_similarity(prediction.nodes_next, self.goal.nodes, self.model.config.temperature)[:, 0].cpu().numpy()
+            return -(prediction.xy_next - goal_xy).norm(dim=-1).mean(dim=-1).cpu().numpy()
+        return graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0].cpu().numpy()
 
     @torch.no_grad()
     def predicted_keypoints(self, graph: Graph, push_px: np.ndarray) -> np.ndarray:

@@ -42,7 +42,8 @@ FLIPPED_BACKGROUND_SHARE = 0.2
 
 
 def resolve_root(root: str | Path | None) -> Path:
-    """The YCB root: the argument, else $KINET_YCB_ROOT; it must exist and hold objects."""
+    """The YCB root, absolute: the argument, else $KINET_YCB_ROOT; it must exist and hold objects. A relative
+    root is taken from the working directory (MuJoCo would read it against the model's folder)."""
     if root is None:
         root = os.environ.get(YCB_ROOT_ENV)
     if root is None or str(root) == "":
@@ -54,7 +55,7 @@ def resolve_root(root: str | Path | None) -> Path:
         raise YCBError(
             f"YCB root {str(path)!r} holds no objects: expected <id>_<name>/{MESH_SUBDIR}/textured.obj"
         )
-    return path
+    return path.resolve()
 
 
 def list_objects(root: Path) -> list[str]:
