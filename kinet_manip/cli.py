@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shlex
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -41,3 +43,26 @@ def ycb_root_option(arena: str, root: Path | None) -> Path | None:
         return resolve_root(root).resolve()
     except YCBError as exc:
         raise YCBError(f"--ycb-root: {exc}") from None
+
+
+def given_options(parser: argparse.ArgumentParser, argv: list[str] | None) -> set[str]:
+    """The destinations of the options written on the command line (not left at their defaults)."""
+    saved = [(a, a.default) for a in parser._actions]
+    try:
+        for action, _ in saved:
+            action.default = argparse.SUPPRESS
+        return set(vars(parser.parse_args(argv)))
+    finally:
+        for action, default in saved:
+            action.default = default
+
+
+def python_command(module: str) -> str:
+    """`<this interpreter> -m module`, short when the interpreter lies under the working directory
+    (.venv/bin/python), so that a printed hint runs as written without an activated environment."""
+    exe = Path(sys.executable)
+    try:
+        exe = exe.relative_to(Path.cwd())
+    except ValueError:
+        pass
+    return f"{shlex.quote(str(exe))} -m {module}"

@@ -2,7 +2,7 @@
 
     python -m kinet_manip.collect                       # 3 blocks, top camera, 64x64: a small dataset in ~2 min
     python -m kinet_manip.collect --arena ycb --objects 2-4 --pushes 60 --episodes 100 --workers 2
-    python -m kinet_manip.collect --out logs/mine --resume   # continue an interrupted run
+    python -m kinet_manip.collect --out logs/mine --resume   # continue an interrupted run, its settings read back
     python -m kinet_manip.collect --backend ray --ray-address auto --workers 64 --episodes 10000   # on a Ray cluster
 
 Each episode's content depends only on --seed and its index, not on --backend, --workers or on resuming.
@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, ycb_root_option
+from kinet_manip.cli import Parser, fail, given_options, python_command, ycb_root_option
 from kinet_manip.config import (
     ARENAS,
     BACKGROUNDS,
@@ -25,6 +25,7 @@ from kinet_manip.config import (
     MAX_OBJECTS,
     CollectConfig,
 )
+from kinet_manip.data.schema import DATASET_INDEX
 from kinet_manip.errors import ConfigError, KinetError
 
 PROG = "python -m kinet_manip.collect"
@@ -43,7 +44,7 @@ def _objects(text: str) -> tuple[int, int]:
         raise ConfigError(f"objects must be N or A-B (e.g. 3 or 2-4), got {text!r}") from None
 
 
-def parse(argv: list[str] | None) -> argparse.Namespace:
+def parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--arena", default=DEFAULTS.arena, choices=ARENAS, help=f"{' or '.join(ARENAS)} (default {DEFAULTS.arena})")
@@ -53,7 +54,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help=f"executed pushes per episode; rejected draws are logged and redrawn (default {DEFAULTS.pushes}; the paper: 90 blocks, 60 YCB)")
     p.add_argument("--cameras", default=",".join(DEFAULTS.cameras),
                    help=f"comma-separated, from {', '.join(CAMERAS)}; pushes are logged in the first one's pixels (default {DEFAULTS.cameras[0]})")
-    p.add_argument("--image-size", type=int, default=DEFAULTS.image_size, help=f"square image side in pixels, 16-512 (default {DEFAULTS.image_size})")
+    p.add_argument("--image-size", type=int, default=DEFAULTS.image_size, help=f"square image side in pixels, a multiple of 4 from 16 to 512 (default {DEFAULTS.image_size})")
     p.add_argument("--geometry", default=DEFAULTS.geometry, help=f"blocks: {' or '.join(GEOMETRIES)} shapes (default {DEFAULTS.geometry})")
     p.add_argument("--background", default=DEFAULTS.background, help=f"table: {' or '.join(BACKGROUNDS)} texture per episode (default {DEFAULTS.background})")
     p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects folder for --arena ycb (default $KINET_YCB_ROOT)")
@@ -65,25 +66,48 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                    help="join the Ray cluster at ADDR (e.g. auto, or ray://head:10001) instead of starting a local one")
     p.add_argument("--seed", type=int, default=DEFAULTS.seed, help=f"run seed; episode i's seed derives from it and i (default {DEFAULTS.seed})")
     p.add_argument("--out", type=Path, default=None, help="dataset folder; must be new or empty unless --resume (default logs/collect/<arena>-<time>)")
-    p.add_argument("--resume", action="store_true", help="continue the dataset in --out: finished episodes are kept, the rest written")
-    return p.parse_args(argv)
+    p.add_argument("--resume", action="store_true",
+                   help="continue the dataset in --out with its recorded settings: finished episodes are kept, the rest "
+                        "written; an option given as well must agree with them (--episodes may grow the dataset)")
+    return p
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    args = parser().parse_args(argv)
+    args.given = given_options(parser(), argv)
+    return args
+
+
+def _recorded(out: Path | None) -> CollectConfig | None:
+    """The settings a dataset folder was collected with (its dataset.json), or None."""
+    if out is None or not (Path(out) / DATASET_INDEX).is_file():
+        return None
+    from kinet_manip.data.dataset_index import load_index
+
+    return load_index(Path(out) / DATASET_INDEX).config
 
 
 def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
-    """The validated config and output folder; raises KinetError (nothing is written)."""
-    ycb_root = ycb_root_option(args.arena, args.ycb_root)
-    config = CollectConfig(
-        arena=args.arena,
-        objects=_objects(args.objects),
-        episodes=args.episodes,
-        pushes=args.pushes,
-        geometry=args.geometry,
-        background=args.background,
-        cameras=tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
-        image_size=args.image_size,
-        ycb_root=ycb_root,
-        seed=args.seed,
-    )
+    """The validated config and output folder; raises KinetError (nothing is written). With --resume,
+    the settings not written on the command line are the dataset's recorded ones."""
+    values = {
+        "arena": args.arena,
+        "objects": _objects(args.objects),
+        "episodes": args.episodes,
+        "pushes": args.pushes,
+        "geometry": args.geometry,
+        "background": args.background,
+        "cameras": tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
+        "image_size": args.image_size,
+        "ycb_root": args.ycb_root,
+        "seed": args.seed,
+    }
+    recorded = _recorded(args.out) if args.resume else None
+    if recorded is not None:
+        given = getattr(args, "given", set(values))
+        values = {k: (v if k in given else getattr(recorded, k)) for k, v in values.items()}
+    values["ycb_root"] = ycb_root_option(values["arena"], values["ycb_root"])
+    config = CollectConfig(**values)
     if args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
     if args.ray_address is not None and args.backend != "ray":
@@ -107,7 +131,6 @@ def main(argv: list[str] | None = None) -> int:
         prepare_output(config, out, args.resume)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
-    given = sys.argv[1:] if argv is None else argv
     print(f"collecting {config.episodes} episodes x {config.pushes} pushes ({config.arena}, objects "
           f"{config.objects[0]}-{config.objects[1]}, cameras {','.join(config.cameras)}, {config.image_size} px) into {out}",
           flush=True)
@@ -115,10 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = collect(config, out, workers=args.workers, resume=args.resume, backend=args.backend, ray_address=args.ray_address)
     except KeyboardInterrupt:
-        again = " ".join(shlex.quote(a) for a in given if a != "--resume")
-        if "--out" not in given:
-            again += f" --out {shlex.quote(str(out))}"
-        print(f"\ninterrupted; finished episodes are kept in {out}. Continue with:\n  {PROG} {again} --resume", file=sys.stderr)
+        print(f"\ninterrupted; finished episodes are kept in {out}. Continue with:\n  {PROG} --out {shlex.quote(str(out))} --resume",
+              file=sys.stderr)
         return 130
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
@@ -129,9 +150,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{pushes} pushes) in {elapsed:.0f} s: {out}")
     for i, message in sorted(result.failed.items()):
         print(f"episode {i:06d} failed: {message}", file=sys.stderr)
-    print(f"summary and checks:  python -m kinet_manip.replay {shlex.quote(str(out))} --check")
-    print(f"view in rerun:       python -m kinet_manip.replay {shlex.quote(str(out))} --rerun {shlex.quote(str(out / 'episodes.rrd'))}"
-          f" && rerun {shlex.quote(str(out / 'episodes.rrd'))}")
+    replay, rrd = python_command("kinet_manip.replay"), shlex.quote(str(out / "episodes.rrd"))
+    print(f"summary and checks:  {replay} {shlex.quote(str(out))} --check")
+    print(f"view in rerun:       {replay} {shlex.quote(str(out))} --rerun {rrd} && {python_command('rerun')} {rrd}")
     return 1 if result.failed else 0
 
 

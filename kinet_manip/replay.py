@@ -17,7 +17,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail
+from kinet_manip.cli import Parser, fail, python_command
 from kinet_manip.errors import DatasetError, KinetError
 
 PROG = "python -m kinet_manip.replay"
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise DatasetError(f"{args.path}: no readable episode to show ({len(files)} file(s) bad)")
             if args.rerun is not None:
                 path = write_recording(good, args.rerun, model=model)
-                print(f"rerun recording of {len(good)} episode(s): {path} (open it with: rerun {args.rerun})")
+                print(f"rerun recording of {len(good)} episode(s): {path} (open it with: {python_command('rerun')} {args.rerun})")
             if args.spawn:
                 spawn_viewer(good, model=model)
         except KinetError as exc:

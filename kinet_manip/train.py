@@ -13,9 +13,10 @@ import argparse
 import os
 import shlex
 import sys
+import warnings
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail
+from kinet_manip.cli import Parser, fail, python_command
 from kinet_manip.config import MODELS, NEGATIVES, ModelConfig, TrainConfig
 from kinet_manip.errors import ConfigError, KinetError
 
@@ -85,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     from kinet_manip.learn.curves import plot_curves
     from kinet_manip.learn.trainer import CURVES, METRICS, Trainer
 
+    warnings.formatwarning = lambda message, category, *_: f"{PROG}: warning: {message}\n"  # one line, no source
     try:
         trainer = Trainer(build(args), resume=args.resume)
     except KinetError as exc:
@@ -117,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from kinet_manip.viz.rerun_metrics import write_metrics_recording
 
-        print(f"metrics in rerun: rerun {write_metrics_recording(cfg.out / METRICS, cfg.out / 'metrics.rrd')}")
+        print(f"metrics in rerun: {python_command('rerun')} {write_metrics_recording(cfg.out / METRICS, cfg.out / 'metrics.rrd')}")
     except KinetError:  # rerun-sdk is an optional extra
         pass
     keys = ("coverage", "on_object", "position_error_mm", "nothing_moves_mm", "kp_forward_px")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -246,7 +247,19 @@ def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(re
     assert "Traceback" not in err and not list(out.glob(".*.partial"))
     assert [e["file"] for e in index_episodes(out)] == [S.episode_name(0)]
     command = err.strip().splitlines()[-1].split()
-    assert command[:3] == ["python", "-m", "kinet_manip.collect"] and command[-1] == "--resume"
+    assert command == ["python", "-m", "kinet_manip.collect", "--out", str(out), "--resume"]
     again = run_collect(command[3:])
     assert again.returncode == 0, again.stderr
     assert decoded(out) == decoded(reference)
+
+
+def test_resume_reads_the_settings_back_and_refuses_an_option_that_disagrees(reference, tmp_path, capsys):
+    out = tmp_path / "data"
+    shutil.copytree(reference, out)
+    before = decoded(out)
+    assert collect_main(["--out", str(out), "--resume"]) == 0  # nothing but the folder: its settings are read back
+    assert "collecting 3 episodes x 2 pushes" in capsys.readouterr().out and decoded(out) == before
+    assert collect_main(["--out", str(out), "--resume", "--pushes", "6"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pushes: 2 there, 6 now" in err
+    assert len(index_episodes(out)) == 3 and decoded(out) == before

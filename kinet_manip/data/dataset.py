@@ -131,6 +131,15 @@ def _episode_files(root: str | Path | Sequence[str | Path]) -> list[Path]:
     return files
 
 
+def _describe(root: str | Path | Sequence[str | Path]) -> str:
+    """A root for a message: the path, or for a list of files the folder they share and how many."""
+    if not isinstance(root, (list, tuple)):
+        return str(root)
+    paths = [Path(r) for r in root]
+    folders = sorted({str(p.parent) for p in paths})
+    return f"{len(paths)} episode files in {folders[0]}" if len(folders) == 1 else f"{len(paths)} episode files in {len(folders)} folders"
+
+
 class PushTransitions(Dataset):
     """Every executed push t of every episode as one transition (I_t, u_t, I_t+1), seen by `camera`.
 
@@ -199,7 +208,7 @@ class PushTransitions(Dataset):
         self._t_of = np.concatenate([np.arange(n) for n in counts]) if len(counts) else np.zeros(0, np.int64)
         if len(self._t_of) == 0:
             raise DatasetError(
-                f"{root}: no usable transitions ({len(files)} episode files, {len(self.skipped)} skipped, "
+                f"{_describe(root)}: no usable transitions ({len(files)} episode files, {len(self.skipped)} skipped, "
                 f"{len(self._entries)} usable with {int(counts.sum())} executed pushes)"
             )
         self._frames: dict[int, np.ndarray] = {}

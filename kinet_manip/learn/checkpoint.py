@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from kinet_manip.data import schema as S
 from kinet_manip.errors import CheckpointError, DatasetError
 
 __all__ = [
@@ -50,6 +51,8 @@ FINGERPRINT_TAIL = 64  # bytes: an MCAP file ends with its footer (summary offse
 
 # --- save / load ------------------------------------------------------------------------------------------
 
+
+ZIP_MAGIC = b"PK\x03\x04"
 
 def make_state(**parts: Any) -> dict:
     """The dict to save: ``parts`` (model, optimizer, scheduler, rng, step, epoch, config, ...) plus the format tag."""
@@ -121,9 +124,13 @@ def load_checkpoint(path: Path, map_location: Any = "cpu", check_crc: bool = Tru
         raise CheckpointError(f"no checkpoint at {path}" + (" (a folder)" if path.is_dir() else ""))
     try:
         with open(path, "rb") as f:
-            f.read(1)
+            head = f.read(len(S.MCAP_MAGIC))
     except OSError as e:
         raise CheckpointError(f"{path}: cannot read the checkpoint ({e})") from e
+    if head == S.MCAP_MAGIC:
+        raise CheckpointError(f"{path} is an episode file (MCAP), not a checkpoint; pass a training run folder or its best.pt")
+    if len(head) >= 4 and not head.startswith(ZIP_MAGIC):
+        raise CheckpointError(f"{path}: not a checkpoint (checkpoints are torch zip archives; this file starts with {head[:4]!r})")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:

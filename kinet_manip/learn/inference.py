@@ -14,6 +14,7 @@ import torch
 
 from kinet_manip.config import ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
+from kinet_manip.data import schema as S
 from kinet_manip.data.reader import Episode
 from kinet_manip.errors import CameraError, CheckpointError, ConfigError
 from kinet_manip.learn.checkpoint import load_checkpoint
@@ -28,6 +29,9 @@ def checkpoint_path(path: str | Path) -> Path:
         for name in ("best.pt", "last.pt"):
             if (path / name).is_file():
                 return path / name
+        if (path / S.DATASET_INDEX).is_file() or any(path.glob(S.EPISODE_GLOB)):
+            raise CheckpointError(f"{path} is a dataset folder, not a training run; train one with "
+                                  f"python -m kinet_manip.train --data {path} --out RUN")
         raise CheckpointError(f"no checkpoint at {path} (neither best.pt nor last.pt)")
     return path
 
