@@ -74,3 +74,7 @@ class DatasetError(KinetError):
 
 class CheckpointError(KinetError):
     """A checkpoint is missing, truncated or unreadable, or does not fit the run (config, data)."""
+
+
+class RunFolderBusy(KinetError):
+    """Another live process holds the run folder (runfolder.RunLock); nothing was touched."""

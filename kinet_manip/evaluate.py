@@ -22,6 +22,7 @@ from pathlib import Path
 
 from kinet_manip.cli import Parser, fail, ycb_root_option
 from kinet_manip.errors import ConfigError, KinetError
+from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy
 
 PROG = "python -m kinet_manip.evaluate"
 CONFIG = "config.json"
@@ -65,8 +66,9 @@ def _check_folder(out: Path, settings: dict) -> None:
     """Refuse a file, or a folder an evaluation at other settings wrote; writes nothing."""
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a folder")
+    refuse_if_busy(out)
     path = out / CONFIG
-    if out.is_dir() and any(out.iterdir()):
+    if out.is_dir() and not is_empty(out):
         try:
             previous = json.loads(path.read_text())
         except (OSError, ValueError):
@@ -99,19 +101,21 @@ def main(argv: list[str] | None = None) -> int:
         np.finfo(dtype)
     torch.set_flush_denormal(True)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    from kinet_manip.data.writer import write_json_atomic
+    from kinet_manip.runfolder import write_json_atomic
     from kinet_manip.experiments.work import Workspace
 
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / CONFIG, settings)
     quiet = open(os.devnull, "w") if scale.name == "tiny" else None
-    ws = Workspace(scale, out, ycb_root, log=lambda line: print(line, flush=True), stream=quiet)
     t0 = time.perf_counter()
     try:
-        for name in names:
-            print(f"== {name} ({scale.name} scale)", flush=True)
-            EXPERIMENTS[name](ws)
-            print(f"{name}: {out / (name + '.md')}", flush=True)
+        with RunLock(out, PROG):  # a second evaluation on this folder stops here, before touching anything
+            write_json_atomic(out / CONFIG, settings)
+            ws = Workspace(scale, out, ycb_root, log=lambda line: print(line, flush=True), stream=quiet)
+            for name in names:
+                print(f"== {name} ({scale.name} scale)", flush=True)
+                EXPERIMENTS[name](ws)
+                print(f"{name}: {out / (name + '.md')}", flush=True)
+            parts = [(out / f"{n}.md").read_text() for n in EXPERIMENTS if (out / f"{n}.md").is_file()]
+            atomic_write(out / RESULTS, f"# Results at {scale.name} scale\n\n" + "\n".join(parts))
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished parts are kept in {out}. Run the same command to continue.", file=sys.stderr)
         return 130
@@ -120,10 +124,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if quiet is not None:
             quiet.close()
-    parts = [(out / f"{n}.md").read_text() for n in EXPERIMENTS if (out / f"{n}.md").is_file()]
-    tmp = out / f".{RESULTS}.{os.getpid()}.tmp"
-    tmp.write_text(f"# Results at {scale.name} scale\n\n" + "\n".join(parts))
-    tmp.replace(out / RESULTS)
     print(f"took {time.perf_counter() - t0:.0f} s; {out / RESULTS}")
     return 0
 

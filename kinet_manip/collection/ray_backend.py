@@ -21,7 +21,7 @@ from pathlib import Path
 from kinet_manip.collection.episode import EpisodeStats, write_episode
 from kinet_manip.config import CollectConfig
 from kinet_manip.data import schema as S
-from kinet_manip.data.writer import fsync_dir
+from kinet_manip.runfolder import fsync_dir
 from kinet_manip.errors import ConfigError, KinetError
 
 MAX_RETRIES = 3

@@ -20,6 +20,9 @@ from kinet_manip.config import CollectConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset_index import DatasetIndex, load_index, write_index
 from kinet_manip.errors import DatasetError, EpisodeError, KinetError
+from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy
+
+COMMAND = "python -m kinet_manip.collect"
 
 
 @dataclass
@@ -31,10 +34,6 @@ class CollectionResult:
     failed: dict[int, str] = field(default_factory=dict)
 
 
-def _is_empty(folder: Path) -> bool:
-    return not any(folder.iterdir())
-
-
 def prepare_output(config: CollectConfig, out: Path, resume: bool) -> DatasetIndex:
     """Check `out` for this run and return the index to continue from; writes nothing.
 
@@ -44,7 +43,8 @@ def prepare_output(config: CollectConfig, out: Path, resume: bool) -> DatasetInd
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise DatasetError(f"--out {out} is a file, not a folder")
-    if not out.exists() or _is_empty(out):
+    refuse_if_busy(out)
+    if not out.exists() or is_empty(out):
         return DatasetIndex(config=config, episodes={})
     index_path = out / S.DATASET_INDEX
     if not resume:
@@ -122,13 +122,15 @@ def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = F
         raise DatasetError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise DatasetError(f"--workers must be a positive integer, got {workers!r}")
-    index = prepare_output(config, out, resume)
-    if backend == "ray":
-        from kinet_manip.collection.ray_backend import session
+    prepare_output(config, out, resume)
+    with RunLock(out, COMMAND):  # a second collect on this folder stops here, before touching anything
+        index = prepare_output(config, out, resume)  # again: another run may have added episodes meanwhile
+        if backend == "ray":
+            from kinet_manip.collection.ray_backend import session
 
-        with session(workers, ray_address):  # joined before anything is written
-            return _collect(config, out, workers, index, progress, backend)
-    return _collect(config, out, workers, index, progress, backend)
+            with session(workers, ray_address):  # joined before anything is written
+                return _collect(config, out, workers, index, progress, backend)
+        return _collect(config, out, workers, index, progress, backend)
 
 
 def _collect(config: CollectConfig, out: Path, workers: int, index: DatasetIndex, progress: Progress | None,

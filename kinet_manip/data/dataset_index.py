@@ -11,7 +11,7 @@ from pathlib import Path
 
 from kinet_manip.config import CollectConfig
 from kinet_manip.data import schema as S
-from kinet_manip.data.writer import write_json_atomic
+from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.errors import ConfigError, DatasetError
 
 INDEX_FORMAT = "kinet_manip.dataset"

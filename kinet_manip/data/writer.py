@@ -27,6 +27,7 @@ from mcap_protobuf.schema import register_schema
 from PIL import Image
 
 from kinet_manip.data import schema as S
+from kinet_manip.runfolder import fsync_dir
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -218,23 +219,3 @@ class EpisodeWriter:
         else:
             self.discard()
 
-
-def fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_json_atomic(path: Path, payload: dict) -> None:
-    """Replace `path` with `payload` so that a reader sees the old or the new file, never half of one."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=1, sort_keys=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fsync_dir(path.parent)

@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from kinet_manip.data.writer import write_json_atomic
+from kinet_manip.runfolder import atomic_write, write_json_atomic
 from kinet_manip.experiments import paper
 from kinet_manip.experiments.work import Workspace
 
@@ -62,9 +62,7 @@ def _write(ws: Workspace, name: str, result: dict, markdown: str) -> str:
     result.update(experiment=name, scale=ws.scale.name, seconds=ws.seconds_used())
     markdown += f"\nCompute here: {result['seconds']:.0f} s (its datasets, training and runs, over every sitting).\n"
     write_json_atomic(ws.out / f"{name}.json", result)
-    tmp = ws.out / f".{name}.md.tmp"
-    tmp.write_text(markdown)
-    tmp.replace(ws.out / f"{name}.md")
+    atomic_write(ws.out / f"{name}.md", markdown)
     return markdown
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TextIO
 
 from kinet_manip.config import CollectConfig, ModelConfig, PlanConfig, TrainConfig
-from kinet_manip.data.writer import write_json_atomic
+from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.errors import DatasetError
 from kinet_manip.experiments.scales import Scale
 

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from kinet_manip.data import schema as S
+from kinet_manip.runfolder import fsync_dir
 from kinet_manip.errors import CheckpointError, DatasetError
 
 __all__ = [
@@ -89,22 +90,8 @@ def save_checkpoint(path: Path, state: dict) -> Path:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     return path
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename in ``folder`` durable (a no-op where folders cannot be opened, e.g. Windows)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def load_checkpoint(path: Path, map_location: Any = "cpu", check_crc: bool = True) -> dict:

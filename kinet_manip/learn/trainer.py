@@ -22,7 +22,7 @@ from torch.utils.data import DataLoader
 from kinet_manip.config import TrainConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
-from kinet_manip.data.writer import write_json_atomic
+from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy, write_json_atomic
 from kinet_manip.errors import CheckpointError, ConfigError, DatasetError
 from kinet_manip.learn.checkpoint import (
     config_differences,
@@ -132,7 +132,8 @@ class Trainer:
         out = Path(config.out)
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out} is a file, not a run folder")
-        if not resume and out.exists() and any(out.iterdir()):
+        refuse_if_busy(out)
+        if not resume and out.exists() and not is_empty(out):
             raise ConfigError(f"--out {out} already holds a run; pass --resume to continue it, or choose another folder")
         self.files = files
         self.fingerprint = data_fingerprint(files)
@@ -198,9 +199,7 @@ class Trainer:
         metrics = self.out / METRICS
         if metrics.exists():  # drop rows written after the checkpoint we resume from
             keep = [line for line in metrics.read_text().splitlines() if _step_of(line) <= self.state.step]
-            tmp = metrics.with_name(f".{METRICS}.tmp")
-            tmp.write_text("".join(line + "\n" for line in keep))
-            tmp.replace(metrics)
+            atomic_write(metrics, "".join(line + "\n" for line in keep))
 
     def _log(self, row: dict) -> None:
         if not self.dist.main:
@@ -235,7 +234,18 @@ class Trainer:
 
     # --- training ---------------------------------------------------------------------------------
     def run(self) -> dict:
-        """Train to total_steps (resuming from the restored step); returns the last validation row."""
+        """Train to total_steps (resuming from the restored step); returns the last validation row.
+        The run folder is locked meanwhile (process 0's): a second trainer on it gets RunFolderBusy."""
+        lock = RunLock(self.out, "python -m kinet_manip.train") if self.dist.main else None
+        if lock is not None:
+            lock.acquire()
+        try:
+            return self._run()
+        finally:
+            if lock is not None:
+                lock.release()
+
+    def _run(self) -> dict:
         self._prepare_run_folder()
         cfg = self.config
         last_val: dict = {}

@@ -19,7 +19,7 @@ from pathlib import Path
 from kinet_manip.config import CollectConfig, PlanConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset_index import DatasetIndex, write_index
-from kinet_manip.data.writer import write_json_atomic
+from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy, write_json_atomic
 from kinet_manip.errors import DatasetError, EpisodeError
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import EpisodeOutcome, write_episode
@@ -35,7 +35,8 @@ def prepare_output(config: PlanConfig, resume: bool) -> None:
     out = config.out
     if out.exists() and not out.is_dir():
         raise DatasetError(f"--out {out} is a file, not a folder")
-    if not out.exists() or not any(out.iterdir()):
+    refuse_if_busy(out)
+    if not out.exists() or is_empty(out):
         return
     if not resume:
         raise DatasetError(f"--out {out} is not empty; pass --resume to continue that run, or choose another folder")
@@ -76,32 +77,33 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
     """Run every planner over episodes 0 .. episodes - 1 (skipping finished ones); returns the summary."""
     from kinet_manip.data.reader import read_raw
 
-    out = config.out
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / CONFIG, config.to_json())
-    outcomes: dict[str, list[EpisodeOutcome]] = {}
-    for planner in config.planners:
-        folder = out / planner
-        folder.mkdir(exist_ok=True)
-        for partial in folder.glob(".episode_*.mcap.partial"):
-            partial.unlink()
-        index = DatasetIndex(config=_dataset_config(config), episodes={})
-        outcomes[planner] = []
-        for i in range(config.episodes):
-            outcome = _finished(folder, i)
-            if outcome is None:
-                outcome = write_episode(config, model, planner, i, folder)
-                done = "done"
-            else:
-                done = "found finished"
-            index.add_file(Path(outcome.path), read_raw(outcome.path))
-            write_index(folder, index)
-            outcomes[planner].append(outcome)
-            mean = outcome.distances.mean(axis=1) * 1e3
-            report(f"{planner} episode {i + 1}/{config.episodes} {done}: {mean[0]:.0f} -> {mean[-1]:.0f} mm "
-                   f"({change_text(mean[0], mean[-1])}), {len(outcome.pushes)} steps")
-    summary = summarise(outcomes)
-    summary["config"] = config.to_json()
-    write_json_atomic(out / SUMMARY, summary)
-    plot_distance(summary, out / PLOT, f"{config.objects} {config.arena}, {config.geometry} geometry, {config.camera} view")
-    return summary
+    with RunLock(config.out, "python -m kinet_manip.plan"):  # a second plan on this folder stops here
+        out = config.out
+        out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out / CONFIG, config.to_json())
+        outcomes: dict[str, list[EpisodeOutcome]] = {}
+        for planner in config.planners:
+            folder = out / planner
+            folder.mkdir(exist_ok=True)
+            for partial in folder.glob(".episode_*.mcap.partial"):
+                partial.unlink()
+            index = DatasetIndex(config=_dataset_config(config), episodes={})
+            outcomes[planner] = []
+            for i in range(config.episodes):
+                outcome = _finished(folder, i)
+                if outcome is None:
+                    outcome = write_episode(config, model, planner, i, folder)
+                    done = "done"
+                else:
+                    done = "found finished"
+                index.add_file(Path(outcome.path), read_raw(outcome.path))
+                write_index(folder, index)
+                outcomes[planner].append(outcome)
+                mean = outcome.distances.mean(axis=1) * 1e3
+                report(f"{planner} episode {i + 1}/{config.episodes} {done}: {mean[0]:.0f} -> {mean[-1]:.0f} mm "
+                       f"({change_text(mean[0], mean[-1])}), {len(outcome.pushes)} steps")
+        summary = summarise(outcomes)
+        summary["config"] = config.to_json()
+        write_json_atomic(out / SUMMARY, summary)
+        plot_distance(summary, out / PLOT, f"{config.objects} {config.arena}, {config.geometry} geometry, {config.camera} view")
+        return summary

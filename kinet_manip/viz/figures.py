@@ -3,9 +3,10 @@ and saved atomically, so that a viewer never sees half a PNG."""
 
 from __future__ import annotations
 
-import contextlib
-import os
+import io
 from pathlib import Path
+
+from kinet_manip.runfolder import atomic_write
 
 
 def new_figure(width: float, height: float):
@@ -19,15 +20,9 @@ def new_figure(width: float, height: float):
 
 
 def save_png(fig, out_png: Path) -> Path:
-    """Write `fig` to `out_png` through a temporary name and os.replace; returns `out_png`."""
+    """Write `fig` to `out_png` atomically (runfolder.atomic_write); returns `out_png`."""
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(f".{out_png.name}.tmp-{os.getpid()}")
-    try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, out_png)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    return out_png
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    return atomic_write(out_png, buffer.getvalue())

@@ -1,0 +1,110 @@
+"""Run folders: crash-safe writes and one writer at a time.
+
+    with RunLock(out, "python -m kinet_manip.collect"):   # a second writer gets RunFolderBusy
+        atomic_write(out / "summary.json", text)           # readers see the old file or the new one
+
+The lock is an exclusive `flock` on `<folder>/.lock`, held for the life of the run. The kernel drops
+it when its process ends in any way (kill -9 included), so a lock left by a dead run is simply taken
+by the next one; the file stays, holding the last holder's pid and command for the message.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from pathlib import Path
+
+from kinet_manip.errors import RunFolderBusy
+
+LOCK_NAME = ".lock"
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a rename or a new file in `path` durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, data: bytes | str) -> Path:
+    """Replace `path` with `data` so that a reader sees the old or the new file, never half of one:
+    a temporary name in the same folder, fsync, rename, fsync of the folder."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    fsync_dir(path.parent)
+    return path
+
+
+def write_json_atomic(path: Path, payload: dict) -> Path:
+    """`atomic_write` of `payload` as indented, key-sorted JSON."""
+    return atomic_write(path, json.dumps(payload, indent=1, sort_keys=True) + "\n")
+
+
+def is_empty(folder: Path) -> bool:
+    """No entries but a lock file left by an earlier run."""
+    return all(p.name == LOCK_NAME for p in Path(folder).iterdir())
+
+
+def refuse_if_busy(folder: Path) -> None:
+    """RunFolderBusy if a live process holds `folder`'s lock; creates nothing. Checked before a folder's
+    contents are judged, so that a run in progress is reported as such, not as a half-made folder."""
+    path = Path(folder) / LOCK_NAME
+    if not path.is_file():
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise RunFolderBusy(f"{folder} is in use by {_holder(fd)}; wait for it to finish or stop it") from None
+    finally:
+        os.close(fd)
+
+
+def _holder(fd: int) -> str:
+    return os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+
+
+class RunLock:
+    """An exclusive lock on a run folder for as long as the context (or `release`) lasts; creates the
+    folder. RunFolderBusy, naming the holder's pid and command, if another process holds it."""
+
+    def __init__(self, folder: Path, command: str) -> None:
+        self.folder = Path(folder)
+        self.command = command
+        self._fd: int | None = None
+
+    def acquire(self) -> RunLock:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _holder(fd)
+            os.close(fd)
+            raise RunFolderBusy(f"{self.folder} is in use by {holder}; wait for it to finish or stop it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"process {os.getpid()} ({self.command})\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing drops the flock
+            self._fd = None
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()

@@ -1,0 +1,88 @@
+"""Run folders: atomic writes, and one writer per folder (a second process is refused, a dead one's lock is taken)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from kinet_manip.errors import KinetError, RunFolderBusy
+from kinet_manip.runfolder import LOCK_NAME, RunLock, atomic_write, is_empty, write_json_atomic
+
+HOLD = "import sys, time; from kinet_manip.runfolder import RunLock; RunLock(sys.argv[1], 'the holder').acquire(); print('held', flush=True); time.sleep(120)"
+
+
+def hold(folder: Path) -> subprocess.Popen:
+    """Another process holding `folder`'s lock until killed."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(folder)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_atomic_writes_replace_whole_files_and_leave_no_temporaries(tmp_path):
+    path = atomic_write(tmp_path / "a.txt", "one")
+    atomic_write(path, b"two")
+    write_json_atomic(tmp_path / "b.json", {"z": 1, "a": [1, 2]})
+    assert path.read_text() == "two" and json.loads((tmp_path / "b.json").read_text()) == {"z": 1, "a": [1, 2]}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.json"]
+
+
+def test_a_second_process_is_refused_naming_the_holder_and_a_killed_holders_lock_is_taken(tmp_path):
+    folder = tmp_path / "run"
+    proc = hold(folder)
+    try:
+        with pytest.raises(RunFolderBusy, match=rf"{folder} is in use by process {proc.pid} \(the holder\)") as info:
+            RunLock(folder, "me").acquire()
+        assert isinstance(info.value, KinetError)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    with RunLock(folder, "me"):  # the kernel dropped the dead holder's lock
+        assert (folder / LOCK_NAME).read_text() == f"process {os.getpid()} (me)\n"
+    assert is_empty(folder)  # the lock file alone does not make a folder a run
+
+
+def test_a_second_collect_on_a_folder_in_use_exits_2_and_touches_nothing(tmp_path, capsys):
+    from kinet_manip.collect import main as collect_main
+
+    out = tmp_path / "data"
+    out.mkdir()
+    partial = out / ".episode_000000.mcap.partial"
+    partial.write_bytes(b"being written by the other run")
+    proc = hold(out)
+    try:
+        code = collect_main(["--episodes", "1", "--pushes", "1", "--out", str(out), "--resume"])
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and f"is in use by process {proc.pid}" in err, err
+    assert sorted(p.name for p in out.iterdir()) == [".episode_000000.mcap.partial", LOCK_NAME] and partial.read_bytes().startswith(b"being")
+
+
+def test_a_second_trainer_on_a_run_in_use_exits_2(tmp_path, capsys):
+    """The trainer takes the lock before its first write; a folder held by another process is refused."""
+    from kinet_manip.collection.episode import write_episode
+    from kinet_manip.config import CollectConfig
+    from kinet_manip.train import main as train_main
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for i in range(2):
+        write_episode(CollectConfig(pushes=4, cameras=("top",), image_size=32, seed=5), i, data)
+    run = tmp_path / "run"
+    proc = hold(run)
+    try:
+        code = train_main(["--data", str(data), "--out", str(run), "--max-steps", "1", "--batch-size", "4", "--keypoints", "4",
+                           "--val-fraction", "0"])
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    err = capsys.readouterr().err
+    assert code == 2 and err.strip().endswith(f"is in use by process {proc.pid} (the holder); wait for it to finish or stop it"), err
+    assert sorted(p.name for p in run.iterdir()) == [LOCK_NAME]
