@@ -141,6 +141,9 @@ KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
 BASELINE_MODELS = ("forw", "forwinv", "in", "visin")
 MODELS = KINET_MODELS + BASELINE_MODELS
 NEGATIVES = ("episode", "others", "both")
+# Removed ModelConfig options, each with the value under which a checkpoint trained with it is this
+# version's model: the bottleneck drew consecutive frames, and no repulsion acted on the keypoints.
+RETIRED = {"pairs": "consecutive", "w_separation": 0.0}
 
 
 @dataclass(frozen=True)
@@ -254,6 +257,9 @@ class ModelConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> "ModelConfig":
+        """The config a checkpoint recorded. Options removed since then load when they hold the value
+        that behaves as this version does (RETIRED); any other unknown setting is refused."""
+        d = {k: v for k, v in d.items() if not (k in RETIRED and v == RETIRED[k])}
         unknown = sorted(set(d) - {f.name for f in fields(cls)})
         if unknown:
             raise ConfigError(f"model settings {', '.join(unknown)} belong to an earlier keypoint detector that this version "

@@ -129,6 +129,15 @@ def test_a_checkpoint_of_an_earlier_detector_is_refused_by_name(data, tmp_path):
     torch.save(saved, run / LAST)
     with pytest.raises(CheckpointError, match="model settings competition belong to an earlier keypoint detector"):
         load_model(run / LAST)
+    del saved["config"]["model"]["competition"]
+    saved["config"]["model"].update(pairs="consecutive", w_separation=0.0)  # removed options at their neutral values
+    torch.save(saved, run / LAST)
+    model = load_model(run / LAST)
+    assert all(torch.equal(v, saved["model"][k]) for k, v in model.state_dict().items())
+    saved["config"]["model"]["pairs"] = "first"
+    torch.save(saved, run / LAST)
+    with pytest.raises(CheckpointError, match="model settings pairs belong to an earlier keypoint detector"):
+        load_model(run / LAST)
 
 
 def _code(argv: list[str]) -> int:
