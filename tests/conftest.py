@@ -21,6 +21,20 @@ def ycb_root() -> Path:
     return root
 
 
+@pytest.fixture(scope="session")
+def blocks32(tmp_path_factory) -> Path:
+    """Three 32 px episodes of 5 pushes on 3 blocks (top camera, seed 2): 15 transitions, shared by
+    every module that trains on a tiny dataset. Read-only: copy it before changing anything."""
+    from kinet_manip.collection.episode import write_episode
+    from kinet_manip.config import CollectConfig
+
+    folder = tmp_path_factory.mktemp("blocks32")
+    config = CollectConfig(pushes=5, cameras=("top",), image_size=32, seed=2)
+    for i in range(3):
+        write_episode(config, i, folder)
+    return folder
+
+
 @pytest.fixture(scope="module")
 def one_block():
     """A world with one training block, arm at home, block at rest."""

@@ -30,13 +30,8 @@ def tiny(model: str) -> ModelConfig:
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    """Three 32 px episodes of 5 pushes on 3 blocks."""
-    folder = tmp_path_factory.mktemp("blocks")
-    config = CollectConfig(pushes=5, cameras=("top",), image_size=SIZE, seed=2)
-    for i in range(3):
-        write_episode(config, i, folder)
-    return folder
+def data(blocks32) -> Path:
+    return blocks32
 
 
 @pytest.fixture(scope="module")

@@ -25,13 +25,8 @@ LOSSES = ("total", "rec", "spread", "fwd", "rollout", "infer", "ctr", "kp_forwar
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    """Three 32 px episodes of 5 pushes: 15 transitions."""
-    folder = tmp_path_factory.mktemp("data")
-    config = CollectConfig(pushes=5, cameras=("top",), image_size=32, seed=2)
-    for i in range(3):
-        write_episode(config, i, folder)
-    return folder
+def data(blocks32) -> Path:
+    return blocks32
 
 
 def config(data: Path, out: Path, **kw) -> TrainConfig:
