@@ -19,7 +19,7 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	$(PY) -m kinet_manip.collect
+	$(PY) -m kinet_manip.demo
 
 test: $(VENV)/.installed
 	$(PY) -m pytest -q
@@ -33,4 +33,4 @@ bench: $(VENV)/.installed
 	$(PY) bench/loader_throughput.py
 
 clean:
-	rm -rf $(VENV) logs/demo logs/collect
+	rm -rf $(VENV) logs/demo-* logs/collect

@@ -1,87 +1,100 @@
-"""A short push demo: a 3-block world, a few random pushes, what each did, and the images.
+"""The whole loop in about a minute: collect a small dataset, check it, plan with the shipped model,
+and write the pictures and recordings to look at.
 
-    python -m kinet_manip.demo [--pushes N] [--seed S] [--out DIR]
+    python -m kinet_manip.demo                     # what `make demo` runs, into logs/demo-<date>-<time>/
+    python -m kinet_manip.demo --episodes 8 --steps 40 --out logs/demo-mine
 
-A quick look at the push primitive; `make demo` runs `python -m kinet_manip.collect`.
+Writes under --out: data/ (the episodes, as `collect` writes them), pushes.png (episode 0's frames with
+the pushes between them), episodes.rrd, plan/ (as `plan` writes it: summary, distance plot, the
+episode and its goal / start / final picture) and plan.rrd; then prints the commands that open them.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import shlex
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+from kinet_manip.cli import Parser, fail, python_command
+from kinet_manip.errors import CheckpointError, ConfigError, KinetError
 
-from kinet_manip.errors import KinetError
+PROG = "python -m kinet_manip.demo"
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m kinet_manip.demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--pushes", type=int, default=5, help="random pushes to execute (default 5)")
-    parser.add_argument("--objects", type=int, default=3, help="blocks on the table, 1-5 (default 3)")
-    parser.add_argument("--seed", type=int, default=0, help="world and policy seed (default 0)")
-    parser.add_argument("--out", type=Path, default=Path("logs/demo"), help="where the PNGs go (default logs/demo)")
-    return parser.parse_args(argv)
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--episodes", type=int, default=4, help="episodes to collect (default 4)")
+    p.add_argument("--pushes", type=int, default=10, help="random pushes per episode (default 10)")
+    p.add_argument("--steps", type=int, default=20, help="steps of the planned episode (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="collection and planning seed (default 0)")
+    p.add_argument("--out", type=Path, default=None, help="a new folder (default logs/demo-<date>-<time>)")
+    return p.parse_args(argv)
 
 
-def run(pushes: int, objects: int, seed: int, out: Path) -> None:
-    from PIL import Image
+def _sheet_of_first_episode(data: Path, out: Path) -> Path:
+    """Episode 0's top-camera frames in a row, each with the push executed from it."""
+    from kinet_manip.data import schema as S
+    from kinet_manip.data.reader import open_episode
+    from kinet_manip.viz.sheets import save_sheet, sheet
 
-    from kinet_manip.config import WorldConfig
-    from kinet_manip.control.policy import RandomPushPolicy
-    from kinet_manip.control.pusher import Pusher
-    from kinet_manip.errors import ConfigError, PushRejected
-    from kinet_manip.sim.world import PushWorld
+    episode = open_episode(data / S.episode_name(0))
+    camera = episode.cameras[0]
+    frames = episode.images[camera]
+    pushes = [*episode.executed_pushes(camera).tolist(), None]
+    labels = [f"frame {k}" for k in range(len(frames))]
+    return save_sheet(sheet(frames, labels, pushes), out / "pushes.png")
 
-    if pushes < 1:
-        raise ConfigError(f"--pushes must be at least 1, got {pushes}")
-    config = WorldConfig(objects=objects, image_size=64)
+
+def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
+    from kinet_manip.collection.run import collect
+    from kinet_manip.config import CollectConfig, PlanConfig
+    from kinet_manip.data.check import inspect
+    from kinet_manip.export import SHIPPED
+    from kinet_manip.learn.inference import load_model
+    from kinet_manip.planning.run import PLOT, run_plan
+    from kinet_manip.viz.rerun_episode import write_recording
+
+    if out.exists():
+        raise ConfigError(f"--out {out} exists; the demo writes a new folder")
+    if not SHIPPED.is_file():
+        raise CheckpointError(f"the shipped model {SHIPPED} is missing")
     t0 = time.perf_counter()
-    with PushWorld(config, seed=seed) as world:
-        pusher = Pusher(world)
-        pusher.reset()
-        print(f"world: {objects} blocks, seed {seed}, built in {time.perf_counter() - t0:.1f} s")
-        for spec in world.objects:
-            d = spec.describe()
-            print(f"  {d['name']}: {d['kind']} {d['size'][0] * 100:.1f} x {d['size'][1] * 100:.1f} x {d['size'][2] * 100:.1f} cm, {d['mass'] * 1000:.0f} g")
-        frames = [[world.render(c) for c in world.cameras]]
-        policy, rng = RandomPushPolicy(), np.random.default_rng(seed)
-        executed = 0
-        t_push = time.perf_counter()
-        for i in range(pushes):
-            push = policy.sample(rng, world.objects, world.object_poses())
-            try:
-                result = pusher.push(push)
-            except PushRejected as exc:
-                print(f"push {i}: rejected: {exc.reason} ({exc.detail})")
-                continue
-            executed += 1
-            moved = np.linalg.norm(result.objects_after[:, :2] - result.objects_before[:, :2], axis=1)
-            track = result.tracking_mm()
-            print(
-                f"push {i}: {np.round(push.start * 100, 1).tolist()} -> {np.round(push.end * 100, 1).tolist()} cm "
-                f"({push.length * 100:.1f} cm); objects moved {np.round(moved * 100, 1).tolist()} cm; "
-                f"line error median {track['median']:.1f} mm, max {track['max']:.1f} mm"
-            )
-            frames.append([world.render(c) for c in world.cameras])
-        elapsed = time.perf_counter() - t_push
-        print(f"{executed}/{pushes} pushes executed in {elapsed:.2f} s ({pushes / elapsed:.2f} pushes/s, images included)")
-        out.mkdir(parents=True, exist_ok=True)
-        sheet = np.concatenate([np.concatenate(row, axis=0) for row in frames], axis=1)
-        path = out / f"pushes_seed{seed}.png"
-        Image.fromarray(np.kron(sheet, np.ones((3, 3, 1), dtype=np.uint8))).save(path)
-        print(f"images (rows: {', '.join(world.cameras)}; one column per push): {path}")
+    data = out / "data"
+    config = CollectConfig(episodes=episodes, pushes=pushes, seed=seed)
+    print(f"1/4 collecting {episodes} episodes x {pushes} random pushes (3 blocks, top camera, 64 px) into {data}", flush=True)
+    collect(config, data, workers=min(2, os.cpu_count() or 1))
+    report = inspect(data, check_index=True)
+    if not report.ok:
+        raise KinetError(f"{data}: the check found {len(report.problems)} bad file(s); run {python_command('kinet_manip.replay')} {data} --check")
+    print(f"2/4 checked {len(report.episodes)} episodes: every file passes; episode 0 with its pushes: {_sheet_of_first_episode(data, out)}",
+          flush=True)
+    episodes_rrd = write_recording(sorted(data.glob("episode_*.mcap")), out / "episodes.rrd")
+    model = load_model(SHIPPED)
+    plan = PlanConfig(checkpoint=SHIPPED, out=out / "plan", episodes=1, steps=steps, seed=seed)
+    print(f"3/4 planning one episode of {steps} steps with GraphMPC and the shipped model ({SHIPPED.name})", flush=True)
+    summary = run_plan(plan, model, lambda line: print(f"    {line}", flush=True))
+    files = [Path(f) for s in summary["planners"].values() for f in s["episode_files"]]
+    plan_rrd = write_recording(files, out / "plan.rrd", application_id="kinet_manip_plan")
+    rerun = python_command("rerun")
+    print(f"4/4 done in {time.perf_counter() - t0:.0f} s. Look at:\n"
+          f"    {out / 'pushes.png'}\n    {plan.out / PLOT}\n    {Path(files[0]).with_suffix('.png')}\n"
+          f"    {rerun} {shlex.quote(str(episodes_rrd))}\n    {rerun} {shlex.quote(str(plan_rrd))}")
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
+    out = args.out or Path("logs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
-        run(args.pushes, args.objects, args.seed, args.out)
+        for name in ("episodes", "pushes", "steps"):
+            if getattr(args, name) < 1:
+                raise ConfigError(f"--{name} must be at least 1, got {getattr(args, name)}")
+        run(out, args.episodes, args.pushes, args.steps, args.seed)
     except KinetError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return fail(PROG, exc)
     return 0
 
 

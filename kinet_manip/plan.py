@@ -1,6 +1,7 @@
 """Closed-loop rearrangement toward a goal image with a trained KINet.
 
-    python -m kinet_manip.plan --checkpoint logs/runs/first                       # GraphMPC, 5 episodes x 40 steps
+    python -m kinet_manip.plan                                                    # the shipped model, GraphMPC, 5 episodes x 40 steps
+    python -m kinet_manip.plan --checkpoint logs/runs/first                       # your own model
     python -m kinet_manip.plan --checkpoint logs/runs/first --planner graphmpc,random,oracle --episodes 10
     python -m kinet_manip.plan --checkpoint logs/runs/first --out logs/plan/mine --resume   # continue a run
 
@@ -33,7 +34,9 @@ D = PlanConfig(checkpoint=Path("."), out=Path("."))
 def parse(argv: list[str] | None) -> argparse.Namespace:
     p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, required=True, help="a train run folder (best.pt, else last.pt) or a .pt file")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model, "
+                        "assets/models/kinet-blocks3.pt, trained on 3 blocks)")
     p.add_argument("--planner", default=D.planners[0],
                    help=f"comma-separated, from {', '.join(PLANNER_NAMES)}; each runs the same episodes (default {D.planners[0]})")
     p.add_argument("--episodes", type=int, default=D.episodes, help=f"closed-loop episodes per planner (default {D.episodes})")
@@ -89,7 +92,15 @@ def main(argv: list[str] | None = None) -> int:
     from kinet_manip.planning.report import change_text
     from kinet_manip.planning.run import PLOT, SUMMARY, prepare_output, run_plan
 
+    from kinet_manip.export import SHIPPED
+
     try:
+        if args.checkpoint is None:
+            if not SHIPPED.is_file():
+                raise CheckpointError(f"no --checkpoint given and no shipped model at {SHIPPED}")
+            args.checkpoint = SHIPPED
+            print(f"no --checkpoint: planning with the shipped model {SHIPPED.relative_to(SHIPPED.parents[2])} "
+                  "(3 blocks, top camera; assets/models/README.md)", flush=True)
         model, trained = load_any(args.checkpoint)
         config = build(args, model.config.image_size, trained.get("camera", "top"))
         if model.config.baseline and "cem" in config.planners:

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kinet_manip.data.camera import PinholeCamera
 from kinet_manip.data.reader import open_episode
 from kinet_manip.errors import KinetError
 from kinet_manip.viz import rerun_episode  # imports rerun only when called
@@ -102,6 +103,16 @@ def test_recording_verifies_and_holds_the_episode(episode_path, tmp_path, strict
     for k, j in enumerate(executed):
         np.testing.assert_allclose(vectors[k][-1], ep.pushes.end_px[j] - ep.pushes.start_px[j], atol=1e-4)
         np.testing.assert_allclose(origins[k][-1], ep.pushes.start_px[j] + 0.5, atol=1e-4)  # rerun's pixel centres
+    # ... and on the other camera, where the push's world line projects.
+    other = next(c for c in ep.cameras if c != ep.pushes.cameras[0])
+    model = PinholeCamera.from_episode(ep, other)
+    vectors = _column(rec, "push", f"{world}/camera/{other}/image/push", "Vector2D")
+    origins = _column(rec, "push", f"{world}/camera/{other}/image/push", "Position2D")
+    assert len(vectors) == n_frames and vectors[-1] == []
+    for k, j in enumerate(executed):
+        start, end = model.project(ep.pushes.start_world[j]), model.project(ep.pushes.end_world[j])
+        np.testing.assert_allclose(origins[k][-1], start + 0.5, atol=1e-3)
+        np.testing.assert_allclose(vectors[k][-1], end - start, atol=1e-3)
 
 
 def test_rejected_attempts_are_red_and_shown_with_the_push_that_followed(episode_path, tmp_path, strict):

@@ -46,6 +46,7 @@ class EpisodeOutcome:
     pushes: list[list[float] | None]  # the executed push per step, (u0, v0, u1, v1) pixels; None if none could run
     timing: dict[str, list[float]] = field(default_factory=dict)  # seconds per step: plan, ik, sim, render
     path: str | None = None
+    images: dict[str, np.ndarray] = field(default_factory=dict)  # "goal", "start", "final" frames of the camera (not read back)
 
     @property
     def success(self) -> bool:
@@ -113,7 +114,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         t0 = world.time
         attempts = 0
         with open_sink(metadata) as sink:
-            image = log_start(sink, world)[camera]
+            image = start_image = log_start(sink, world)[camera]
             sink.goal(0, camera, goal_image, goal_poses)
             for step in range(config.steps):
                 t_ns = seconds_to_ns(world.time - t0)
@@ -150,7 +151,8 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                 timing["sim"].append(result.wall_time)
                 pushes.append([round(float(v), 3) for v in decision.candidates[chosen]])
                 distances.append(goal_distances(world.object_poses(), goal_poses))
-    return EpisodeOutcome(planner_name, index, seed, np.array(distances), pushes, timing)
+    return EpisodeOutcome(planner_name, index, seed, np.array(distances), pushes, timing,
+                          images={"goal": goal_image, "start": start_image, "final": image})
 
 
 def write_episode(config: PlanConfig, model: KINet, planner_name: str, index: int, out_dir: Path) -> EpisodeOutcome:

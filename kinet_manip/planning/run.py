@@ -3,6 +3,7 @@ then summary.json and distance.png.
 
     out/config.json               the PlanConfig
     out/<planner>/episode_*.mcap  closed-loop episodes (episode contract + planning topics), dataset.json
+    out/<planner>/episode_*.png   goal, start and final image of each episode, side by side
     out/summary.json              per planner: distance curve, its spread, reduction, success, planning time
     out/distance.png              mean distance to goal against step, one line per planner (paper Figure 3)
 
@@ -24,6 +25,7 @@ from kinet_manip.errors import DatasetError, EpisodeError
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import EpisodeOutcome, write_episode
 from kinet_manip.planning.report import change_text, outcome_from_episode, plot_distance, summarise
+from kinet_manip.viz.sheets import save_sheet, sheet
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
@@ -93,6 +95,10 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
                 outcome = _finished(folder, i)
                 if outcome is None:
                     outcome = write_episode(config, model, planner, i, folder)
+                    mean = outcome.distances.mean(axis=1) * 1e3
+                    labels = ["goal", f"start {mean[0]:.0f} mm", f"after {len(outcome.pushes)} steps {mean[-1]:.0f} mm"]
+                    save_sheet(sheet([outcome.images[k] for k in ("goal", "start", "final")], labels),
+                               folder / f"{Path(outcome.path).stem}.png")
                     done = "done"
                 else:
                     done = "found finished"

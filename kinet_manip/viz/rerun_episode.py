@@ -213,13 +213,27 @@ def _log_images(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
 
 
 def _log_pushes(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
-    """Every attempt at its time, with the earlier attempts from the same boundary, so that the latest
-    value on either timeline shows all the attempts made from the current image; an empty batch at every
-    boundary clears the previous push's arrows."""
+    """Every attempt at its time, on every camera's image (the push camera's own pixels, the others'
+    projected from the push's world line), with the earlier attempts from the same boundary, so that
+    the latest value on either timeline shows all the attempts made from the current image; an empty
+    batch at every boundary clears the previous push's arrows."""
+    from kinet_manip.data.camera import PinholeCamera
+
     rr = _rerun()
     p = ep.pushes
     boundary = _boundary_of_attempts(p.executed)
-    cams = sorted(set(p.cameras))
+    cams = sorted(set(p.cameras) | set(ep.images))
+    ends = {}  # camera -> (start, end) pixels of every attempt
+    for cam in cams:
+        if cam in ep.calibration:
+            model = PinholeCamera.from_episode(ep, cam)
+            ends[cam] = (model.project(p.start_world), model.project(p.end_world))
+        own = np.array([c == cam for c in p.cameras], dtype=bool)
+        if own.any():
+            start, end = ends.get(cam, (np.array(p.start_px, dtype=float), np.array(p.end_px, dtype=float)))
+            start, end = start.copy(), end.copy()
+            start[own], end[own] = p.start_px[own], p.end_px[own]
+            ends[cam] = (start, end)
     colours = [EXECUTED_RGBA if ok else REJECTED_RGBA for ok in p.executed]
     labels = ["executed" if ok else (r or "rejected") for ok, r in zip(p.executed, p.reasons)]
     for k, t_ns in enumerate(ep.image_times):
@@ -230,16 +244,16 @@ def _log_pushes(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     for j in range(len(p)):
         _set_time(rec, p.times[j], boundary[j])
         same = [i for i in range(j + 1) if boundary[i] == boundary[j]]
-        in_cam = [i for i in same if p.cameras[i] == p.cameras[j]]
-        rec.log(
-            f"{root}/world/camera/{p.cameras[j]}/image/push",
-            rr.Arrows2D(
-                origins=p.start_px[in_cam] + RERUN_PIXEL_OFFSET,
-                vectors=p.end_px[in_cam] - p.start_px[in_cam],
-                colors=[colours[i] for i in in_cam],
-                labels=[labels[i] for i in in_cam],
-            ),
-        )
+        for cam, (start, end) in ends.items():
+            rec.log(
+                f"{root}/world/camera/{cam}/image/push",
+                rr.Arrows2D(
+                    origins=start[same] + RERUN_PIXEL_OFFSET,
+                    vectors=end[same] - start[same],
+                    colors=[colours[i] for i in same],
+                    labels=[labels[i] for i in same],
+                ),
+            )
         rec.log(
             f"{root}/world/push",
             rr.Arrows3D(

@@ -1,0 +1,53 @@
+"""Export a trained KINet as a small model file: weights and settings, without the optimizer.
+
+    python -m kinet_manip.export logs/runs/shipped assets/models/kinet-blocks3.pt
+
+The file loads like any checkpoint (`load_model(path)`, `plan --checkpoint path`). It records the
+training step, the training settings and a fingerprint of the training data, so it can be traced to
+the run it came from; resuming training needs the run's own last.pt.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from kinet_manip.cli import Parser, fail
+from kinet_manip.errors import CheckpointError, KinetError
+
+PROG = "python -m kinet_manip.export"
+SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "models" / "kinet-blocks3.pt"
+"""The model `plan` uses when no --checkpoint is given (trained by the command in assets/models/README.md)."""
+
+
+def export_model(checkpoint: Path, out: Path) -> Path:
+    """Write the model of `checkpoint` (a run folder's best.pt, else last.pt, or a .pt file) to `out`."""
+    from kinet_manip.learn.checkpoint import load_checkpoint, make_state, save_checkpoint
+    from kinet_manip.learn.inference import checkpoint_path, load_trained
+
+    source = checkpoint_path(checkpoint)
+    load_trained(source)  # refuses a baseline or an unreadable file, naming it
+    state = load_checkpoint(source)
+    if Path(out).suffix != ".pt":
+        raise CheckpointError(f"the model file must end in .pt, got {str(out)!r}")
+    keep = {k: state[k] for k in ("model", "config", "step", "epoch", "data_fingerprint") if k in state}
+    return save_checkpoint(Path(out), make_state(**keep, exported_from=str(source)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", type=Path, help="a train run folder (best.pt, else last.pt) or a .pt file")
+    p.add_argument("out", type=Path, help="the model file to write (.pt)")
+    args = p.parse_args(argv)
+    try:
+        path = export_model(args.checkpoint, args.out)
+    except KinetError as exc:
+        return fail(PROG, exc)
+    print(f"{path}: {path.stat().st_size / 1e6:.2f} MB, from {args.checkpoint}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

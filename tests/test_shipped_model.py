@@ -1,0 +1,27 @@
+"""The model in assets/models: small, loads as a checkpoint, and its keypoints sit on the blocks of a new scene."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinet_manip.export import SHIPPED
+from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.metrics import on_object_share
+from kinet_manip.planning.scoring import image_tensor
+
+
+def test_the_shipped_model_is_small_and_puts_its_keypoints_on_the_blocks(three_blocks):
+    world, pusher = three_blocks
+    assert SHIPPED.stat().st_size <= 5e6
+    model = load_model(SHIPPED)
+    assert model.config.image_size == 64 and model.config.keypoints == 6
+    shares = []
+    for _ in range(3):  # three scenes it never saw
+        world.place_objects()
+        world.settle(pusher.home_q, 0.3)
+        image = world.render("top")
+        xy = model.detect(image_tensor(image, "cpu")).xy[0].detach().numpy()
+        assert xy.shape == (6, 2) and np.all(np.abs(xy) <= 1)
+        uv = (xy + 1) * 63 / 2
+        shares.append(on_object_share(uv, world.segmentation("top", show_robot=False)))
+    assert min(shares) >= 0.8, shares
