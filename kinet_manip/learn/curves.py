@@ -76,7 +76,7 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
     every value is > 0 and they span more than two decades. Written atomically (temp name, then os.replace), so
     a viewer never sees half a PNG. KinetError naming the file when it holds no numeric rows.
     """
-    from kinet_manip.viz.figures import new_figure, save_png
+    from kinet_manip.figures import new_figure, save_png
 
     metrics_jsonl, out_png = Path(metrics_jsonl), Path(out_png)
     series = read_metrics(metrics_jsonl)

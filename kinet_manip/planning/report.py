@@ -55,7 +55,7 @@ def change_text(start_mm: float, final_mm: float) -> str:
 
 def plot_distance(summary: dict, out_png: Path, title: str = "") -> Path:
     """Mean distance to goal against step, one line per planner with a +-1 std band; written atomically."""
-    from kinet_manip.viz.figures import new_figure, save_png
+    from kinet_manip.figures import new_figure, save_png
 
     fig = new_figure(6.0, 4.0)
     ax = fig.subplots()

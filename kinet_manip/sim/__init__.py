@@ -1,25 +1,2 @@
-"""The push world: arenas, objects, cameras and the robosuite task (no torch here)."""
-
-from __future__ import annotations
-
-import contextlib
-import io
-import logging
-
-import kinet_manip  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
-
-# robosuite logs four warnings and prints two lines at import about optional extras we do not
-# use (private macros, robosuite_models, gym); keep them off the user's terminal. Its INFO lines
-# ("Loading controller configuration") are dropped too; its warnings and errors still show.
-logging.disable(logging.WARNING)
-try:
-    with contextlib.redirect_stdout(io.StringIO()):
-        import robosuite
-        import robosuite.utils.camera_utils  # noqa: F401  (imports robosuite.wrappers, which prints)
-        from robosuite import macros
-finally:
-    logging.disable(logging.NOTSET)
-logging.getLogger("robosuite_logs").setLevel(logging.WARNING)
-
-# Images come out upside down otherwise.
-macros.IMAGE_CONVENTION = "opencv"
+"""The push world: arenas, objects, cameras and the robosuite task (no torch here). Importing the
+package imports nothing; the modules that need robosuite import it through `robosuite_quiet`."""

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 import robosuite
 from robosuite.models.arenas import TableArena
 

@@ -6,6 +6,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from robosuite.models.objects import BoxObject, CompositeObject, MujocoXMLObject
 
 from kinet_manip.sim.objects import ObjectSpec

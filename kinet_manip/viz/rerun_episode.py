@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from kinet_manip.viz.rerun_common import PUSH, RERUN_PIXEL_OFFSET, SIM_TIME, rerun_module, set_time
 from kinet_manip.errors import KinetError
 
 if TYPE_CHECKING:
@@ -53,24 +54,11 @@ if TYPE_CHECKING:
 
     from kinet_manip.data.reader import Episode
 
-SIM_TIME = "sim_time"
-PUSH = "push"
 ROBOT_LABEL = 255  # segmentation value of robot pixels (kinet_manip.sim.render.ROBOT_LABEL)
-RERUN_PIXEL_OFFSET = 0.5  # pixel centres: i in our pixels, i + 0.5 in rerun's 2D space
 EXECUTED_RGBA = (40, 200, 60, 255)
 REJECTED_RGBA = (220, 40, 40, 255)
 EE_AXIS_LENGTH = 0.05  # m
 CAMERA_PLANE_DISTANCE = 0.15  # m, how far from the camera the 3D view draws its image
-
-
-def _rerun():
-    """The rerun module, or a KinetError that says how to install it."""
-    try:
-        import rerun
-        import rerun.blueprint
-    except ImportError:
-        raise KinetError("rerun-sdk is not installed: pip install 'kinet_manip[viz]'") from None
-    return rerun
 
 
 def _durations(times_ns: np.ndarray) -> np.ndarray:
@@ -95,7 +83,7 @@ def _send(
     rec: rr.RecordingStream, path: str, columns, *, times_ns: np.ndarray | None = None, push: np.ndarray | None = None
 ) -> None:
     """One send_columns call on one timeline: sim_time (control-rate samples) or push (boundary samples)."""
-    rr = _rerun()
+    rr = rerun_module()
     if (times_ns is None) == (push is None):
         raise ValueError("give exactly one of times_ns and push")
     if push is None:
@@ -103,11 +91,6 @@ def _send(
     else:
         index = rr.TimeColumn(PUSH, sequence=np.asarray(push, dtype=np.int64))
     rec.send_columns(path, indexes=[index], columns=columns)
-
-
-def _set_time(rec: rr.RecordingStream, t_ns: int, boundary: int) -> None:
-    rec.set_time(SIM_TIME, duration=np.timedelta64(int(t_ns), "ns"))
-    rec.set_time(PUSH, sequence=int(boundary))
 
 
 def _info_text(ep: Episode) -> str:
@@ -137,7 +120,7 @@ def _annotation_context(classes: list[tuple[int, str, list[int]]]):
     whose __array__ passes `copy=` to numpy, which numpy 1.x rejects (the context would be dropped)."""
     import pyarrow as pa
 
-    rr = _rerun()
+    rr = rerun_module()
     row = [
         {
             "class_id": cid,
@@ -153,7 +136,7 @@ def _annotation_context(classes: list[tuple[int, str, list[int]]]):
 
 
 def _log_static(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
-    rr = _rerun()
+    rr = rerun_module()
     world = f"{root}/world"
     rec.log(world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     classes = [(0, "table", [0, 0, 0, 0])]
@@ -201,9 +184,9 @@ def _rerun_pixels_k(k) -> np.ndarray:
 
 
 def _log_images(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
-    rr = _rerun()
+    rr = rerun_module()
     for k, t_ns in enumerate(ep.image_times):
-        _set_time(rec, t_ns, k)
+        set_time(rec, t_ns, k)
         for cam in ep.cameras:
             base = f"{root}/world/camera/{cam}"
             if cam in ep.images:
@@ -219,7 +202,7 @@ def _log_pushes(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     batch at every boundary clears the previous push's arrows."""
     from kinet_manip.data.camera import PinholeCamera
 
-    rr = _rerun()
+    rr = rerun_module()
     p = ep.pushes
     boundary = _boundary_of_attempts(p.executed)
     cams = sorted(set(p.cameras) | set(ep.images))
@@ -237,12 +220,12 @@ def _log_pushes(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     colours = [EXECUTED_RGBA if ok else REJECTED_RGBA for ok in p.executed]
     labels = ["executed" if ok else (r or "rejected") for ok, r in zip(p.executed, p.reasons)]
     for k, t_ns in enumerate(ep.image_times):
-        _set_time(rec, t_ns, k)
+        set_time(rec, t_ns, k)
         for cam in cams:
             rec.log(f"{root}/world/camera/{cam}/image/push", rr.Arrows2D(vectors=np.zeros((0, 2))))
         rec.log(f"{root}/world/push", rr.Arrows3D(vectors=np.zeros((0, 3))))
     for j in range(len(p)):
-        _set_time(rec, p.times[j], boundary[j])
+        set_time(rec, p.times[j], boundary[j])
         same = [i for i in range(j + 1) if boundary[i] == boundary[j]]
         for cam, (start, end) in ends.items():
             rec.log(
@@ -274,7 +257,7 @@ def _at_boundaries(times_ns: np.ndarray, image_times: np.ndarray) -> tuple[np.nd
 
 
 def _log_objects(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
-    rr = _rerun()
+    rr = rerun_module()
     if not len(ep.object_times):
         return
     k = np.arange(len(ep.boundary_poses))
@@ -287,7 +270,7 @@ def _log_objects(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
 
 
 def _log_robot(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
-    rr = _rerun()
+    rr = rerun_module()
     world = f"{root}/world"
     if len(ep.ee_times):
         axes = np.full(len(ep.ee_times), EE_AXIS_LENGTH)
@@ -327,7 +310,7 @@ def log_episode(ep: Episode, recording: rr.RecordingStream, entity_root: str = "
 
 
 def _layout(ep: Episode, root: str, name: str | None = None, model_camera: str | None = None) -> rrb.Container:
-    rrb = _rerun().blueprint
+    rrb = rerun_module().blueprint
     root = root.strip("/")
     side = [rrb.Spatial2DView(origin=f"{root}/world/camera/{cam}", name=cam) for cam in ep.cameras]
     if model_camera is not None:  # the model's rendered frames beside the real one
@@ -357,7 +340,7 @@ def blueprint(
 ) -> rrb.Blueprint:
     """The 3D world beside one 2D view per camera (and a joints / info tab); one tab per episode for several.
     With model_camera, that camera's view gets the model's reconstructed and predicted frames beside it."""
-    rrb = _rerun().blueprint
+    rrb = rerun_module().blueprint
     if isinstance(ep, Sequence):
         roots = [entity_root] * len(ep) if isinstance(entity_root, str) else list(entity_root)
         if len(roots) != len(ep):
@@ -405,7 +388,7 @@ def _log_all(paths: Sequence[Path], rec: rr.RecordingStream, model=None) -> rrb.
 def saved_recording(out: Path, application_id: str) -> Iterator[rr.RecordingStream]:
     """A recording stream saved to `out` (.rrd) through a temporary file: when the block ends cleanly the file
     is complete and renamed into place; when it raises, `out` is untouched and the temporary file removed."""
-    rr = _rerun()
+    rr = rerun_module()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.partial")
@@ -437,7 +420,7 @@ def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_m
 
 def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip", model=None) -> None:
     """Log the episodes as write_recording does, streamed to a newly spawned Rerun viewer."""
-    rr = _rerun()
+    rr = rerun_module()
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise KinetError(
             "cannot open the Rerun viewer: no display (DISPLAY / WAYLAND_DISPLAY unset); use write_recording and open the .rrd elsewhere"

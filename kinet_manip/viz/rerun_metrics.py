@@ -8,12 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from kinet_manip.learn.curves import read_metrics
-from kinet_manip.viz.rerun_episode import _rerun, saved_recording
+from kinet_manip.viz.rerun_common import rerun_module
+from kinet_manip.viz.rerun_episode import saved_recording
 
 
 def write_metrics_recording(metrics_jsonl: Path, out: Path, application_id: str = "kinet_manip_training") -> Path:
     """Write `out` (.rrd) through a temporary file; returns it."""
-    rr = _rerun()
+    rr = rerun_module()
     series = read_metrics(metrics_jsonl)
     with saved_recording(out, application_id) as rec:
         for field, splits in series.items():

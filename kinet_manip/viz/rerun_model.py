@@ -13,26 +13,18 @@ from __future__ import annotations
 import numpy as np
 
 from kinet_manip.learn.inference import EpisodePredictions
-from kinet_manip.viz.rerun_episode import RERUN_PIXEL_OFFSET, _rerun, _set_time
-
-PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240),
-           (240, 50, 230), (210, 245, 60), (250, 190, 212), (0, 128, 128), (220, 190, 255)]
-
-
-def keypoint_colours(k: int) -> np.ndarray:
-    return np.array([PALETTE[i % len(PALETTE)] for i in range(k)], dtype=np.uint8)
-
+from kinet_manip.viz.rerun_common import RERUN_PIXEL_OFFSET, keypoint_colours, rerun_module, set_time
 
 def log_predictions(pred: EpisodePredictions, image_times: np.ndarray, rec, root: str) -> None:
     """Keypoints, edges, predictions and rendered frames of one episode under `root` (see the module doc)."""
-    rr = _rerun()
+    rr = rerun_module()
     image = f"{root}/world/camera/{pred.camera}/image"
     model = f"{root}/model/{pred.camera}"
     k = pred.keypoints.shape[1]
     colours = keypoint_colours(k)
     pairs = [(i, j) for i in range(k) for j in range(i + 1, k)]
     for step, t_ns in enumerate(image_times):
-        _set_time(rec, int(t_ns), step)
+        set_time(rec, int(t_ns), step)
         kp = pred.keypoints[step] + RERUN_PIXEL_OFFSET
         rec.log(f"{image}/keypoints", rr.Points2D(kp, colors=colours, radii=1.2, labels=[f"k{i}" for i in range(k)]))
         rec.log(f"{model}/reconstructed", rr.Image(pred.reconstructed[step]))
@@ -54,6 +46,6 @@ def log_predictions(pred: EpisodePredictions, image_times: np.ndarray, rec, root
 
 def model_views(root: str, camera: str) -> list:
     """Blueprint views of the rendered frames, to sit beside the camera views."""
-    rrb = _rerun().blueprint
+    rrb = rerun_module().blueprint
     return [rrb.Spatial2DView(origin=f"{root}/model/{camera}/reconstructed", name="reconstructed"),
             rrb.Spatial2DView(origin=f"{root}/model/{camera}/predicted", name="predicted")]

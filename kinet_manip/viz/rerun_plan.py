@@ -18,8 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from kinet_manip.data.schema import UNSCORED
-from kinet_manip.viz.rerun_episode import RERUN_PIXEL_OFFSET, _rerun, _set_time
-from kinet_manip.viz.rerun_model import keypoint_colours
+from kinet_manip.viz.rerun_common import RERUN_PIXEL_OFFSET, keypoint_colours, rerun_module, set_time
 
 CHOSEN_RGBA = (255, 255, 255, 255)
 
@@ -34,13 +33,13 @@ def log_plan(ep, rec, root: str) -> None:
     log = ep.planning
     if log is None:
         return
-    rr = _rerun()
+    rr = rerun_module()
     camera = ep.metadata.get("push_camera", ep.cameras[0])
     image = f"{root}/world/camera/{camera}/image/plan"
     rec.log(f"{root}/planning/goal", rr.Image(log.goal_image), static=True)
     boundary = 0
     for record, t_ns in zip(log.steps, log.step_times):
-        _set_time(rec, int(t_ns), boundary)
+        set_time(rec, int(t_ns), boundary)
         kp = np.asarray(record["keypoints"], dtype=float)
         colours = keypoint_colours(len(kp))
         goal = np.asarray(record["goal_keypoints"], dtype=float) + RERUN_PIXEL_OFFSET
@@ -71,6 +70,6 @@ def log_plan(ep, rec, root: str) -> None:
 
 def plan_views(root: str) -> list:
     """Blueprint views of the goal image and the distance curve, to sit beside the camera views."""
-    rrb = _rerun().blueprint
+    rrb = rerun_module().blueprint
     return [rrb.Spatial2DView(origin=f"{root}/planning/goal", name="goal"),
             rrb.TimeSeriesView(origin=f"{root}/planning/distance_mm", name="distance to goal (mm)")]
