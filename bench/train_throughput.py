@@ -18,19 +18,21 @@ import time
 import torch
 
 import kinet_manip  # noqa: F401
-from kinet_manip.config import MODELS, ModelConfig
+from kinet_manip.config import MODELS, ModelConfig, TrainConfig
 from kinet_manip.data.dataset import PushTransitions
-from kinet_manip.learn.trainer import episode_files, resolve_device
+from kinet_manip.learn.trainer import episode_files, epoch_order, resolve_device
 from kinet_manip.model.kinet import KINet
 
 
 def batches(ds: PushTransitions, batch_size: int, count: int, device) -> list[tuple[torch.Tensor, ...]]:
-    g = torch.Generator().manual_seed(0)
+    """The trainer's batches (runs of TrainConfig.window consecutive pushes), so that L_ctr's negatives
+    and L_rollout's fed-back steps cost what they cost in training."""
     out = []
-    for _ in range(count):
-        idx = torch.randint(len(ds), (batch_size,), generator=g).tolist()
+    for idx in epoch_order(ds.lengths, seed=0, epoch=0, batch_size=batch_size, window=TrainConfig.window)[:count]:
         items = [ds[i] for i in idx]
-        out.append(tuple(torch.stack([it[k] for it in items]).to(device) for k in ("It", "It1", "u")))
+        tensors = [torch.stack([it[k] for it in items]) for k in ("It", "It1", "u")]
+        tensors += [torch.tensor([it[k] for it in items]) for k in ("episode", "t")]
+        out.append(tuple(t.to(device) for t in tensors))
     return out
 
 
@@ -39,8 +41,8 @@ def rate(model: KINet, opt, data, whole: bool, device) -> float:
     if device.type == "cuda":
         torch.cuda.synchronize()
     t0 = time.perf_counter()
-    for It, It1, u in data:
-        loss = model(It, It1, u).losses["total"] if whole else model.autoencoder_step(It, It1)
+    for It, It1, u, episode, t in data:
+        loss = model(It, It1, u, episode, t).losses["total"] if whole else model.autoencoder_step(It, It1)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
