@@ -18,6 +18,7 @@ from pathlib import Path
 from kinet_manip.errors import RunFolderBusy
 
 LOCK_NAME = ".lock"
+_HELD: set[Path] = set()  # folders whose lock this process holds
 
 
 def fsync_dir(path: Path) -> None:
@@ -60,7 +61,7 @@ def refuse_if_busy(folder: Path) -> None:
     """RunFolderBusy if a live process holds `folder`'s lock; creates nothing. Checked before a folder's
     contents are judged, so that a run in progress is reported as such, not as a half-made folder."""
     path = Path(folder) / LOCK_NAME
-    if not path.is_file():
+    if not path.is_file() or Path(folder).resolve() in _HELD:
         return
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -96,12 +97,14 @@ class RunLock:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"process {os.getpid()} ({self.command})\n".encode(), 0)
         self._fd = fd
+        _HELD.add(self.folder.resolve())
         return self
 
     def release(self) -> None:
         if self._fd is not None:
             os.close(self._fd)  # closing drops the flock
             self._fd = None
+            _HELD.discard(self.folder.resolve())
 
     def __enter__(self) -> RunLock:
         return self.acquire()

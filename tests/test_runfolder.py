@@ -81,3 +81,11 @@ def test_a_second_trainer_on_a_run_in_use_exits_2(blocks32, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and err.strip().endswith(f"is in use by process {proc.pid} (the holder); wait for it to finish or stop it"), err
     assert sorted(p.name for p in run.iterdir()) == [LOCK_NAME]
+
+
+def test_the_holder_itself_is_not_refused(tmp_path):
+    """A run re-checks its folder after taking the lock (collect does): its own lock is no obstacle."""
+    from kinet_manip.runfolder import refuse_if_busy
+
+    with RunLock(tmp_path / "run", "me"):
+        refuse_if_busy(tmp_path / "run")
