@@ -22,6 +22,8 @@ from kinet_manip.model.baselines.common import crops, sample_around
 from kinet_manip.model.registry import build_model
 from kinet_manip.train import main as train_main
 
+pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
+
 SIZE = 32
 
 

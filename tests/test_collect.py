@@ -20,6 +20,8 @@ from kinet_manip.collection.progress import Progress
 from kinet_manip.data import schema as S
 from kinet_manip.data.reader import iter_decoded, read_raw
 
+pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
+
 REPO = Path(__file__).resolve().parents[1]
 RUN = ["--episodes", "3", "--pushes", "2", "--seed", "4"]
 

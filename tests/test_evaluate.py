@@ -12,6 +12,8 @@ import pytest
 from kinet_manip.evaluate import main as evaluate_main
 from kinet_manip.experiments.tables import EXPERIMENTS, TABLE1_MODELS, mean_std
 
+pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
+
 
 def _code(argv: list[str]) -> int:
     try:

@@ -9,6 +9,8 @@ import torch
 from kinet_manip.config import ModelConfig
 from kinet_manip.model.kinet import KINet
 
+pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
+
 SIDE, SQUARE, SQUARES = 32, 6, 3
 COLOURS = torch.tensor([[0.9, 0.2, 0.2], [0.2, 0.3, 0.9], [0.2, 0.75, 0.3]])
 TABLE = 0.85

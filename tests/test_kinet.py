@@ -159,6 +159,7 @@ def test_rendering_with_unmoved_keypoints_is_the_bottleneck_drawing_of_the_same_
     torch.testing.assert_close(model.render(It, kp.xy, kp), model.draw(kp, kp), atol=1e-5, rtol=0)
 
 
+@pytest.mark.slow
 def test_it_learns_the_keypoint_forward_model_on_a_handful_of_transitions():
     """Frozen detector on fixed frames: the forward error of the graph falls more than tenfold."""
     model = small()

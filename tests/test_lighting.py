@@ -101,6 +101,7 @@ def test_blocks_on_a_random_table():
         ("002_master_chef_can", "005_tomato_soup_can", "007_tuna_fish_can"),
     ],
 )
+@pytest.mark.slow
 def test_ycb_objects_are_textured_bright_and_unclipped(ycb_root, objects):
     config = WorldConfig(arena="ycb", objects=3, image_size=64, ycb_root=ycb_root, ycb_objects=objects)
     with PushWorld(config, seed=1) as world:

@@ -155,6 +155,7 @@ def test_cem_elite_score_never_falls(model, scene):
     assert decision.scores[0] == decision.scores.max()
 
 
+@pytest.mark.slow
 def test_the_oracle_beats_random_and_its_trials_replay_exactly(model, tmp_path):
     config = PlanConfig(checkpoint=tmp_path, out=tmp_path, steps=3, candidates=12, seed=4)
     oracle = run_episode(config, model, "oracle", 0, lambda meta: NullSink())

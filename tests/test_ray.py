@@ -19,6 +19,8 @@ from kinet_manip.config import CollectConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.reader import read_raw
 
+pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
+
 ray = pytest.importorskip("ray")
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = CollectConfig(episodes=2, pushes=4, cameras=("top",), seed=9)

@@ -39,6 +39,7 @@ def train_rows(run: Path) -> list[tuple]:
     return [(r["step"], *(r[k] for k in LOSSES)) for r in rows if r["split"] == "train"]
 
 
+@pytest.mark.slow
 def test_resume_after_a_crash_repeats_the_uninterrupted_losses_exactly(data, tmp_path, monkeypatch):
     whole = tmp_path / "whole"
     Trainer(config(data, whole, max_steps=8)).run()
@@ -142,6 +143,7 @@ def _code(argv: list[str]) -> int:
         return int(exc.code)
 
 
+@pytest.mark.slow
 def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -199,6 +201,7 @@ def test_the_episode_split_is_seeded_and_never_splits_an_episode(data):
     assert len(val) == 1 and set(train) | set(val) == set(files) and not set(train) & set(val)
 
 
+@pytest.mark.slow
 def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     import subprocess
     import sys
@@ -237,14 +240,15 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     assert "--rerun" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp_path):
     """torchrun with 2 CPU processes (gloo) and batch 4 follows a single process with batch 4: every
-    step's losses within 1e-4. kinet-deterministic with w_ctr 0: no edge sampling, and no InfoNCE,
-    whose negatives are per process; window 2, so that each process's share is one whole run."""
+    step's losses within 1e-4. kinet-deterministic with w_ctr 0 and w_rollout 0: no edge sampling, and
+    neither InfoNCE nor L_rollout, whose negatives and successors come from each process's share."""
     import subprocess
     import sys
 
-    common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--max-steps", "5", "--batch-size", "4", "--window", "2",
+    common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--w-rollout", "0", "--max-steps", "5", "--batch-size", "4", "--window", "2",
               "--val-fraction", "0.34", "--threads", "1", "--checkpoint-every", "2"]
     env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
     single = subprocess.run([sys.executable, "-m", "kinet_manip.train", *common, "--out", str(tmp_path / "one")],
@@ -260,7 +264,7 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     train = {k: [r for r in v if r["split"] == "train"] for k, v in rows.items()}
     assert [r["step"] for r in train["one"]] == [r["step"] for r in train["two"]] == [1, 2, 3, 4, 5]
     for a, b in zip(train["one"], train["two"]):
-        for key in ("total", "rec", "fwd", "rollout"):
+        for key in ("total", "rec", "fwd"):
             assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-7), (a["step"], key)
     assert load_checkpoint(tmp_path / "two" / LAST)["step"] == 5
     val = [r for r in rows["two"] if r["split"] == "val"]

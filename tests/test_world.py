@@ -36,6 +36,7 @@ def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
         return world.warnings()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objects", [1, 5])
 @pytest.mark.parametrize("geometry", ["train", "ood"])
 @pytest.mark.parametrize("background", ["fixed", "random"])
@@ -43,6 +44,7 @@ def test_block_arenas_step_one_second_without_warnings(objects, geometry, backgr
     assert _run_one_second(WorldConfig(objects=objects, geometry=geometry, background=background), seed=objects) == {}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objects", [1, 4])  # four: all of the default draw in ../shared/ycb
 def test_ycb_arena_steps_one_second_without_warnings(ycb_root, objects):
     assert _run_one_second(WorldConfig(arena="ycb", objects=objects, ycb_root=ycb_root), seed=3) == {}
@@ -126,6 +128,7 @@ def test_object_centres_project_onto_their_masks(three_blocks):
             assert seg[v, u] == i + 1, (cam_name, i)
 
 
+@pytest.mark.slow
 def test_same_seed_same_world(ycb_root):
     def snapshot(config, seed):
         with PushWorld(config, seed=seed) as world:

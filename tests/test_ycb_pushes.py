@@ -73,6 +73,7 @@ class _Recorder(NullSink):
         self.boundaries.append(self._last)
 
 
+@pytest.mark.slow
 def test_a_short_ycb_episode_reaches_its_pushes_with_few_rejections_and_nothing_tipped(ycb_root):
     # Episode 4 of seed 1 used to draw the soup and chef cans: a third of its draws were refused
     # (the palm landing on the cans) and the cans toppled.
