@@ -10,7 +10,9 @@ InfoNCE with negatives from the same run of four pushes only asks it to at gaps 
 
 A second table asks what planning asks: from frame t, with frame t + 16 as the goal, 256 candidate
 pushes (the planner's sampler) ranked by S(G^_t+1, G_goal) and by the keypoint score; their Spearman
-correlation says whether S orders pushes as the predicted keypoint positions do.
+correlation says whether S orders pushes as the predicted keypoint positions do. It is given for S
+of the IN's predicted nodes (what `--score graph` plans with) and, as a probe, for S of the graph
+re-encoded from the predicted keypoints and the current features.
 """
 
 from __future__ import annotations
@@ -66,7 +68,7 @@ def main() -> None:
         if len(s) > 2:
             rho = spearmanr(s, d).statistic
             print(f"| {gap} | {len(s)} | {np.mean(s):.2f} | {np.mean(d):.2f} | {rho:.2f} |")
-    rank_agreement = []
+    rank_agreement, reencoded = [], []
     rng = np.random.default_rng(0)
     for e in range(len(ds.episodes)):
         frames, _ = ds.episode_frames(e)
@@ -76,10 +78,17 @@ def main() -> None:
             by_graph, by_keypoints = GraphScorer(model, goal, "graph"), GraphScorer(model, goal, "keypoints")
             here = by_graph.encode(image)
             pushes = PushSampler().sample(rng, by_graph.keypoints_px(here), 256)
-            rank_agreement.append(spearmanr(by_graph.score(here, pushes), by_keypoints.score(here, pushes)).statistic)
-    print(f"\nS against the keypoint score over 256 candidate pushes, goal 16 pushes ahead, {len(rank_agreement)} starts: "
-          f"Spearman median {np.median(rank_agreement):.2f}, quartiles {np.quantile(rank_agreement, 0.25):.2f} to "
-          f"{np.quantile(rank_agreement, 0.75):.2f}\n")
+            keypoint_score = by_keypoints.score(here, pushes)
+            rank_agreement.append(spearmanr(by_graph.score(here, pushes), keypoint_score).statistic)
+            cols = torch.from_numpy(match(here, by_graph.goal))
+            predicted = model.predict(here, by_graph._pushes(pushes))
+            nodes = model.node_encoder(predicted.xy_next, here.visual.repeat(len(pushes), 1, 1)).nodes
+            s = graph_similarity(nodes, by_graph.goal.nodes[:, cols], model.config.temperature)[:, 0].numpy()
+            reencoded.append(spearmanr(s, keypoint_score).statistic)
+    print(f"\nSpearman with the keypoint score over 256 candidate pushes, goal 16 pushes ahead, {len(rank_agreement)} starts:")
+    for name, values in (("S of the predicted nodes", rank_agreement), ("S of the re-encoded predicted keypoints", reencoded)):
+        print(f"  {name}: median {np.median(values):.2f}, quartiles {np.quantile(values, 0.25):.2f} to {np.quantile(values, 0.75):.2f}")
+    print()
     s_all = np.concatenate([rows[g][0] for g in GAPS])
     d_all = np.concatenate([rows[g][1] for g in GAPS])
     print(f"| all | {len(s_all)} | {s_all.mean():.2f} | {d_all.mean():.2f} | {spearmanr(s_all, d_all).statistic:.2f} |")

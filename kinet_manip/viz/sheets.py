@@ -40,7 +40,7 @@ def draw_arrow(draw: ImageDraw.ImageDraw, push: Sequence[float], scale: int, off
 def sheet(frames: Sequence[np.ndarray], labels: Sequence[str], pushes: Sequence[Sequence[float] | None] | None = None,
           scale: int = 4) -> Image.Image:
     """(H, W, 3) uint8 frames in one row, each enlarged `scale` times under its label, each with its push arrow."""
-    if not frames or len(labels) != len(frames) or (pushes is not None and len(pushes) != len(frames)):
+    if len(frames) == 0 or len(labels) != len(frames) or (pushes is not None and len(pushes) != len(frames)):
         raise ValueError(f"{len(frames)} frames need as many labels ({len(labels)}) and pushes")
     h, w = frames[0].shape[:2]
     out = Image.new("RGB", (len(frames) * w * scale, h * scale + LABEL_HEIGHT), "white")
