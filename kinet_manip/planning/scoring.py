@@ -91,8 +91,7 @@ class GraphScorer:
         assert prediction is not None
         if self.score_kind == "keypoints":
             return -(prediction.xy_next - goal_xy).norm(dim=-1).mean(dim=-1).cpu().numpy()
-        predicted = self.model.node_encoder(prediction.xy_next, current.visual)  # the graph of the predicted keypoints
-        return graph_similarity(predicted.nodes, goal_nodes, self.model.config.temperature)[:, 0].cpu().numpy()
+        return graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0].cpu().numpy()
 
     @torch.no_grad()
     def predicted_keypoints(self, graph: Graph, push_px: np.ndarray) -> np.ndarray:
