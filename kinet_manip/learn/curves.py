@@ -76,6 +76,8 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
     every value is > 0 and they span more than two decades. Written atomically (temp name, then os.replace), so
     a viewer never sees half a PNG. KinetError naming the file when it holds no numeric rows.
     """
+    from matplotlib.ticker import MaxNLocator
+
     from kinet_manip.figures import new_figure, save_png
 
     metrics_jsonl, out_png = Path(metrics_jsonl), Path(out_png)
@@ -104,6 +106,7 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
             ax.set_yscale("log")
         ax.set_title(field)
         ax.set_xlabel("step")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="small")
     for ax in axes[len(fields):]:

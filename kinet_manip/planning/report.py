@@ -55,6 +55,8 @@ def change_text(start_mm: float, final_mm: float) -> str:
 
 def plot_distance(summary: dict, out_png: Path, title: str = "") -> Path:
     """Mean distance to goal against step, one line per planner with a +-1 std band; written atomically."""
+    from matplotlib.ticker import MaxNLocator
+
     from kinet_manip.figures import new_figure, save_png
 
     fig = new_figure(6.0, 4.0)
@@ -65,6 +67,7 @@ def plot_distance(summary: dict, out_png: Path, title: str = "") -> Path:
         ax.plot(steps, mean, color=f"C{i}", label=f"{name} ({s['episodes']} episodes)")
         ax.fill_between(steps, mean - std, mean + std, color=f"C{i}", alpha=0.2, linewidth=0)
     ax.set_xlabel("step")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylabel("mean distance to goal (mm)")
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
