@@ -362,8 +362,9 @@ class PlanConfig:
     candidates: pushes scored per decision; None: 256 for the model planners, 16 for the oracle,
         which simulates every one (about 0.3 s each here).
     score: how graphmpc and cem compare a predicted graph with the goal's: "keypoints", the mean distance
-        between corresponding keypoints, or "graph", the paper's embedding similarity, which moved the
-        objects away from their goals here (planning.scoring, README).
+        between matched keypoints (87% closer over 40 steps on 3 blocks), or "graph", the paper's
+        embedding similarity, which moved the objects away from their goals with every choice of
+        contrastive negatives (planning.scoring, docs/planning.md).
     horizon, iterations: CEM's sequence length and refits (3 and 3: a few pushes ahead, cheap).
     """
 

@@ -44,7 +44,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--candidates", type=int, default=None,
                    help="pushes scored per decision (default 256; the oracle, which simulates each, 16)")
     p.add_argument("--score", default=D.score, choices=PLAN_SCORES,
-                   help="graph: the paper's graph similarity to the goal; keypoints: distance of corresponding keypoints (default keypoints)")
+                   help="graph: the paper's graph similarity to the goal; keypoints: distance of matched keypoints (default keypoints)")
     p.add_argument("--horizon", type=int, default=D.horizon, help=f"cem: pushes per sequence (default {D.horizon})")
     p.add_argument("--iterations", type=int, default=D.iterations, help=f"cem: refits per decision (default {D.iterations})")
     p.add_argument("--arena", default=D.arena, choices=ARENAS, help=f"{' or '.join(ARENAS)} (default {D.arena})")
