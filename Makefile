@@ -1,8 +1,8 @@
 # Two commands for a fresh machine: `make demo` and `make test`; each sets itself up.
 PYTHON ?= python3
 VENV ?= .venv
-# The CPU wheel of torch lies on this machine's disk; install it first or pip pulls a
-# several-GB CUDA build (DESIGN.md section 2). Override with e.g. TORCH=torch==2.9.1.
+# torch is installed first, as the pinned build, so that pip does not pull a several-GB CUDA build
+# as a dependency (docs/design.md). Override with e.g. TORCH=torch==2.9.1.
 TORCH ?= torch==2.13.0
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
