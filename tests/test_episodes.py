@@ -275,3 +275,15 @@ def test_a_writer_interrupted_while_opening_leaves_no_partial_file(tmp_path):
     with pytest.raises(TypeError):
         EpisodeWriter(tmp_path, 0, {"not json": object()})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_replay_of_ten_episodes_lists_each_once(episodes, tmp_path, capsys):
+    ten = tmp_path / "ten"
+    ten.mkdir()
+    for i in range(10):
+        (ten / S.episode_name(i)).write_bytes(produced_bytes(episodes))
+    replay_main([str(ten)])
+    out = capsys.readouterr().out
+    assert out.startswith(f"{ten}: 10 episodes")
+    for i in range(10):
+        assert out.count(S.episode_name(i)) == 1, (i, out)
