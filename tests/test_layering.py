@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 LIGHT = ["schema", "writer", "reader", "check", "dataset_index", "coords", "camera"]
 
 
@@ -30,6 +32,7 @@ def test_every_model_and_baseline_knows_nothing_of_robosuite():
     assert "torch" in loaded and "robosuite" not in loaded and "mujoco" not in loaded
 
 
+@pytest.mark.slow
 def test_every_module_imports_in_a_fresh_interpreter():
     """Each module on its own (no import cycle leaves one half-initialised), and the lightweight ones
     (configs, errors, run folders, the sim package itself) pull in neither torch nor robosuite."""

@@ -196,6 +196,7 @@ def test_a_missing_checkpoint_or_a_used_folder_is_refused(checkpoint, tmp_path, 
     assert code == 2 and "--resume" in err and sorted(p.name for p in used.iterdir()) == ["keep.txt"]
 
 
+@pytest.mark.slow
 def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint, tmp_path, capsys):
     from kinet_manip.data.check import inspect
     from kinet_manip.data.reader import open_episode

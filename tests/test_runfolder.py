@@ -65,6 +65,7 @@ def test_a_second_collect_on_a_folder_in_use_exits_2_and_touches_nothing(tmp_pat
     assert sorted(p.name for p in out.iterdir()) == [".episode_000000.mcap.partial", LOCK_NAME] and partial.read_bytes().startswith(b"being")
 
 
+@pytest.mark.slow
 def test_a_second_trainer_on_a_run_in_use_exits_2(blocks32, tmp_path, capsys):
     """The trainer takes the lock before its first write; a folder held by another process is refused."""
     from kinet_manip.train import main as train_main

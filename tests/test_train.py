@@ -65,6 +65,7 @@ def test_resume_after_a_crash_repeats_the_uninterrupted_losses_exactly(data, tmp
     assert train_rows(crashed) == reference  # every step's losses, bit for bit
 
 
+@pytest.mark.slow
 def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     run = tmp_path / "run"
     code = train_main(["--data", str(data), "--out", str(run), "--epochs", "2", "--batch-size", "4", "--keypoints", "4",
@@ -79,6 +80,7 @@ def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     assert {"model", "optimizer", "scheduler", "rng", "data_fingerprint", "config"} <= set(ckpt)
 
 
+@pytest.mark.slow
 def test_max_steps_trains_that_many_steps_past_the_epochs(data, tmp_path):
     trainer = Trainer(config(data, tmp_path / "long", max_steps=13, epochs=1))
     assert trainer.steps_per_epoch * 1 < 13
@@ -103,6 +105,7 @@ def test_selection_reads_the_image_loss_for_kinet_and_positions_for_a_baseline()
     assert selection_score(row, ModelConfig(model="forw")) == -20.0
 
 
+@pytest.mark.slow
 def test_best_pt_is_the_validation_with_the_lowest_image_loss(data, tmp_path, monkeypatch):
     scripted = iter([dict(rec=0.5, coverage=0.9), dict(rec=0.3, coverage=0.1), dict(rec=0.3, coverage=0.95),
                      dict(rec=0.4, coverage=1.0), dict(rec=0.35, coverage=1.0)])  # the first of a tie wins

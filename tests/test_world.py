@@ -50,6 +50,7 @@ def test_ycb_arena_steps_one_second_without_warnings(ycb_root, objects):
     assert _run_one_second(WorldConfig(arena="ycb", objects=objects, ycb_root=ycb_root), seed=3) == {}
 
 
+@pytest.mark.slow
 def test_ycb_contact_uses_the_manifest_primitive_else_a_hull(ycb_root, tmp_path):
     from kinet_manip.sim import ycb
 
@@ -186,6 +187,7 @@ def test_too_many_ycb_objects_for_the_pool(ycb_root):
         PushWorld(WorldConfig(arena="ycb", objects=5, ycb_root=ycb_root), seed=0)
 
 
+@pytest.mark.slow
 def test_a_random_table_keeps_the_scene_of_the_fixed_one():
     """The texture has its own random stream, so a background test faces the same objects and poses."""
     from kinet_manip.sim.world import PushWorld
