@@ -21,8 +21,10 @@ import numpy as np
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.collection.episode import NullSink, record_episode, write_episode
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.data import schema as S
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.data.reader import read_raw
 
 
@@ -47,7 +49,7 @@ def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
 
 def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
     pushes = image_bytes = files = 0
-    for path in sorted(folder.glob(S.EPISODE_GLOB)):
+    for path in episode_files(folder):
         raw = read_raw(path)
         pushes += sum(1 for m in raw.messages if m.topic == S.PUSH_TOPIC and json.loads(m.data)["executed"])
         image_bytes += sum(len(m.data) for m in raw.messages if m.topic in {S.image_topic(c) for c in cameras})
@@ -75,14 +77,14 @@ def main() -> None:
     p.add_argument("--pushes", type=int, default=10)
     p.add_argument("--repeats", type=int, default=2)
     args = p.parse_args()
-    config = CollectConfig(episodes=args.episodes, pushes=args.pushes, cameras=("top",), image_size=64, seed=11)
+    config = CollectConfig(WorldConfig(cameras=("top",), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         o = overhead(config, args.repeats, tmp)
-        s = sizes(tmp / "overhead_0", config.cameras)
-        two_cams = CollectConfig(episodes=1, pushes=args.pushes, cameras=("top", "angled"), image_size=64, seed=11)
+        s = sizes(tmp / "overhead_0", config.world.cameras)
+        two_cams = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=1, pushes=args.pushes, seed=11)
         write_episode(two_cams, 0, tmp)
-        s2 = sizes(tmp, two_cams.cameras)
+        s2 = sizes(tmp, two_cams.world.cameras)
         w = workers(config, tmp)
     print(f"{config.episodes} episodes x {config.pushes} pushes, 3 blocks, 64x64, {args.repeats} repeats\n")
     print("| measure | value |\n|---|---|")

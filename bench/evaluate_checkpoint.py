@@ -22,7 +22,7 @@ from kinet_manip.learn.evaluate import evaluate_model, position_gain
 from kinet_manip.learn.inference import load_any
 from kinet_manip.learn.rollouts import rollout_errors
 from kinet_manip.model.kinet import KINet
-from kinet_manip.learn.trainer import episode_files
+from kinet_manip.data.episodes import episode_files
 
 KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec", "render_mse", "copy_mse")  # nan for a baseline's keypoint ones
 
@@ -37,7 +37,7 @@ def main() -> None:
         p.error("give exactly one of --data and --test")
     meta = json.loads((args.run / "config.json").read_text())
     if args.test is not None:
-        files, what = episode_files(args.test), f"every episode of {args.test}"
+        files, what = episode_files(args.test, require=True, what="--test"), f"every episode of {args.test}"
     else:
         files, what = [args.data / name for name in meta["val_episodes"]], "held-out episodes"
     ds = PushTransitions(files, camera=meta["train"]["camera"], with_states=True)

@@ -23,7 +23,7 @@ from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.inference import load_trained
 from kinet_manip.learn.metrics import TOL_PX, moved_since_reference, object_distances
-from kinet_manip.learn.trainer import episode_files
+from kinet_manip.data.episodes import episode_files
 
 
 @torch.no_grad()
@@ -56,7 +56,7 @@ def main() -> None:
     args = p.parse_args()
     model, _ = load_trained(args.checkpoint)
     meta = json.loads((args.checkpoint.parent / "config.json").read_text())
-    data = PushTransitions(episode_files(args.test), camera=meta["train"]["camera"], with_states=True)
+    data = PushTransitions(episode_files(args.test, require=True, what="--test"), camera=meta["train"]["camera"], with_states=True)
     found = placement(model, data)
     d, peak = found["distance_px"], found["peak"]
     print(f"{args.checkpoint} on {len(data)} frames of {args.test}: on object {np.mean(d <= TOL_PX):.3f}\n")

@@ -40,10 +40,11 @@ TARGET_MULTIPLE = 20
 def collect(out: Path, episodes: int, pushes: int, seed: int) -> float:
     """Write `episodes` episodes of `pushes` pushes into `out`; returns the wall seconds it took."""
     from kinet_manip.collection.episode import write_episode
-    from kinet_manip.config import CollectConfig
+    from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.sim.config import WorldConfig
 
     out.mkdir(parents=True, exist_ok=True)
-    cfg = CollectConfig(episodes=episodes, pushes=pushes, cameras=("top",), seed=seed)
+    cfg = CollectConfig(WorldConfig(cameras=("top",)), episodes=episodes, pushes=pushes, seed=seed)
     t0 = time.perf_counter()
     for index in range(episodes):
         write_episode(cfg, index, out)

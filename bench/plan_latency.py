@@ -23,7 +23,9 @@ import torch
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.collection.episode import NullSink
-from kinet_manip.config import ModelConfig, PlanConfig, WorldConfig
+from kinet_manip.model.config import KINetConfig
+from kinet_manip.planning.config import PlanConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
 from kinet_manip.learn.inference import load_model
 from kinet_manip.model.kinet import KINet
@@ -53,7 +55,7 @@ def main() -> None:
         np.finfo(dtype)
     torch.set_flush_denormal(True)
     torch.set_num_threads(os.cpu_count() or 1)
-    model = load_model(args.checkpoint) if args.checkpoint else KINet(ModelConfig()).eval()
+    model = load_model(args.checkpoint) if args.checkpoint else KINet(KINetConfig()).eval()
     with PushWorld(WorldConfig(objects=3, cameras=("top",)), seed=0) as world:
         pusher = Pusher(world)
         pusher.reset()

@@ -23,7 +23,8 @@ from pathlib import Path
 import kinet_manip  # noqa: F401
 from kinet_manip.collection.progress import Progress
 from kinet_manip.collection.run import collect
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.sim.config import WorldConfig
 
 
 def collection_rate(backend: str, workers: int, config: CollectConfig) -> float:
@@ -56,7 +57,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=30)
     p.add_argument("--batch-size", type=int, default=32)
     args = p.parse_args()
-    config = CollectConfig(episodes=args.episodes, pushes=args.pushes, seed=5)
+    config = CollectConfig(WorldConfig(cameras=("top",)), episodes=args.episodes, pushes=args.pushes, seed=5)
     print(f"collection: {args.episodes} episodes x {args.pushes} pushes, 3 blocks, top camera, 64 px\n")
     print("| backend | workers | pushes/s | vs local, 1 worker |\n|---|---|---|---|")
     floor = None

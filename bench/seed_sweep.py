@@ -27,7 +27,7 @@ from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.learn.evaluate import evaluate_model, position_gain
 from kinet_manip.learn.inference import load_any
-from kinet_manip.learn.trainer import episode_files
+from kinet_manip.data.episodes import episode_files
 
 # (key, header, better): the worst of a column is its minimum where higher is better, else its maximum.
 COLUMNS = (("minutes", "minutes", "high"), ("steps", "steps", "high"), ("coverage", "coverage", "high"), ("on_object", "on object", "high"),
@@ -114,7 +114,7 @@ def main() -> None:
     folder.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(args.parallel) as pool:
         list(pool.map(lambda s: train(args.data, folder / f"seed{s}", s, args.minutes, extra, args.extend), seeds))
-    test = PushTransitions(episode_files(args.test), camera="top", with_states=True)
+    test = PushTransitions(episode_files(args.test, require=True, what="--test"), camera="top", with_states=True)
     rows = {s: score(folder / f"seed{s}", test) for s in seeds}
     text = (f"{args.name}: {args.minutes:g} min{' more' if args.extend else ''} of one thread per seed, train options {' '.join(extra) or '(defaults)'}; "
             f"last.pt on {len(test)} transitions of {args.test}\n\n" + table(rows))

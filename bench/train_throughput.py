@@ -18,9 +18,11 @@ import time
 import torch
 
 import kinet_manip  # noqa: F401
-from kinet_manip.config import MODELS, ModelConfig, TrainConfig
+from kinet_manip.learn.config import TrainConfig
+from kinet_manip.model.config import KINET_MODELS, KINetConfig
 from kinet_manip.data.dataset import PushTransitions
-from kinet_manip.learn.trainer import episode_files, epoch_order, resolve_device
+from kinet_manip.data.episodes import episode_files
+from kinet_manip.learn.trainer import epoch_order, resolve_device
 from kinet_manip.model.kinet import KINet
 
 
@@ -58,14 +60,14 @@ def main() -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--model", default="kinet", choices=MODELS)
+    p.add_argument("--model", default="kinet", choices=KINET_MODELS)
     args = p.parse_args()
     torch.set_flush_denormal(True)
     torch.set_num_threads(os.cpu_count() or 1)
     device = resolve_device(args.device)
-    ds = PushTransitions(episode_files(args.data), camera="top")
+    ds = PushTransitions(episode_files(args.data, require=True, what="--data"), camera="top")
     size = ds.image_size[0]
-    model = KINet(ModelConfig(model=args.model, image_size=size)).to(device)
+    model = KINet(KINetConfig(model=args.model, image_size=size)).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     data = batches(ds, args.batch_size, args.steps, device)
     rate(model, opt, data[:2], True, device)  # warm-up

@@ -17,59 +17,39 @@ import time
 from pathlib import Path
 
 from kinet_manip.cli import Parser, fail, given_options, python_command, ycb_root_option
-from kinet_manip.config import (
-    ARENAS,
-    BACKGROUNDS,
-    CAMERAS,
-    GEOMETRIES,
-    MAX_OBJECTS,
-    CollectConfig,
-)
+from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data.schema import DATASET_INDEX
 from kinet_manip.errors import ConfigError, KinetError
+from kinet_manip.settings import add_options, chosen
+from kinet_manip.sim.config import WorldConfig
 
 PROG = "python -m kinet_manip.collect"
-OPTIONS = {
-    "arena": "--arena", "objects": "--objects", "episodes": "--episodes", "pushes": "--pushes", "cameras": "--cameras",
-    "image_size": "--image-size", "geometry": "--geometry", "background": "--background", "seed": "--seed",
-}
 DEFAULTS = CollectConfig()
-
-
-def _objects(text: str) -> tuple[int, int]:
-    try:
-        lo, _, hi = text.partition("-")
-        return (int(lo), int(hi or lo))
-    except ValueError:
-        raise ConfigError(f"objects must be N or A-B (e.g. 3 or 2-4), got {text!r}") from None
+WORLD = ("arena", "geometry", "background", "cameras", "image_size", "ycb_root")
+RUN = ("objects", "episodes", "pushes", "seed")
 
 
 def parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--arena", default=DEFAULTS.arena, choices=ARENAS, help=f"{' or '.join(ARENAS)} (default {DEFAULTS.arena})")
-    p.add_argument("--objects", default="3", help=f"objects per episode: N, or A-B drawn per episode; 1 to {MAX_OBJECTS} (default 3)")
-    p.add_argument("--episodes", type=int, default=DEFAULTS.episodes, help=f"episode files to write (default {DEFAULTS.episodes})")
-    p.add_argument("--pushes", type=int, default=DEFAULTS.pushes,
-                   help=f"executed pushes per episode; rejected draws are logged and redrawn (default {DEFAULTS.pushes}; the paper: 90 blocks, 60 YCB)")
-    p.add_argument("--cameras", default=",".join(DEFAULTS.cameras),
-                   help=f"comma-separated, from {', '.join(CAMERAS)}; pushes are logged in the first one's pixels (default {DEFAULTS.cameras[0]})")
-    p.add_argument("--image-size", type=int, default=DEFAULTS.image_size, help=f"square image side in pixels, a multiple of 4 from 16 to 512 (default {DEFAULTS.image_size})")
-    p.add_argument("--geometry", default=DEFAULTS.geometry, help=f"blocks: {' or '.join(GEOMETRIES)} shapes (default {DEFAULTS.geometry})")
-    p.add_argument("--background", default=DEFAULTS.background, help=f"table: {' or '.join(BACKGROUNDS)} texture per episode (default {DEFAULTS.background})")
-    p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects folder for --arena ycb (default $KINET_YCB_ROOT)")
+    add_options(p, WorldConfig, WORLD[:1], DEFAULTS.world)
+    add_options(p, CollectConfig, RUN[:3], DEFAULTS)
+    add_options(p, WorldConfig, WORLD[1:], DEFAULTS.world)
+    add_options(p, CollectConfig, RUN[3:], DEFAULTS)
     p.add_argument("--workers", type=int, default=1,
                    help="episodes run at once: local processes, or CPUs of a local Ray (default 1)")
     p.add_argument("--backend", default="local", choices=("local", "ray"),
                    help="local: this machine's processes; ray: Ray tasks, retried if a worker dies (the ray extra) (default local)")
     p.add_argument("--ray-address", default=None, metavar="ADDR",
                    help="join the Ray cluster at ADDR (e.g. auto, or ray://head:10001) instead of starting a local one")
-    p.add_argument("--seed", type=int, default=DEFAULTS.seed, help=f"run seed; episode i's seed derives from it and i (default {DEFAULTS.seed})")
     p.add_argument("--out", type=Path, default=None, help="dataset folder; must be new or empty unless --resume (default logs/collect/<arena>-<time>)")
     p.add_argument("--resume", action="store_true",
                    help="continue the dataset in --out with its recorded settings: finished episodes are kept, the rest "
                         "written; an option given as well must agree with them (--episodes may grow the dataset)")
     return p
+
+
+OPTIONS = {k: "--" + k.replace("_", "-") for k in (*WORLD, *RUN)}
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
@@ -90,24 +70,14 @@ def _recorded(out: Path | None) -> CollectConfig | None:
 def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
     """The validated config and output folder; raises KinetError (nothing is written). With --resume,
     the settings not written on the command line are the dataset's recorded ones."""
-    values = {
-        "arena": args.arena,
-        "objects": _objects(args.objects),
-        "episodes": args.episodes,
-        "pushes": args.pushes,
-        "geometry": args.geometry,
-        "background": args.background,
-        "cameras": tuple(c.strip() for c in args.cameras.split(",") if c.strip()),
-        "image_size": args.image_size,
-        "ycb_root": args.ycb_root,
-        "seed": args.seed,
-    }
+    world, run = chosen(args, WORLD), chosen(args, RUN)
     recorded = _recorded(args.out) if args.resume else None
     if recorded is not None:
-        given = getattr(args, "given", set(values))
-        values = {k: (v if k in given else getattr(recorded, k)) for k, v in values.items()}
-    values["ycb_root"] = ycb_root_option(values["arena"], values["ycb_root"])
-    config = CollectConfig(**values)
+        given = getattr(args, "given", set(WORLD) | set(RUN))
+        world = {k: (v if k in given else getattr(recorded.world, k)) for k, v in world.items()}
+        run = {k: (v if k in given else getattr(recorded, k)) for k, v in run.items()}
+    world["ycb_root"] = ycb_root_option(world["arena"], world["ycb_root"])
+    config = CollectConfig(world=WorldConfig(**world), **run)  # the world takes the largest object count
     if args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
     if args.ray_address is not None and args.backend != "ray":
@@ -131,8 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         prepare_output(config, out, args.resume)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
-    print(f"collecting {config.episodes} episodes x {config.pushes} pushes ({config.arena}, objects "
-          f"{config.objects[0]}-{config.objects[1]}, cameras {','.join(config.cameras)}, {config.image_size} px) into {out}",
+    w = config.world
+    print(f"collecting {config.episodes} episodes x {config.pushes} pushes ({w.arena}, objects "
+          f"{config.objects[0]}-{config.objects[1]}, cameras {','.join(w.cameras)}, {w.image_size} px) into {out}",
           flush=True)
     t0 = time.perf_counter()
     try:

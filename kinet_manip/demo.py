@@ -51,7 +51,8 @@ def _sheet_of_first_episode(data: Path, out: Path) -> Path:
 
 def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
     from kinet_manip.collection.run import collect
-    from kinet_manip.config import CollectConfig, PlanConfig
+    from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.planning.config import PlanConfig
     from kinet_manip.data.check import inspect
     from kinet_manip.export import SHIPPED
     from kinet_manip.learn.inference import load_model
@@ -72,7 +73,7 @@ def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
         raise KinetError(f"{data}: the check found {len(report.problems)} bad file(s); run {python_command('kinet_manip.replay')} {data} --check")
     print(f"2/4 checked {len(report.episodes)} episodes: every file passes; episode 0 with its pushes: {_sheet_of_first_episode(data, out)}",
           flush=True)
-    episodes_rrd = write_recording(sorted(data.glob("episode_*.mcap")), out / "episodes.rrd")
+    episodes_rrd = write_recording([e.path for e in report.episodes], out / "episodes.rrd")
     model = load_model(SHIPPED)
     plan = PlanConfig(checkpoint=SHIPPED, out=out / "plan", episodes=1, steps=steps, seed=seed)
     print(f"3/4 planning one episode of {steps} steps with GraphMPC and the shipped model ({SHIPPED.name})", flush=True)

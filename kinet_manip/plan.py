@@ -21,14 +21,16 @@ import time
 from pathlib import Path
 
 from kinet_manip.cli import Parser, fail, ycb_root_option
-from kinet_manip.config import ARENAS, BACKGROUNDS, CAMERAS, GEOMETRIES, MAX_OBJECTS, PLAN_SCORES, PLANNER_NAMES, PlanConfig
 from kinet_manip.errors import CheckpointError, ConfigError, KinetError
+from kinet_manip.planning.config import PlanConfig
+from kinet_manip.settings import add_options, chosen
+from kinet_manip.sim.config import CAMERAS, WorldConfig
 
 PROG = "python -m kinet_manip.plan"
-OPTIONS = {"steps": "--steps", "episodes": "--episodes", "planner": "--planner", "candidates": "--candidates",
-           "horizon": "--horizon", "iterations": "--iterations", "objects": "--objects", "arena": "--arena",
-           "geometry": "--geometry", "background": "--background", "seed": "--seed", "image_size": "--image-size"}
 D = PlanConfig(checkpoint=Path("."), out=Path("."))
+RUN = ("planners", "episodes", "steps", "candidates", "score", "horizon", "iterations")
+WORLD = ("arena", "objects", "geometry", "background")
+OPTIONS = {"planner": "--planner", "image_size": "--image-size", **{k: "--" + k.replace("_", "-") for k in (*RUN, *WORLD, "seed")}}
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
@@ -37,24 +39,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model, "
                         "assets/models/kinet-blocks3.pt, trained on 3 blocks)")
-    p.add_argument("--planner", default=D.planners[0],
-                   help=f"comma-separated, from {', '.join(PLANNER_NAMES)}; each runs the same episodes (default {D.planners[0]})")
-    p.add_argument("--episodes", type=int, default=D.episodes, help=f"closed-loop episodes per planner (default {D.episodes})")
-    p.add_argument("--steps", type=int, default=D.steps, help=f"pushes per episode (default {D.steps}, as in the paper)")
-    p.add_argument("--candidates", type=int, default=None,
-                   help="pushes scored per decision (default 256; the oracle, which simulates each, 16)")
-    p.add_argument("--score", default=D.score, choices=PLAN_SCORES,
-                   help="graph: the paper's graph similarity to the goal; keypoints: distance of matched keypoints (default keypoints)")
-    p.add_argument("--horizon", type=int, default=D.horizon, help=f"cem: pushes per sequence (default {D.horizon})")
-    p.add_argument("--iterations", type=int, default=D.iterations, help=f"cem: refits per decision (default {D.iterations})")
-    p.add_argument("--arena", default=D.arena, choices=ARENAS, help=f"{' or '.join(ARENAS)} (default {D.arena})")
-    p.add_argument("--objects", type=int, default=D.objects, help=f"objects per scene, 1 to {MAX_OBJECTS} (default {D.objects})")
-    p.add_argument("--geometry", default=D.geometry, help=f"blocks: {' or '.join(GEOMETRIES)} shapes (default {D.geometry})")
-    p.add_argument("--background", default=D.background, help=f"table: {' or '.join(BACKGROUNDS)} (default {D.background})")
+    add_options(p, PlanConfig, RUN, D)
+    add_options(p, WorldConfig, WORLD, D.world)
     p.add_argument("--camera", default=None, help=f"the planning view, from {', '.join(CAMERAS)}; must be the model's (default: the model's)")
     p.add_argument("--image-size", type=int, default=None, help="must equal the model's (default: the model's)")
-    p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects folder for --arena ycb (default $KINET_YCB_ROOT)")
-    p.add_argument("--seed", type=int, default=D.seed, help=f"scenes of episode i derive from it and i (default {D.seed})")
+    add_options(p, WorldConfig, ("ycb_root",), D.world)
+    add_options(p, PlanConfig, ("seed",), D)
     p.add_argument("--out", type=Path, default=None, help="run folder; new or empty unless --resume (default logs/plan/<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out: finished episodes are read back, not redone")
     p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="also write a rerun recording of every episode")
@@ -72,11 +62,9 @@ def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanC
     if args.resume and args.out is None:
         raise KinetError("--resume needs --out: the folder of the run to continue")
     out = args.out or Path("logs/plan") / time.strftime("%Y%m%d-%H%M%S")
-    planners = tuple(p.strip() for p in args.planner.split(",") if p.strip())
-    return PlanConfig(checkpoint=args.checkpoint, out=out, arena=args.arena, objects=args.objects, geometry=args.geometry,
-                      background=args.background, camera=camera, image_size=model_size, steps=args.steps,
-                      episodes=args.episodes, planners=planners, candidates=args.candidates, score=args.score, horizon=args.horizon,
-                      iterations=args.iterations, seed=args.seed, ycb_root=ycb_root_option(args.arena, args.ycb_root))
+    world = WorldConfig(**chosen(args, WORLD), cameras=(camera,), image_size=model_size,
+                        ycb_root=ycb_root_option(args.arena, args.ycb_root))
+    return PlanConfig(checkpoint=args.checkpoint, out=out, world=world, seed=args.seed, **chosen(args, RUN))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,8 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         prepare_output(config, args.resume)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
-    print(f"planning with {', '.join(config.planners)}: {config.episodes} episodes x {config.steps} steps, {config.objects} "
-          f"{config.arena} ({config.geometry}, {config.background}), {config.camera} view, into {config.out}", flush=True)
+    print(f"planning with {', '.join(config.planners)}: {config.episodes} episodes x {config.steps} steps, {config.world.objects} "
+          f"{config.world.arena} ({config.world.geometry}, {config.world.background}), {config.camera} view, into {config.out}", flush=True)
     t0 = time.perf_counter()
     try:
         summary = run_plan(config, model, lambda line: print(line, flush=True))

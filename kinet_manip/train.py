@@ -14,63 +14,53 @@ import os
 import shlex
 import sys
 import warnings
-from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, python_command
-from kinet_manip.config import MODELS, NEGATIVES, ModelConfig, TrainConfig
+from kinet_manip.cli import Parser, fail, given_options, python_command
 from kinet_manip.errors import ConfigError, KinetError
+from kinet_manip.learn.config import TrainConfig
+from kinet_manip.model.config import BASELINE_MODELS, BaselineConfig, KINetConfig, ModelConfig, config_class
+from kinet_manip.settings import add_options, chosen, flags
 
 PROG = "python -m kinet_manip.train"
-M, T = ModelConfig(), TrainConfig(data=Path("."), out=Path("."))
-OPTIONS = {f: "--" + f.replace("_", "-") for f in (*M.to_json(), *T.to_json())} | {"time_limit_min": "--time-limit"}
+RUN = ("epochs", "max_steps", "batch_size", "window", "lr", "device", "seed", "camera", "val_fraction", "checkpoint_every",
+       "time_limit_min", "clip_image", "clip_graph")
+SHARED = ("model", "sigma", "w_rec", "w_fwd")
+OWN = {KINetConfig: ("keypoints", "feature_channels", "map_size", "negatives", "w_spread", "w_cover", "w_rollout", "w_infer", "w_ctr",
+                     "temperature"),
+       BaselineConfig: ("w_feature", "w_inverse", "crop_px")}
+OPTIONS = flags(TrainConfig, ("data", "out", *RUN)) | flags(ModelConfig, SHARED) | flags(KINetConfig, OWN[KINetConfig]) \
+    | flags(BaselineConfig, OWN[BaselineConfig])
+
+
+def parser() -> argparse.ArgumentParser:
+    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
+               formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_options(p, TrainConfig, ("data", "out"))
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt, bit for bit on CPU")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
+    add_options(p.add_argument_group("training"), TrainConfig, RUN)
+    add_options(p.add_argument_group("every model (each default with the reason it has that value)"), ModelConfig, SHARED, ModelConfig())
+    add_options(p.add_argument_group("KINet (--model kinet, kinet-deterministic, kinet-no-ctr)"), KINetConfig, OWN[KINetConfig], KINetConfig())
+    add_options(p.add_argument_group(f"the baselines (--model {', '.join(BASELINE_MODELS)})"), BaselineConfig, OWN[BaselineConfig],
+                BaselineConfig())
+    return p
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, required=True, help="a dataset folder written by python -m kinet_manip.collect")
-    p.add_argument("--out", type=Path, required=True, help="the run folder; must be new unless --resume")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt, bit for bit on CPU")
-    p.add_argument("--model", default=M.model, choices=MODELS, help=f"variant (default {M.model})")
-    p.add_argument("--epochs", type=int, default=T.epochs, help=f"passes over the training episodes (default {T.epochs})")
-    p.add_argument("--max-steps", type=int, default=None, help="train exactly this many optimizer steps, however many epochs that takes (default: --epochs decides)")
-    p.add_argument("--batch-size", type=int, default=T.batch_size, help=f"transitions per step (default {T.batch_size})")
-    p.add_argument("--window", type=int, default=T.window,
-                   help=f"consecutive pushes of one episode per run; a batch is batch-size / window runs (default {T.window})")
-    p.add_argument("--negatives", default=M.negatives, choices=NEGATIVES,
-                   help=f"contrastive negatives: other frames of the same episode, of other episodes, or both (default {M.negatives})")
-    p.add_argument("--lr", type=float, default=T.lr, help=f"Adam learning rate (default {T.lr})")
-    p.add_argument("--keypoints", type=int, default=M.keypoints, help=f"K (default {M.keypoints}; 9 for YCB)")
-    p.add_argument("--device", default=T.device, help=f"cpu, cuda or auto (default {T.device})")
-    p.add_argument("--seed", type=int, default=T.seed, help=f"initialisation, split and batch order (default {T.seed})")
-    p.add_argument("--camera", default=T.camera, help=f"which camera's frames to learn from (default {T.camera})")
-    p.add_argument("--val-fraction", type=float, default=T.val_fraction, help=f"share of episodes held out (default {T.val_fraction})")
-    p.add_argument("--checkpoint-every", type=int, default=T.checkpoint_every, help=f"steps between checkpoints (default {T.checkpoint_every})")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="MIN",
-                   help="stop after this many minutes of training, then validate, save and plot")
-    p.add_argument("--clip-image", type=float, default=T.clip_image, help=f"gradient-norm limit of f_kp + f_rec (default {T.clip_image})")
-    p.add_argument("--clip-graph", type=float, default=T.clip_graph, help=f"gradient-norm limit of the graph part (default {T.clip_graph})")
-    p.add_argument("--feature-channels", type=int, default=M.feature_channels,
-                   help=f"channels of the keypoint feature map (default {M.feature_channels})")
-    p.add_argument("--map-size", type=int, default=M.map_size,
-                   help="side of the keypoint feature map in cells: the image side over 2, 4 or 8 (default: over 4)")
-    for name in ("w_rec", "w_spread", "w_fwd", "w_rollout", "w_infer", "w_ctr", "sigma", "w_feature", "w_inverse"):
-        p.add_argument("--" + name.replace("_", "-"), type=float, default=getattr(M, name),
-                       help=f"default {getattr(M, name)} (see ModelConfig for the reason)")
-    p.add_argument("--crop-px", type=int, default=M.crop_px, help=f"visin: crop side around each object (default {M.crop_px})")
-    return p.parse_args(argv)
+    args = parser().parse_args(argv)
+    args.given = given_options(parser(), argv)
+    return args
 
 
 def build(args: argparse.Namespace) -> TrainConfig:
-    model = ModelConfig(model=args.model, keypoints=args.keypoints, feature_channels=args.feature_channels,
-                        map_size=args.map_size, sigma=args.sigma, w_rec=args.w_rec, w_spread=args.w_spread,
-                        w_fwd=args.w_fwd, w_rollout=args.w_rollout, negatives=args.negatives, w_infer=args.w_infer, w_ctr=args.w_ctr,
-                        w_feature=args.w_feature, w_inverse=args.w_inverse, crop_px=args.crop_px)
-    return TrainConfig(data=args.data, out=args.out, model=model, epochs=args.epochs, max_steps=args.max_steps,
-                       batch_size=args.batch_size, window=args.window, lr=args.lr, device=args.device, seed=args.seed, camera=args.camera,
-                       val_fraction=args.val_fraction, checkpoint_every=args.checkpoint_every,
-                       time_limit_min=args.time_limit, clip_image=args.clip_image, clip_graph=args.clip_graph)
+    """The validated config; a setting of the other model family, given on the command line, is refused."""
+    kind = config_class(args.model)
+    other = next(k for k in OWN if k is not kind)
+    stray = [n for n in OWN[other] if n in getattr(args, "given", ())]
+    if stray:
+        raise ConfigError(f"{stray[0]} is a setting of {'KINet' if other is KINetConfig else 'the baselines'}, not of --model {args.model}")
+    model = kind(**chosen(args, (*SHARED, *OWN[kind])))
+    return TrainConfig(data=args.data, out=args.out, model=model, **chosen(args, RUN))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,10 +26,11 @@ def blocks32(tmp_path_factory) -> Path:
     """Three 32 px episodes of 5 pushes on 3 blocks (top camera, seed 2): 15 transitions, shared by
     every module that trains on a tiny dataset. Read-only: copy it before changing anything."""
     from kinet_manip.collection.episode import write_episode
-    from kinet_manip.config import CollectConfig
+    from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.sim.config import WorldConfig
 
     folder = tmp_path_factory.mktemp("blocks32")
-    config = CollectConfig(pushes=5, cameras=("top",), image_size=32, seed=2)
+    config = CollectConfig(WorldConfig(cameras=("top",), image_size=32), pushes=5, seed=2)
     for i in range(3):
         write_episode(config, i, folder)
     return folder
@@ -38,7 +39,7 @@ def blocks32(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def one_block():
     """A world with one training block, arm at home, block at rest."""
-    from kinet_manip.config import WorldConfig
+    from kinet_manip.sim.config import WorldConfig
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 
@@ -51,7 +52,7 @@ def one_block():
 
 @pytest.fixture(scope="module")
 def three_blocks():
-    from kinet_manip.config import WorldConfig
+    from kinet_manip.sim.config import WorldConfig
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 

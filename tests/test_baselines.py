@@ -11,7 +11,10 @@ import pytest
 import torch
 
 from kinet_manip.collection.episode import write_episode
-from kinet_manip.config import BASELINE_MODELS, CollectConfig, ModelConfig, TrainConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.sim.config import WorldConfig
+from kinet_manip.learn.config import TrainConfig
+from kinet_manip.model.config import BASELINE_MODELS, BaselineConfig
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.errors import CheckpointError
@@ -27,8 +30,8 @@ pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more 
 SIZE = 32
 
 
-def tiny(model: str) -> ModelConfig:
-    return ModelConfig(model=model, image_size=SIZE, channels=(8, 8, 16), node_dim=16, hidden=32)
+def tiny(model: str) -> BaselineConfig:
+    return BaselineConfig(model=model, image_size=SIZE, channels=(8, 8, 16), node_dim=16, hidden=32)
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +55,7 @@ def test_object_positions_project_onto_their_masks_and_pad_in_batches(data, tmp_
         assert torch.equal(item["uv_prev"], ds[i - 1]["uv_t"] if item["t"] > 0 else item["uv_t"])
     two = tmp_path / "two"
     two.mkdir()
-    write_episode(CollectConfig(objects=(2, 2), pushes=3, image_size=SIZE, seed=4), 0, two)
+    write_episode(CollectConfig(WorldConfig(image_size=SIZE, cameras=("top",)), objects=(2, 2), pushes=3, seed=4), 0, two)
     mixed = collate_transitions([ds[0], PushTransitions(two, with_states=True)[0]])
     assert mixed["uv_t"].shape == (2, 3, 2) and mixed["object_mask"].tolist() == [[True] * 3, [True, True, False]]
     assert torch.all(mixed["uv_t"][1, 2] == 0)
@@ -146,7 +149,7 @@ def test_in_and_visin_refuse_a_varying_object_count(data, tmp_path, capsys):
     mixed = tmp_path / "mixed"
     mixed.mkdir()
     for i, n in enumerate((2, 3, 3)):
-        write_episode(CollectConfig(objects=(n, n), pushes=4, image_size=SIZE, seed=6), i, mixed)
+        write_episode(CollectConfig(WorldConfig(image_size=SIZE, cameras=("top",)), objects=(n, n), pushes=4, seed=6), i, mixed)
     for name in ("in", "visin"):
         code = _code(["--data", str(mixed), "--out", str(tmp_path / name), "--model", name, "--max-steps", "2", "--batch-size", "4"])
         err = capsys.readouterr().err
@@ -169,7 +172,7 @@ def test_the_object_scorer_ranks_pushes_by_the_model_own_goal_distance(name, thr
     world, pusher = three_blocks
     pusher.reset()
     torch.manual_seed(0)
-    model = build_model(ModelConfig(model=name, image_size=64, channels=(8, 8, 16), node_dim=16, hidden=32)).eval()
+    model = build_model(BaselineConfig(model=name, image_size=64, channels=(8, 8, 16), node_dim=16, hidden=32)).eval()
     goal_poses = world.object_poses().copy()
     goal_poses[0, 0] += 0.05
     view = ObjectView(world, "top", goal_poses)

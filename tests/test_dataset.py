@@ -15,7 +15,7 @@ from mcap.writer import Writer
 from kinet_manip.data import schema as S
 from kinet_manip.data.camera import PinholeCamera
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
-from kinet_manip.data.dataset import PushTransitions, _project
+from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.data.reader import open_episode, read_raw
 from kinet_manip.errors import CameraError, DatasetError, EpisodeError
 
@@ -23,10 +23,11 @@ from kinet_manip.errors import CameraError, DatasetError, EpisodeError
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory) -> Path:
     from kinet_manip.collection.episode import write_episode
-    from kinet_manip.config import CollectConfig
+    from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.sim.config import WorldConfig
 
     out = tmp_path_factory.mktemp("episodes")
-    cfg = CollectConfig(pushes=2, cameras=("top",), seed=3)
+    cfg = CollectConfig(WorldConfig(cameras=("top",)), pushes=2, seed=3)
     write_episode(cfg, 0, out)
     write_episode(cfg, 1, out)
     return out
@@ -159,18 +160,19 @@ def test_single_file_and_list_roots(folder):
 def test_projection_into_a_camera_reproduces_the_logged_pixels(episodes):
     ep = episodes[0]
     world = np.concatenate([ep.pushes.start_world, ep.pushes.end_world])
-    px = _project(read_raw(ep.path), "top", ep.calibration["top"]["K"], world)
+    px = PinholeCamera.from_raw(read_raw(ep.path), "top").project(world)
     np.testing.assert_allclose(px, np.concatenate([ep.pushes.start_px, ep.pushes.end_px]), atol=1e-4)
 
 
 def test_a_camera_other_than_the_push_camera_gets_projected_pushes(tmp_path):
     """The same episode logged with its pushes in "angled" pixels, and in "top" pixels then projected."""
     from kinet_manip.collection.episode import write_episode
-    from kinet_manip.config import CollectConfig
+    from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.sim.config import WorldConfig
 
     for name, cameras in (("logged", ("angled", "top")), ("projected", ("top", "angled"))):
         (tmp_path / name).mkdir()
-        write_episode(CollectConfig(pushes=1, cameras=cameras, seed=3), 0, tmp_path / name)
+        write_episode(CollectConfig(WorldConfig(cameras=cameras), pushes=1, seed=3), 0, tmp_path / name)
     logged, projected = PushTransitions(tmp_path / "logged", "angled"), PushTransitions(tmp_path / "projected", "angled")
     assert len(logged) == len(projected) == 1
     assert torch.equal(logged[0]["It1"], projected[0]["It1"])
@@ -251,12 +253,12 @@ def test_coords_round_trip_and_ends():
 def test_rollout_errors_feed_predictions_back_through_the_episode(folder):
     """Two episodes of two pushes: h = 1 is the one-step keypoint error of every transition, h = 2 the
     prediction of I_2 from I_0 through both pushes, fed back; nothing-moves compares the frames' keypoints."""
-    from kinet_manip.config import ModelConfig
+    from kinet_manip.model.config import KINetConfig
     from kinet_manip.learn.rollouts import rollout_errors
     from kinet_manip.model.kinet import KINet
 
     torch.manual_seed(0)
-    model = KINet(ModelConfig(model="kinet-deterministic", keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)).eval()
+    model = KINet(KINetConfig(model="kinet-deterministic", keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)).eval()
     ds = PushTransitions(folder)
     errors = rollout_errors(model, ds, horizons=(1, 2, 5))
     one_step, still, second, still2 = [], [], [], []

@@ -13,7 +13,8 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
 from kinet_manip.collection.episode import episode_seed, record_episode
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.check import inspect
 from kinet_manip.data.reader import (
@@ -33,7 +34,7 @@ from kinet_manip.errors import (
 )
 from kinet_manip.replay import main as replay_main
 
-CONFIG = CollectConfig(pushes=2, cameras=("top", "angled"), seed=7)
+CONFIG = CollectConfig(WorldConfig(cameras=("top", "angled")), pushes=2, seed=7)
 
 
 class Recording(EpisodeWriter):
@@ -90,7 +91,7 @@ def test_round_trip_is_bit_exact(episodes):
         ep = open_episode(path)
         assert ep.metadata["seed"] == episode_seed(CONFIG.seed, stats.index) == stats.seed
         assert stats.executed == CONFIG.pushes and len(ep.pushes) == stats.attempts
-        for cam in CONFIG.cameras:
+        for cam in CONFIG.world.cameras:
             frames = seen[f"image/{cam}"]
             assert len(frames) == stats.executed + 1
             np.testing.assert_array_equal(ep.images[cam], np.stack([f[1] for f in frames]))
@@ -143,7 +144,7 @@ def test_every_topic_of_the_contract_is_there(episodes):
     raw = read_raw(produced[0][0])
     assert contract_problems(raw) == []
     topics = {m.topic for m in raw.messages}
-    assert topics == {t.name for t in S.episode_topics(CONFIG.cameras)}
+    assert topics == {t.name for t in S.episode_topics(CONFIG.world.cameras)}
     meta = raw.metadata
     assert meta["format"] == S.FORMAT and int(meta["format_version"]) == S.FORMAT_VERSION
     assert {"seed", "arena", "objects", "background", "cameras", "versions"} <= set(meta)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.kinet import KINet
 
 pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
@@ -50,7 +50,7 @@ def squares_with_a_keypoint(model: KINet, frames: torch.Tensor, corners: torch.T
 def test_a_keypoint_settles_on_every_moving_square(seed):
     torch.manual_seed(seed)
     # sigma 0.15 at 32 px is what 0.1 is at 64 px: a third of a square; 16 x 16 maps, 2 px a cell.
-    model = KINet(ModelConfig(keypoints=6, image_size=SIDE, map_size=16, feature_channels=16, sigma=0.15))
+    model = KINet(KINetConfig(keypoints=6, image_size=SIDE, map_size=16, feature_channels=16, sigma=0.15))
     optimizer = torch.optim.Adam(model.image_parameters(), lr=1e-3)
     g = torch.Generator().manual_seed(100 + seed)
     for _ in range(450):

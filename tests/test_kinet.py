@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model import losses
@@ -17,7 +17,7 @@ B, K, S = 4, 5, 32
 
 def small(model: str = "kinet", **kw) -> KINet:
     torch.manual_seed(0)
-    return KINet(ModelConfig(model=model, keypoints=K, image_size=S, feature_channels=8, map_size=8, node_dim=16, hidden=32, **kw))
+    return KINet(KINetConfig(model=model, keypoints=K, image_size=S, feature_channels=8, map_size=8, node_dim=16, hidden=32, **kw))
 
 
 def batch(seed: int = 1):
@@ -34,13 +34,14 @@ def grads_of(model: KINet, loss: torch.Tensor) -> dict[str, bool]:
 
 
 def test_only_the_image_losses_reach_the_detector_and_the_decoder():
-    model = small()
+    model = small(w_cover=0.1)
     model.train()
     out = model(*batch(), torch.tensor([0, 0, 0, 1, 1, 1, 2, 2])[:B], torch.tensor([0, 1, 2, 0, 1, 2, 0, 1])[:B])
     assert float(out.losses["rollout"].detach()) > 0
     rec = grads_of(model, out.losses["rec"])
     assert rec == {"detector": True, "reconstructor": True, "node_encoder": False, "dynamics": False}
-    assert grads_of(model, out.losses["spread"]) == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
+    for name in ("spread", "cover"):
+        assert grads_of(model, out.losses[name]) == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
     for name in ("fwd", "rollout", "ctr", "infer"):
         reached = grads_of(model, out.losses[name])
         assert not reached["detector"] and not reached["reconstructor"], name
@@ -122,6 +123,27 @@ def test_a_flat_heatmap_pays_the_spread_term_and_a_peaked_one_does_not():
     assert float(peaked) < 1e-3 and torch.allclose(xy, torch.stack([centres[5], centres[3]]).view(1, 1, 2))
     both = torch.cat([spread, peaked], dim=1)
     assert float(losses.spread(both, 0.1)) == pytest.approx(float(spread) - 0.1 * 2**0.5, rel=1e-4)
+
+
+def test_what_changed_pulls_the_nearest_keypoint_and_nothing_else():
+    """A square that moved between two frames: the change map holds its old and new place and sums to 1;
+    the cover term's gradient moves only the keypoint nearest to it, towards it, and a keypoint on it
+    pays almost nothing. A frame pair where nothing changed costs nothing."""
+    before, after = torch.zeros(2, 1, 3, 64, 64)
+    before[0, :, 8:16, 8:16] = 1.0
+    after[0, :, 8:16, 12:20] = 1.0
+    change = losses.change_map(before, after, 16)
+    assert float(change.sum()) == pytest.approx(1.0) and change[0, 2:4, 2:5].sum() > 0.99
+    assert float(losses.change_map(before, before, 16).sum()) == 0.0
+    centre = (2 * torch.tensor([13.5, 11.5]) / 63 - 1).view(1, 1, 2)
+    xy = torch.tensor([[[0.0, 0.0], [0.8, 0.8], [-0.9, 0.9]]], requires_grad=True)
+    losses.cover(change, xy, 64).backward()
+    g = xy.grad[0]
+    assert g[1:].abs().max() == 0  # only the nearest keypoint is pulled
+    assert float((g[0] * (xy[0, 0] - centre[0, 0]).detach()).sum()) > 0  # gradient descent moves it towards the square
+    on = losses.cover(change, centre, 64)
+    assert float(on) < 0.1 * float(losses.cover(change, xy.detach(), 64))
+    assert float(losses.cover(losses.change_map(before, before, 16), xy.detach(), 64)) == 0.0
 
 
 def test_transport_swaps_in_the_target_features_under_the_keypoints_only():

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-LIGHT = ["schema", "writer", "reader", "check", "dataset_index", "coords", "camera"]
+LIGHT = ["schema", "writer", "reader", "check", "dataset_index", "episodes", "coords", "camera"]
 
 
 def _loaded_after(imports: str) -> set[str]:
@@ -35,7 +35,7 @@ def test_every_model_and_baseline_knows_nothing_of_robosuite():
 @pytest.mark.slow
 def test_every_module_imports_in_a_fresh_interpreter():
     """Each module on its own (no import cycle leaves one half-initialised), and the lightweight ones
-    (configs, errors, run folders, the sim package itself) pull in neither torch nor robosuite."""
+    (every config beside its module, errors, run folders, the sim package itself) pull in neither torch nor robosuite."""
     import pkgutil
 
     import kinet_manip
@@ -50,6 +50,7 @@ def test_every_module_imports_in_a_fresh_interpreter():
             "print('ok')")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
-    light = _loaded_after("import kinet_manip.config, kinet_manip.errors, kinet_manip.cli, kinet_manip.runfolder, "
-                          "kinet_manip.sim, kinet_manip.sim.workspace, kinet_manip.sim.objects")
+    light = _loaded_after("import kinet_manip.errors, kinet_manip.cli, kinet_manip.runfolder, kinet_manip.settings, "
+                          "kinet_manip.sim, kinet_manip.sim.config, kinet_manip.collection.config, kinet_manip.model.config, "
+                          "kinet_manip.learn.config, kinet_manip.planning.config, kinet_manip.sim.workspace, kinet_manip.sim.objects")
     assert "torch" not in light and "robosuite" not in light and "mujoco" not in light

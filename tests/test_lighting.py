@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinet_manip.config import WorldConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
 from kinet_manip.sim.world import PushWorld
 

@@ -1,5 +1,5 @@
 """collect --backend ray on a local Ray cluster started by the test (2 CPUs): the same episodes as the
-local backend, message for message, and a worker killed mid-episode is retried."""
+local backend, message for message, and a worker killed mid-episode is retried (and seen to be)."""
 
 from __future__ import annotations
 
@@ -9,21 +9,24 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
 
-from kinet_manip.collection.ray_backend import TASK_NAME
+from kinet_manip.collection.ray_backend import ATTEMPT_LOG_ENV, parse_attempt_marker
 from kinet_manip.collection.run import collect
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.data import schema as S
+from kinet_manip.data.check import inspect
 from kinet_manip.data.reader import read_raw
 
 pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
 
 ray = pytest.importorskip("ray")
 REPO = Path(__file__).resolve().parents[1]
-CONFIG = CollectConfig(episodes=2, pushes=4, cameras=("top",), seed=9)
+CONFIG = CollectConfig(WorldConfig(cameras=("top",)), episodes=2, pushes=4, seed=9)
 
 
 def messages(folder: Path) -> dict[str, tuple]:
@@ -53,38 +56,32 @@ def test_ray_episodes_equal_local_ones_message_for_message(local, tmp_path):
     assert index["complete"] is True and [e["file"] for e in index["episodes"]] == list(ours)
 
 
-def _task_processes() -> list[int]:
-    """Ray workers now running an episode task (their process title names the task)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if TASK_NAME.encode() in (entry / "cmdline").read_bytes():
-                    found.append(int(entry.name))
-            except OSError:
-                pass
-    return found
-
-
-@pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="finds the Ray worker in /proc")
 def test_a_worker_killed_mid_episode_is_retried_and_the_dataset_is_complete(local, tmp_path):
-    out = tmp_path / "killed"
+    """The first attempt to start marks itself (ATTEMPT_LOG_ENV) and is killed only then; its episode
+    must be attempted exactly twice, the other once, and the dataset must come out whole."""
+    out, attempts = tmp_path / "killed", tmp_path / "attempts"
+    attempts.mkdir()
     args = ["--episodes", "2", "--pushes", "4", "--cameras", "top", "--seed", "9", "--workers", "2", "--backend", "ray",
             "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    killed = None
+                            stderr=subprocess.PIPE, text=True, env=os.environ | {ATTEMPT_LOG_ENV: str(attempts)})
+    first = None
     deadline = time.monotonic() + 120
-    while killed is None and time.monotonic() < deadline and proc.poll() is None:
-        running = _task_processes()
-        if running:
-            time.sleep(1.0)  # well into the episode
-            os.kill(running[0], signal.SIGKILL)
-            killed = running[0]
-        time.sleep(0.05)
+    while first is None and time.monotonic() < deadline and proc.poll() is None:
+        started = sorted(attempts.iterdir())
+        if started:
+            first = started[0].name
+        else:
+            time.sleep(0.02)
+    if first is not None:
+        os.kill(parse_attempt_marker(first)[1], signal.SIGKILL)  # its worker, now recording the episode
     stdout, stderr = proc.communicate(timeout=300)
-    assert killed is not None, "no episode task was seen running"
+    assert first is not None, f"no episode task was seen starting: {stderr}"
     assert proc.returncode == 0, stderr
     assert "wrote 2 episodes" in stdout
+    tries = Counter(parse_attempt_marker(m.name)[0] for m in attempts.iterdir())
+    killed = parse_attempt_marker(first)[0]
+    assert tries == {name: 2 if name == killed else 1 for name in (S.episode_name(0), S.episode_name(1))}, tries
     assert messages(out) == messages(local)  # the retried episode is the same file
     assert not list(out.glob(".*.partial"))
+    assert inspect(out).ok and json.loads((out / S.DATASET_INDEX).read_text())["complete"] is True

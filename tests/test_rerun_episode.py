@@ -25,9 +25,10 @@ RERUN = Path(sys.executable).parent / "rerun"
 @pytest.fixture(scope="module")
 def episode_path(tmp_path_factory) -> Path:
     from kinet_manip.collection.episode import write_episode
-    from kinet_manip.config import CollectConfig
+    from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.sim.config import WorldConfig
 
-    st = write_episode(CollectConfig(pushes=2, cameras=("top", "angled")), 0, tmp_path_factory.mktemp("episode"))
+    st = write_episode(CollectConfig(WorldConfig(cameras=("top", "angled")), pushes=2), 0, tmp_path_factory.mktemp("episode"))
     return Path(st.path)
 
 

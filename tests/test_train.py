@@ -12,7 +12,10 @@ import pytest
 import torch
 
 from kinet_manip.collection.episode import write_episode
-from kinet_manip.config import CollectConfig, ModelConfig, TrainConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.sim.config import WorldConfig
+from kinet_manip.learn.config import TrainConfig
+from kinet_manip.model.config import BaselineConfig, KINetConfig
 from kinet_manip.errors import CheckpointError
 from kinet_manip.learn import trainer as trainer_module
 from kinet_manip.learn.checkpoint import load_checkpoint
@@ -20,7 +23,7 @@ from kinet_manip.learn.evaluate import selection_score
 from kinet_manip.learn.trainer import LAST, METRICS, Trainer
 from kinet_manip.train import main as train_main
 
-TINY = ModelConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
+TINY = KINetConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
 LOSSES = ("total", "rec", "spread", "fwd", "rollout", "infer", "ctr", "kp_forward_px")
 
 
@@ -102,7 +105,7 @@ def test_selection_reads_the_image_loss_for_kinet_and_positions_for_a_baseline()
     assert selection_score(row, TINY) == -0.25
     assert selection_score({**row, "coverage": 0.1, "position_error_mm": 90.0, "total": 0.1}, TINY) == -0.25  # nor ground truth
     assert selection_score({}, TINY) == -math.inf
-    assert selection_score(row, ModelConfig(model="forw")) == -20.0
+    assert selection_score(row, BaselineConfig(model="forw")) == -20.0
 
 
 @pytest.mark.slow
@@ -159,8 +162,8 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
     fresh = tmp_path / "fresh"
     big = tmp_path / "big"
     big.mkdir()
-    write_episode(CollectConfig(pushes=5, cameras=("top",), image_size=64, seed=2), 0, big)
-    write_episode(CollectConfig(pushes=5, cameras=("top",), image_size=64, seed=2), 1, big)
+    write_episode(CollectConfig(WorldConfig(cameras=("top",), image_size=64), pushes=5, seed=2), 0, big)
+    write_episode(CollectConfig(WorldConfig(cameras=("top",), image_size=64), pushes=5, seed=2), 1, big)
     trained = tmp_path / "trained"
     shutil.copytree(data, tmp_path / "data_copy")
     assert _code(["--data", str(data), "--out", str(trained), "--max-steps", "2", "--batch-size", "4", "--keypoints", "4"]) == 0

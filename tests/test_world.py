@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from kinet_manip.config import WorldConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
 from kinet_manip.errors import (
     ArenaError,
@@ -21,6 +21,7 @@ from kinet_manip.errors import (
 from kinet_manip.sim.render import ROBOT_LABEL
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 from kinet_manip.sim.world import PushWorld
+from robosuite.utils import camera_utils  # after sim.world, which imports robosuite quietly
 
 
 def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
@@ -112,8 +113,11 @@ def test_pixel_table_pixel_round_trip_within_one_pixel(three_blocks):
         back = cam.pixel_to_table(uv)
         assert np.max(np.linalg.norm(cam.project(back) - uv, axis=1)) < 1.0
         assert np.max(np.linalg.norm(back - world_pts, axis=1)) < 1e-6
-        # the float projection agrees with robosuite's integer (row, col) projection
-        rows_cols = cam.project_pixels(world_pts)
+        # the float projection agrees with robosuite's integer (row, col) projection of the same K and pose
+        world_to_pixel = np.eye(4)
+        world_to_pixel[:3, :3] = cam.K
+        rows_cols = camera_utils.project_points_from_world_to_camera(world_pts, world_to_pixel @ np.linalg.inv(cam.cam_to_world),
+                                                                     cam.height, cam.width)
         assert np.max(np.abs(rows_cols[:, ::-1] - uv)) <= 0.5 + 1e-9
         pixels = rng.uniform(4, cam.width - 4, size=(100, 2))
         assert np.max(np.linalg.norm(cam.project(cam.pixel_to_table(pixels)) - pixels, axis=1)) < 1.0

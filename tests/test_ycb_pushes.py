@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from kinet_manip.collection.episode import NullSink, record_episode
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim import ycb
 from kinet_manip.sim.workspace import PUSH_HEIGHT
 
@@ -77,7 +78,7 @@ class _Recorder(NullSink):
 def test_a_short_ycb_episode_reaches_its_pushes_with_few_rejections_and_nothing_tipped(ycb_root):
     # Episode 4 of seed 1 used to draw the soup and chef cans: a third of its draws were refused
     # (the palm landing on the cans) and the cans toppled.
-    config = CollectConfig(arena="ycb", ycb_root=ycb_root, objects=(3, 3), pushes=6, seed=1, image_size=32)
+    config = CollectConfig(WorldConfig(arena="ycb", ycb_root=ycb_root, image_size=32, cameras=("top",)), objects=(3, 3), pushes=6, seed=1)
     sink = _Recorder()
     stats = record_episode(config, 4, lambda metadata: sink)
     assert stats.executed == config.pushes

@@ -15,7 +15,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data.schema import episode_name, seconds_to_ns
 
 MAX_ATTEMPTS_PER_PUSH = 5  # rejected draws are logged and redrawn, up to this many per executed push
@@ -100,20 +100,20 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
     t_wall = time.perf_counter()
     seed = episode_seed(config.seed, index)
     n_obj = episode_object_count(config, seed)
-    push_camera = config.cameras[0]
-    with PushWorld(config.world(n_obj), seed=seed) as world:
+    push_camera = config.world.cameras[0]
+    with PushWorld(config.episode_world(n_obj), seed=seed) as world:
         pusher = Pusher(world)
         pusher.reset()
         metadata = {
             "index": index,
             "seed": seed,
             "run_seed": config.seed,
-            "arena": config.arena,
-            "geometry": config.geometry,
-            "background": config.background,
-            "cameras": list(config.cameras),
+            "arena": config.world.arena,
+            "geometry": config.world.geometry,
+            "background": config.world.background,
+            "cameras": list(config.world.cameras),
             "push_camera": push_camera,
-            "image_size": config.image_size,
+            "image_size": config.world.image_size,
         } | world_metadata(world)
         policy = RandomPushPolicy()
         rng = np.random.default_rng([seed, 2])

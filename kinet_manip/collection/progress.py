@@ -1,4 +1,5 @@
-"""Collection progress: a one-line bar on a terminal, one plain line per episode otherwise."""
+"""Collection progress: what a run has done (episodes, pushes, rate, ETA), shown through the package's one
+progress display (kinet_manip.progress: a bar on a terminal, one plain line per episode otherwise)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import time
 from typing import TextIO
 
 from kinet_manip.collection.episode import EpisodeStats
+from kinet_manip.progress import ProgressDisplay
 
 
 def _clock(seconds: float) -> str:
@@ -21,9 +23,7 @@ class Progress:
         self.total = total
         self.done = already_done
         self.pushes_per_episode = pushes_per_episode
-        self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.bar_width = bar_width
+        self.display = ProgressDisplay(total, stream or sys.stderr, bar_width=bar_width)
         self.start = time.perf_counter()
         self.pushes = 0
         self.rejected = 0
@@ -48,26 +48,16 @@ class Progress:
         )
 
     def start_message(self) -> None:
-        if self.tty:
-            self._draw()
+        """The bar before the first episode finishes (a terminal only)."""
+        self.display.draw(self.done, self.line())
 
     def update(self, stats: EpisodeStats) -> None:
         self.done += 1
         self.finished_here += 1
         self.pushes += stats.executed
         self.rejected += stats.attempts - stats.executed
-        if self.tty:
-            self._draw()
-        else:
-            print(f"episode {stats.index:06d}: {stats.executed} pushes, {stats.objects} objects; {self.line()}", file=self.stream, flush=True)
-
-    def _draw(self) -> None:
-        filled = int(self.bar_width * self.done / max(1, self.total))
-        bar = "#" * filled + "-" * (self.bar_width - filled)
-        self.stream.write(f"\r[{bar}] {self.line()}\x1b[K")
-        self.stream.flush()
+        line = self.line()
+        self.display.update(self.done, line, f"episode {stats.index:06d}: {stats.executed} pushes, {stats.objects} objects; {line}")
 
     def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.display.close()

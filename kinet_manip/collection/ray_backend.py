@@ -5,7 +5,8 @@ finished file's bytes with its stats. Only this process writes into the dataset 
 .partial name, fsync and rename, exactly as the local backend's episodes are finished, so a cluster
 needs no shared file system, and episode i is the same file whatever the backend and the workers.
 A task whose worker dies (killed, out of memory, node lost) is retried by Ray up to MAX_RETRIES
-times; a task that raises is not retried (the error is the episode's, and would repeat).
+times; a task that raises is not retried (the error is the episode's, and would repeat). With
+ATTEMPT_LOG_ENV set, each attempt leaves a marker file as it starts, which shows the retries.
 
 Ray is an optional extra: pip install 'kinet_manip[ray]'.
 """
@@ -19,13 +20,17 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from kinet_manip.collection.episode import EpisodeStats, write_episode
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data import schema as S
 from kinet_manip.runfolder import fsync_dir
 from kinet_manip.errors import ConfigError, KinetError
 
 MAX_RETRIES = 3
 TASK_NAME = "kinet_manip_collect_episode"  # what `ray list tasks` (and the worker's process title) shows
+ATTEMPT_LOG_ENV = "KINET_MANIP_RAY_ATTEMPT_LOG"
+"""Names a folder (on the node that runs the task) where every attempt at episode i creates the empty
+file `attempt_marker(i, pid)` before it starts recording; unset, nothing is written. Ray retries
+silently, so this is how a test (tests/test_ray.py) or a person sees that a killed task ran again."""
 
 
 def require_ray():
@@ -37,8 +42,22 @@ def require_ray():
     return ray
 
 
+def attempt_marker(index: int, pid: int) -> str:
+    """The file name with which process `pid` marks its attempt at episode `index` (ATTEMPT_LOG_ENV)."""
+    return f"{S.episode_name(index)}.attempt-{pid}"
+
+
+def parse_attempt_marker(name: str) -> tuple[str, int]:
+    """(episode file name, pid) of an attempt_marker name."""
+    episode, _, pid = name.rpartition(".attempt-")
+    return episode, int(pid)
+
+
 def record_in_temp(config_json: dict, index: int) -> tuple[EpisodeStats, bytes]:
     """The task: episode `index` recorded in a temporary folder; its stats and the file's bytes."""
+    log = os.environ.get(ATTEMPT_LOG_ENV)
+    if log:
+        (Path(log) / attempt_marker(index, os.getpid())).touch()
     with tempfile.TemporaryDirectory(prefix="kinet_ray_") as tmp:
         stats = write_episode(CollectConfig.from_json(config_json), index, Path(tmp))
         return stats, (Path(tmp) / S.episode_name(index)).read_bytes()

@@ -16,9 +16,11 @@ from pathlib import Path
 
 from kinet_manip.collection.episode import EpisodeStats, episode_seed, write_episode
 from kinet_manip.collection.progress import Progress
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.settings import differences
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset_index import DatasetIndex, load_index, write_index
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.errors import DatasetError, EpisodeError, KinetError
 from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy
 
@@ -52,9 +54,7 @@ def prepare_output(config: CollectConfig, out: Path, resume: bool) -> DatasetInd
     if not index_path.is_file():
         raise DatasetError(f"--resume: {out} holds no {S.DATASET_INDEX}, so it is not a dataset this command wrote")
     previous = load_index(index_path)
-    mismatched = {
-        k: (v, config.to_json()[k]) for k, v in previous.config.to_json().items() if k != "episodes" and config.to_json()[k] != v
-    }
+    mismatched = differences(previous.config.to_json(), config.to_json(), ignore=("episodes",))
     if mismatched:
         detail = ", ".join(f"{k}: {old!r} there, {new!r} now" for k, (old, new) in mismatched.items())
         raise DatasetError(f"--resume: {out} was collected with other settings ({detail})")
@@ -69,7 +69,7 @@ def _adopt_finished(out: Path, index: DatasetIndex) -> list[int]:
     for partial in out.glob(".episode_*.mcap.partial"):
         partial.unlink()
     adopted = []
-    for path in sorted(out.glob(S.EPISODE_GLOB)):
+    for path in episode_files(out):
         try:
             i = int(path.stem.split("_")[1])
         except (IndexError, ValueError):

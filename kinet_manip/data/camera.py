@@ -1,8 +1,12 @@
-"""A logged camera as a pinhole model: world points <-> pixels, pixels -> a horizontal plane. numpy + scipy only.
+"""The one pinhole camera model: world points <-> pixels, pixels -> a horizontal plane. numpy + scipy only.
+
+Simulation, data and metrics share it: sim.cameras.camera_from_sim builds it from robosuite, and
+from_episode / from_raw from a logged episode, so that data/ and learn/metrics never need robosuite.
 
     cam = PinholeCamera.from_episode(open_episode(path), "top")
     uv = cam.project(points)                   # (..., 3) world metres -> (..., 2) pixels (u, v)
-    xyz = cam.pixel_to_plane(uv, z=0.82)       # (..., 2) pixels -> (..., 3) on the plane at height z
+    xyz = cam.pixel_to_plane(uv, z=0.82)       # (..., 2) pixels -> (..., 3) on the plane at height z; NaN if missed
+    xyz = cam.pixel_to_table(uv)               # the same, checked: CameraError off the image or off the table
 
 Pixels follow the episode's convention: (u, v) = (column, row) of a pixel centre, centres at integer
 values (cx = (W - 1) / 2 for a centred camera). The camera frame is the OpenCV optical frame
@@ -20,6 +24,7 @@ from scipy.spatial.transform import Rotation
 from kinet_manip.data import schema as S
 from kinet_manip.data.reader import Episode, RawEpisode, decode
 from kinet_manip.errors import CameraError, NotAnEpisode
+from kinet_manip.sim.workspace import TABLE_REGION, TABLE_TOP_Z, Region  # numpy only: no robosuite
 
 __all__ = ["PinholeCamera", "pose_to_matrix"]
 
@@ -35,12 +40,14 @@ def pose_to_matrix(pose: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)  # eq on numpy fields would be ambiguous: compare K and cam_to_world yourself
 class PinholeCamera:
-    """K (3x3, pixel-centre convention), cam_to_world (4x4, optical frame in the world), image size in pixels."""
+    """K (3x3, pixel-centre convention), cam_to_world (4x4, optical frame in the world), image size in
+    pixels, and the camera's name (for messages)."""
 
     K: np.ndarray
     cam_to_world: np.ndarray
     width: int
     height: int
+    name: str = ""
 
     # --- construction ------------------------------------------------------------------------------
     @classmethod
@@ -53,7 +60,7 @@ class PinholeCamera:
             raise NotAnEpisode(ep.path, f"/tf has no frame {S.camera_frame(camera)!r}")
         calib = ep.calibration[camera]
         K = np.asarray(calib["K"], dtype=float).reshape(3, 3)
-        return cls(K, pose_to_matrix(pose), int(calib["width"]), int(calib["height"]))
+        return cls(K, pose_to_matrix(pose), int(calib["width"]), int(calib["height"]), camera)
 
     @classmethod
     def from_raw(cls, raw: RawEpisode, camera: str) -> PinholeCamera:
@@ -71,14 +78,22 @@ class PinholeCamera:
         t, r = frame.translation, frame.rotation
         calib = decode(calib_msgs[0])
         K = np.array(calib.K, dtype=float).reshape(3, 3)
-        return cls(K, pose_to_matrix(np.array([t.x, t.y, t.z, r.x, r.y, r.z, r.w])), int(calib.width), int(calib.height))
+        pose = pose_to_matrix(np.array([t.x, t.y, t.z, r.x, r.y, r.z, r.w]))
+        return cls(K, pose, int(calib.width), int(calib.height), camera)
 
-    # --- geometry ------------------------------------------------------------------------------------
+    # --- pose ----------------------------------------------------------------------------------------
     @property
     def position(self) -> np.ndarray:
         """(3,) optical centre in the world."""
         return self.cam_to_world[:3, 3].copy()
 
+    @property
+    def quat_xyzw(self) -> np.ndarray:
+        """(4,) orientation of the optical frame in the world, a unit quaternion (x, y, z, w) with w >= 0."""
+        q = Rotation.from_matrix(self.cam_to_world[:3, :3]).as_quat()
+        return -q if q[3] < 0 else q
+
+    # --- geometry ------------------------------------------------------------------------------------
     def project(self, points: np.ndarray) -> np.ndarray:
         """World points (..., 3) to float pixels (..., 2) (u, v). Points behind the camera project too (mirrored)."""
         points = np.asarray(points, dtype=float)
@@ -86,6 +101,16 @@ class PinholeCamera:
         cam = (points - origin) @ rot  # R^T (p - o), row-wise
         pix = cam @ np.asarray(self.K, dtype=float).T
         return pix[..., :2] / pix[..., 2:3]
+
+    def in_image(self, uv: np.ndarray, margin: float = 0.0) -> bool:
+        """Whether every pixel (..., 2) lies on the image, `margin` pixels inside its outer edge."""
+        uv = np.asarray(uv, dtype=float)
+        return bool(
+            np.all(uv[..., 0] >= -0.5 + margin)
+            and np.all(uv[..., 0] <= self.width - 0.5 - margin)
+            and np.all(uv[..., 1] >= -0.5 + margin)
+            and np.all(uv[..., 1] <= self.height - 0.5 - margin)
+        )
 
     def rays(self, uv: np.ndarray) -> np.ndarray:
         """Directions (..., 3) in the world of the rays through pixels (..., 2) (unnormalised, z_cam = 1)."""
@@ -96,9 +121,9 @@ class PinholeCamera:
     def pixel_to_plane(self, uv: np.ndarray, z: float | np.ndarray) -> np.ndarray:
         """Pixels (..., 2) to the points (..., 3) where their rays meet the horizontal plane at height z.
 
-        z is a float or an array broadcastable to uv.shape[:-1]. Unlike sim.cameras.CameraModel this
-        never raises: pixels outside the image are extrapolated, and a ray parallel to the plane or
-        meeting it behind the camera gives NaN.
+        z is a float or an array broadcastable to uv.shape[:-1]. This never raises (pixel_to_table is
+        the checked form): pixels outside the image are extrapolated, and a ray parallel to the plane
+        or meeting it behind the camera gives NaN.
         """
         rays = self.rays(uv)
         origin = self.cam_to_world[:3, 3]
@@ -108,3 +133,38 @@ class PinholeCamera:
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan)
         points = origin + rays * depth[..., None]
         return np.concatenate([points[..., :2], np.where(np.isnan(depth), np.nan, z)[..., None]], axis=-1)
+
+    def pixel_to_table(self, uv: np.ndarray, z: float = TABLE_TOP_Z, region: Region = TABLE_REGION) -> np.ndarray:
+        """pixel_to_plane for pixels that must land on the table: (..., 2) -> (..., 3) at height z.
+
+        Raises CameraError for a pixel outside the image, or whose ray misses the plane or lands
+        outside `region` (the table top).
+        """
+        uv = np.asarray(uv, dtype=float)
+        if not np.all(np.isfinite(uv)) or not self.in_image(uv):
+            raise CameraError(
+                f"pixel {uv.tolist()} is outside camera {self.name!r} "
+                f"(u in [-0.5, {self.width - 0.5}], v in [-0.5, {self.height - 0.5}])"
+            )
+        points = self.pixel_to_plane(uv, z)
+        if not np.all(np.isfinite(points)):
+            raise CameraError(f"pixel {uv.tolist()} of camera {self.name!r} does not look at the table plane")
+        if not region.contains(points[..., :2]):
+            raise CameraError(f"pixel {uv.tolist()} of camera {self.name!r} maps off the table")
+        return points
+
+    # --- logging -------------------------------------------------------------------------------------
+    def calibration(self) -> dict:
+        """Intrinsics in the layout of foxglove.CameraCalibration (plumb-bob, zero distortion)."""
+        k = np.asarray(self.K, dtype=float)
+        projection = np.zeros((3, 4))
+        projection[:3, :3] = k
+        return {
+            "width": self.width,
+            "height": self.height,
+            "distortion_model": "plumb_bob",
+            "D": [0.0] * 5,
+            "K": k.flatten().tolist(),
+            "R": np.eye(3).flatten().tolist(),
+            "P": projection.flatten().tolist(),
+        }

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset_index import load_index
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.data.reader import contract_problems, read_raw
 from kinet_manip.errors import DatasetError, EpisodeError
 
@@ -37,16 +38,6 @@ class Report:
     @property
     def ok(self) -> bool:
         return not self.problems
-
-
-def episode_files(root: Path) -> list[Path]:
-    """The episode files of a dataset folder (sorted), or [root] for a file."""
-    root = Path(root)
-    if root.is_dir():
-        return sorted(root.glob(S.EPISODE_GLOB))
-    if root.exists():
-        return [root]
-    raise DatasetError(f"{root} does not exist")
 
 
 def summarise(raw) -> EpisodeSummary:
@@ -110,7 +101,7 @@ def _check_index(root: Path, report: Report) -> None:
                 f"dataset.json says {entry['executed']} executed of {entry['attempts']} pushes, the file holds "
                 f"{summary.executed} of {summary.attempts}",
             )
-        if sorted(summary.cameras) != sorted(index.config.cameras):
-            report.problem(root / name, f"cameras {summary.cameras} differ from dataset.json's {list(index.config.cameras)}")
+        if sorted(summary.cameras) != sorted(index.config.world.cameras):
+            report.problem(root / name, f"cameras {summary.cameras} differ from dataset.json's {list(index.config.world.cameras)}")
     for name in sorted(set(found) - set(listed)):
         report.problem(root / name, "not listed in dataset.json")

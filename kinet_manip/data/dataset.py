@@ -21,14 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 from torch.utils.data import Dataset
 
 from kinet_manip.data import schema as S
 from kinet_manip.data.camera import PinholeCamera
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.data.reader import (
-    RawEpisode,
     contract_problems,
     decode,
     decode_png,
@@ -67,19 +66,6 @@ class _Episode:
         return len(self.u)
 
 
-def _project(raw: RawEpisode, camera: str, K: np.ndarray, world: np.ndarray) -> np.ndarray:
-    """World points (P, 3) to (u, v) pixels of `camera`, through its optical frame in /tf and its K."""
-    tf = decode(next(m for m in raw.messages if m.topic == S.TF_TOPIC))
-    frames = {f.child_frame_id: f for f in tf.transforms}
-    frame = frames.get(S.camera_frame(camera))
-    if frame is None:
-        raise NotAnEpisode(raw.path, f"/tf has no frame {S.camera_frame(camera)!r} to project the pushes into {camera!r}")
-    t, r = frame.translation, frame.rotation
-    cam = (world - np.array([t.x, t.y, t.z])) @ Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix()
-    pix = cam @ K.T
-    return pix[:, :2] / pix[:, 2:3]
-
-
 def _scan(path: Path, camera: str, with_states: bool) -> _Episode:
     """One file's pushes and frames; EpisodeError (and subclasses) if it cannot be used, CameraError
     if it has no `camera`."""
@@ -95,19 +81,23 @@ def _scan(path: Path, camera: str, with_states: bool) -> _Episode:
         calib = decode(topics[S.calibration_topic(camera)][0])
         pushes = [p for p in (json.loads(m.data) for m in topics[S.PUSH_TOPIC]) if p["executed"]]
         px = np.array([p["start_px"] + p["end_px"] for p in pushes], dtype=float).reshape(-1, 4)
-        if any(p["camera"] != camera for p in pushes):
-            world = np.array([p["start_world"] + p["end_world"] for p in pushes], dtype=float).reshape(-1, 6)
-            K = np.array(calib.K, dtype=float).reshape(3, 3)
-            px = _project(raw, camera, K, world.reshape(-1, 3)).reshape(-1, 4)
+        world = (np.array([p["start_world"] + p["end_world"] for p in pushes], dtype=float).reshape(-1, 3)
+                 if any(p["camera"] != camera for p in pushes) else None)
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise NotAnEpisode(path, f"unreadable push or camera record ({type(exc).__name__}: {exc})") from None
+    model, problem = None, ""
+    try:  # cheap (two small messages); an episode without the optical frame stays usable for training
+        model = PinholeCamera.from_raw(raw, camera)
+    except EpisodeError as exc:
+        problem = exc.detail
+    if world is not None:  # pushes made in another camera's pixels: project their world ends into this one
+        if model is None:
+            raise NotAnEpisode(path, f"{problem}: cannot project the pushes into {camera!r}")
+        px = model.project(world).reshape(-1, 4)
     pngs = [decode(m).data for m in topics[S.image_topic(camera)]]
     width, height = int(calib.width), int(calib.height)
     entry = _Episode(path, width, height, pngs, pixels_to_normalised(px, width, height).astype(np.float32))
-    try:  # cheap (two small messages); an episode without the optical frame stays usable for training
-        entry.camera = PinholeCamera.from_raw(raw, camera)
-    except EpisodeError as exc:
-        entry.camera_problem = exc.detail
+    entry.camera, entry.camera_problem = model, problem
     if with_states:  # evaluation only: the reader's own poses and masks, at the cost of a second read
         ep = open_episode(path, images=False)
         entry.states = ep.boundary_poses.astype(np.float32)
@@ -116,19 +106,6 @@ def _scan(path: Path, camera: str, with_states: bool) -> _Episode:
             px = entry.camera.project(entry.states[..., :3].astype(float))
             entry.uv = pixels_to_normalised(px, width, height).astype(np.float32)
     return entry
-
-
-def _episode_files(root: str | Path | Sequence[str | Path]) -> list[Path]:
-    roots = [Path(r) for r in root] if isinstance(root, (list, tuple)) else [Path(root)]
-    files: list[Path] = []
-    for r in roots:
-        if r.is_dir():
-            files.extend(sorted(r.glob(S.EPISODE_GLOB)))
-        elif r.exists():
-            files.append(r)
-        else:
-            raise DatasetError(f"{r}: no such file or folder")
-    return files
 
 
 def _describe(root: str | Path | Sequence[str | Path]) -> str:
@@ -184,7 +161,7 @@ class PushTransitions(Dataset):
         self.cache = cache
         self.skipped: list[tuple[Path, str]] = []
         self._entries: list[_Episode] = []
-        files = _episode_files(root)
+        files = episode_files(root)
         for path in files:
             try:
                 entry = _scan(path, camera, with_states)

@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from kinet_manip.config import CollectConfig
+from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data import schema as S
 from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.errors import ConfigError, DatasetError

@@ -23,7 +23,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
 
-from kinet_manip.config import CollectConfig, ModelConfig, PlanConfig, TrainConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.learn.config import TrainConfig
+from kinet_manip.model.config import BASELINE_MODELS, model_config
+from kinet_manip.planning.config import PlanConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.errors import DatasetError
 from kinet_manip.experiments.scales import Scale
@@ -71,10 +75,11 @@ class Workspace:
         s = self.scale
         train = dict(episodes=s.train_episodes, pushes=s.train_pushes)
         configs = {
-            "blocks": CollectConfig(cameras=s.views, image_size=IMAGE_SIZE, seed=1, **train),
-            "blocks-test": CollectConfig(cameras=s.views, image_size=IMAGE_SIZE, seed=2, episodes=s.test_episodes, pushes=s.test_pushes),
-            "blocks-random": CollectConfig(background="random", image_size=IMAGE_SIZE, seed=3, **train),
-            "ycb": CollectConfig(arena="ycb", ycb_root=self.ycb_root, background="fixed", image_size=IMAGE_SIZE, seed=4, **train),
+            "blocks": CollectConfig(WorldConfig(cameras=s.views, image_size=IMAGE_SIZE), seed=1, **train),
+            "blocks-test": CollectConfig(WorldConfig(cameras=s.views, image_size=IMAGE_SIZE), seed=2, episodes=s.test_episodes,
+                                         pushes=s.test_pushes),
+            "blocks-random": CollectConfig(WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), seed=3, **train),
+            "ycb": CollectConfig(WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE), seed=4, **train),
         }
         return configs[name]
 
@@ -115,12 +120,12 @@ class Workspace:
         run = self.out / "runs" / name
         self.used.update({f"runs/{name}", f"data/{data}"})  # the dataset counts even when the run is reused
         arena = "ycb" if data == "ycb" else "blocks"
-        model_config = ModelConfig(model=model, keypoints=KEYPOINTS[arena])
-        steps = self.scale.baseline_steps if model_config.baseline else self.scale.kinet_steps
+        chosen = model_config(model, **({} if model in BASELINE_MODELS else {"keypoints": KEYPOINTS[arena]}))
+        steps = self.scale.baseline_steps if chosen.baseline else self.scale.kinet_steps
         if (run / LAST).is_file() and load_checkpoint(run / LAST)["step"] >= steps:
             return run
         folder = self.dataset(data)
-        config = TrainConfig(data=folder, out=run, model=model_config, epochs=10**6, max_steps=steps, batch_size=self.scale.batch_size,
+        config = TrainConfig(data=folder, out=run, model=chosen, epochs=10**6, max_steps=steps, batch_size=self.scale.batch_size,
                              seed=seed, camera=view, checkpoint_every=max(25, steps // 4), device="auto")
         self.log(f"training {name}: {steps} steps")
         t0 = time.perf_counter()
@@ -164,9 +169,10 @@ class Workspace:
         steps = steps or self.scale.mpc_steps
         scene = f"{arena}-{objects}-{geometry}-{background}-e{episodes}x{steps}"
         out = self.out / "mpc" / run.name / scene
-        config = PlanConfig(checkpoint=run, out=out, arena=arena, objects=objects, geometry=geometry, background=background, camera=view,
-                            image_size=IMAGE_SIZE, steps=steps, episodes=episodes, planners=("graphmpc",),
-                            candidates=self.scale.candidates, seed=MPC_SEED, ycb_root=self.ycb_root if arena == "ycb" else None)
+        world = WorldConfig(arena=arena, objects=objects, geometry=geometry, background=background, cameras=(view,), image_size=IMAGE_SIZE,
+                            ycb_root=self.ycb_root if arena == "ycb" else None)
+        config = PlanConfig(checkpoint=run, out=out, world=world, steps=steps, episodes=episodes, planners=("graphmpc",),
+                            candidates=self.scale.candidates, seed=MPC_SEED)
         summary_path = out / SUMMARY
         self.used.update({f"mpc/{run.name}/{scene}", f"runs/{run.name}"})
         if summary_path.is_file():

@@ -30,6 +30,7 @@ import torch
 
 from kinet_manip.data import schema as S
 from kinet_manip.runfolder import fsync_dir
+from kinet_manip.settings import ABSENT, differences
 from kinet_manip.errors import CheckpointError, DatasetError
 
 __all__ = [
@@ -224,36 +225,11 @@ def config_differences(saved: Mapping, current: Mapping, ignore: Iterable[str] =
     (or prefixes of dotted names) that may change on a resume, e.g. "epochs". Lists and tuples compare equal
     when their items do (a config that went through JSON). An empty list means the run can resume.
     """
-    ignored = set(ignore)
-    out: list[str] = []
-    _diff(saved, current, "", ignored, out)
-    return out
-
-
-_ABSENT = object()
-
-
-def _diff(saved: Mapping, current: Mapping, prefix: str, ignored: set[str], out: list[str]) -> None:
-    keys = list(saved) + [k for k in current if k not in saved]
-    for k in keys:
-        name = f"{prefix}{k}"
-        if _is_ignored(name, ignored):
-            continue
-        a, b = saved.get(k, _ABSENT), current.get(k, _ABSENT)
-        if isinstance(a, Mapping) and isinstance(b, Mapping):
-            _diff(a, b, name + ".", ignored, out)
-        elif not _same(a, b):
-            out.append(f"{name}: {_show(a)} in the checkpoint, {_show(b)} now")
-
-
-def _is_ignored(name: str, ignored: set[str]) -> bool:
-    parts = name.split(".")
-    return any(".".join(parts[:i]) in ignored for i in range(1, len(parts) + 1))
+    return [f"{name}: {_show(a)} in the checkpoint, {_show(b)} now"
+            for name, (a, b) in differences(saved, current, ignore, same=_same).items()]
 
 
 def _same(a: Any, b: Any) -> bool:
-    if a is _ABSENT or b is _ABSENT:
-        return a is b
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     if isinstance(a, Mapping) or isinstance(b, Mapping):
@@ -271,7 +247,7 @@ def _same(a: Any, b: Any) -> bool:
 
 
 def _show(v: Any) -> str:
-    if v is _ABSENT:
+    if v is ABSENT:
         return "absent"
     text = repr(v)
     return text if len(text) <= 80 else text[:77] + "..."

@@ -11,7 +11,7 @@ import math
 import torch
 from torch import nn
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.learn.metrics import MetricAccumulator, positions_from_pixels

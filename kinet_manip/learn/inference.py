@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.data import schema as S
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.data.reader import Episode
 from kinet_manip.errors import CameraError, CheckpointError, ConfigError
 from kinet_manip.learn.checkpoint import load_checkpoint
@@ -29,7 +30,7 @@ def checkpoint_path(path: str | Path) -> Path:
         for name in ("best.pt", "last.pt"):
             if (path / name).is_file():
                 return path / name
-        if (path / S.DATASET_INDEX).is_file() or any(path.glob(S.EPISODE_GLOB)):
+        if (path / S.DATASET_INDEX).is_file() or episode_files(path):
             raise CheckpointError(f"{path} is a dataset folder, not a training run; train one with "
                                   f"python -m kinet_manip.train --data {path} --out RUN")
         raise CheckpointError(f"no checkpoint at {path} (neither best.pt nor last.pt)")

@@ -19,9 +19,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from kinet_manip.config import TrainConfig
-from kinet_manip.data import schema as S
+from kinet_manip.learn.config import TrainConfig
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
+from kinet_manip.data.episodes import episode_files
+from kinet_manip.progress import ProgressDisplay
 from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy, write_json_atomic
 from kinet_manip.errors import CheckpointError, ConfigError, DatasetError
 from kinet_manip.learn.checkpoint import (
@@ -67,16 +68,6 @@ def split_episodes(files: list[Path], val_fraction: float, seed: int) -> tuple[l
     order = np.random.default_rng([seed, 7]).permutation(len(files))
     val = sorted(files[i] for i in order[:n_val])
     return [f for f in files if f not in val], val
-
-
-def episode_files(data: Path) -> list[Path]:
-    data = Path(data)
-    if not data.is_dir():
-        raise DatasetError(f"--data {data} is not a folder")
-    files = sorted(data.glob(S.EPISODE_GLOB))
-    if not files:
-        raise DatasetError(f"--data {data} holds no episode files ({S.EPISODE_GLOB}); collect some with python -m kinet_manip.collect")
-    return files
 
 
 def epoch_order(lengths: list[int], seed: int, epoch: int, batch_size: int, window: int = 1) -> list[list[int]]:
@@ -128,7 +119,7 @@ class Trainer:
     def __init__(self, config: TrainConfig, resume: bool = False, stream: TextIO | None = None) -> None:
         self.stream = stream or sys.stderr
         self.dist = distributed.from_environment(config.device, config.batch_size)
-        files = episode_files(config.data)
+        files = episode_files(config.data, folder=True, require=True, what="--data")
         out = Path(config.out)
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out} is a file, not a run folder")
@@ -251,7 +242,7 @@ class Trainer:
         last_val: dict = {}
         loader_generator = torch.Generator()
         deadline = time.monotonic() + 60 * cfg.time_limit_min if cfg.time_limit_min else math.inf
-        progress = _Progress(self.total_steps, self.stream if self.dist.main else _Silent(), deadline)
+        progress = _Progress(self.total_steps, self.stream, deadline, enabled=self.dist.main)
         while self.state.step < self.total_steps:
             epoch = self.state.step // self.steps_per_epoch
             self.state.epoch = epoch
@@ -317,22 +308,13 @@ class Trainer:
         return row
 
 
-class _Silent:
-    """The progress stream of processes other than 0."""
-
-    def write(self, text: str) -> int:
-        return len(text)
-
-    def flush(self) -> None:
-        pass
-
-
 class _Progress:
-    """A one-line bar on a terminal (step, losses, samples/s, ETA); a plain line every 50 steps otherwise."""
+    """Training's text (step, losses, samples/s, ETA) on the package's progress display: a bar on a
+    terminal, a plain line every 50 steps otherwise; nothing on ranks other than 0 (enabled False)."""
 
-    def __init__(self, total: int, stream: TextIO, deadline: float = math.inf) -> None:
-        self.total, self.stream, self.deadline = total, stream, deadline
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+    def __init__(self, total: int, stream: TextIO, deadline: float = math.inf, enabled: bool = True) -> None:
+        self.total, self.deadline = total, deadline
+        self.display = ProgressDisplay(total, stream, every=50, enabled=enabled)
         self.start = time.perf_counter()
         self.first_step: int | None = None
 
@@ -346,17 +328,12 @@ class _Progress:
         px = " ".join(f"{name} {row[k]:.2f}px" for k, name in (("kp_forward_px", "kp"), ("object_forward_px", "objects")) if k in row)
         text = (f"step {step}/{self.total} loss {row['total']:.4f} {losses} {px} {row['samples_per_s']:.0f} samples/s "
                 f"ETA {eta / 60:.1f} min")
-        if self.tty:
-            self.stream.write("\r" + text + "\x1b[K")
-            self.stream.flush()
-        elif step % 50 == 0 or step == self.total:
-            print(text, file=self.stream, flush=True)
+        self.display.update(step, text)
 
     def note(self, row: dict) -> None:
         keys = ("total", "rec", "kp_forward_px", "object_forward_px", "on_object", "coverage", "position_error_mm", "nothing_moves_mm")
         text = "val " + " ".join(f"{k} {row[k]:.4g}" for k in keys if isinstance(row.get(k), float))
-        print(("\n" if self.tty else "") + f"step {row['step']}: {text}", file=self.stream, flush=True)
+        self.display.note(f"step {row['step']}: {text}")
 
     def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
+        self.display.close()

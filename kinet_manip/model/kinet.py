@@ -1,6 +1,6 @@
 """KINet: keypoints (f_kp), Transporter's bottleneck (f_rec), the keypoint graph and the probabilistic IN.
 
-    model = KINet(ModelConfig())
+    model = KINet(KINetConfig())
     out = model(It, It1, u, episode, t)    # training: out.losses["total"], out.kp_error_px, ...
     g = model.encode(images)               # planning: images (B, 3, H, W) -> Graph
     p = model.predict(g, pushes)           # one graph and M pushes (M, 4), or B graphs and B pushes
@@ -18,14 +18,14 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import KINetConfig
 from kinet_manip.model import losses
 from kinet_manip.model.graph import Graph, NodeEncoder
 from kinet_manip.model.interaction import InteractionNetwork, Prediction
 from kinet_manip.model.keypoints import KeypointDetector, Keypoints, gaussian_maps
 from kinet_manip.model.reconstruction import Decoder, carry, transport
 
-LOSS_NAMES = ("total", "rec", "spread", "fwd", "rollout", "infer", "ctr")
+LOSS_NAMES = ("total", "rec", "spread", "cover", "fwd", "rollout", "infer", "ctr")
 
 
 @dataclass
@@ -39,7 +39,7 @@ class Output:
 
 
 class KINet(nn.Module):
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: KINetConfig) -> None:
         super().__init__()
         self.config = config
         c = config
@@ -120,12 +120,14 @@ class KINet(nn.Module):
         parts = {
             "rec": losses.reconstruction(It1, rendered),
             "spread": losses.spread(both.spread, c.sigma),
+            "cover": (losses.cover(losses.change_map(It, It1, both.heatmaps.shape[-1]), both.xy.view(2, b, -1, 2).transpose(0, 1).flatten(1, 2),
+                                   c.image_size) if c.w_cover else zero),
             "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
             "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), losses.successors(episode, t)),
             "infer": prediction.kl,
             "ctr": ctr if c.contrastive else zero,
         }
-        weights = {"rec": c.w_rec, "spread": c.w_spread, "fwd": c.w_fwd, "rollout": c.w_rollout, "infer": c.w_infer, "ctr": c.w_ctr}
+        weights = {"rec": c.w_rec, "spread": c.w_spread, "cover": c.w_cover, "fwd": c.w_fwd, "rollout": c.w_rollout, "infer": c.w_infer, "ctr": c.w_ctr}
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()
         return Output(parts, kpt, kpt1, rendered, prediction, error)

@@ -1,6 +1,6 @@
 """KINet's losses, each on (B, ...) tensors and returning a scalar.
 
-L_rec and spread (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py),
+L_rec, spread and cover (image), L_fwd (keypoint forward), L_infer (edge KL, in interaction.py),
 L_ctr (InfoNCE over graphs).
 """
 
@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import torch
 from torch.nn import functional as F
+
+from kinet_manip.model.keypoints import cell_centres
 
 
 def reconstruction(target: torch.Tensor, rendered: torch.Tensor) -> torch.Tensor:
@@ -20,6 +22,28 @@ def spread(spreads: torch.Tensor, sigma: float) -> torch.Tensor:
     it is drawn as costs what it exceeds it by. A keypoint on the table (a flat heatmap: nothing there
     to explain) pays, so the term pulls it onto structure; one that sits on an object pays nothing."""
     return torch.relu(spreads - sigma * 2**0.5).sum(dim=1).mean()
+
+
+def change_map(before: torch.Tensor, after: torch.Tensor, cells: int) -> torch.Tensor:
+    """(B, cells, cells) share of the pixels that changed between two frames (B, 3, H, W), per map cell:
+    the largest channel difference, averaged over each cell's pixels, normalised to sum 1 per sample
+    (all zero where nothing changed). The arm is not in the images, so what changes is what moved."""
+    diff = (after - before).abs().amax(dim=1, keepdim=True)
+    pooled = F.adaptive_avg_pool2d(diff, cells)[:, 0]
+    return pooled / pooled.sum(dim=(1, 2), keepdim=True).clamp_min(1e-8)
+
+
+def cover(change: torch.Tensor, xy: torch.Tensor, image_size: int) -> torch.Tensor:
+    """sum over cells of change x (squared distance to the nearest keypoint), averaged over the batch:
+    change (B, h, w) from `change_map`, xy (B, N, 2) the keypoints of both frames. Each changed cell
+    pulls the keypoint nearest to it (a one-sided Chamfer distance to change proposals, after DLP's
+    per-patch prior), so a moved object that no keypoint explains pulls one over, however far: the
+    reconstruction loss alone has no gradient there once the heatmaps are peaked elsewhere."""
+    h, w = change.shape[1:]
+    ys, xs = cell_centres(h, image_size, xy.device), cell_centres(w, image_size, xy.device)
+    grid = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), dim=-1).view(1, h * w, 1, 2)
+    d2 = ((grid - xy[:, None]) ** 2).sum(dim=-1).amin(dim=-1)  # (B, h*w)
+    return (change.view(-1, h * w) * d2).sum(dim=1).mean()
 
 
 def forward_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kinet_manip.errors import ConfigError
+from kinet_manip.sim.workspace import TABLE_TOP_Z
 
 MAX_ROUNDS = 8  # draws of 2n before the sampler fills up with unchecked candidates
 
@@ -77,10 +78,10 @@ class PushSampler:
         return self.clip(np.concatenate([start, end], axis=1))
 
     def in_region(self, camera, region) -> Callable[[np.ndarray], np.ndarray]:
-        """A `valid` check: both ends of a push, mapped through `camera` (sim.cameras.CameraModel) onto
-        the table plane, lie inside `region` (sim.workspace.Region)."""
+        """A `valid` check: both ends of a push, mapped through `camera` (data.camera.PinholeCamera) onto
+        the table plane (z = TABLE_TOP_Z), lie inside `region` (sim.workspace.Region); a ray that misses the plane fails."""
         def valid(pushes: np.ndarray) -> np.ndarray:
-            points = camera.rays_to_plane(np.asarray(pushes, dtype=float).reshape(-1, 2, 2))
+            points = camera.pixel_to_plane(np.asarray(pushes, dtype=float).reshape(-1, 2, 2), TABLE_TOP_Z)
             return region.inside(points[..., :2]).all(axis=-1)
         return valid
 

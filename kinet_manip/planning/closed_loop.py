@@ -24,7 +24,7 @@ from kinet_manip.collection.episode import (
     push_record,
     world_metadata,
 )
-from kinet_manip.config import PlanConfig
+from kinet_manip.planning.config import PlanConfig
 from kinet_manip.data.schema import UNSCORED, seconds_to_ns
 from kinet_manip.errors import PushRejected
 from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
@@ -88,7 +88,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
 
     seed = episode_seed(config.seed, index)
     camera = config.camera
-    with PushWorld(config.world(), seed=seed) as world:
+    with PushWorld(config.world, seed=seed) as world:
         pusher = Pusher(world)
         pusher.reset()  # the goal scene
         goal_poses, goal_image = world.object_poses(), world.render(camera)
@@ -101,8 +101,8 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                                valid=valid, objects=ObjectView(world, camera, goal_poses))
         rng = np.random.default_rng([seed, 3])
         metadata = {
-            "index": index, "seed": seed, "run_seed": config.seed, "arena": config.arena, "geometry": config.geometry,
-            "background": config.background, "cameras": [camera], "push_camera": camera, "image_size": config.image_size,
+            "index": index, "seed": seed, "run_seed": config.seed, "arena": config.world.arena, "geometry": config.world.geometry,
+            "background": config.world.background, "cameras": [camera], "push_camera": camera, "image_size": config.world.image_size,
             "planning": {"planner": planner_name, "checkpoint": str(config.checkpoint), "steps": config.steps,
                          "candidates": settings.candidates, "score": settings.score, "horizon": settings.horizon, "iterations": settings.iterations},
         } | world_metadata(world)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kinet_manip.config import PLANNER_NAMES
+from kinet_manip.planning.config import PLANNER_NAMES
 from kinet_manip.errors import ConfigError, PushRejected
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.model.kinet import KINet

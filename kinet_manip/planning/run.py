@@ -17,7 +17,9 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-from kinet_manip.config import CollectConfig, PlanConfig
+from kinet_manip.collection.config import CollectConfig
+from kinet_manip.settings import differences
+from kinet_manip.planning.config import PlanConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset_index import DatasetIndex, write_index
 from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy, write_json_atomic
@@ -43,12 +45,10 @@ def prepare_output(config: PlanConfig, resume: bool) -> None:
     if not resume:
         raise DatasetError(f"--out {out} is not empty; pass --resume to continue that run, or choose another folder")
     try:
-        previous = json.loads((out / CONFIG).read_text())
-    except (OSError, ValueError):
+        previous = PlanConfig.from_json(json.loads((out / CONFIG).read_text())).to_json()
+    except (OSError, ValueError, TypeError):
         raise DatasetError(f"--resume: {out} holds no readable {CONFIG}, so it is not a run this command wrote") from None
-    now = config.to_json()
-    free = {"episodes", "planners", "out"}
-    differ = {k: (previous.get(k), v) for k, v in now.items() if k not in free and previous.get(k) != v}
+    differ = differences(previous, config.to_json(), ignore=("episodes", "planners", "out"))
     if differ:
         detail = ", ".join(f"{k}: {a!r} there, {b!r} now" for k, (a, b) in differ.items())
         raise DatasetError(f"--resume: {out} was planned with other settings ({detail})")
@@ -56,9 +56,8 @@ def prepare_output(config: PlanConfig, resume: bool) -> None:
 
 def _dataset_config(config: PlanConfig) -> CollectConfig:
     """The dataset.json view of a planner's folder, so `replay --check` verifies it like a collected one."""
-    return CollectConfig(arena=config.arena, objects=(config.objects, config.objects), episodes=config.episodes,
-                         pushes=config.steps, geometry=config.geometry, background=config.background,
-                         cameras=(config.camera,), image_size=config.image_size, ycb_root=config.ycb_root, seed=config.seed)
+    w = config.world
+    return CollectConfig(world=w, objects=(w.objects, w.objects), episodes=config.episodes, pushes=config.steps, seed=config.seed)
 
 
 def _finished(folder: Path, index: int) -> EpisodeOutcome | None:
@@ -111,5 +110,5 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
         summary = summarise(outcomes)
         summary["config"] = config.to_json()
         write_json_atomic(out / SUMMARY, summary)
-        plot_distance(summary, out / PLOT, f"{config.objects} {config.arena}, {config.geometry} geometry, {config.camera} view")
+        plot_distance(summary, out / PLOT, f"{config.world.objects} {config.world.arena}, {config.world.geometry} geometry, {config.camera} view")
         return summary

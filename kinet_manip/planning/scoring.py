@@ -17,7 +17,7 @@ from scipy.optimize import linear_sum_assignment
 from torch.nn import functional as F
 
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
-from kinet_manip.config import PLAN_SCORES
+from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.errors import ConfigError
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.kinet import KINet

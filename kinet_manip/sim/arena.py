@@ -24,7 +24,7 @@ import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietl
 import robosuite
 from robosuite.models.arenas import TableArena
 
-from kinet_manip.config import BACKGROUNDS
+from kinet_manip.sim.config import BACKGROUNDS
 from kinet_manip.errors import ArenaError
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_FULL_SIZE, TABLE_TOP_Z
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kinet_manip.config import GEOMETRIES, MAX_OBJECTS
+from kinet_manip.sim.config import GEOMETRIES, MAX_OBJECTS
 from kinet_manip.errors import ArenaError
 
 OOD_SHAPES = ("bar", "L", "T", "prism")

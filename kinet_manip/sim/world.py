@@ -14,11 +14,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from kinet_manip.config import WorldConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.errors import ArenaError, CameraError
 from kinet_manip.sim import ycb
 from kinet_manip.sim.arena import table_texture
-from kinet_manip.sim.cameras import CameraModel
+from kinet_manip.sim.cameras import camera_from_sim
 from kinet_manip.sim.objects import ObjectSpec, sample_blocks
 from kinet_manip.sim.render import SceneRenderer
 from kinet_manip.sim.task import EE_SITE, PushTask
@@ -74,7 +74,7 @@ class PushWorld:
             self.env.reset()
             self._setup_references()
             self.cameras = {
-                name: CameraModel.from_sim(self.env.sim, name, config.image_size, config.image_size)
+                name: camera_from_sim(self.env.sim, name, config.image_size, config.image_size)
                 for name in config.cameras
             }
             self._renderer = SceneRenderer(

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.keypoints import gaussian_maps
 
 
@@ -27,7 +27,7 @@ class BaselineModel(nn.Module):
     # True: the model is built for one object count and refuses data whose count varies (in, visin).
     fixed_objects = False
 
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: BaselineConfig) -> None:
         super().__init__()
         self.config = config
 

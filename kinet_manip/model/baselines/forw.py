@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import (
     BaselineModel,
     ImageDecoder,
@@ -49,7 +49,7 @@ class ObjectProbe(nn.Module):
 
 
 class Forw(BaselineModel):
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: BaselineConfig) -> None:
         super().__init__(config)
         c3 = config.channels[2]
         self.encoder = image_encoder(config.channels)

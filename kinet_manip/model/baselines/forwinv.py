@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import conv
 from kinet_manip.model.baselines.forw import Forw
 from kinet_manip.model.graph import mlp
@@ -29,7 +29,7 @@ class InverseModel(nn.Module):
 
 
 class ForwInv(Forw):
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: BaselineConfig) -> None:
         super().__init__(config)
         self.inverse = InverseModel(config.channels[2], config.hidden, config.image_size)
 

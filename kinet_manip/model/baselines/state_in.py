@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import torch
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import BaselineModel, object_mask, position_error_px, position_loss
 from kinet_manip.model.graph import Graph, edge_features, mlp
 from kinet_manip.model.interaction import InteractionNetwork
@@ -22,7 +22,7 @@ from kinet_manip.model.interaction import InteractionNetwork
 class StateIN(BaselineModel):
     fixed_objects = True
 
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: BaselineConfig) -> None:
         super().__init__(config)
         self.node_encoder = mlp([self.node_inputs(), config.hidden, config.node_dim])
         self.dynamics = InteractionNetwork(config.node_dim, config.hidden, probabilistic=False)

@@ -1,7 +1,7 @@
 """VisIN: the Interaction Network on visual features of fixed-size crops centred on ground-truth object
 positions, plus those positions (Watters et al. 2017; Ye et al. 2020).
 
-    node n_i = f_node([CNN(crop of I_t around x_i), x_i])       crop: crop_px square, ModelConfig
+    node n_i = f_node([CNN(crop of I_t around x_i), x_i])       crop: crop_px square, BaselineConfig
 
 Everything after the nodes is IN's (state_in.py). Built for one object count.
 """
@@ -11,13 +11,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kinet_manip.config import ModelConfig
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import conv, crops
 from kinet_manip.model.baselines.state_in import StateIN
 
 
 class VisIN(StateIN):
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, config: BaselineConfig) -> None:
         c1, c2, c3 = config.channels
         self._visual = c3
         super().__init__(config)
