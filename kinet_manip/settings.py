@@ -145,6 +145,16 @@ def _same_json(a: Any, b: Any) -> bool:
     return a == b
 
 
+def nest(d: dict, key: str, names: Iterable[str], **extra: Any) -> dict:
+    """An earlier flat layout read as the nested one: the `names` found at the top of `d` moved into
+    d[key] (with `extra` set there too). A dict that has `key` already is returned as it is."""
+    if key in d:
+        return dict(d)
+    d = dict(d)
+    d[key] = {**{n: d.pop(n) for n in names if n in d}, **extra}
+    return d
+
+
 # --- command-line options ----------------------------------------------------------------------------
 def option(*, choices: Iterable[Any] | None = None, parse: Callable[[str], Any] | None = None, show: str | None = None,
            metavar: str | None = None, flag: str | None = None) -> dict:

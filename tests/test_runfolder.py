@@ -106,9 +106,25 @@ def _wait_for_lock(folder: Path, proc: subprocess.Popen, timeout: float = 120.0)
     raise AssertionError(f"{proc.args} never took the lock of {folder}")
 
 
-def _second(command: list[str]) -> subprocess.CompletedProcess:
+def _python_m(command: list[str]) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", *command], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "MUJOCO_GL": "egl"})
+
+
+def _second_is_refused_while_first_runs(args: list[str], folder: Path) -> None:
+    """Start `python -m args`, wait until it holds `folder`, run the same with --resume beside it: the
+    second must exit 2 with one line naming the first, and the first must then finish cleanly."""
+    first = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, "MUJOCO_GL": "egl"})
+    try:
+        _wait_for_lock(folder, first)
+        second = _python_m([*args, "--resume"])
+        assert first.poll() is None, "the first run ended before the second was refused: the test proves nothing"
+    finally:
+        _, first_err = first.communicate(timeout=600)
+    assert second.returncode == 2 and second.stderr.count("\n") == 1, second.stderr
+    assert f"is in use by process {first.pid}" in second.stderr and "Traceback" not in second.stderr
+    assert first.returncode == 0, first_err
 
 
 @pytest.mark.slow
@@ -116,20 +132,10 @@ def test_two_real_collects_on_one_folder_the_second_exits_2_and_the_first_finish
     """Two `collect --resume` processes on one dataset: the one that comes second is refused in one line
     while the first writes; the first finishes every episode and the dataset checks clean."""
     out = tmp_path / "data"
-    args = ["kinet_manip.collect", "--episodes", "3", "--pushes", "3", "--image-size", "32", "--seed", "4", "--out", str(out)]
-    first = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env={**os.environ, "MUJOCO_GL": "egl"})
-    try:
-        _wait_for_lock(out, first)
-        second = _second([*args, "--resume"])
-        assert first.poll() is None, "the first run ended before the second was refused: the test proves nothing"
-    finally:
-        _, first_err = first.communicate(timeout=300)
-    assert second.returncode == 2 and second.stderr.count("\n") == 1, second.stderr
-    assert f"is in use by process {first.pid}" in second.stderr and "Traceback" not in second.stderr
-    assert first.returncode == 0, first_err
+    _second_is_refused_while_first_runs(["kinet_manip.collect", "--episodes", "3", "--pushes", "3", "--image-size", "32", "--seed", "4",
+                                         "--out", str(out)], out)
     assert sorted(p.name for p in out.glob("episode_*.mcap")) == [f"episode_{i:06d}.mcap" for i in range(3)]
-    check = _second(["kinet_manip.replay", str(out), "--check"])
+    check = _python_m(["kinet_manip.replay", str(out), "--check"])
     assert check.returncode == 0, check.stdout + check.stderr
 
 
@@ -140,16 +146,7 @@ def test_two_real_trainings_on_one_run_the_second_exits_2_and_the_first_finishes
     from kinet_manip.learn.checkpoint import load_checkpoint
 
     run = tmp_path / "run"
-    args = ["kinet_manip.train", "--data", str(blocks32), "--out", str(run), "--max-steps", "400", "--batch-size", "4",
-            "--keypoints", "4", "--val-fraction", "0", "--threads", "1", "--window", "2"]
-    first = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        _wait_for_lock(run, first)
-        second = _second([*args, "--resume"])
-        assert first.poll() is None, "the first run ended before the second was refused: the test proves nothing"
-    finally:
-        _, first_err = first.communicate(timeout=600)
-    assert second.returncode == 2 and second.stderr.count("\n") == 1, second.stderr
-    assert f"is in use by process {first.pid}" in second.stderr and "Traceback" not in second.stderr
-    assert first.returncode == 0, first_err
+    _second_is_refused_while_first_runs(["kinet_manip.train", "--data", str(blocks32), "--out", str(run), "--max-steps", "400",
+                                         "--batch-size", "4", "--keypoints", "4", "--val-fraction", "0", "--threads", "1",
+                                         "--window", "2"], run)
     assert load_checkpoint(run / "last.pt")["step"] == 400

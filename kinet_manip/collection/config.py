@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from kinet_manip.errors import ArenaError, ConfigError
-from kinet_manip.settings import from_json, integer, option, set_field, to_json
+from kinet_manip.settings import from_json, integer, nest, option, set_field, to_json
 from kinet_manip.sim.config import MAX_OBJECTS, WorldConfig
 
 
@@ -57,8 +57,5 @@ class CollectConfig:
     @classmethod
     def from_json(cls, d: dict) -> CollectConfig:
         """A dataset.json's config; also the flat layout of earlier versions (world fields at the top)."""
-        d = dict(d)
-        if "world" not in d:
-            flat = {k: d.pop(k) for k in ("arena", "geometry", "background", "cameras", "image_size", "ycb_root") if k in d}
-            d["world"] = {**flat, "objects": d.get("objects", (3, 3))[1]}
-        return from_json(cls, d)
+        flat = ("arena", "geometry", "background", "cameras", "image_size", "ycb_root")
+        return from_json(cls, nest(d, "world", flat, objects=d.get("objects", (3, 3))[1]))

@@ -30,7 +30,7 @@ TASK_NAME = "kinet_manip_collect_episode"  # what `ray list tasks` (and the work
 ATTEMPT_LOG_ENV = "KINET_MANIP_RAY_ATTEMPT_LOG"
 """Names a folder (on the node that runs the task) where every attempt at episode i creates the empty
 file `attempt_marker(i, pid)` before it starts recording; unset, nothing is written. Ray retries
-silently, so this is how a test (tests/test_ray.py) or a person sees that a killed task ran again."""
+silently, so this is how a test (tests/collection/test_ray.py) or a person sees that a killed task ran again."""
 
 
 def require_ray():

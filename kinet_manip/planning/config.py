@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from kinet_manip.errors import CameraError
-from kinet_manip.settings import distinct, from_json, integer, one_of, option, set_field, to_json
+from kinet_manip.settings import distinct, from_json, integer, nest, one_of, option, set_field, to_json
 from kinet_manip.sim.config import WorldConfig
 
 PLANNER_NAMES = ("graphmpc", "cem", "random", "oracle")
@@ -73,8 +73,7 @@ class PlanConfig:
     @classmethod
     def from_json(cls, d: dict) -> PlanConfig:
         """A plan folder's config.json; also the flat layout of earlier versions."""
-        d = dict(d)
-        if "world" not in d:
-            flat = {k: d.pop(k) for k in ("arena", "objects", "geometry", "background", "image_size", "ycb_root") if k in d}
-            d["world"] = {**flat, "cameras": [d.pop("camera", "top")]}
+        flat = ("arena", "objects", "geometry", "background", "image_size", "ycb_root")
+        d = nest(d, "world", flat, cameras=[d.get("camera", "top")])
+        d.pop("camera", None)
         return from_json(cls, d)

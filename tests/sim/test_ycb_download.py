@@ -24,7 +24,7 @@ from kinet_manip.sim.ycb_download import (
     main,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 OBJ = "003_cracker_box"
 OBJ2 = "005_tomato_soup_can"
 

@@ -25,7 +25,7 @@ from kinet_manip.data.reader import read_raw
 pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
 
 ray = pytest.importorskip("ray")
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CONFIG = CollectConfig(WorldConfig(cameras=("top",)), episodes=2, pushes=4, seed=9)
 
 

@@ -22,7 +22,7 @@ from kinet_manip.data.reader import iter_decoded, read_raw
 
 pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 RUN = ["--episodes", "3", "--pushes", "2", "--seed", "4"]
 
 
