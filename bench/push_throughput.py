@@ -4,7 +4,7 @@ The floor, measured in the same run on the same model: the same number of raw mu
 calls plus one raw render per camera per push. The ratio is what matters (this machine is
 shared and noisy); targets: ratio <= 4 (stretch 3) and >= 4 pushes/s.
 
-    .venv/bin/python bench/push_throughput.py [--pushes 30] [--seed 0] [--json out.json]
+    .venv/bin/python bench/push_throughput.py [--pushes 30] [--seed 0] [--robot sawyer|panda] [--json out.json]
 """
 
 from __future__ import annotations
@@ -31,10 +31,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pushes", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--robot", default="sawyer", help="an arm in robots/ (default sawyer)")
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
 
-    with PushWorld(WorldConfig(objects=3, cameras=("top", "angled"), image_size=64), seed=args.seed) as world:
+    with PushWorld(WorldConfig(objects=3, cameras=("top", "angled"), image_size=64, robot=args.robot), seed=args.seed) as world:
         pusher = Pusher(world)
         pusher.reset()
         policy, rng = RandomPushPolicy(), np.random.default_rng(args.seed)
@@ -85,6 +86,7 @@ def main() -> None:
     per_push = total / max(executed, 1)  # rejected pushes cost their planning time, counted here
     floor = (floor_physics + floor_render) / max(executed, 1)
     out = {
+        "robot": args.robot,
         "pushes": args.pushes,
         "executed": executed,
         "rejected": rejected,

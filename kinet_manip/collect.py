@@ -25,7 +25,7 @@ from kinet_manip.sim.config import WorldConfig
 
 PROG = "python -m kinet_manip.collect"
 DEFAULTS = CollectConfig()
-WORLD = ("arena", "geometry", "background", "cameras", "image_size", "ycb_root")
+WORLD = ("arena", "robot", "geometry", "background", "cameras", "image_size", "ycb_root")
 RUN = ("objects", "episodes", "pushes", "seed")
 
 

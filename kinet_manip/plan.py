@@ -29,7 +29,7 @@ from kinet_manip.sim.config import CAMERAS, WorldConfig
 PROG = "python -m kinet_manip.plan"
 D = PlanConfig(checkpoint=Path("."), out=Path("."))
 RUN = ("planners", "episodes", "steps", "candidates", "score", "horizon", "iterations")
-WORLD = ("arena", "objects", "geometry", "background")
+WORLD = ("arena", "robot", "objects", "geometry", "background")
 OPTIONS = {"planner": "--planner", "image_size": "--image-size", **{k: "--" + k.replace("_", "-") for k in (*RUN, *WORLD, "seed")}}
 
 

@@ -36,27 +36,31 @@ def blocks32(tmp_path_factory) -> Path:
     return folder
 
 
-@pytest.fixture(scope="module")
-def one_block():
-    """A world with one training block, arm at home, block at rest."""
+ARMS = ("sawyer", "panda")  # every arm in robots/ goes through the push primitive's tests
+
+
+@pytest.fixture(scope="module", params=ARMS)
+def one_block(request):
+    """A world with one training block, arm (each of ARMS) at home, block at rest."""
     from kinet_manip.sim.config import WorldConfig
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 
-    world = PushWorld(WorldConfig(objects=1), seed=11)
+    world = PushWorld(WorldConfig(objects=1, robot=request.param), seed=11)
     pusher = Pusher(world)
     pusher.reset()
     yield world, pusher
     world.close()
 
 
-@pytest.fixture(scope="module")
-def three_blocks():
+@pytest.fixture(scope="module", params=ARMS)
+def three_blocks(request):
+    """Three blocks, both cameras at 64 px, each of ARMS at home."""
     from kinet_manip.sim.config import WorldConfig
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 
-    world = PushWorld(WorldConfig(objects=3, image_size=64), seed=5)
+    world = PushWorld(WorldConfig(objects=3, image_size=64, robot=request.param), seed=5)
     pusher = Pusher(world)
     pusher.reset()
     yield world, pusher

@@ -147,7 +147,9 @@ def world_metadata(world) -> dict:
         "table_texture": str(world.table_texture),
         "objects": [spec.describe() for spec in world.objects],
         "control_freq": world.config.control_freq,
-        "kp": world.config.kp,
+        "robot": world.robot_spec.name,
+        "robosuite_robot": world.robot_spec.robosuite,
+        "kp": world.robot_spec.kp,
         "versions": _versions(),
     }
 

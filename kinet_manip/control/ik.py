@@ -1,4 +1,4 @@
-"""Differential IK for the Sawyer's grip site with mink (gripper pointing straight down)."""
+"""Differential IK for an arm's grip site with mink (gripper pointing straight down)."""
 
 from __future__ import annotations
 
@@ -17,13 +17,14 @@ class ArmIK:
     posture task that keeps the elbow where the home pose has it, and joint-range limits.
     """
 
-    def __init__(self, model, site: str, arm_qpos_idx: np.ndarray, arm_dof_idx: np.ndarray, damping: float = 1e-3) -> None:
+    def __init__(self, model, site: str, arm_qpos_idx: np.ndarray, arm_dof_idx: np.ndarray, damping: float = 1e-3,
+                 position_cost: float = 1.0, orientation_cost: float = 0.5, posture_cost: float = 1e-3) -> None:
         self.model = model
         self.site = site
         self.arm_qpos_idx = np.asarray(arm_qpos_idx)
         self.configuration = mink.Configuration(model)
-        self.frame_task = mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=0.5, lm_damping=1e-6)
-        self.posture_task = mink.PostureTask(model, cost=1e-3)
+        self.frame_task = mink.FrameTask(site, "site", position_cost=position_cost, orientation_cost=orientation_cost, lm_damping=1e-6)
+        self.posture_task = mink.PostureTask(model, cost=posture_cost)
         self.limits = [mink.ConfigurationLimit(model)]
         self.damping = damping
         limited = np.flatnonzero(model.jnt_limited & (model.jnt_type >= 2))  # slide and hinge joints

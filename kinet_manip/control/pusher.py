@@ -18,22 +18,11 @@ import numpy as np
 from kinet_manip.control.ik import ArmIK
 from kinet_manip.control.trajectory import Segment, Trajectory, min_jerk
 from kinet_manip.errors import CameraError, PushRejected
-from kinet_manip.sim.task import EE_SITE
-from kinet_manip.sim.workspace import (
-    HOME_EE_POS,
-    PUSH_HEIGHT,
-    PUSH_REGION,
-    TABLE_REGION,
-    TABLE_TOP_Z,
-    TRANSFER_CLEARANCE,
-)
+from kinet_manip.sim.workspace import PUSH_REGION, TABLE_REGION, TABLE_TOP_Z
 from kinet_manip.sim.world import PushWorld
 
 MIN_PUSH = 0.005  # m
 MAX_PUSH = 0.30  # m
-PUSH_SPEED = 0.17  # mean speed along the push line (m/s); peak is 1.875x that
-TRANSFER_TIME = 0.7  # s, home <-> above the push; shorter transfers saturate the 9 Nm wrist
-VERTICAL_SPEED = 0.25  # m/s mean, for the moves down to and up from push height
 HOLD_TIME = 0.1  # s at home after the push (the arm is hidden from images; objects settle during transfer_out)
 MAX_IK_RESIDUAL = 0.01  # m: a plan whose IK stays further than this from its target is unreachable
 IK_CONVERGED = 0.002  # m: below this one IK iteration per control step is enough
@@ -100,19 +89,24 @@ def _distance_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np
 
 
 class Pusher:
-    """Plans and executes pushes in a PushWorld; owns the arm's camera-clear home pose."""
+    """Plans and executes pushes in a PushWorld with its arm (world.robot_spec: heights, speeds, home,
+    gains); owns the arm's camera-clear home pose."""
 
     def __init__(self, world: PushWorld) -> None:
         self.world = world
+        self.spec = spec = world.robot_spec
         self.dt = 1.0 / world.config.control_freq
-        self.lead = 2.0 / np.sqrt(world.config.kp)
-        self.ik = ArmIK(world.model, EE_SITE, world.arm_qpos_idx, world.arm_dof_idx)
+        self.lead = spec.lead / np.sqrt(spec.kp)
+        self.push_height = spec.push_height
+        self.home_ee = np.array([spec.home[0], spec.home[1], TABLE_TOP_Z + spec.home[2]])
+        self.ik = ArmIK(world.model, spec.grip_site, world.arm_qpos_idx, world.arm_dof_idx, position_cost=spec.position_cost,
+                        orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
         start = world.data.qpos.copy()
         start[world.arm_qpos_idx] = world.robot.init_qpos
         self.ik.reset(start)
-        residual = self.ik.solve(HOME_EE_POS)
+        residual = self.ik.solve(self.home_ee)
         if residual > 1e-3:
-            raise PushRejected("unreachable", f"home pose {HOME_EE_POS.tolist()} is {residual * 1e3:.1f} mm off")
+            raise PushRejected("unreachable", f"{spec.name}'s home pose {self.home_ee.tolist()} is {residual * 1e3:.1f} mm off")
         self.home_q = self.ik.arm_q
         self._scratch = mujoco.MjData(world.model)
         self._robot_geom = np.zeros(world.model.ngeom, dtype=bool)
@@ -143,8 +137,10 @@ class Pusher:
             raise PushRejected("off_table", str(exc)) from exc
         return Push(points[0, :2], points[1, :2], camera=camera, start_px=px[0], end_px=px[1])
 
-    def plan(self, push: Push, height: float = PUSH_HEIGHT) -> PushPlan:
-        """Check `push` and plan its joint targets; raises PushRejected (nothing moves) if it fails."""
+    def plan(self, push: Push, height: float | None = None) -> PushPlan:
+        """Check `push` and plan its joint targets at the grip-site `height` above the table (the arm's
+        push height); raises PushRejected (nothing moves) if it fails."""
+        height = self.push_height if height is None else height
         start, end = np.asarray(push.start, dtype=float), np.asarray(push.end, dtype=float)
         if start.shape != (2,) or end.shape != (2,) or not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))) or not np.isfinite(height):
             raise PushRejected("invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}")
@@ -167,20 +163,21 @@ class Pusher:
         world = self.world
         push_z = TABLE_TOP_Z + height
         tallest = max(spec.height for spec in world.objects)
-        clear_z = max(TABLE_TOP_Z + tallest + TRANSFER_CLEARANCE, push_z + 0.05)
+        spec = self.spec
+        clear_z = max(TABLE_TOP_Z + tallest + spec.clearance, push_z + 0.05)
         ee_now, _ = world.ee_pose()
         a, b = np.r_[start, push_z], np.r_[end, push_z]
         above_a, above_b = np.r_[start, clear_z], np.r_[end, clear_z]
-        vertical = max(0.3, (clear_z - push_z) / VERTICAL_SPEED)
-        home = HOME_EE_POS.copy()
+        vertical = max(0.3, (clear_z - push_z) / spec.vertical_speed)
+        home = self.home_ee.copy()
         return (
             Trajectory(
                 [
-                    Segment("transfer_in", ee_now, above_a, TRANSFER_TIME),
+                    Segment("transfer_in", ee_now, above_a, spec.transfer_time),
                     Segment("descend", above_a, a, vertical),
-                    Segment("push", a, b, max(0.4, float(np.linalg.norm(b - a)) / PUSH_SPEED)),
+                    Segment("push", a, b, max(0.4, float(np.linalg.norm(b - a)) / spec.push_speed)),
                     Segment("ascend", b, above_b, vertical),
-                    Segment("transfer_out", above_b, home, TRANSFER_TIME),
+                    Segment("transfer_out", above_b, home, spec.transfer_time),
                     Segment("hold", home, home, HOLD_TIME),
                 ]
             ),
@@ -299,6 +296,6 @@ class Pusher:
             line_error=_distance_to_segment(site_path[on_line], a, b),
         )
 
-    def push(self, push: Push, height: float = PUSH_HEIGHT) -> PushResult:
+    def push(self, push: Push, height: float | None = None) -> PushResult:
         """Plan, check and execute; raises PushRejected before anything moves if the push is refused."""
         return self.execute(self.plan(push, height))

@@ -6,7 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from kinet_manip.errors import ArenaError, CameraError, ConfigError
-from kinet_manip.settings import distinct, integer, number, one_of, option, set_field
+from kinet_manip.settings import distinct, integer, one_of, option, set_field
+from kinet_manip.sim.robot import load_robot
 
 ARENAS = ("blocks", "ycb")
 GEOMETRIES = ("train", "ood")
@@ -28,7 +29,7 @@ class WorldConfig:
     image_size: square image side in pixels, a multiple of 4 from 16 to 512; 64 is what KINet learns from
     ycb_root: YCB objects folder for --arena ycb
     ycb_objects: restrict the YCB draw to these ids
-    kp: joint-position gain; 1000 tracks a push to about 1 mm (control/pusher.py)
+    robot: the arm: the name of a file in robots/ (sawyer, panda) or the path of a robot .toml (docs/robots.md)
     control_freq: IK and controller update rate in Hz; 20 keeps mink under 10% of a push
     """
 
@@ -40,7 +41,7 @@ class WorldConfig:
     image_size: int = 64
     ycb_root: Path | None = field(default=None, metadata=option(show="$KINET_YCB_ROOT"))
     ycb_objects: tuple[str, ...] | None = None
-    kp: float = 1000.0
+    robot: str = "sawyer"
     control_freq: int = 20
 
     def __post_init__(self) -> None:
@@ -55,7 +56,7 @@ class WorldConfig:
                 or self.image_size % 4:
             raise ConfigError(f"image_size must be a multiple of 4 from 16 to 512 (KINet's maps are a quarter of the "
                               f"side), got {self.image_size!r}")
-        number("kp", self.kp, 50.0, 2000.0)
+        load_robot(self.robot)  # a robot file with a missing or mistyped field is refused here, before anything runs
         one_of("control_freq", self.control_freq, CONTROL_RATES)
         if self.ycb_root is not None:
             set_field(self, "ycb_root", Path(self.ycb_root))

@@ -1,4 +1,4 @@
-"""The robosuite task: a Sawyer in front of a table with the objects to push.
+"""The robosuite task: an arm (sim/robot.py's RobotSpec) in front of a table with the objects to push.
 
 Rewards and success are not defined (data collection and planning decide what a push is for).
 """
@@ -17,18 +17,14 @@ from robosuite.models.tasks import ManipulationTask
 from kinet_manip.sim.arena import build_arena, light_task
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.objects import ObjectSpec
+from kinet_manip.sim.robot import RobotSpec
 from kinet_manip.sim.workspace import TABLE_FULL_SIZE
 
-ROBOT = "Sawyer"
-EE_SITE = "gripper0_right_grip_site"
-# Sawyer's base collision cylinder touches link 0's sphere; under joint-position control the
-# contact friction locks joint 0.
-CONTACT_EXCLUDES = (("robot0_right_arm_base_link", "robot0_right_l0"),)
 
 
-def joint_position_controller(kp: float) -> dict:
-    """Sawyer's composite controller config with the arm on absolute JOINT_POSITION control."""
-    config = load_composite_controller_config(robot=ROBOT)
+def joint_position_controller(robot: str, kp: float) -> dict:
+    """The robot's composite controller config with the arm on absolute JOINT_POSITION control."""
+    config = load_composite_controller_config(robot=robot)
     arm = config["body_parts"]["right"]
     for key in ("output_max", "output_min", "position_limits", "orientation_limits", "uncouple_pos_ori", "input_ref_frame"):
         arm.pop(key, None)
@@ -37,23 +33,25 @@ def joint_position_controller(kp: float) -> dict:
 
 
 class PushTask(ManipulationEnv):
-    """robosuite env holding the table arena, the Sawyer and `objects` (no cameras in obs)."""
+    """robosuite env holding the table arena, the arm and `objects` (no cameras in obs)."""
 
     def __init__(
         self,
         objects: list[ObjectSpec],
         table_texture: str | None,
         workdir: Path,
-        kp: float = 1000.0,
+        robot: RobotSpec,
         control_freq: int = 20,
         seed: int | None = None,
     ) -> None:
         self.object_specs = list(objects)
         self.table_texture = table_texture
         self.workdir = Path(workdir)
+        self.robot_spec = robot
         super().__init__(
-            robots=ROBOT,
-            controller_configs=joint_position_controller(kp),
+            robots=robot.robosuite,
+            gripper_types=robot.gripper,
+            controller_configs=joint_position_controller(robot.robosuite, robot.kp),
             initialization_noise=None,
             use_camera_obs=False,
             has_renderer=False,
@@ -80,7 +78,7 @@ class PushTask(ManipulationEnv):
         contact = self.model.root.find("contact")
         if contact is None:
             contact = ET.SubElement(self.model.root, "contact")
-        for body1, body2 in CONTACT_EXCLUDES:
+        for body1, body2 in self.robot_spec.contact_excludes:
             ET.SubElement(contact, "exclude", body1=body1, body2=body2)
 
     def _reset_internal(self) -> None:

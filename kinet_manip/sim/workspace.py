@@ -1,4 +1,4 @@
-"""Where things are: the table, the region the arm pushes in, the arm's camera-clear home.
+"""Where things are: the table and the region every arm pushes in.
 
 All positions are world coordinates in metres; the table top is the plane z = TABLE_TOP_Z.
 """
@@ -75,11 +75,3 @@ PUSH_REGION = Region(x_min=-0.22, x_max=0.12, y_min=-0.19, y_max=0.19)
 # Object centres are sampled this far inside the push region so a push can start behind them.
 OBJECT_MARGIN = 0.03
 
-# The grip site's height above the table while pushing (the fingertips are about 1 cm lower).
-PUSH_HEIGHT = 0.02
-# Clearance kept above the tallest object while moving between pushes.
-TRANSFER_CLEARANCE = 0.05
-
-# Camera-clear home of the grip site: behind and above the push region, outside both views,
-# and free of self-contact (a more tucked pose folds the wrist into link 0).
-HOME_EE_POS = np.array([-0.30, 0.0, TABLE_TOP_Z + 0.35])

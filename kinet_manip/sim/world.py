@@ -1,4 +1,4 @@
-"""PushWorld: one seeded scene (table, Sawyer, objects, cameras) and its physics.
+"""PushWorld: one seeded scene (table, arm, objects, cameras) and its physics.
 
 Building a world is the only step that touches robosuite's model classes; after that, stepping
 goes through `sim.step1(); robot.control(...); sim.step2()` (what env.step does, without the
@@ -21,10 +21,12 @@ from kinet_manip.sim.arena import table_texture
 from kinet_manip.sim.cameras import camera_from_sim
 from kinet_manip.sim.objects import ObjectSpec, sample_blocks
 from kinet_manip.sim.render import SceneRenderer
-from kinet_manip.sim.task import EE_SITE, PushTask
+from kinet_manip.sim.robot import load_robot
+from kinet_manip.sim.task import PushTask
 from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION, TABLE_TOP_Z
 
 GRIPPER_CLOSED = 1.0  # robosuite's GRIP action: +1 closes the fingers, a compact pusher
+GRIPPER_CLOSING_STEPS = 10  # policy steps that take robosuite's grippers (speed 0.2 per step) from open to closed
 MIN_GAP = 0.01  # free space kept between objects at placement (m)
 ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")
 
@@ -56,6 +58,7 @@ class PushWorld:
         self.config = config
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
+        self.robot_spec = load_robot(config.robot)
         self._workdir = Path(tempfile.mkdtemp(prefix="kinet_world_"))
         self.env: PushTask | None = None
         self._renderer: SceneRenderer | None = None
@@ -67,7 +70,7 @@ class PushWorld:
                 self.objects,
                 self.table_texture,
                 self._workdir,
-                kp=config.kp,
+                self.robot_spec,
                 control_freq=config.control_freq,
                 seed=self.seed,
             )
@@ -101,7 +104,7 @@ class PushWorld:
         self.robot = self.env.robots[0]
         self.arm_qpos_idx = np.array(self.robot._ref_joint_pos_indexes)
         self.arm_dof_idx = np.array(self.robot._ref_joint_vel_indexes)
-        self.ee_site = self.model.site(EE_SITE).id
+        self.ee_site = self.model.site(self.robot_spec.grip_site).id
         self.control_substeps = int(round(self.env.control_timestep / self.env.model_timestep))
         self.timestep = float(self.model.opt.timestep)
         m = self.model
@@ -197,10 +200,14 @@ class PushWorld:
         mujoco.mj_forward(self.model, self.data)
 
     def set_arm(self, qpos: np.ndarray) -> None:
-        """Teleport the arm to `qpos` at rest and make it the controller's goal."""
+        """Teleport the arm to `qpos` at rest and make it the controller's goal, with the fingers closed:
+        robosuite's grippers close a fifth of the way per policy step, and an arm whose fingers start
+        open (the Panda's) would push with them apart."""
         self.data.qpos[self.arm_qpos_idx] = qpos
         self.data.qvel[self.arm_dof_idx] = 0.0
         mujoco.mj_forward(self.model, self.data)
+        for _ in range(GRIPPER_CLOSING_STEPS):
+            self.step(qpos, 1)
         self.step(qpos, self.control_substeps)
 
     def snapshot(self) -> mujoco.MjData:

@@ -8,7 +8,7 @@ from conftest import push_through
 
 from kinet_manip.control.pusher import REJECT_REASONS, Push, PushResult
 from kinet_manip.errors import KinetError, PushRejected
-from kinet_manip.sim.workspace import HOME_EE_POS, PUSH_REGION, TABLE_TOP_Z
+from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 
 
 def _block_at_centre(world, pusher, yaw: float) -> np.ndarray:
@@ -37,7 +37,7 @@ def test_push_tracks_the_line_and_moves_the_block_along_it(one_block, heading_de
     assert angle <= 30.0, angle
     assert np.all(np.isfinite(result.joint_q)) and world.warnings() == {}
     # back at the camera-clear home, at rest
-    assert np.linalg.norm(world.ee_pose()[0] - HOME_EE_POS) < 0.02  # back home (images are taken now)
+    assert np.linalg.norm(world.ee_pose()[0] - pusher.home_ee) < 0.02  # back home (images are taken now)
 
 
 def test_push_from_pixels_starts_where_the_pixel_points(one_block):

@@ -9,6 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from conftest import ARMS
+
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
 from kinet_manip.errors import (
@@ -41,14 +43,16 @@ def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
 @pytest.mark.parametrize("objects", [1, 5])
 @pytest.mark.parametrize("geometry", ["train", "ood"])
 @pytest.mark.parametrize("background", ["fixed", "random"])
-def test_block_arenas_step_one_second_without_warnings(objects, geometry, background):
-    assert _run_one_second(WorldConfig(objects=objects, geometry=geometry, background=background), seed=objects) == {}
+@pytest.mark.parametrize("robot", ARMS)
+def test_block_arenas_step_one_second_without_warnings(objects, geometry, background, robot):
+    assert _run_one_second(WorldConfig(objects=objects, geometry=geometry, background=background, robot=robot), seed=objects) == {}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("objects", [1, 4])  # four: all of the default draw in ../shared/ycb
-def test_ycb_arena_steps_one_second_without_warnings(ycb_root, objects):
-    assert _run_one_second(WorldConfig(arena="ycb", objects=objects, ycb_root=ycb_root), seed=3) == {}
+@pytest.mark.parametrize("robot", ARMS)
+def test_ycb_arena_steps_one_second_without_warnings(ycb_root, objects, robot):
+    assert _run_one_second(WorldConfig(arena="ycb", objects=objects, ycb_root=ycb_root, robot=robot), seed=3) == {}
 
 
 @pytest.mark.slow

@@ -10,7 +10,6 @@ from kinet_manip.collection.episode import NullSink, record_episode
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim import ycb
-from kinet_manip.sim.workspace import PUSH_HEIGHT
 
 MAX_REJECTED_SHARE = 0.10
 TILTED_DEG = 20.0
@@ -38,8 +37,8 @@ def test_default_ycb_objects_rest_below_the_palm(one_block, ycb_root):
         centre = world.data.geom_xpos[g] + rot @ aabb[:3]
         if np.linalg.norm(centre[:2] - site[:2]) < 0.15:
             lowest = min(lowest, centre[2] - half[2] - site[2])
-    assert 0.03 < lowest < 0.1, lowest  # the palm: 4 cm above the grip site
-    palm_above_table = PUSH_HEIGHT + lowest
+    assert 0.02 < lowest < 0.1, lowest  # the palm: 4 cm above the grip site on the Sawyer, 2.6 cm on the Panda
+    palm_above_table = pusher.push_height + lowest
     assert palm_above_table > ycb.DEFAULT_MAX_HEIGHT
     pool = ycb.sample_objects(np.random.default_rng(0), ycb_root, 4)
     assert {s.label for s in pool} == {"007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can"}
