@@ -36,7 +36,7 @@ def blocks32(tmp_path_factory) -> Path:
     return folder
 
 
-ARMS = ("sawyer", "panda")  # every arm in robots/ goes through the push primitive's tests
+ARMS = ("sawyer", "panda", "ur5e")  # every arm in robots/ goes through the push primitive's tests
 
 
 @pytest.fixture(scope="module", params=ARMS)

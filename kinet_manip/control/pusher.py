@@ -111,6 +111,9 @@ class Pusher:
         self._scratch = mujoco.MjData(world.model)
         self._robot_geom = np.zeros(world.model.ngeom, dtype=bool)
         self._robot_geom[world.robot_geoms] = True
+        # The closed gripper's own parts touch each other (finger pads, knuckles): its mechanism, not a collision.
+        self._gripper_geom = np.zeros(world.model.ngeom, dtype=bool)
+        self._gripper_geom[world.gripper_geoms] = True
         self._table_geom = np.zeros(world.model.ngeom, dtype=bool)
         self._table_geom[world.table_geoms] = True
 
@@ -246,6 +249,8 @@ class Pusher:
             where = f"at t = {t:.2f} s ({segment})"
             if self._table_geom[other]:
                 raise PushRejected("hits_table", f"the gripper would touch the table {where}")
+            if self._gripper_geom[g1] and self._gripper_geom[g2]:
+                continue
             if r1 and r2:
                 names = f"{world.model.geom(g1).name} / {world.model.geom(g2).name}"
                 raise PushRejected("self_collision", f"the arm would touch itself ({names}) {where}")

@@ -29,6 +29,7 @@ GRIPPER_CLOSED = 1.0  # robosuite's GRIP action: +1 closes the fingers, a compac
 GRIPPER_CLOSING_STEPS = 10  # policy steps that take robosuite's grippers (speed 0.2 per step) from open to closed
 MIN_GAP = 0.01  # free space kept between objects at placement (m)
 ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")
+GRIPPER_BODY_PREFIX = "gripper0_"
 
 
 def footprints_overlap(a: np.ndarray, b: np.ndarray, gap: float = 0.0) -> bool:
@@ -118,6 +119,8 @@ class PushWorld:
             self.object_of_geom[root_of_geom == m.body_rootid[body]] = i
         robot_body = np.array([name.startswith(ROBOT_BODY_PREFIXES) for name in body_names])
         self.robot_geoms = np.flatnonzero(robot_body[m.geom_bodyid])
+        gripper_body = np.array([name.startswith(GRIPPER_BODY_PREFIX) for name in body_names])
+        self.gripper_geoms = np.flatnonzero(gripper_body[m.geom_bodyid])
         self.table_geoms = np.array([m.geom("table_collision").id])
         self._action = np.zeros(self.robot.action_dim)
         self._action[-1] = GRIPPER_CLOSED

@@ -14,9 +14,9 @@ from kinet_manip.sim.robot import ROBOTS_DIR, RobotFileError, load_robot, robot_
 
 
 def test_every_robot_file_loads_into_the_same_fields():
-    assert robot_names() == ("panda", "sawyer")
+    assert robot_names() == ("panda", "sawyer", "ur5e")
     specs = {name: load_robot(name) for name in robot_names()}
-    assert {s.robosuite for s in specs.values()} == {"Panda", "Sawyer"}
+    assert {s.robosuite for s in specs.values()} == {"Panda", "Sawyer", "UR5e"}
     for name, spec in specs.items():
         assert spec.name == name and len(spec.home) == 3 and spec.kp > 0
     assert dataclasses.replace(specs["sawyer"], name="x") != specs["sawyer"]
@@ -60,7 +60,7 @@ def test_an_unknown_robot_lists_the_arms_there_are(capsys):
 
     assert plan_main(["--robot", "ur10", "--episodes", "1", "--steps", "1"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--robot: robot must be one of panda, sawyer" in err and "'ur10'" in err
+    assert err.count("\n") == 1 and "--robot: robot must be one of panda, sawyer, ur5e" in err and "'ur10'" in err
 
 
 def test_a_robot_file_outside_robots_is_named_by_its_path(tmp_path):
