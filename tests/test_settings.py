@@ -29,10 +29,10 @@ def test_the_rules_name_the_field_the_value_and_what_is_allowed():
 
 def test_every_option_of_a_config_gets_its_type_choices_default_and_docstring_help():
     p = Parser(prog="x")
-    added = add_options(p, WorldConfig, ("arena", "objects", "cameras", "ycb_root", "kp"))
-    assert added == {"arena": "--arena", "objects": "--objects", "cameras": "--cameras", "ycb_root": "--ycb-root", "kp": "--kp"}
+    added = add_options(p, WorldConfig, ("arena", "objects", "cameras", "ycb_root", "control_freq"))
+    assert added == {"arena": "--arena", "objects": "--objects", "cameras": "--cameras", "ycb_root": "--ycb-root", "control_freq": "--control-freq"}
     args = p.parse_args(["--cameras", "top, angled", "--objects", "4", "--ycb-root", "/tmp/y"])
-    assert args.cameras == ("top", "angled") and args.objects == 4 and args.ycb_root == Path("/tmp/y") and args.kp == 1000.0
+    assert args.cameras == ("top", "angled") and args.objects == 4 and args.ycb_root == Path("/tmp/y") and args.control_freq == 20
     helps = {a.dest: a.help for a in p._actions}
     assert helps["arena"].startswith("blocks (sampled blocks) or ycb") and helps["arena"].endswith("(default blocks)")
     assert helps["ycb_root"].endswith("(default $KINET_YCB_ROOT)")
@@ -84,6 +84,8 @@ def test_each_model_family_has_its_own_config_and_old_checkpoints_load_as_theirs
     # an earlier checkpoint recorded every field for every model
     recorded = {**KINetConfig().to_json(), "channels": [16, 32, 64], "w_feature": 1.0, "w_inverse": 1.0, "crop_px": 16, "pairs": "consecutive"}
     assert ModelConfig.from_json(recorded) == KINetConfig()
+    del recorded["w_cover"]  # recorded before the cover term existed: trained without it
+    assert ModelConfig.from_json(recorded) == KINetConfig(w_cover=0.0)
     baseline = {**BaselineConfig(model="forwinv").to_json(), "keypoints": 6, "negatives": "episode"}
     assert ModelConfig.from_json(baseline) == BaselineConfig(model="forwinv")
     with pytest.raises(ConfigError, match="w_competition belong to an earlier keypoint detector"):

@@ -20,6 +20,8 @@ NEGATIVES = ("episode", "others", "both")
 # Removed options, each with the value under which a checkpoint trained with it is this version's
 # model: the bottleneck drew consecutive frames, and no repulsion acted on the keypoints.
 RETIRED = {"pairs": "consecutive", "w_separation": 0.0}
+# Options added since, each with the value that a checkpoint recorded before it existed was trained with.
+ADDED = {"w_cover": 0.0}
 
 
 @dataclass(frozen=True)
@@ -70,10 +72,12 @@ class ModelConfig:
     def from_json(cls, d: dict) -> ModelConfig:
         """The config a checkpoint recorded, as the class of its model. Settings of the other family (earlier
         versions recorded every field for every model) and removed options at the value that behaves as this
-        version does (RETIRED) are dropped; any other unknown setting is refused."""
+        version does (RETIRED) are dropped, options added since (ADDED) take the value the model was trained
+        with, and any other unknown setting is refused."""
         kind = config_class(str(d.get("model", "kinet")))
         other = {f.name for f in fields(KINetConfig) + fields(BaselineConfig)} - {f.name for f in fields(kind)}
         d = {k: v for k, v in d.items() if k not in other and not (k in RETIRED and v == RETIRED[k])}
+        d = {**{k: v for k, v in ADDED.items() if k in {f.name for f in fields(kind)}}, **d}
         unknown = sorted(set(d) - {f.name for f in fields(kind)})
         if unknown:
             raise ConfigError(f"model settings {', '.join(unknown)} belong to an earlier keypoint detector that this version "

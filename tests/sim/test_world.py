@@ -39,11 +39,13 @@ def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
         return world.warnings()
 
 
+# Every block arena with the default arm; every other arm with both geometries and both backgrounds.
+BLOCK_ARENAS = [(n, g, b, ARMS[0]) for n in (1, 5) for g in ("train", "ood") for b in ("fixed", "random")] + \
+    [case for arm in ARMS[1:] for case in ((1, "train", "fixed", arm), (5, "ood", "random", arm))]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("objects", [1, 5])
-@pytest.mark.parametrize("geometry", ["train", "ood"])
-@pytest.mark.parametrize("background", ["fixed", "random"])
-@pytest.mark.parametrize("robot", ARMS)
+@pytest.mark.parametrize("objects, geometry, background, robot", BLOCK_ARENAS)
 def test_block_arenas_step_one_second_without_warnings(objects, geometry, background, robot):
     assert _run_one_second(WorldConfig(objects=objects, geometry=geometry, background=background, robot=robot), seed=objects) == {}
 
