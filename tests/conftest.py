@@ -37,9 +37,11 @@ def blocks32(tmp_path_factory) -> Path:
 
 
 ARMS = ("sawyer", "panda", "ur5e")  # every arm in robots/ goes through the push primitive's tests
+# The fast tier pushes with the default arm; the full suite with every arm.
+ARM_PARAMS = [ARMS[0], *(pytest.param(arm, marks=pytest.mark.slow) for arm in ARMS[1:])]
 
 
-@pytest.fixture(scope="module", params=ARMS)
+@pytest.fixture(scope="module", params=ARM_PARAMS)
 def one_block(request):
     """A world with one training block, arm (each of ARMS) at home, block at rest."""
     from kinet_manip.sim.config import WorldConfig
@@ -53,7 +55,7 @@ def one_block(request):
     world.close()
 
 
-@pytest.fixture(scope="module", params=ARMS)
+@pytest.fixture(scope="module", params=ARM_PARAMS)
 def three_blocks(request):
     """Three blocks, both cameras at 64 px, each of ARMS at home."""
     from kinet_manip.sim.config import WorldConfig
