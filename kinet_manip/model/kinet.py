@@ -120,8 +120,8 @@ class KINet(nn.Module):
         parts = {
             "rec": losses.reconstruction(It1, rendered),
             "spread": losses.spread(both.spread, c.sigma),
-            "cover": (losses.cover(losses.change_map(It, It1, both.heatmaps.shape[-1]), both.xy.view(2, b, -1, 2).transpose(0, 1).flatten(1, 2),
-                                   c.image_size) if c.w_cover else zero),
+            "cover": (losses.cover(losses.change_map(It, It1, c.map_cells), torch.cat([kpt.xy, kpt1.xy], dim=1), c.image_size)
+                      if c.w_cover else zero),
             "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
             "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), losses.successors(episode, t)),
             "infer": prediction.kl,
