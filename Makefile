@@ -21,11 +21,15 @@ install: $(VENV)/.installed
 demo: $(VENV)/.installed
 	$(PY) -m kinet_manip.demo
 
+# One worker per core; a module's tests stay on one worker, so its shared fixtures are built once.
+PYTEST_WORKERS ?= auto
+PYTEST := $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadscope
+
 test: $(VENV)/.installed
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 test-fast: $(VENV)/.installed
-	$(PY) -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 bench: $(VENV)/.installed
 	$(PY) bench/push_throughput.py

@@ -9,12 +9,13 @@ from pathlib import Path
 from kinet_manip.runfolder import atomic_write
 
 
-def new_figure(width: float, height: float):
-    """A constrained-layout Figure of width x height inches at 100 dpi, on its own Agg canvas."""
+def new_figure(width: float, height: float, layout: str | None = "constrained"):
+    """A Figure of width x height inches at 100 dpi, on its own Agg canvas. layout None leaves the
+    spacing to the caller: constrained layout measures every label, about 1 s for a grid of 24 axes."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    fig = Figure(figsize=(width, height), dpi=100, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 

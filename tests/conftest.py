@@ -11,6 +11,22 @@ import pytest
 import kinet_manip  # noqa: F401  (MUJOCO_GL=egl before mujoco loads)
 
 REPO = Path(__file__).resolve().parents[1]
+# The longest modules start first: on several workers (make test: pytest -n auto) the suite ends when
+# its slowest worker does, so none should be left with a five-minute module at the end.
+LONGEST_FIRST = ("test_evaluate.py", "test_train.py", "test_readme_tour.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: LONGEST_FIRST.index(item.path.name) if item.path.name in LONGEST_FIRST else len(LONGEST_FIRST))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_thread_per_worker():
+    """Each xdist worker computes on one thread, as many workers as cores (make test)."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        import torch
+
+        torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

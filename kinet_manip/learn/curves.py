@@ -21,7 +21,8 @@ __all__ = ["NOT_PLOTTED", "plot_curves", "read_metrics"]
 # Fields that are bookkeeping, not curves.
 NOT_PLOTTED = frozenset({"split", "step", "epoch", "time", "timestamp", "wall_s", "elapsed_s",
                          # sample counts of the validation metrics (learn/metrics.py), constant over a run
-                         "frames", "coverage_frames", "samples", "objects", "pushed_objects", "forward_keypoints"})
+                         "frames", "coverage_frames", "samples", "objects", "pushed_objects", "forward_keypoints",
+                         "effective_batch"})
 
 Series = dict[str, dict[str, dict[int, float]]]  # field -> split -> step -> value
 
@@ -90,7 +91,9 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
     colour = {s: f"C{i % 10}" for i, s in enumerate(splits)}  # one colour per split in every subplot
     ncols = min(3, len(fields))
     nrows = math.ceil(len(fields) / ncols)
-    fig = new_figure(4.8 * ncols, 3.2 * nrows)
+    height = 3.2 * nrows + 0.4  # inches: a row of axes each, and a header line for the title and the legend
+    fig = new_figure(4.8 * ncols, height, layout=None)  # a fixed grid: drawn in a third of the time
+    fig.subplots_adjust(left=0.06, right=0.98, bottom=0.5 / height, top=1 - 0.8 / height, hspace=0.5, wspace=0.25)
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, field in zip(axes, fields):
         values: list[float] = []
@@ -108,9 +111,10 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
         ax.set_xlabel("step")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
     for ax in axes[len(fields):]:
         ax.set_visible(False)
-    fig.suptitle(metrics_jsonl.parent.name or str(metrics_jsonl))
+    fig.suptitle(metrics_jsonl.parent.name or str(metrics_jsonl), x=0.02, y=1 - 0.1 / height, ha="left", va="top")
+    handles = {line.get_label(): line for ax in axes for line in ax.get_lines()}
+    fig.legend(list(handles.values()), list(handles), loc="upper right", bbox_to_anchor=(0.98, 1 - 0.05 / height), ncols=len(handles))
 
     return save_png(fig, out_png)
