@@ -87,7 +87,7 @@ class ObjectScorer:
     def score_sequences(self, state: dict, sequences_px: np.ndarray) -> np.ndarray:
         if sequences_px.shape[1] != 1:
             raise ConfigError(f"the {self.model.config.model!r} baseline plans one step at a time; use planner graphmpc (or random)")
-        return self.score(state, sequences_px[:, 0])
+        return self.score(state, sequences_px[:, 0])[:, None]
 
     @torch.no_grad()
     def predicted_keypoints(self, state: dict, push_px: np.ndarray) -> np.ndarray:

@@ -24,6 +24,10 @@ from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.object_scoring import ObjectView, scorer_for
 
 
+DISTINCT_PX = 2.0  # CEM's first pushes start at least this far apart (px at 64 px; the closed gripper is about 2):
+# the closed loop falls to the next candidate when the arm refuses one, and a copy would be refused alike
+
+
 @dataclass(frozen=True)
 class PlannerSettings:
     """candidates: pushes scored per decision (CEM: its population); the oracle simulates each one,
@@ -57,11 +61,32 @@ class Decision:
     predicted: np.ndarray  # (K, 2) the model's keypoints after the best candidate
     seconds: float = 0.0
     history: list[float] = field(default_factory=list)  # CEM: mean elite score per iteration
+    sequences: np.ndarray | None = None  # CEM: (M, horizon, 4) the sequences behind `candidates`, best first
 
 
-def _ranked(candidates: np.ndarray, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+@dataclass
+class Ranking:
+    """What a planner's search returns: candidates best first, their scores, and CEM's extras."""
+
+    candidates: np.ndarray
+    scores: np.ndarray
+    history: list[float] = field(default_factory=list)
+    sequences: np.ndarray | None = None
+
+
+def _distinct(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """Indices of `points` (M, D), in order, without those whose every coordinate lies within
+    `tolerance` of an earlier kept one."""
+    kept: list[int] = []
+    for i, point in enumerate(points):
+        if not kept or np.abs(points[kept] - point).max(axis=1).min() > tolerance:
+            kept.append(i)
+    return np.array(kept, dtype=int)
+
+
+def _ranked(candidates: np.ndarray, scores: np.ndarray) -> Ranking:
     order = np.argsort(-scores, kind="stable")
-    return candidates[order], scores[order]
+    return Ranking(candidates[order], scores[order])
 
 
 class Planner:
@@ -81,11 +106,12 @@ class Planner:
         graph = self.scorer.encode(image)
         keypoints = self.scorer.keypoints_px(graph)
         candidates = self.settings.sampler.sample(rng, keypoints, self.settings.candidates, self.valid)
-        candidates, scores, history = self._rank(graph, candidates, rng)
-        predicted = self.scorer.predicted_keypoints(graph, candidates[0])
-        return Decision(candidates, scores, keypoints, self.goal_keypoints, predicted, time.perf_counter() - t0, history)
+        ranking = self._rank(graph, candidates, rng)
+        predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
+        return Decision(ranking.candidates, ranking.scores, keypoints, self.goal_keypoints, predicted, time.perf_counter() - t0,
+                        ranking.history, ranking.sequences)
 
-    def _rank(self, graph, candidates: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    def _rank(self, graph, candidates: np.ndarray, rng: np.random.Generator) -> Ranking:
         raise NotImplementedError
 
 
@@ -95,14 +121,24 @@ class GraphMPC(Planner):
     name = "graphmpc"
 
     def _rank(self, graph, candidates, rng):
-        return (*_ranked(candidates, self.scorer.score(graph, candidates)), [])
+        return _ranked(candidates, self.scorer.score(graph, candidates))
 
 
 class CEMPlanner(Planner):
-    """Cross-entropy search over push sequences of `horizon` steps, scored by the graph after the last
-    push. Elites are kept from one iteration to the next, so the mean elite score never falls."""
+    """Cross-entropy search over push sequences of `horizon` steps. A sequence is worth the mean, over
+    its pushes, of the best score reached so far (`value`): a push that undoes progress could have been
+    one that changes nothing, so a sequence is worth at least its first push, and one that gets close
+    early beats one that gets there late. Scored by the last push alone, the barely searched later
+    pushes decided which first push won (docs/planning.md). Elites are kept from one iteration to the
+    next, so the mean elite score never falls."""
 
     name = "cem"
+
+    @staticmethod
+    def value(stages: np.ndarray) -> np.ndarray:
+        """(M,) a sequence's worth from its scores after each push (M, H): the mean, over its pushes, of
+        the best score reached so far."""
+        return np.maximum.accumulate(stages, axis=1).mean(axis=1)
 
     def _rank(self, graph, candidates, rng):
         s = self.settings
@@ -112,20 +148,28 @@ class CEMPlanner(Planner):
         population = np.concatenate(
             [candidates[:, None]] + [s.sampler.sample(rng, anchors, n, self.valid)[:, None] for _ in range(horizon - 1)], axis=1
         )
-        scores = self.scorer.score_sequences(graph, population)
+        values = self.value(self.scorer.score_sequences(graph, population))
+        first_population, first_values = population, values
         history = []
         for it in range(s.iterations):
-            best = np.argsort(-scores, kind="stable")[:elites]
-            history.append(float(scores[best].mean()))
+            best = np.argsort(-values, kind="stable")[:elites]
+            history.append(float(values[best].mean()))
             if it == s.iterations - 1:
                 break
             mean, std = population[best].mean(axis=0), population[best].std(axis=0) + 0.5
             fresh = s.sampler.clip(mean + std * rng.standard_normal((n - elites, horizon, 4)))
-            fresh_scores = self.scorer.score_sequences(graph, fresh) if len(fresh) else np.zeros(0)
+            fresh_values = self.value(self.scorer.score_sequences(graph, fresh)) if len(fresh) else np.zeros(0)
+            if self.valid is not None and len(fresh):  # a first push the arm cannot make is never chosen
+                fresh_values[~np.asarray(self.valid(fresh[:, 0]), dtype=bool)] = -np.inf
             population = np.concatenate([population[best], fresh])
-            scores = np.concatenate([scores[best], fresh_scores])
-        first, ranked_scores = _ranked(population[:, 0], scores)
-        return first, ranked_scores, history
+            values = np.concatenate([values[best], fresh_values])
+        # The fallbacks: the refits crowd around one push, and when the arm refuses it (a start on an
+        # object) it refuses its neighbours too; the first population's other pushes start elsewhere.
+        population = np.concatenate([population, first_population])
+        values = np.concatenate([values, first_values])
+        order = np.argsort(-values, kind="stable")
+        order = order[_distinct(population[order, 0, :2], DISTINCT_PX * s.sampler.scale)]
+        return Ranking(population[order, 0], values[order], history, population[order])
 
 
 class RandomPlanner(Planner):
@@ -134,7 +178,7 @@ class RandomPlanner(Planner):
     name = "random"
 
     def _rank(self, graph, candidates, rng):
-        return candidates[rng.permutation(len(candidates))], np.zeros(len(candidates)), []
+        return Ranking(candidates[rng.permutation(len(candidates))], np.zeros(len(candidates)))
 
 
 class OraclePlanner(Planner):
@@ -164,7 +208,7 @@ class OraclePlanner(Planner):
                 scores[i] = -float(goal_distances(world.object_poses(), self.goal_poses).mean())
             finally:
                 world.restore(snapshot)
-        return (*_ranked(candidates, scores), [])
+        return _ranked(candidates, scores)
 
 
 def make_planner(name: str, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, *, pusher=None,

@@ -70,12 +70,12 @@ class GraphScorer:
     @torch.no_grad()
     def score(self, graph: Graph, pushes_px: np.ndarray) -> np.ndarray:
         """(M,) scores of one-step pushes (M, 4) pixels from `graph`, in one batch."""
-        return self.score_sequences(graph, np.asarray(pushes_px, dtype=float)[:, None, :])
+        return self.score_sequences(graph, np.asarray(pushes_px, dtype=float)[:, None, :])[:, 0]
 
     @torch.no_grad()
     def score_sequences(self, graph: Graph, sequences_px: np.ndarray) -> np.ndarray:
-        """(M,) scores of push sequences (M, H, 4) pixels from one graph: the graph after the last push
-        against the goal, keypoint k against the goal keypoint matched to k."""
+        """(M, H) scores of push sequences (M, H, 4) pixels from one graph: column h scores the graph
+        after push h against the goal, keypoint k against the goal keypoint matched to k."""
         if graph.xy.shape[0] != 1:
             raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
         columns = torch.from_numpy(match(graph, self.goal)).to(self.device)
@@ -83,15 +83,16 @@ class GraphScorer:
         m, horizon, _ = sequences_px.shape
         pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
         current = graph.repeat(m)
-        prediction = None
+        scores = []
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
+            if self.score_kind == "keypoints":
+                scores.append(-(prediction.xy_next - goal_xy).norm(dim=-1).mean(dim=-1))
+            else:
+                scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
                 current = self.model.node_encoder(prediction.xy_next, current.visual)
-        assert prediction is not None
-        if self.score_kind == "keypoints":
-            return -(prediction.xy_next - goal_xy).norm(dim=-1).mean(dim=-1).cpu().numpy()
-        return graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0].cpu().numpy()
+        return torch.stack(scores, dim=1).cpu().numpy()
 
     @torch.no_grad()
     def predicted_keypoints(self, graph: Graph, push_px: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from kinet_manip.model.kinet import KINet
 from kinet_manip.plan import main as plan_main
 from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.closed_loop import run_episode
-from kinet_manip.planning.planners import PlannerSettings, make_planner
+from kinet_manip.planning.planners import CEMPlanner, PlannerSettings, make_planner
 from kinet_manip.planning.scoring import GraphScorer, match
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 
@@ -145,7 +145,40 @@ def test_every_planner_draws_the_same_candidates(model, scene):
     for name in ("graphmpc", "random", "cem"):
         d = make_planner(name, model, goal, PlannerSettings(candidates=32, iterations=1, horizon=1)).decide(image, np.random.default_rng(7))
         sets.append({tuple(np.round(c, 6)) for c in d.candidates})
-    assert sets[0] == sets[1] == sets[2]
+    assert sets[0] == sets[1] and sets[2] <= sets[0]  # CEM's: the sampler's, without starts closer than 2 px
+
+
+@pytest.mark.parametrize("score", ["keypoints", "graph"])
+def test_a_sequence_is_scored_after_each_of_its_pushes(model, scene, score):
+    _, goal, image = scene
+    scorer = GraphScorer(model, goal, score)
+    graph = scorer.encode(image)
+    sequences = PushSampler().sample(np.random.default_rng(2), scorer.keypoints_px(graph), 3 * 24).reshape(24, 3, 4)
+    stages = scorer.score_sequences(graph, sequences)
+    assert stages.shape == (24, 3)
+    np.testing.assert_allclose(stages[:, 0], scorer.score(graph, sequences[:, 0]), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(stages[:, 1], scorer.score_sequences(graph, sequences[:, :2])[:, 1], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(stages[:, 2], stages[:, 0])  # the later pushes count
+
+
+def test_a_sequence_is_worth_the_mean_of_its_best_score_so_far():
+    stages = np.array([[-3.0, -1.0, -2.0], [-1.0, -5.0, -5.0], [-2.0, -2.0, -2.0]])
+    np.testing.assert_allclose(CEMPlanner.value(stages), [-5 / 3, -1.0, -2.0])  # never below its first push
+
+
+def test_cem_ranks_sequences_by_their_value(model, scene):
+    _, goal, image = scene
+    planner = make_planner("cem", model, goal, PlannerSettings(candidates=64, horizon=3, iterations=3))
+    decision = planner.decide(image, np.random.default_rng(5))
+    m = len(decision.candidates)
+    assert 16 < m <= 2 * 64 and decision.sequences.shape == (m, 3, 4)
+    np.testing.assert_array_equal(decision.sequences[:, 0], decision.candidates)
+    starts = decision.candidates[:, :2]
+    gaps = np.abs(starts[:, None] - starts[None]).max(axis=-1) + np.diag(np.full(m, np.inf))
+    assert gaps.min() > 2.0  # no near-copies for the closed loop to fall back on when the arm refuses one
+    stages = planner.scorer.score_sequences(planner.scorer.encode(image), decision.sequences)
+    np.testing.assert_allclose(decision.scores, CEMPlanner.value(stages), rtol=1e-5, atol=1e-6)
+    assert np.all(np.diff(decision.scores) <= 0)
 
 
 def test_cem_elite_score_never_falls(model, scene):
