@@ -9,8 +9,6 @@ import torch
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.kinet import KINet
 
-pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
-
 SIDE, SQUARE, SQUARES = 32, 6, 3
 COLOURS = torch.tensor([[0.9, 0.2, 0.2], [0.2, 0.3, 0.9], [0.2, 0.75, 0.3]])
 TABLE = 0.85
@@ -46,7 +44,7 @@ def squares_with_a_keypoint(model: KINet, frames: torch.Tensor, corners: torch.T
     return shares
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])  # the fast tier learns one seed
 def test_a_keypoint_settles_on_every_moving_square(seed):
     torch.manual_seed(seed)
     # sigma 0.15 at 32 px is what 0.1 is at 64 px: a third of a square; 16 x 16 maps, 2 px a cell.
