@@ -1,6 +1,6 @@
 """Planning latency per decision, and one closed-loop step broken into plan, IK, simulation and rendering.
 
-    .venv/bin/python bench/plan_latency.py [--checkpoint RUN] [--steps 10]
+    .venv/bin/python bench/plan_latency.py [--checkpoint RUN] [--steps 10] [--threads 1]
 
 Decisions: GraphMPC with 256 and 1024 candidates (one batched forward pass each) and CEM (3 iterations,
 horizon 3) on a real frame, median of --rounds decisions, against the floor measured in the same run:
@@ -12,7 +12,6 @@ Latency does not depend on the weights, so without --checkpoint a fresh default-
 from __future__ import annotations
 
 import argparse
-import os
 import statistics
 import tempfile
 import time
@@ -50,11 +49,12 @@ def main() -> None:
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--rounds", type=int, default=20)
     p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the targets are for one core)")
     args = p.parse_args()
     for dtype in (np.float32, np.float64):
         np.finfo(dtype)
     torch.set_flush_denormal(True)
-    torch.set_num_threads(os.cpu_count() or 1)
+    torch.set_num_threads(args.threads)
     model = load_model(args.checkpoint) if args.checkpoint else KINet(KINetConfig()).eval()
     with PushWorld(WorldConfig(objects=3, cameras=("top",)), seed=0) as world:
         pusher = Pusher(world)
