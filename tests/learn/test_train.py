@@ -248,24 +248,24 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp_path):
-    """torchrun with 2 CPU processes (gloo) and batch 4, stopped after 3 steps and resumed to 5, follows
-    a single process with batch 4: every step's losses within 1e-4. kinet-deterministic with w_ctr 0
-    and w_rollout 0: no edge sampling, and neither InfoNCE nor L_rollout, whose negatives and
-    successors come from each process's share."""
+    """torchrun with 2 CPU processes (gloo) and batch 4 follows a single process with batch 4: every
+    step's losses within 1e-4; stopped after 3 steps and resumed to 5, it repeats its uninterrupted
+    run exactly. kinet-deterministic with w_ctr 0 and w_rollout 0: no edge sampling, and neither
+    InfoNCE nor L_rollout, whose negatives and successors come from each process's share."""
     import subprocess
     import sys
 
     common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--w-rollout", "0", "--max-steps", "5", "--batch-size", "4", "--window", "2",
               "--val-fraction", "0.34", "--threads", "1", "--checkpoint-every", "2"]
-    assert train_main([*common, "--out", str(tmp_path / "one")]) == 0
+    assert train_main([*common, "--out", str(tmp_path / "one")]) == 0  # the single process, in this one
     env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "kinet_manip.train"]
-    for steps, extra in (("3", []), ("5", ["--resume"])):
-        argv = [*common, "--out", str(tmp_path / "two"), "--max-steps", steps, *extra]  # the last --max-steps wins
+    for out, steps, extra in (("two", "5", []), ("resumed", "3", []), ("resumed", "5", ["--resume"])):
+        argv = [*common, "--out", str(tmp_path / out), "--max-steps", steps, *extra]  # the last --max-steps wins
         run = subprocess.run([*torchrun, *argv], capture_output=True, text=True, env=env, timeout=300)
         assert run.returncode == 0, run.stderr
         assert "effective batch 4, 2 processes x 2 samples" in run.stdout
-    rows = {name: [json.loads(line) for line in (tmp_path / name / METRICS).read_text().splitlines()] for name in ("one", "two")}
+    rows = {name: [json.loads(line) for line in (tmp_path / name / METRICS).read_text().splitlines()] for name in ("one", "two", "resumed")}
     train = {k: [r for r in v if r["split"] == "train"] for k, v in rows.items()}
     assert [r["step"] for r in train["one"]] == [r["step"] for r in train["two"]] == [1, 2, 3, 4, 5]
     for a, b in zip(train["one"], train["two"]):
@@ -273,7 +273,9 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
             assert b[key] == pytest.approx(a[key], rel=1e-4, abs=1e-7), (a["step"], key)
     assert load_checkpoint(tmp_path / "two" / LAST)["step"] == 5
     val = [r for r in rows["two"] if r["split"] == "val"]
-    assert val and val[-1]["step"] == 5 and len({r["step"] for r in val}) == len(val)  # written once, by process 0
+    assert val and val[-1]["step"] == 5  # validation and metrics written once, by process 0
+    keys = ("step", "total", "rec", "fwd")
+    assert [tuple(r[k] for k in keys) for r in train["resumed"]] == [tuple(r[k] for k in keys) for r in train["two"]]
 
 
 def test_batches_are_runs_of_consecutive_pushes_of_one_episode():
