@@ -4,6 +4,10 @@ VENV ?= .venv
 # torch is installed first, as the pinned build, so that pip does not pull a several-GB CUDA build
 # as a dependency (docs/design.md). Override with e.g. TORCH=torch==2.9.1.
 TORCH ?= torch==2.13.0
+# robosuite is installed without its dependencies: it pins mink==0.0.5, which pins numpy<2 and with
+# it an old rerun-sdk. What we use of it (models, arenas, camera utilities) needs only what
+# pyproject.toml lists (README.md, set-up).
+ROBOSUITE ?= robosuite==1.5.2
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
@@ -13,6 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "$(TORCH)"
+	$(PY) -m pip install -q --no-deps "$(ROBOSUITE)"
 	$(PY) -m pip install -q -e '.[viz,ray,dev]'
 	touch $@
 

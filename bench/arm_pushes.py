@@ -40,7 +40,7 @@ def main() -> None:
             pose = world.object_poses()[0]
             d = np.array([np.cos(np.deg2rad(heading_deg)), np.sin(np.deg2rad(heading_deg))])
             start = pose[:2] - d * (float(np.abs(np.array(spec.bbox_max[:2]) * d).sum()) + 0.025)
-            result = pusher.push(Push(start=start, end=start + d * 0.10))
+            result = pusher.push(Push(start=start, end=start + d * 0.10), trace=True)
             moved = result.objects_after[0, :2] - result.objects_before[0, :2]
             angle = np.degrees(np.arccos(moved @ d / np.linalg.norm(moved)))
             track = result.tracking_mm()

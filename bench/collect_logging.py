@@ -1,10 +1,12 @@
 """Collection benchmark: logging overhead, bytes per push, and throughput with 1 and 2 workers.
 
-    python bench/collect_logging.py [--episodes 4] [--pushes 10] [--repeats 2]
+    python bench/collect_logging.py [--episodes 4] [--pushes 10] [--repeats 2] [--worker-episodes 16]
 
-Logging overhead: the same episodes (same seeds) recorded into a NullSink and into MCAP files,
-alternating, in this process; the no-logging time is the floor. Workers: whole collect commands into
-fresh folders with 1 and 2 worker processes; the 1-worker rate is the floor of the 2-worker ratio.
+Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
+NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
+pushes/s of each is collection's rate on one core. Workers: whole collect commands (process start
+included) of --worker-episodes x 30 pushes into fresh folders with 1 and 2 worker processes; the
+1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from kinet_manip.data.reader import read_raw
 
 
 def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
-    record_episode(config, 0, lambda meta: NullSink())  # numba JIT and imports out of the timings
+    record_episode(config, 0, lambda meta: NullSink())  # first calls and imports out of the timings
     null, logged = [], []
     for r in range(repeats):
         for i in range(config.episodes):
@@ -44,7 +46,9 @@ def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
                     out.mkdir(exist_ok=True)
                     write_episode(config, i, out)
                     logged.append(time.perf_counter() - t0)
-    return {"null_s": float(np.sum(null)), "logged_s": float(np.sum(logged)), "overhead": float(np.sum(logged) / np.sum(null) - 1)}
+    pushes = repeats * config.episodes * config.pushes  # attempts; the random policy's are all executed here
+    return {"null_s": float(np.sum(null)), "logged_s": float(np.sum(logged)), "overhead": float(np.sum(logged) / np.sum(null) - 1),
+            "null_rate": pushes / float(np.sum(null)), "logged_rate": pushes / float(np.sum(logged))}
 
 
 def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
@@ -57,12 +61,12 @@ def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
     return {"png_per_push_per_camera": image_bytes / pushes / len(cameras), "file_per_push": files / pushes}
 
 
-def workers(config: CollectConfig, tmp: Path) -> dict:
+def workers(config: CollectConfig, tmp: Path, episodes: int) -> dict:
     """pushes/s of whole `python -m kinet_manip.collect` runs (process start included in both)."""
     rates = {}
     for n in (1, 2):
         out = tmp / f"workers_{n}"
-        args = ["--episodes", str(config.episodes), "--pushes", str(config.pushes), "--seed", str(config.seed)]
+        args = ["--episodes", str(episodes), "--pushes", "30", "--seed", str(config.seed), "--cameras", ",".join(config.world.cameras)]
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "kinet_manip.collect", *args, "--workers", str(n), "--out", str(out)],
                        check=True, capture_output=True)
@@ -76,25 +80,26 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=4)
     p.add_argument("--pushes", type=int, default=10)
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--worker-episodes", type=int, default=16, help="episodes of 30 pushes per worker comparison (default 16)")
     args = p.parse_args()
-    config = CollectConfig(WorldConfig(cameras=("top",), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
+    config = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         o = overhead(config, args.repeats, tmp)
-        s = sizes(tmp / "overhead_0", config.world.cameras)
-        two_cams = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=1, pushes=args.pushes, seed=11)
-        write_episode(two_cams, 0, tmp)
-        s2 = sizes(tmp, two_cams.world.cameras)
-        w = workers(config, tmp)
-    print(f"{config.episodes} episodes x {config.pushes} pushes, 3 blocks, 64x64, {args.repeats} repeats\n")
+        s2 = sizes(tmp / "overhead_0", config.world.cameras)
+        one_cam = CollectConfig(WorldConfig(cameras=("top",), image_size=64), episodes=1, pushes=args.pushes, seed=11)
+        write_episode(one_cam, 0, tmp)
+        s = sizes(tmp, one_cam.world.cameras)
+        w = workers(config, tmp, args.worker_episodes)
+    print(f"{config.episodes} episodes x {config.pushes} pushes, 3 blocks, both cameras at 64x64, {args.repeats} repeats\n")
     print("| measure | value |\n|---|---|")
-    print(f"| episode time without logging (floor) | {o['null_s']:.1f} s |")
-    print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s |")
+    print(f"| episode time without logging (floor) | {o['null_s']:.1f} s ({o['null_rate']:.2f} pushes/s) |")
+    print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s ({o['logged_rate']:.2f} pushes/s) |")
     print(f"| logging overhead | {o['overhead'] * 100:+.1f}% (target at most 5%) |")
     print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
     print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
-    print(f"| collection, 1 worker | {w[1]:.2f} pushes/s |")
-    print(f"| collection, 2 workers | {w[2]:.2f} pushes/s ({w[2] / w[1]:.2f}x 1 worker) |")
+    print(f"| collect, {args.worker_episodes} x 30 pushes, 1 worker | {w[1]:.2f} pushes/s |")
+    print(f"| collect, {args.worker_episodes} x 30 pushes, 2 workers | {w[2]:.2f} pushes/s ({w[2] / w[1]:.2f}x 1 worker) |")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """Executed pushes per second of one worker (3 blocks, both cameras at 64x64) against the floor.
 
-The floor, measured in the same run on the same model: the same number of raw mujoco.mj_step
-calls plus one raw render per camera per push. The ratio is what matters (this machine is
-shared and noisy); targets: ratio <= 4 (stretch 3) and >= 4 pushes/s.
+The floor, measured in the same run on the same model: the same number of physics steps in one raw
+mujoco.mj_step call, plus one raw render per camera per push. The ratio is what matters (this
+machine is shared and noisy); targets: ratio <= 2 (aim 1.5) and >= 8 pushes/s.
 
     .venv/bin/python bench/push_throughput.py [--pushes 30] [--seed 0] [--robot sawyer|panda] [--json out.json]
 """
@@ -39,7 +39,7 @@ def main() -> None:
         pusher = Pusher(world)
         pusher.reset()
         policy, rng = RandomPushPolicy(), np.random.default_rng(args.seed)
-        try:  # warm-up: robosuite's numba JIT costs seconds on the first step
+        try:  # warm-up: the first push pays for first calls (mink's solver set-up, lazy imports)
             pusher.push(policy.sample(rng, world.objects, world.object_poses()))
         except PushRejected:
             pass
@@ -69,13 +69,13 @@ def main() -> None:
             maxima.append(track["max"])
         total = time.perf_counter() - t_all
 
-        # Floor: raw physics for the same number of steps, one raw render per camera per push.
+        # Floor: raw physics for the same number of steps in one call, one raw render per camera per push.
         model = world.model
         data = mujoco.MjData(model)
         data.qpos[:] = world.data.qpos
+        data.ctrl[:] = world.data.ctrl
         t0 = time.perf_counter()
-        for _ in range(substeps):
-            mujoco.mj_step(model, data)
+        mujoco.mj_step(model, data, substeps)
         floor_physics = time.perf_counter() - t0
         t0 = time.perf_counter()
         for _ in range(executed):

@@ -74,12 +74,13 @@ def episode_object_count(config: CollectConfig, seed: int) -> int:
 
 
 def _versions() -> dict:
-    import mink
+    from importlib.metadata import version
+
     import robosuite
 
     import kinet_manip
 
-    return {"kinet_manip": kinet_manip.__version__, "robosuite": robosuite.__version__, "mujoco": mujoco.__version__, "mink": getattr(mink, "__version__", "0.0.5")}
+    return {"kinet_manip": kinet_manip.__version__, "robosuite": robosuite.__version__, "mujoco": mujoco.__version__, "mink": version("mink")}
 
 
 def _mat_to_wxyz(mats: np.ndarray) -> np.ndarray:
@@ -117,7 +118,7 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
         } | world_metadata(world)
         policy = RandomPushPolicy()
         rng = np.random.default_rng([seed, 2])
-        joint_names = list(world.robot.robot_joints)
+        joint_names = list(world.arm_joints)
         t0 = world.time
         cam = world.cameras[push_camera]
         attempts = executed = 0

@@ -4,7 +4,8 @@ home -> above the start -> down to push height -> straight to the end -> up -> h
 The whole motion is planned kinematically with mink first (one IK iteration per control step,
 the target sent 2/sqrt(kp) ahead to cancel the controller's lag) and checked:
 reachable, no contact with the table or itself, not landing on an object. Only a plan that
-passes is executed, through robosuite's JOINT_POSITION controller in absolute mode.
+passes is executed: each joint target goes to the arm's MuJoCo position actuators for one control
+step of physics (sim/scene.py).
 """
 
 from __future__ import annotations
@@ -71,14 +72,15 @@ class PushResult:
     joint_q: np.ndarray  # (K, 7)
     joint_qd: np.ndarray  # (K, 7) rad/s
     object_poses: np.ndarray  # (K, N, 7) positions and wxyz quaternions
-    site_path: np.ndarray  # (K * substeps, 3) grip site after every physics step
+    site_path: np.ndarray  # (P, 3) grip site: after every control step, or every physics step when traced
+    site_times: np.ndarray  # (P,) seconds since the push began, of each site_path row
     objects_before: np.ndarray  # (N, 7)
     objects_after: np.ndarray  # (N, 7)
     wall_time: float
     line_error: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m, along the push segment
 
     def tracking_mm(self) -> dict[str, float]:
-        """Median and max distance (mm) of the grip site from the commanded push line."""
+        """Median and max distance (mm) of the grip site from the commanded push line (at the rate of site_path)."""
         return {"median": float(np.median(self.line_error) * 1e3), "max": float(np.max(self.line_error) * 1e3)}
 
 
@@ -102,7 +104,7 @@ class Pusher:
         self.ik = ArmIK(world.model, spec.grip_site, world.arm_qpos_idx, world.arm_dof_idx, position_cost=spec.position_cost,
                         orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
         start = world.data.qpos.copy()
-        start[world.arm_qpos_idx] = world.robot.init_qpos
+        start[world.arm_qpos_idx] = world.init_qpos
         self.ik.reset(start)
         residual = self.ik.solve(self.home_ee)
         if residual > 1e-3:
@@ -240,33 +242,39 @@ class Pusher:
         scratch.qpos[world.arm_qpos_idx] = arm_q
         mujoco.mj_kinematics(world.model, scratch)
         mujoco.mj_collision(world.model, scratch)
-        for c in scratch.contact[: scratch.ncon]:
-            g1, g2 = c.geom1, c.geom2
-            r1, r2 = self._robot_geom[g1], self._robot_geom[g2]
-            if not (r1 or r2):
-                continue
-            other = g2 if r1 else g1
-            where = f"at t = {t:.2f} s ({segment})"
-            if self._table_geom[other]:
-                raise PushRejected("hits_table", f"the gripper would touch the table {where}")
-            if self._gripper_geom[g1] and self._gripper_geom[g2]:
-                continue
-            if r1 and r2:
-                names = f"{world.model.geom(g1).name} / {world.model.geom(g2).name}"
-                raise PushRejected("self_collision", f"the arm would touch itself ({names}) {where}")
-            obj = world.object_of_geom[other]
-            if obj >= 0 and segment in ("transfer_in", "descend"):
-                raise PushRejected("lands_on_object", f"the gripper would hit {world.objects[obj].name} on its way down {where}")
+        g1, g2 = scratch.contact.geom1, scratch.contact.geom2  # (ncon,) each: one array read, no loop over contacts
+        r1, r2 = self._robot_geom[g1], self._robot_geom[g2]
+        robot = r1 | r2
+        if not robot.any():
+            return scratch.site_xpos[world.ee_site].copy()
+        g1, g2, r1, r2 = g1[robot], g2[robot], r1[robot], r2[robot]
+        other = np.where(r1, g2, g1)
+        where = f"at t = {t:.2f} s ({segment})"
+        if self._table_geom[other].any():
+            raise PushRejected("hits_table", f"the gripper would touch the table {where}")
+        own = r1 & r2 & ~(self._gripper_geom[g1] & self._gripper_geom[g2])
+        if own.any():
+            i = int(np.flatnonzero(own)[0])
+            names = f"{world.model.geom(int(g1[i])).name} / {world.model.geom(int(g2[i])).name}"
+            raise PushRejected("self_collision", f"the arm would touch itself ({names}) {where}")
+        hit = world.object_of_geom[other[~(r1 & r2)]]
+        if segment in ("transfer_in", "descend") and (hit >= 0).any():
+            obj = int(hit[hit >= 0][0])
+            raise PushRejected("lands_on_object", f"the gripper would hit {world.objects[obj].name} on its way down {where}")
         return scratch.site_xpos[world.ee_site].copy()
 
     # --- execution -----------------------------------------------------------------------------------
-    def execute(self, plan: PushPlan) -> PushResult:
-        """Run a checked plan through the joint-position controller; returns what happened."""
+    def execute(self, plan: PushPlan, trace: bool = False) -> PushResult:
+        """Run a checked plan on the arm's position actuators; returns what happened.
+
+        trace: also record the grip site after every physics step (site_path at the physics rate, for
+        tracking checks); the same physics, stepped one step per MuJoCo call.
+        """
         world = self.world
         steps, substeps = len(plan.arm_targets), world.control_substeps
         n_obj = len(world.objects)
         t0_wall, t0_sim = time.perf_counter(), world.time
-        site_path = np.empty((steps * substeps, 3))
+        traced = np.empty((steps * substeps, 3)) if trace else None
         ee_pos, ee_mat = np.empty((steps, 3)), np.empty((steps, 3, 3))
         joint_q, object_poses = np.empty((steps, len(world.arm_qpos_idx))), np.empty((steps, n_obj, 7))
         joint_qd = np.empty_like(joint_q)
@@ -274,7 +282,7 @@ class Pusher:
         before = world.object_poses()
         data, site = world.data, world.ee_site
         for k, q in enumerate(plan.arm_targets):
-            world.step(q, substeps, record_site=site_path[k * substeps : (k + 1) * substeps])
+            world.step(q, substeps, record_site=None if traced is None else traced[k * substeps : (k + 1) * substeps])
             times[k] = data.time - t0_sim
             ee_pos[k] = data.site_xpos[site]
             ee_mat[k] = data.site_xmat[site].reshape(3, 3)
@@ -282,9 +290,12 @@ class Pusher:
             joint_qd[k] = data.qvel[world.arm_dof_idx]
             object_poses[k] = world.object_poses()
         wall = time.perf_counter() - t0_wall
+        if traced is None:
+            site_path, site_times = ee_pos, times
+        else:
+            site_path, site_times = traced, (np.arange(steps * substeps) + 1) * world.timestep
         t_start, t_end = plan.trajectory.window("push")
-        sub_t = (np.arange(steps * substeps) + 1) * world.timestep
-        on_line = (sub_t >= t_start) & (sub_t <= t_end)
+        on_line = (site_times >= t_start) & (site_times <= t_end)
         a, b = np.r_[plan.push.start, plan.push_z], np.r_[plan.push.end, plan.push_z]
         return PushResult(
             plan=plan,
@@ -295,12 +306,13 @@ class Pusher:
             joint_qd=joint_qd,
             object_poses=object_poses,
             site_path=site_path,
+            site_times=site_times,
             objects_before=before,
             objects_after=world.object_poses(),
             wall_time=wall,
             line_error=_distance_to_segment(site_path[on_line], a, b),
         )
 
-    def push(self, push: Push, height: float | None = None) -> PushResult:
+    def push(self, push: Push, height: float | None = None, trace: bool = False) -> PushResult:
         """Plan, check and execute; raises PushRejected before anything moves if the push is refused."""
-        return self.execute(self.plan(push, height))
+        return self.execute(self.plan(push, height), trace=trace)

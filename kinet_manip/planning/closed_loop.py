@@ -106,7 +106,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
             "planning": {"planner": planner_name, "checkpoint": str(config.checkpoint), "steps": config.steps,
                          "candidates": settings.candidates, "score": settings.score, "horizon": settings.horizon, "iterations": settings.iterations},
         } | world_metadata(world)
-        joint_names = list(world.robot.robot_joints)
+        joint_names = list(world.arm_joints)
         cam_model = world.cameras[camera]
         distances = [goal_distances(world.object_poses(), goal_poses)]
         pushes: list[list[float] | None] = []

@@ -30,7 +30,7 @@ class WorldConfig:
     ycb_root: YCB objects folder for --arena ycb
     ycb_objects: restrict the YCB draw to these ids
     robot: the arm: the name of a file in robots/ (sawyer, panda) or the path of a robot .toml (docs/robots.md)
-    control_freq: IK and controller update rate in Hz; 20 keeps mink under 10% of a push
+    control_freq: IK and joint-target rate in Hz; 20 keeps mink under 10% of a push
     """
 
     arena: str = field(default="blocks", metadata=option(choices=ARENAS))

@@ -8,6 +8,7 @@ import io
 import logging
 
 import kinet_manip  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+from kinet_manip.errors import ConfigError
 
 # robosuite logs four warnings and prints two lines at import about optional extras we do not
 # use (private macros, robosuite_models, gym); keep them off the user's terminal. Its INFO lines
@@ -15,7 +16,15 @@ import kinet_manip  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 logging.disable(logging.WARNING)
 try:
     with contextlib.redirect_stdout(io.StringIO()):
-        import robosuite
+        try:
+            import robosuite
+        except ModuleNotFoundError as exc:
+            if exc.name != "robosuite":
+                raise
+            raise ConfigError(
+                "robosuite is not installed; install it without its dependencies: "
+                "pip install --no-deps robosuite==1.5.2 (make install does; README.md, set-up, says why)"
+            ) from None
         import robosuite.utils.camera_utils  # noqa: F401  (imports robosuite.wrappers, which prints)
         from robosuite import macros
 finally:

@@ -1,7 +1,7 @@
 """The arm as a part you can swap: one `robots/<name>.toml` per arm, read into a RobotSpec.
 
 Everything arm-specific lives in the robot file: robosuite's robot and gripper, the grip site the IK
-drives, contact excludes, the controller gain and target lead, the IK costs, the home position of
+drives, contact excludes, the actuator gain and target lead, the IK costs, the home position of
 the grip site, push heights and speeds. The push primitive, the arena and the task read a RobotSpec
 and know no robot by name. Standard library only (tomllib), so configs can validate a robot name.
 
@@ -35,8 +35,8 @@ class RobotSpec:
     gripper: robosuite's gripper name, or "default" for the robot's own
     grip_site: the MuJoCo site the IK drives and the tracking is measured at
     contact_excludes: pairs of robot body names whose contact MuJoCo should ignore
-    kp: joint-position gain of the controller
-    lead: joint targets are sent lead / sqrt(kp) seconds ahead, cancelling the controller's lag
+    kp: joint-position gain of the arm's MuJoCo position actuators (times each joint's inertia, sim/scene.py)
+    lead: joint targets are sent lead / sqrt(kp) seconds ahead, cancelling the actuators' lag
     position_cost, orientation_cost, posture_cost: mink task costs (grip-site position, gripper
         pointing down, the home posture)
     home: grip-site position at home: x, y in the world, z above the table top; outside both views

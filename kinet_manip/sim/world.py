@@ -1,8 +1,8 @@
 """PushWorld: one seeded scene (table, arm, objects, cameras) and its physics.
 
-Building a world is the only step that touches robosuite's model classes; after that, stepping
-goes through `sim.step1(); robot.control(...); sim.step2()` (what env.step does, without the
-observation bookkeeping: same states, about 10% faster).
+Building a world is the only step that touches robosuite's model classes (sim/scene.py); after that
+everything is MuJoCo: the arm's joint targets go into `data.ctrl` and one control step is one
+`mj_step(model, data, substeps)` call.
 """
 
 from __future__ import annotations
@@ -22,11 +22,10 @@ from kinet_manip.sim.cameras import camera_from_sim
 from kinet_manip.sim.objects import ObjectSpec, sample_blocks
 from kinet_manip.sim.render import SceneRenderer
 from kinet_manip.sim.robot import load_robot
-from kinet_manip.sim.task import PushTask
+from kinet_manip.sim.scene import PARKED, Scene, build_scene
 from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION, TABLE_TOP_Z
 
-GRIPPER_CLOSED = 1.0  # robosuite's GRIP action: +1 closes the fingers, a compact pusher
-GRIPPER_CLOSING_STEPS = 10  # policy steps that take robosuite's grippers (speed 0.2 per step) from open to closed
+GRIPPER_CLOSING_TIME = 0.2  # s for the fingers to close from robosuite's open start (a compact pusher)
 MIN_GAP = 0.01  # free space kept between objects at placement (m)
 ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")
 GRIPPER_BODY_PREFIX = "gripper0_"
@@ -61,24 +60,15 @@ class PushWorld:
         self.rng = np.random.default_rng(self.seed)
         self.robot_spec = load_robot(config.robot)
         self._workdir = Path(tempfile.mkdtemp(prefix="kinet_world_"))
-        self.env: PushTask | None = None
         self._renderer: SceneRenderer | None = None
         try:
             self.objects = self._sample_objects()
             # Its own stream: a random table leaves the objects and poses of seed's fixed-table scene unchanged.
             self.table_texture = table_texture(config.background, np.random.default_rng([self.seed, 11]), config.arena)
-            self.env = PushTask(
-                self.objects,
-                self.table_texture,
-                self._workdir,
-                self.robot_spec,
-                control_freq=config.control_freq,
-                seed=self.seed,
-            )
-            self.env.reset()
-            self._setup_references()
+            self.scene = build_scene(self.objects, self.table_texture, self._workdir, self.robot_spec)
+            self._setup_references(self.scene)
             self.cameras = {
-                name: camera_from_sim(self.env.sim, name, config.image_size, config.image_size)
+                name: camera_from_sim(self.model, self.data, name, config.image_size, config.image_size)
                 for name in config.cameras
             }
             self._renderer = SceneRenderer(
@@ -97,20 +87,20 @@ class PushWorld:
         pool = list(cfg.ycb_objects) if cfg.ycb_objects else None
         return ycb.sample_objects(self.rng, root, cfg.objects, pool)
 
-    def _setup_references(self) -> None:
-        assert self.env is not None
-        self.sim = self.env.sim
-        self.model: mujoco.MjModel = self.sim.model._model
-        self.data: mujoco.MjData = self.sim.data._data
-        self.robot = self.env.robots[0]
-        self.arm_qpos_idx = np.array(self.robot._ref_joint_pos_indexes)
-        self.arm_dof_idx = np.array(self.robot._ref_joint_vel_indexes)
-        self.ee_site = self.model.site(self.robot_spec.grip_site).id
-        self.control_substeps = int(round(self.env.control_timestep / self.env.model_timestep))
-        self.timestep = float(self.model.opt.timestep)
-        m = self.model
+    def _setup_references(self, scene: Scene) -> None:
+        m = self.model = scene.model
+        self.data = mujoco.MjData(m)
+        self.arm_joints = scene.arm_joints
+        self.init_qpos = scene.init_qpos
+        arm_ids = [m.joint(j).id for j in scene.arm_joints]
+        self.arm_qpos_idx = np.array(m.jnt_qposadr[arm_ids])
+        self.arm_dof_idx = np.array(m.jnt_dofadr[arm_ids])
+        self.arm_actuators = scene.arm_actuators
+        self.ee_site = m.site(self.robot_spec.grip_site).id
+        self.control_substeps = int(round(1.0 / self.config.control_freq / m.opt.timestep))
+        self.timestep = float(m.opt.timestep)
         body_names = [m.body(i).name for i in range(m.nbody)]
-        self.object_bodies = np.array([m.body(obj.root_body).id for obj in self.env.mujoco_objects])
+        self.object_bodies = np.array([m.body(name).id for name in scene.object_bodies])
         self.object_qpos_adr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.object_bodies])
         self.object_dof_adr = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.object_bodies])
         root_of_geom = m.body_rootid[m.geom_bodyid]
@@ -122,8 +112,15 @@ class PushWorld:
         gripper_body = np.array([name.startswith(GRIPPER_BODY_PREFIX) for name in body_names])
         self.gripper_geoms = np.flatnonzero(gripper_body[m.geom_bodyid])
         self.table_geoms = np.array([m.geom("table_collision").id])
-        self._action = np.zeros(self.robot.action_dim)
-        self._action[-1] = GRIPPER_CLOSED
+        # robosuite's start: arm at its default pose, fingers open, objects parked off the table.
+        self.data.qpos[self.arm_qpos_idx] = scene.init_qpos
+        self.data.ctrl[self.arm_actuators] = scene.init_qpos
+        finger_ids = [m.joint(j).id for j in scene.gripper_joints]
+        self.data.qpos[m.jnt_qposadr[finger_ids]] = scene.gripper_init_qpos
+        self.data.ctrl[scene.gripper_actuators] = scene.gripper_closed
+        for i, adr in enumerate(self.object_qpos_adr):
+            self.data.qpos[adr : adr + 7] = (PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0)
+        mujoco.mj_forward(m, self.data)
 
     # --- state ----------------------------------------------------------------------------
     @property
@@ -203,15 +200,12 @@ class PushWorld:
         mujoco.mj_forward(self.model, self.data)
 
     def set_arm(self, qpos: np.ndarray) -> None:
-        """Teleport the arm to `qpos` at rest and make it the controller's goal, with the fingers closed:
-        robosuite's grippers close a fifth of the way per policy step, and an arm whose fingers start
-        open (the Panda's) would push with them apart."""
+        """Teleport the arm to `qpos` at rest and make it the actuators' target, and let the fingers
+        close (an arm whose fingers start open, the Panda's, would push with them apart)."""
         self.data.qpos[self.arm_qpos_idx] = qpos
         self.data.qvel[self.arm_dof_idx] = 0.0
         mujoco.mj_forward(self.model, self.data)
-        for _ in range(GRIPPER_CLOSING_STEPS):
-            self.step(qpos, 1)
-        self.step(qpos, self.control_substeps)
+        self.step(qpos, max(1, int(round(GRIPPER_CLOSING_TIME / self.timestep))))
 
     def snapshot(self) -> mujoco.MjData:
         """A copy of the whole simulation state (the oracle planner tries pushes and comes back)."""
@@ -220,25 +214,25 @@ class PushWorld:
         return copy
 
     def restore(self, snapshot: mujoco.MjData) -> None:
-        """Return to a `snapshot`, in place (robosuite keeps references to this MjData)."""
+        """Return to a `snapshot`, in place (the renderer and the pusher keep references to this MjData)."""
         mujoco.mj_copyData(self.data, self.model, snapshot)
         mujoco.mj_forward(self.model, self.data)
 
     # --- physics --------------------------------------------------------------------------
     def step(self, arm_target: np.ndarray, substeps: int, record_site: np.ndarray | None = None) -> None:
-        """Hold the arm's absolute joint target for `substeps` physics steps.
+        """Hold the arm's absolute joint target for `substeps` physics steps: one MuJoCo call.
 
-        record_site, if given, receives the grip-site position after every substep (substeps, 3).
+        record_site, if given, receives the grip-site position after every substep (substeps, 3);
+        the same physics, stepped one at a time (for tracking checks at the physics rate).
         """
-        self._action[: len(arm_target)] = arm_target
-        sim, robot, action = self.sim, self.robot, self._action
+        self.data.ctrl[self.arm_actuators] = arm_target
+        if record_site is None:
+            mujoco.mj_step(self.model, self.data, substeps)
+            return
         site_xpos = self.data.site_xpos[self.ee_site]
         for i in range(substeps):
-            sim.step1()
-            robot.control(action, policy_step=(i == 0))
-            sim.step2()
-            if record_site is not None:
-                record_site[i] = site_xpos
+            mujoco.mj_step(self.model, self.data)
+            record_site[i] = site_xpos
 
     def settle(self, arm_target: np.ndarray, seconds: float = 0.3) -> None:
         """Let objects come to rest while the arm holds `arm_target`."""
@@ -269,13 +263,10 @@ class PushWorld:
 
     # --- teardown -------------------------------------------------------------------------
     def close(self) -> None:
-        """Free the renderer and the simulation (EGL complains at exit otherwise, pitfall 11)."""
+        """Free the renderer (EGL complains at exit otherwise, pitfall 11)."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        if self.env is not None:
-            self.env.close()
-            self.env = None
         shutil.rmtree(self._workdir, ignore_errors=True)
 
     def __enter__(self) -> PushWorld:

@@ -11,10 +11,10 @@ Entity paths under each episode's root (`episode` for log_episode, `episode_<i>`
     world/camera/<cam>/segmentation    SegmentationImage at every push boundary (0 table, i + 1 object_i, 255 robot)
     world/camera/<cam>/image/push      Arrows2D of the push attempts from the current boundary (green executed, red rejected)
     world/push                         the same attempts as Arrows3D on the table
-    world/robot_base                   static Transform3D
+    world/robot_base                   static Transform3D, its axes a static TransformAxes3D
     world/objects/object_<i>           Transform3D over time + a static Boxes3D of its bounding-box size and colour,
                                        centred on the body origin (exact for cuboids, a hull for the other kinds)
-    world/ee                           Transform3D over time (with axes); world/ee_path the whole path, static
+    world/ee                           Transform3D over time, its axes a static TransformAxes3D; world/ee_path the whole path, static
     world/ee_target                    the IK target as one point over time
     robot/joint_position               Scalars, one series per joint
     info                               static TextDocument: file, seed, objects, pushes
@@ -28,8 +28,7 @@ Several episodes (write_recording, spawn_viewer) share one recording: episode i 
 `episode_<i>`, each on its own blueprint tab; all of them start at sim_time 0 and push 0.
 
 Rerun is imported inside the functions, so importing this module stays cheap and works without the `viz`
-extra. Rotations go in as plain xyzw arrays: rerun 0.23's datatype objects (rr.Quaternion, ClassId, ...)
-pass `copy=` to numpy 1.x in __array__ and are dropped with a warning (strict mode: raise).
+extra. Rotations go in as plain xyzw arrays, the episodes' order and rerun's.
 """
 
 from __future__ import annotations
@@ -115,26 +114,6 @@ def _info_text(ep: Episode) -> str:
     return "\n".join(lines)
 
 
-def _annotation_context(classes: list[tuple[int, str, list[int]]]):
-    """An AnnotationContext component as an arrow array. rerun 0.23's own converters build ClassId objects
-    whose __array__ passes `copy=` to numpy, which numpy 1.x rejects (the context would be dropped)."""
-    import pyarrow as pa
-
-    rr = rerun_module()
-    row = [
-        {
-            "class_id": cid,
-            "class_description": {
-                "info": {"id": cid, "label": label, "color": (r << 24) | (g << 16) | (b << 8) | a},
-                "keypoint_annotations": [],
-                "keypoint_connections": [],
-            },
-        }
-        for cid, label, (r, g, b, a) in classes
-    ]
-    return pa.array([row], type=rr.components.AnnotationContextBatch._ARROW_DATATYPE)
-
-
 def _log_static(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     rr = rerun_module()
     world = f"{root}/world"
@@ -143,11 +122,11 @@ def _log_static(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     for i, obj in enumerate(ep.metadata.get("objects", [])):
         classes.append((i + 1, str(obj.get("name", f"object_{i}")), _rgba8(obj.get("colour", (1, 1, 1, 1)))))
     classes.append((ROBOT_LABEL, "robot", [128, 128, 128, 255]))
-    rec.log(world, rr.AnnotationContext(_annotation_context(classes)), static=True)
+    rec.log(world, rr.AnnotationContext(classes), static=True)  # (id, label, rgba) per segmentation value
     rec.log(f"{root}/info", rr.TextDocument(_info_text(ep), media_type=rr.MediaType.MARKDOWN), static=True)
     if "robot_base" in ep.static_frames:
         base = ep.static_frames["robot_base"]
-        rec.log(f"{world}/robot_base", rr.Transform3D(translation=base[:3], quaternion=base[3:7], axis_length=0.1), static=True)
+        rec.log(f"{world}/robot_base", rr.Transform3D(translation=base[:3], quaternion=base[3:7]), rr.TransformAxes3D(0.1), static=True)
     for cam in ep.cameras:
         calib = ep.calibration[cam]
         pose = ep.static_frames[f"camera_{cam}_optical"]
@@ -273,17 +252,12 @@ def _log_robot(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     rr = rerun_module()
     world = f"{root}/world"
     if len(ep.ee_times):
-        axes = np.full(len(ep.ee_times), EE_AXIS_LENGTH)
-        _send(
-            rec,
-            f"{world}/ee",
-            rr.Transform3D.columns(translation=ep.ee_pos, quaternion=ep.ee_quat, axis_length=axes),
-            times_ns=ep.ee_times,
-        )
+        rec.log(f"{world}/ee", rr.TransformAxes3D(EE_AXIS_LENGTH), static=True)
+        _send(rec, f"{world}/ee", rr.Transform3D.columns(translation=ep.ee_pos, quaternion=ep.ee_quat), times_ns=ep.ee_times)
         _send(rec, f"{world}/ee_target", rr.Points3D.columns(positions=ep.ee_target), times_ns=ep.ee_times)
         idx, k = _at_boundaries(ep.ee_times, ep.image_times)
         if len(idx):
-            ee = rr.Transform3D.columns(translation=ep.ee_pos[idx], quaternion=ep.ee_quat[idx], axis_length=axes[idx])
+            ee = rr.Transform3D.columns(translation=ep.ee_pos[idx], quaternion=ep.ee_quat[idx])
             _send(rec, f"{world}/ee", ee, push=k)
             _send(rec, f"{world}/ee_target", rr.Points3D.columns(positions=ep.ee_target[idx]), push=k)
         rec.log(f"{world}/ee_target", rr.Points3D.from_fields(colors=[(255, 160, 0, 255)], radii=0.006), static=True)
@@ -396,7 +370,7 @@ def saved_recording(out: Path, application_id: str) -> Iterator[rr.RecordingStre
     try:
         rec.save(tmp)
         yield rec
-        rec.flush(blocking=True)
+        rec.flush()
         rec.disconnect()  # closes the file sink
         os.replace(tmp, out)
     except BaseException:
@@ -446,4 +420,4 @@ def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip", model=N
             os.environ["PATH"] = env_path
     bp = _log_all(paths, rec, model)
     rec.send_blueprint(bp, make_active=True, make_default=True)
-    rec.flush(blocking=True)
+    rec.flush()

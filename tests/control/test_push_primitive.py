@@ -27,7 +27,7 @@ def test_push_tracks_the_line_and_moves_the_block_along_it(one_block, heading_de
     heading = np.deg2rad(heading_deg)
     half = np.array(world.objects[0].bbox_max[:2])
     back = float(np.abs(half * [np.cos(heading), np.sin(heading)]).sum()) + 0.025
-    result = pusher.push(push_through(pose, heading, back=back, length=0.10))
+    result = pusher.push(push_through(pose, heading, back=back, length=0.10), trace=True)
     track = result.tracking_mm()
     assert track["median"] <= 10.0 and track["max"] <= 20.0, track
     moved = result.objects_after[0, :2] - result.objects_before[0, :2]
@@ -104,9 +104,25 @@ def test_result_records_are_consistent(one_block):
     world, pusher = one_block
     pose = _block_at_centre(world, pusher, yaw=0.0)
     back = world.objects[0].bbox_max[0] + 0.025
-    result: PushResult = pusher.push(push_through(pose, 0.0, back=back, length=0.08))
+    result: PushResult = pusher.push(push_through(pose, 0.0, back=back, length=0.08), trace=True)
     steps = len(result.plan.arm_targets)
     assert result.times.shape == (steps,) and np.all(np.diff(result.times) > 0)
     assert result.site_path.shape == (steps * world.control_substeps, 3)
     assert result.object_poses.shape == (steps, 1, 7)
     np.testing.assert_allclose(result.object_poses[-1], result.objects_after)
+
+
+def test_a_traced_push_is_the_same_physics_as_an_untraced_one(one_block):
+    world, pusher = one_block
+    pose = _block_at_centre(world, pusher, yaw=0.0)
+    push = push_through(pose, 0.0, back=world.objects[0].bbox_max[0] + 0.025, length=0.06)
+    start = world.snapshot()
+    world.restore(start)
+    plain = pusher.push(push)
+    after_plain = world.data.qpos.copy()
+    world.restore(start)
+    traced = pusher.push(push, trace=True)
+    np.testing.assert_array_equal(world.data.qpos, after_plain)  # bit for bit: one call of n steps is n calls of one
+    np.testing.assert_array_equal(traced.ee_pos, plain.ee_pos)
+    substeps = world.control_substeps
+    np.testing.assert_array_equal(traced.site_path[substeps - 1 :: substeps], plain.site_path)

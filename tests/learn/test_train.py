@@ -78,6 +78,10 @@ def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     rows = [json.loads(line) for line in (run / METRICS).read_text().splitlines()]
     val = [r for r in rows if r["split"] == "val"]
     assert len(val) == 2 and all(k in val[-1] for k in (*LOSSES, "coverage", "on_object", "position_error_mm", "nothing_moves_mm"))
+    from kinet_manip.viz.rerun_readback import Readback
+
+    scalars = Readback(run / "metrics.rrd").column("step", "/val/rec", "Scalars:scalars")  # each val row, at its step
+    assert [s[0] for s in scalars] == [r["rec"] for r in val]
     ckpt = load_checkpoint(run / LAST)
     assert ckpt["step"] == rows[-1]["step"] and ckpt["config"]["model"]["image_size"] == 32
     assert {"model", "optimizer", "scheduler", "rng", "data_fingerprint", "config"} <= set(ckpt)
@@ -213,11 +217,11 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     import sys
 
     import numpy as np
-    import rerun as rr
 
     from kinet_manip.data.reader import open_episode
     from kinet_manip.learn.inference import load_model, predict_episode
     from kinet_manip.replay import main as replay_main
+    from kinet_manip.viz.rerun_readback import Readback
 
     run = tmp_path / "run"
     Trainer(config(data, run, max_steps=3)).run()
@@ -233,9 +237,7 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(out)],
                             check=False, capture_output=True, text=True, timeout=120)
     assert verify.returncode == 0, verify.stderr
-    recording = rr.dataframe.load_recording(out)
-    view = recording.view(index="push", contents={"/episode_0/world/camera/top/image/keypoints": ["Position2D"]})
-    positions = view.select().read_all().column("/episode_0/world/camera/top/image/keypoints:Position2D").to_pylist()
+    positions = Readback(out).column("push", "/episode_0/world/camera/top/image/keypoints", "Points2D:positions")
     assert len(positions) == t + 1
     np.testing.assert_allclose(np.array(positions[1]), pred.keypoints[1] + 0.5, atol=1e-4)  # rerun's pixel centres
 

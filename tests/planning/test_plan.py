@@ -66,7 +66,7 @@ def test_a_pixel_push_moves_the_block_along_its_table_line(one_block):
     result = pusher.push(push)
     aimed = cam.pixel_to_table(start_px)[:2]
     t0, _ = result.plan.trajectory.window("push")
-    at_start = result.site_path[int(round(t0 / world.timestep))]
+    at_start = result.site_path[np.argmin(np.abs(result.site_times - t0))]
     assert np.linalg.norm(at_start[:2] - aimed) < 0.01  # the executed push starts within 1 cm of the pixel's point
     line = (cam.pixel_to_table(end_px) - cam.pixel_to_table(start_px))[:2]
     moved = result.objects_after[0, :2] - result.objects_before[0, :2]
@@ -234,6 +234,7 @@ def test_a_missing_checkpoint_or_a_used_folder_is_refused(checkpoint, tmp_path, 
 def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint, tmp_path, capsys):
     from kinet_manip.data.check import inspect
     from kinet_manip.data.reader import open_episode
+    from kinet_manip.viz.rerun_readback import Readback
 
     out, rrd = tmp_path / "plan", tmp_path / "plan.rrd"
     args = ["--checkpoint", str(checkpoint), "--planner", "graphmpc,random", "--episodes", "1", "--steps", "2",
@@ -262,14 +263,12 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
     assert (out / "distance.png").stat().st_size > 1000
     verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
-    rec = rr.dataframe.load_recording(rrd)  # episode 0 is graphmpc's, episode 1 random's
-    entities = {c.entity_path for c in rec.schema().component_columns()}
+    rec = Readback(rrd)  # episode 0 is graphmpc's, episode 1 random's
+    entities = rec.entities()
     plan = "/episode_0/world/camera/top/image/plan"
     assert {"/episode_0/planning/goal", "/episode_0/planning/goal/keypoints", f"{plan}/candidates", f"{plan}/chosen",
             f"{plan}/keypoints", f"{plan}/goal_keypoints", f"{plan}/predicted", "/episode_1/planning/goal"} <= entities
-    view = rec.view(index="push", contents={f"{plan}/candidates": ["Vector2D"]})
-    col = view.schema().column_for(f"{plan}/candidates", "Vector2D")
-    first = view.filter_is_not_null(col).select(col).read_all().column(0).to_pylist()[0]
+    first = rec.column("push", f"{plan}/candidates", "Arrows2D:vectors")[0]
     step0 = open_episode(out / "graphmpc" / "episode_000000.mcap").planning.steps[0]
     np.testing.assert_allclose(first, np.asarray(step0["candidates"])[:, 2:] - np.asarray(step0["candidates"])[:, :2], atol=1e-4)
     code, stdout, err = _cli([*args, "--resume"], capsys)

@@ -92,7 +92,7 @@ def test_images_for_learning_contain_no_robot_pixels(three_blocks):
 
 def test_the_segmentation_sees_the_arm_when_it_is_in_view(three_blocks):
     world, pusher = three_blocks
-    q = world.robot.init_qpos  # robosuite's default pose reaches over the table
+    q = world.init_qpos  # robosuite's default pose reaches over the table
     world.set_arm(q)
     try:
         assert np.count_nonzero(world.segmentation("top") == ROBOT_LABEL) > 50

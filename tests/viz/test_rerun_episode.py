@@ -17,6 +17,7 @@ from kinet_manip.data.reader import open_episode
 from kinet_manip.errors import KinetError
 from kinet_manip.viz import rerun_episode  # imports rerun only when called
 from kinet_manip.viz.rerun_episode import blueprint, spawn_viewer, write_recording
+from kinet_manip.viz.rerun_readback import Readback
 
 rr = pytest.importorskip("rerun", reason="needs the viz extra (rerun-sdk)")
 RERUN = Path(sys.executable).parent / "rerun"
@@ -44,15 +45,6 @@ def _verify(path: Path) -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-def _column(recording, index: str, entity: str, component: str) -> list:
-    """The non-null values of one component column on one timeline (one row per logged index value)."""
-    view = recording.view(index=index, contents={entity: [component]})
-    col = view.schema().column_for(entity, component)
-    assert col is not None, f"{entity}:{component} is not in the recording"
-    table = view.filter_is_not_null(col).select(col).read_all()
-    return table.column(0).to_pylist()
-
-
 def test_recording_verifies_and_holds_the_episode(episode_path, tmp_path, strict):
     ep = open_episode(episode_path)
     n_frames = len(ep.image_times)
@@ -60,46 +52,49 @@ def test_recording_verifies_and_holds_the_episode(episode_path, tmp_path, strict
     assert out == tmp_path / "viz" / "episode.rrd" and out.stat().st_size > 0
     assert [p.name for p in out.parent.iterdir()] == ["episode.rrd"]  # no temporary file left behind
     _verify(out)
-    printed = subprocess.run([str(RERUN), "rrd", "print", str(out)], check=False, capture_output=True, text=True, timeout=120)
-    assert printed.returncode == 0 and "kind: Blueprint" in printed.stdout  # the layout travels with the data
-    assert "ViewBlueprintIndicator" in printed.stdout
+    layout = Readback(out, blueprint=True)  # the layout travels with the data: a view of the world and of each camera
+    assert layout.application_id == "kinet_manip"
+    origins = {layout.column("blueprint", e, "ViewBlueprint:space_origin")[-1][0] for e in layout.entities("ViewBlueprint:space_origin")}
+    assert origins == {"episode_0/world", "episode_0/robot", "episode_0/info", *(f"episode_0/world/camera/{c}" for c in ep.cameras)}
 
-    rec = rr.dataframe.load_recording(out)
-    assert rec.application_id() == "kinet_manip"
+    rec = Readback(out)
+    assert rec.application_id == "kinet_manip"
     world = "/episode_0/world"
+    context = rec.static(world, "AnnotationContext:context")[0]  # one class per segmentation value
+    assert [c["class_id"] for c in context] == [0, *range(1, ep.num_objects + 1), rerun_episode.ROBOT_LABEL]
+    assert [c["class_description"]["info"]["label"] for c in context] == ["table", *(o["name"] for o in ep.metadata["objects"]), "robot"]
     for cam in ep.cameras:
         for index in ("push", "sim_time"):
-            assert len(_column(rec, index, f"{world}/camera/{cam}/image", "ImageBuffer")) == n_frames
-            assert len(_column(rec, index, f"{world}/camera/{cam}/segmentation", "ImageBuffer")) == n_frames
-        pinhole = rec.view(index="push", contents={f"{world}/camera/{cam}": ["PinholeProjection", "Translation3D"]})
-        static = pinhole.select_static().read_all()
-        k = np.asarray(static.column(f"{world}/camera/{cam}:PinholeProjection").to_pylist()[0][0]).reshape(3, 3)
+            assert len(rec.column(index, f"{world}/camera/{cam}/image", "Image:buffer")) == n_frames
+            assert len(rec.column(index, f"{world}/camera/{cam}/segmentation", "SegmentationImage:buffer")) == n_frames
+        k = np.asarray(rec.static(f"{world}/camera/{cam}", "Pinhole:image_from_camera")[0]).reshape(3, 3)
         expected = ep.calibration[cam]["K"].copy()
         expected[:2, 2] += 0.5  # rerun's pixel centres sit at i + 0.5, ours at i
         np.testing.assert_allclose(k.T, expected, rtol=1e-6)  # rerun stores the matrix column-major
         assert k.T[0, 2] == ep.calibration[cam]["width"] / 2
         pose = ep.static_frames[f"camera_{cam}_optical"]
-        np.testing.assert_allclose(static.column(f"{world}/camera/{cam}:Translation3D").to_pylist()[0][0], pose[:3], atol=1e-6)
+        np.testing.assert_allclose(rec.static(f"{world}/camera/{cam}", "Transform3D:translation")[0], pose[:3], atol=1e-6)
 
     # Object transforms at every /objects message on sim_time, and at each boundary on push, with the right poses.
     for i in range(ep.num_objects):
         entity = f"{world}/objects/object_{i}"
-        translations = np.array([row[0] for row in _column(rec, "sim_time", entity, "Translation3D")])
+        translations = np.array([row[0] for row in rec.column("sim_time", entity, "Transform3D:translation")])
         np.testing.assert_allclose(translations, ep.object_poses[:, i, :3], atol=1e-6)
-        quats = np.array([row[0] for row in _column(rec, "push", entity, "RotationQuat")])
+        quats = np.array([row[0] for row in rec.column("push", entity, "Transform3D:quaternion")])
         np.testing.assert_allclose(quats, ep.boundary_poses[:, i, 3:7], atol=1e-6)
-        assert rec.schema().column_for(entity, "HalfSize3D").is_static  # the box is logged once, in the object's frame
-        box = rec.view(index="push", contents={entity: ["HalfSize3D"]}).select_static().read_all()
-        np.testing.assert_allclose(box.column(0).to_pylist()[0][0], np.array(ep.metadata["objects"][i]["size"]) / 2, rtol=1e-5)
+        assert rec.is_static(entity, "Boxes3D:half_sizes")  # the box is logged once, in the object's frame
+        box = rec.static(entity, "Boxes3D:half_sizes")
+        np.testing.assert_allclose(box[0], np.array(ep.metadata["objects"][i]["size"]) / 2, rtol=1e-5)
 
-    ee = np.array([row[0] for row in _column(rec, "sim_time", f"{world}/ee", "Translation3D")])
+    ee = np.array([row[0] for row in rec.column("sim_time", f"{world}/ee", "Transform3D:translation")])
     np.testing.assert_allclose(ee, ep.ee_pos, atol=1e-6)
-    assert len(_column(rec, "sim_time", f"{world}/ee_target", "Position3D")) == len(ep.ee_times)
+    np.testing.assert_allclose(rec.static(f"{world}/ee", "TransformAxes3D:axis_length"), [rerun_episode.EE_AXIS_LENGTH])  # axes at every pose
+    assert len(rec.column("sim_time", f"{world}/ee_target", "Points3D:positions")) == len(ep.ee_times)
 
     # The arrows of the push made from boundary k, on the push camera; none on the last image.
-    vectors = _column(rec, "push", f"{world}/camera/{ep.pushes.cameras[0]}/image/push", "Vector2D")
+    vectors = rec.column("push", f"{world}/camera/{ep.pushes.cameras[0]}/image/push", "Arrows2D:vectors")
     assert len(vectors) == n_frames and vectors[-1] == []
-    origins = _column(rec, "push", f"{world}/camera/{ep.pushes.cameras[0]}/image/push", "Position2D")
+    origins = rec.column("push", f"{world}/camera/{ep.pushes.cameras[0]}/image/push", "Arrows2D:origins")
     executed = np.flatnonzero(ep.pushes.executed)
     for k, j in enumerate(executed):
         np.testing.assert_allclose(vectors[k][-1], ep.pushes.end_px[j] - ep.pushes.start_px[j], atol=1e-4)
@@ -107,8 +102,8 @@ def test_recording_verifies_and_holds_the_episode(episode_path, tmp_path, strict
     # ... and on the other camera, where the push's world line projects.
     other = next(c for c in ep.cameras if c != ep.pushes.cameras[0])
     model = PinholeCamera.from_episode(ep, other)
-    vectors = _column(rec, "push", f"{world}/camera/{other}/image/push", "Vector2D")
-    origins = _column(rec, "push", f"{world}/camera/{other}/image/push", "Position2D")
+    vectors = rec.column("push", f"{world}/camera/{other}/image/push", "Arrows2D:vectors")
+    origins = rec.column("push", f"{world}/camera/{other}/image/push", "Arrows2D:origins")
     assert len(vectors) == n_frames and vectors[-1] == []
     for k, j in enumerate(executed):
         start, end = model.project(ep.pushes.start_world[j]), model.project(ep.pushes.end_world[j])
@@ -135,24 +130,24 @@ def test_rejected_attempts_are_red_and_shown_with_the_push_that_followed(episode
     stream = rr.RecordingStream("kinet_test", recording_id=uuid.uuid4())
     stream.save(out)
     rerun_episode.log_episode(ep, stream, entity_root="ep")
-    stream.flush(blocking=True)
+    stream.flush()
     stream.disconnect()
-    rec = rr.dataframe.load_recording(out)
+    rec = Readback(out)
     entity = f"/ep/world/camera/{p.cameras[0]}/image/push"
-    labels = _column(rec, "push", entity, "Text")
+    labels = rec.column("push", entity, "Arrows2D:labels")
     assert labels[:2] == [["executed"], ["off_table", "executed"]]
-    colours = _column(rec, "push", entity, "Color")[1]
+    colours = rec.column("push", entity, "Arrows2D:colors")[1]
     assert [c >> 8 for c in colours] == [(220 << 16) | (40 << 8) | 40, (40 << 16) | (200 << 8) | 60]  # red, then green
-    np.testing.assert_allclose(_column(rec, "push", entity, "Vector2D")[1][0], [4.0, 7.0])
-    assert len(_column(rec, "push", "/ep/world/push", "Vector3D")[1]) == 2
+    np.testing.assert_allclose(rec.column("push", entity, "Arrows2D:vectors")[1][0], [4.0, 7.0])
+    assert len(rec.column("push", "/ep/world/push", "Arrows3D:vectors")[1]) == 2
 
 
 def test_several_episodes_get_their_own_roots_and_tabs(episode_path, tmp_path, strict):
     out = write_recording([episode_path, episode_path], tmp_path / "two.rrd", application_id="kinet_test")
     _verify(out)
-    rec = rr.dataframe.load_recording(out)
-    entities = {c.entity_path for c in rec.schema().component_columns()}
-    assert {"/episode_0/world/objects/object_0", "/episode_1/world/objects/object_0"} <= entities
+    rec = Readback(out)
+    assert rec.application_id == "kinet_test"
+    assert {"/episode_0/world/objects/object_0", "/episode_1/world/objects/object_0"} <= rec.entities()
     ep = open_episode(episode_path, images=False)
     assert blueprint([ep, ep], ["episode_0", "episode_1"]) is not None
     with pytest.raises(KinetError, match="2 episodes but 1"):
