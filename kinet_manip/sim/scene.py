@@ -2,9 +2,15 @@
 
 robosuite provides what it models well: the robot, its mount and gripper, the table arena, objects and
 textures. Its environments and controllers are not used: robosuite's joint-position controller ran in
-Python at every physics step. Here the arm's torque motors become MuJoCo position actuators with the
-same law (gain kp and critical damping, scaled by each joint's inertia at home) and the robot's bodies
-are gravity-compensated by MuJoCo, so one control step is one `mj_step(model, data, substeps)` call.
+Python at every physics step, tau = M(q) (kp e - kd qdot) + gravity, clipped to the motors' limits.
+
+Here that law lives in the model. With M taken at robosuite's default arm pose (over the table),
+kp M = sum_k kp mu_k v_k v_k^T over M's eigenpairs, so one MuJoCo position actuator per eigenvector
+v_k, acting on a fixed tendon of length v_k . q with gain kp mu_k and damping 2 sqrt(kp) mu_k, gives
+the torque kp M e - 2 sqrt(kp) M qdot. Its target is v_k . q_target, set once per control step
+(`Scene.arm_controls`). The motors' torque limits become the joints' actuator force limits
+(`actuatorfrcrange`), and MuJoCo compensates gravity on the robot's bodies (`gravcomp`). One control
+step is then one `mj_step(model, data, substeps)` call, with no Python per physics step.
 """
 
 from __future__ import annotations
@@ -38,7 +44,8 @@ class Scene:
     """A compiled scene and what PushWorld needs to drive it.
 
     arm_joints: the arm's joint names, base to wrist (robosuite's names, e.g. robot0_right_j0)
-    arm_actuators: ids of the arm's position actuators, in arm_joints' order
+    arm_actuators: ids of the arm's position actuators, one per mode of the mass matrix
+    modes: (7, 7) rows v_k: actuator k's tendon length is modes[k] . q
     gripper_actuators, gripper_closed: the gripper's actuator ids and the controls that close it
     init_qpos: robosuite's default arm configuration
     gripper_joints, gripper_init_qpos: the finger joints and robosuite's start for them
@@ -48,12 +55,17 @@ class Scene:
     model: mujoco.MjModel
     arm_joints: tuple[str, ...]
     arm_actuators: np.ndarray
+    modes: np.ndarray
     gripper_actuators: np.ndarray
     gripper_closed: np.ndarray
     init_qpos: np.ndarray
     gripper_joints: tuple[str, ...]
     gripper_init_qpos: np.ndarray
     object_bodies: tuple[str, ...]
+
+    def arm_controls(self, arm_target: np.ndarray) -> np.ndarray:
+        """The arm actuators' controls that hold the joints at `arm_target`."""
+        return self.modes @ arm_target
 
 
 def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: Path, spec: RobotSpec) -> Scene:
@@ -71,25 +83,27 @@ def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: P
     root = task.root
     light_task(root)
     _exclude_contacts(root, spec.contact_excludes)
-    arm_actuator_names = _position_actuators(root, robot.joints)
     _compensate_gravity(root, prefixes=(robot.naming_prefix, gripper.naming_prefix))
+    init_qpos = np.array(robot.init_qpos, dtype=float)
+    inertia = _arm_mass_matrix(mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode")), robot.joints, init_qpos)
+    mu, vectors = np.linalg.eigh(inertia)
+    modes = vectors.T
+    arm_actuator_names = _mode_actuators(root, robot.joints, modes, spec.kp * mu, 2.0 * np.sqrt(spec.kp) * mu)
     model = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
 
-    arm_actuators = np.array([model.actuator(name).id for name in arm_actuator_names])
     gripper_actuators = np.array([model.actuator(name).id for name in gripper.actuators])
-    scene = Scene(
+    return Scene(
         model=model,
         arm_joints=tuple(robot.joints),
-        arm_actuators=arm_actuators,
+        arm_actuators=np.array([model.actuator(name).id for name in arm_actuator_names]),
+        modes=modes,
         gripper_actuators=gripper_actuators,
         gripper_closed=_closed_controls(gripper, model.actuator_ctrlrange[gripper_actuators]),
-        init_qpos=np.array(robot.init_qpos, dtype=float),
+        init_qpos=init_qpos,
         gripper_joints=tuple(gripper.joints),
         gripper_init_qpos=np.array(gripper.init_qpos, dtype=float),
         object_bodies=tuple(obj.root_body for obj in mujoco_objects),
     )
-    _set_gains(scene, spec.kp)
-    return scene
 
 
 def _exclude_contacts(root: ET.Element, pairs: tuple[tuple[str, str], ...]) -> None:
@@ -100,23 +114,29 @@ def _exclude_contacts(root: ET.Element, pairs: tuple[tuple[str, str], ...]) -> N
         ET.SubElement(contact, "exclude", body1=body1, body2=body2)
 
 
-def _position_actuators(root: ET.Element, arm_joints: list[str]) -> list[str]:
-    """Replace the arm's torque motors by position actuators with the motors' torque limits; returns
-    their names in joint order. Gains are placeholders until _set_gains."""
+def _mode_actuators(root: ET.Element, arm_joints: list[str], modes: np.ndarray, stiffness: np.ndarray,
+                    damping: np.ndarray) -> list[str]:
+    """Replace the arm's torque motors by one position actuator per mode (a fixed tendon over the arm's
+    joints) and move the motors' torque limits onto the joints; returns the actuators' names."""
     actuators = root.find("actuator")
-    by_joint = {m.get("joint"): m for m in actuators.findall("motor")}
+    motors = {m.get("joint"): m for m in actuators.findall("motor")}
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    for name in arm_joints:
+        limits = motors[name].get("ctrlrange")
+        if limits is not None:
+            joints[name].attrib.update(actuatorfrclimited="true", actuatorfrcrange=limits)
+        actuators.remove(motors[name])
+    tendons = root.find("tendon")
+    if tendons is None:
+        tendons = ET.SubElement(root, "tendon")
     names = []
-    for joint in arm_joints:
-        motor = by_joint[joint]
-        name = f"{joint}_position"
-        attrib = {"name": name, "joint": joint, "kp": "1", "kv": "1", "ctrllimited": "false"}
-        if motor.get("ctrlrange") is not None:
-            attrib.update(forcelimited="true", forcerange=motor.get("ctrlrange"))
-        position = ET.Element("position", attrib)
-        index = list(actuators).index(motor)
-        actuators.remove(motor)
-        actuators.insert(index, position)
-        names.append(name)
+    for k, (mode, kp, kv) in enumerate(zip(modes, stiffness, damping)):
+        tendon = ET.SubElement(tendons, "fixed", name=f"arm_mode{k}")
+        for joint, coef in zip(arm_joints, mode):
+            ET.SubElement(tendon, "joint", joint=joint, coef=f"{coef:.17g}")
+        names.append(f"arm_mode{k}_position")
+        ET.SubElement(actuators, "position", name=names[-1], tendon=f"arm_mode{k}", kp=f"{kp:.17g}", kv=f"{kv:.17g}",
+                      ctrllimited="false")
     return names
 
 
@@ -136,23 +156,18 @@ def _closed_controls(gripper, ctrlrange: np.ndarray) -> np.ndarray:
     return (low + high) / 2 + (high - low) / 2 * np.asarray(action, dtype=float)
 
 
-def _set_gains(scene: Scene, kp: float) -> None:
-    """Per joint: stiffness kp and critical damping 2 sqrt(kp), times the joint's inertia at the home
-    configuration (robosuite's law, tau = M (kp e - kd qdot), with M's diagonal), so `lead` in a robot
-    file keeps its meaning: a critically damped joint lags a ramp by 2 / sqrt(kp) seconds."""
-    model = scene.model
+def _arm_mass_matrix(model: mujoco.MjModel, arm_joints: list[str], arm_qpos: np.ndarray) -> np.ndarray:
+    """The arm joints' block of the joint-space inertia (armature included) with the arm at `arm_qpos`."""
     data = mujoco.MjData(model)
-    dofs = model.jnt_dofadr[[model.joint(j).id for j in scene.arm_joints]]
-    data.qpos[model.jnt_qposadr[[model.joint(j).id for j in scene.arm_joints]]] = scene.init_qpos
+    ids = [model.joint(j).id for j in arm_joints]
+    data.qpos[model.jnt_qposadr[ids]] = arm_qpos
     mujoco.mj_forward(model, data)
-    inertia = np.empty(len(dofs))
+    dofs = model.jnt_dofadr[ids]
+    block = np.empty((len(dofs), len(dofs)))
     unit, column = np.zeros(model.nv), np.zeros(model.nv)
     for i, dof in enumerate(dofs):
         unit[:] = 0.0
         unit[dof] = 1.0
         mujoco.mj_mulM(model, data, column, unit)
-        inertia[i] = column[dof]
-    stiffness, damping = kp * inertia, 2.0 * np.sqrt(kp) * inertia
-    model.actuator_gainprm[scene.arm_actuators, 0] = stiffness
-    model.actuator_biasprm[scene.arm_actuators, 1] = -stiffness
-    model.actuator_biasprm[scene.arm_actuators, 2] = -damping
+        block[:, i] = column[dofs]
+    return (block + block.T) / 2
