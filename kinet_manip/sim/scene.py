@@ -37,6 +37,7 @@ ARM = "right"  # robosuite's name for a single arm
 ROBOT_IDN = 0
 GRIPPER_CLOSE_CALLS = 20  # robosuite's grippers move a fifth of the way per action; 20 calls saturate every one
 PARKED = (2.0, 2.0, 0.2)  # objects wait here, apart and off the table, until PushWorld places them
+_ARM_INERTIA: dict[RobotSpec, np.ndarray] = {}  # per arm: its joint-space inertia at robosuite's default pose
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,10 @@ def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: P
     _exclude_contacts(root, spec.contact_excludes)
     _compensate_gravity(root, prefixes=(robot.naming_prefix, gripper.naming_prefix))
     init_qpos = np.array(robot.init_qpos, dtype=float)
-    inertia = _arm_mass_matrix(mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode")), robot.joints, init_qpos)
+    if spec not in _ARM_INERTIA:  # the arm's alone: the same for every scene of this arm
+        _ARM_INERTIA[spec] = _arm_mass_matrix(mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode")),
+                                              robot.joints, init_qpos)
+    inertia = _ARM_INERTIA[spec]
     mu, vectors = np.linalg.eigh(inertia)
     modes = vectors.T
     arm_actuator_names = _mode_actuators(root, robot.joints, modes, spec.kp * mu, 2.0 * np.sqrt(spec.kp) * mu)
