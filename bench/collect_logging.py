@@ -1,10 +1,12 @@
 """Collection benchmark: logging overhead, bytes per push, and throughput with 1 and 2 workers.
 
-    python bench/collect_logging.py [--episodes 4] [--pushes 10] [--repeats 2] [--worker-episodes 16]
+    python bench/collect_logging.py [--episodes 4] [--pushes 30] [--repeats 2] [--worker-episodes 16]
 
 Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
 NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
-pushes/s of each is collection's rate on one core. Workers: whole collect commands (process start
+pushes/s of each is collection's rate on one core, each episode's world built as collect builds it.
+Interleaved with those, bench/push_throughput.py's pushes on one world (the same 3 blocks and cameras),
+the rate collection with logging is held to (target: within 10%). Workers: whole collect commands (process start
 included) of --worker-episodes x 30 pushes into fresh folders with 1 and 2 worker processes; the
 1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores).
 """
@@ -20,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from push_throughput import measure as push_rate  # bench/ is this script's folder
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.collection.episode import NullSink, record_episode, write_episode
@@ -31,24 +34,29 @@ from kinet_manip.data.reader import read_raw
 
 
 def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
+    """Per episode, back to back: the push loop for as many pushes, the episode into a NullSink and into
+    MCAP (those two in alternating order). Ratios are taken within each triple and their median reported,
+    since this machine's speed drifts by more than the effects measured."""
     record_episode(config, 0, lambda meta: NullSink())  # first calls and imports out of the timings
-    null, logged = [], []
+    null, logged, pushed = [], [], []
     for r in range(repeats):
+        out = tmp / f"overhead_{r}"
+        out.mkdir(exist_ok=True)
         for i in range(config.episodes):
-            order = (0, 1) if (r + i) % 2 == 0 else (1, 0)
-            for which in order:
+            pushed.append(config.pushes / push_rate(config.pushes, seed=r * config.episodes + i)["pushes_per_s"])
+            for which in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
                 t0 = time.perf_counter()
                 if which == 0:
                     record_episode(config, i, lambda meta: NullSink())
                     null.append(time.perf_counter() - t0)
                 else:
-                    out = tmp / f"overhead_{r}"
-                    out.mkdir(exist_ok=True)
                     write_episode(config, i, out)
                     logged.append(time.perf_counter() - t0)
-    pushes = repeats * config.episodes * config.pushes  # attempts; the random policy's are all executed here
-    return {"null_s": float(np.sum(null)), "logged_s": float(np.sum(logged)), "overhead": float(np.sum(logged) / np.sum(null) - 1),
-            "null_rate": pushes / float(np.sum(null)), "logged_rate": pushes / float(np.sum(logged))}
+    null, logged, pushed = np.array(null), np.array(logged), np.array(pushed)
+    per_push = config.pushes  # attempts; the random policy's are all executed here
+    return {"null_s": float(null.sum()), "logged_s": float(logged.sum()), "overhead": float(np.median(logged / null) - 1),
+            "null_rate": per_push / float(np.median(null)), "logged_rate": per_push / float(np.median(logged)),
+            "push_rate": per_push / float(np.median(pushed)), "logged_vs_push": float(np.median(pushed / logged) - 1)}
 
 
 def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
@@ -61,24 +69,27 @@ def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
     return {"png_per_push_per_camera": image_bytes / pushes / len(cameras), "file_per_push": files / pushes}
 
 
-def workers(config: CollectConfig, tmp: Path, episodes: int) -> dict:
-    """pushes/s of whole `python -m kinet_manip.collect` runs (process start included in both)."""
-    rates = {}
-    for n in (1, 2):
-        out = tmp / f"workers_{n}"
-        args = ["--episodes", str(episodes), "--pushes", "30", "--seed", str(config.seed), "--cameras", ",".join(config.world.cameras)]
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "kinet_manip.collect", *args, "--workers", str(n), "--out", str(out)],
-                       check=True, capture_output=True)
-        elapsed = time.perf_counter() - t0
-        rates[n] = sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]) / elapsed
-    return rates
+def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> dict:
+    """pushes/s of whole `python -m kinet_manip.collect` runs (process start included), 1 and 2 workers
+    alternating `repeats` times; the median of each and of the ratios of adjacent runs."""
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    for r in range(repeats):
+        for n in ((1, 2) if r % 2 == 0 else (2, 1)):
+            out = tmp / f"workers_{n}_{r}"
+            args = ["--episodes", str(episodes), "--pushes", "30", "--seed", str(config.seed), "--cameras", ",".join(config.world.cameras)]
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "kinet_manip.collect", *args, "--workers", str(n), "--out", str(out)],
+                           check=True, capture_output=True)
+            elapsed = time.perf_counter() - t0
+            rates[n].append(sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]) / elapsed)
+    ratio = float(np.median(np.array(rates[2]) / np.array(rates[1])))
+    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": ratio}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=4)
-    p.add_argument("--pushes", type=int, default=10)
+    p.add_argument("--pushes", type=int, default=30)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--worker-episodes", type=int, default=16, help="episodes of 30 pushes per worker comparison (default 16)")
     args = p.parse_args()
@@ -90,16 +101,18 @@ def main() -> None:
         one_cam = CollectConfig(WorldConfig(cameras=("top",), image_size=64), episodes=1, pushes=args.pushes, seed=11)
         write_episode(one_cam, 0, tmp)
         s = sizes(tmp, one_cam.world.cameras)
-        w = workers(config, tmp, args.worker_episodes)
+        w = workers(config, tmp, args.worker_episodes, args.repeats)
     print(f"{config.episodes} episodes x {config.pushes} pushes, 3 blocks, both cameras at 64x64, {args.repeats} repeats\n")
     print("| measure | value |\n|---|---|")
-    print(f"| episode time without logging (floor) | {o['null_s']:.1f} s ({o['null_rate']:.2f} pushes/s) |")
-    print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s ({o['logged_rate']:.2f} pushes/s) |")
-    print(f"| logging overhead | {o['overhead'] * 100:+.1f}% (target at most 5%) |")
+    print(f"| episode time without logging (floor) | {o['null_s']:.1f} s (median {o['null_rate']:.2f} pushes/s) |")
+    print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s (median {o['logged_rate']:.2f} pushes/s) |")
+    print(f"| logging overhead, median of episode pairs | {o['overhead'] * 100:+.1f}% (target at most 5%) |")
+    print(f"| pushes on one world, no episodes (push_throughput) | median {o['push_rate']:.2f} pushes/s |")
+    print(f"| collection with logging against those pushes, median of triples | {o['logged_vs_push'] * 100:+.1f}% (target: within 10%) |")
     print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
     print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
     print(f"| collect, {args.worker_episodes} x 30 pushes, 1 worker | {w[1]:.2f} pushes/s |")
-    print(f"| collect, {args.worker_episodes} x 30 pushes, 2 workers | {w[2]:.2f} pushes/s ({w[2] / w[1]:.2f}x 1 worker) |")
+    print(f"| collect, {args.worker_episodes} x 30 pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of adjacent pairs) |")
 
 
 if __name__ == "__main__":

@@ -27,18 +27,12 @@ from kinet_manip.errors import PushRejected  # noqa: E402
 from kinet_manip.sim.world import PushWorld  # noqa: E402
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pushes", type=int, default=30)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--robot", default="sawyer", help="an arm in robots/ (default sawyer)")
-    parser.add_argument("--json", type=str, default=None)
-    args = parser.parse_args()
-
-    with PushWorld(WorldConfig(objects=3, cameras=("top", "angled"), image_size=64, robot=args.robot), seed=args.seed) as world:
+def measure(pushes: int = 30, seed: int = 0, robot: str = "sawyer") -> dict:
+    """One worker's pushes on one world, timed by part, and the floor measured in the same call."""
+    with PushWorld(WorldConfig(objects=3, cameras=("top", "angled"), image_size=64, robot=robot), seed=seed) as world:
         pusher = Pusher(world)
         pusher.reset()
-        policy, rng = RandomPushPolicy(), np.random.default_rng(args.seed)
+        policy, rng = RandomPushPolicy(), np.random.default_rng(seed)
         try:  # warm-up: the first push pays for first calls (mink's solver set-up, lazy imports)
             pusher.push(policy.sample(rng, world.objects, world.object_poses()))
         except PushRejected:
@@ -47,7 +41,7 @@ def main() -> None:
         substeps = executed = rejected = 0
         medians, maxima = [], []
         t_all = time.perf_counter()
-        for _ in range(args.pushes):
+        for _ in range(pushes):
             t0 = time.perf_counter()
             try:
                 plan = pusher.plan(policy.sample(rng, world.objects, world.object_poses()))
@@ -86,15 +80,15 @@ def main() -> None:
     per_push = total / max(executed, 1)  # rejected pushes cost their planning time, counted here
     floor = (floor_physics + floor_render) / max(executed, 1)
     out = {
-        "robot": args.robot,
-        "pushes": args.pushes,
+        "robot": robot,
+        "pushes": pushes,
         "executed": executed,
         "rejected": rejected,
         "pushes_per_s": executed / total,
         "ms_per_push": per_push * 1e3,
         "floor_ms_per_push": floor * 1e3,
         "ratio_to_floor": per_push / floor,
-        "plan_ms": plan_s / args.pushes * 1e3,
+        "plan_ms": plan_s / pushes * 1e3,
         "execute_ms": exec_s / max(executed, 1) * 1e3,
         "render_ms": render_s / max(executed, 1) * 1e3,
         "floor_physics_ms": floor_physics / max(executed, 1) * 1e3,
@@ -103,6 +97,17 @@ def main() -> None:
         "line_error_median_mm": float(np.median(medians)),
         "line_error_max_mm": float(np.max(maxima)),
     }
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pushes", type=int, default=30)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--robot", default="sawyer", help="an arm in robots/ (default sawyer)")
+    parser.add_argument("--json", type=str, default=None)
+    args = parser.parse_args()
+    out = measure(args.pushes, args.seed, args.robot)
     print("| measure | value |\n|---|---|")
     for key, value in out.items():
         print(f"| {key} | {value:.2f} |" if isinstance(value, float) else f"| {key} | {value} |")

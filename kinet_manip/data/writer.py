@@ -18,8 +18,11 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -46,11 +49,12 @@ def _stamp(t_ns: int) -> Timestamp:
     return Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
 
 
-def _transform(t_ns: int, parent: str, child: str, pos: Sequence[float], quat_xyzw: Sequence[float]) -> FrameTransform:
-    tf = FrameTransform(timestamp=_stamp(t_ns), parent_frame_id=parent, child_frame_id=child)
-    tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in pos)
-    tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = (float(v) for v in quat_xyzw)
-    return tf
+def _transform(t_ns: int, parent: str, child: str, pos: Sequence[float], quat_xyzw: Sequence[float],
+               stamp: Timestamp | None = None) -> FrameTransform:
+    x, y, z = (float(v) for v in pos)
+    qx, qy, qz, qw = (float(v) for v in quat_xyzw)
+    return FrameTransform(timestamp=stamp or _stamp(t_ns), parent_frame_id=parent, child_frame_id=child,
+                          translation=Vector3(x=x, y=y, z=z), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
 
 
 class EpisodeWriter:
@@ -149,26 +153,26 @@ class EpisodeWriter:
 
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
         """/objects: (N, 7) positions and wxyz quaternions."""
-        quats = wxyz_to_xyzw(poses[:, 3:7])
-        transforms = [_transform(t_ns, S.WORLD_FRAME, S.object_frame(i), p[:3], q) for i, (p, q) in enumerate(zip(poses, quats))]
+        rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()  # plain floats, once
+        stamp = _stamp(t_ns)
+        transforms = [_transform(t_ns, S.WORLD_FRAME, S.object_frame(i), r[:3], r[3:], stamp) for i, r in enumerate(rows)]
         self._proto(S.OBJECTS_TOPIC, t_ns, FrameTransforms(transforms=transforms))
 
     def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None:
         """/robot/ee_pose (grip site) and /robot/ee_target (where the IK aimed it; orientation as the pose's)."""
-        q = wxyz_to_xyzw(quat_wxyz)
+        qx, qy, qz, qw = wxyz_to_xyzw(quat_wxyz).tolist()
+        stamp = _stamp(t_ns)
         for topic, p in ((S.EE_POSE_TOPIC, pos), (S.EE_TARGET_TOPIC, target)):
-            msg = PoseInFrame(timestamp=_stamp(t_ns), frame_id=S.WORLD_FRAME)
-            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p)
-            o = msg.pose.orientation
-            o.x, o.y, o.z, o.w = (float(v) for v in q)
-            self._proto(topic, t_ns, msg)
+            x, y, z = np.asarray(p, dtype=float).tolist()
+            pose = Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+            self._proto(topic, t_ns, PoseInFrame(timestamp=stamp, frame_id=S.WORLD_FRAME, pose=pose))
 
     def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None:
         payload = {
             "name": list(names),
-            "position": [float(v) for v in position],
-            "velocity": [float(v) for v in velocity],
-            "target": [float(v) for v in target],
+            "position": np.asarray(position, dtype=float).tolist(),
+            "velocity": np.asarray(velocity, dtype=float).tolist(),
+            "target": np.asarray(target, dtype=float).tolist(),
         }
         self._json(S.JOINT_STATES_TOPIC, S.JOINT_STATES_SCHEMA_NAME, t_ns, payload)
 
