@@ -1,6 +1,6 @@
 """Export a trained KINet as a small model file: weights and settings, without the optimizer.
 
-    python -m kinet_manip.export logs/runs/shipped assets/models/kinet-blocks3.pt
+    python -m kinet_manip.export logs/runs/shipped assets/models/kinet-blocks.pt
 
 The file loads like any checkpoint (`load_model(path)`, `plan --checkpoint path`). It records the
 training step, the training settings and a fingerprint of the training data, so it can be traced to
@@ -17,7 +17,7 @@ from kinet_manip.cli import Parser, fail
 from kinet_manip.errors import CheckpointError, KinetError
 
 PROG = "python -m kinet_manip.export"
-SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "models" / "kinet-blocks3.pt"
+SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "models" / "kinet-blocks.pt"
 """The model `plan` uses when no --checkpoint is given (trained by the command in assets/models/README.md)."""
 
 

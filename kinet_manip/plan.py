@@ -38,7 +38,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model, "
-                        "assets/models/kinet-blocks3.pt, trained on 3 blocks)")
+                        "assets/models/kinet-blocks.pt, trained on 3 blocks)")
     add_options(p, PlanConfig, RUN, D)
     add_options(p, WorldConfig, WORLD, D.world)
     p.add_argument("--camera", default=None, help=f"the planning view, from {', '.join(CAMERAS)}; must be the model's (default: the model's)")

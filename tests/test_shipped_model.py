@@ -14,14 +14,14 @@ def test_the_shipped_model_is_small_and_puts_its_keypoints_on_the_blocks(three_b
     world, pusher = three_blocks
     assert SHIPPED.stat().st_size <= 5e6
     model = load_model(SHIPPED)
-    assert model.config.image_size == 64 and model.config.keypoints == 6
+    assert model.config.image_size == 64 and model.config.keypoints == 10
     shares = []
     for _ in range(3):  # three scenes it never saw
         world.place_objects()
         world.settle(pusher.home_q, 0.3)
         image = world.render("top")
         xy = model.detect(image_tensor(image, "cpu")).xy[0].detach().numpy()
-        assert xy.shape == (6, 2) and np.all(np.abs(xy) <= 1)
+        assert xy.shape == (10, 2) and np.all(np.abs(xy) <= 1)
         uv = (xy + 1) * 63 / 2
         shares.append(on_object_share(uv, world.segmentation("top", show_robot=False)))
     assert min(shares) >= 0.8, shares
