@@ -38,7 +38,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model, "
-                        "assets/models/kinet-blocks.pt, trained on 3 blocks)")
+                        "assets/models/kinet-blocks.pt, trained on 3 to 5 blocks)")
     add_options(p, PlanConfig, RUN, D)
     add_options(p, WorldConfig, WORLD, D.world)
     p.add_argument("--camera", default=None, help=f"the planning view, from {', '.join(CAMERAS)}; must be the model's (default: the model's)")
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise CheckpointError(f"no --checkpoint given and no shipped model at {SHIPPED}")
             args.checkpoint = SHIPPED
             print(f"no --checkpoint: planning with the shipped model {SHIPPED.relative_to(SHIPPED.parents[2])} "
-                  "(3 blocks, top camera; assets/models/README.md)", flush=True)
+                  "(3 to 5 blocks, top camera; assets/models/README.md)", flush=True)
         model, trained = load_any(args.checkpoint)
         config = build(args, model.config.image_size, trained.get("camera", "top"))
         if model.config.baseline and "cem" in config.planners:

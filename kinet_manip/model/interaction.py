@@ -6,7 +6,8 @@
     nodes      n^_k = f_n(n_k, sum_j z_kj e^_kj, u, u relative to x_k)
     state      x^_k(t+1) = x_k + f_state(n^_k)                 (first order)
 
-Shapes: nodes (B, K, D); edges (B, K, K, 3); push u (B, 4) normalised (x0, y0, x1, y1); z (B, K, K),
+Shapes: nodes (B, K, D); edges (B, K, K, 3); push u (B, 4) normalised (x0, y0, x1, y1), or B pushes for
+one graph; z (B, K, K),
 zero on the diagonal; outputs xy_next (B, K, 2), nodes_next (B, K, D).
 The deterministic variant fixes z_ij = 1 (fully connected, every edge weight 1).
 """
@@ -67,12 +68,18 @@ class InteractionNetwork(nn.Module):
         return torch.sigmoid(logit) * mask, kl
 
     def forward(self, graph: Graph, push: torch.Tensor) -> Prediction:
+        """One graph per push, or one graph (batch 1) for M pushes: its edge weights and messages do not
+        depend on the push, so they are computed once and shared (candidate scoring: K^2 messages once,
+        not M times)."""
         nodes, xy = graph.nodes, graph.xy
         b, k, d = nodes.shape
         z, kl = self.edge_weights(nodes)
         pair = torch.cat([nodes[:, :, None].expand(b, k, k, d), nodes[:, None].expand(b, k, k, d), graph.edges], dim=-1)
         messages = self.f_e(pair)  # (B, K, K, D): message from j to k at [k, j]
         aggregate = (z[..., None] * messages).sum(dim=2)
+        if b == 1 and push.shape[0] > 1:
+            b = push.shape[0]
+            nodes, xy, aggregate, z = nodes.expand(b, k, d), xy.expand(b, k, 2), aggregate.expand(b, k, d), z.expand(b, k, k)
         u = push[:, None, :].expand(b, k, 4)
         u_rel = u - xy.repeat(1, 1, 2)
         nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))

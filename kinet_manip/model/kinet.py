@@ -68,11 +68,9 @@ class KINet(nn.Module):
         return self.graph(self.detect(images))
 
     def predict(self, graph: Graph, pushes: torch.Tensor) -> Prediction:
-        """Next graphs for pushes (M, 4) normalised: one graph is repeated for every push (batched
-        candidate evaluation); otherwise the batch sizes must agree."""
-        if graph.xy.shape[0] == 1 and pushes.shape[0] > 1:
-            graph = graph.repeat(pushes.shape[0])
-        if graph.xy.shape[0] != pushes.shape[0]:
+        """Next graphs for pushes (M, 4) normalised: one graph serves every push (batched candidate
+        evaluation, its messages computed once); otherwise the batch sizes must agree."""
+        if graph.xy.shape[0] != pushes.shape[0] and graph.xy.shape[0] != 1:
             raise ValueError(f"{graph.xy.shape[0]} graphs for {pushes.shape[0]} pushes")
         return self.dynamics(graph, pushes)
 

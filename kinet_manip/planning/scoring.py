@@ -82,7 +82,7 @@ class GraphScorer:
         goal_xy, goal_nodes = self.goal.xy[:, columns], self.goal.nodes[:, columns]
         m, horizon, _ = sequences_px.shape
         pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
-        current = graph.repeat(m)
+        current = graph  # one graph for the first push of every sequence: its messages computed once
         scores = []
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
@@ -91,7 +91,7 @@ class GraphScorer:
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
-                current = self.model.node_encoder(prediction.xy_next, current.visual)
+                current = self.model.node_encoder(prediction.xy_next, graph.visual.expand(m, *graph.visual.shape[1:]))
         return torch.stack(scores, dim=1).cpu().numpy()
 
     @torch.no_grad()

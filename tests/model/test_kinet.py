@@ -94,6 +94,10 @@ def test_one_graph_many_pushes_in_one_batch_and_rendering():
     assert many.xy_next.shape == (7, K, 2)
     one = model.predict(graph, pushes[3:4])
     torch.testing.assert_close(many.xy_next[3:4], one.xy_next)
+    repeated = model.predict(graph.repeat(7), pushes)  # each push with its own copy of the graph
+    torch.testing.assert_close(many.xy_next, repeated.xy_next)
+    torch.testing.assert_close(many.nodes_next, repeated.nodes_next)
+    torch.testing.assert_close(many.edge_prob, repeated.edge_prob)
     frames = model.render(It[:1], many.xy_next)
     assert frames.shape == (7, 3, S, S)
     with pytest.raises(ValueError):
