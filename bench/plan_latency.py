@@ -86,7 +86,7 @@ def main() -> None:
     print(f"\nclosed loop: GraphMPC, 256 candidates, {args.steps} steps ({executed} executed), mean per step\n")
     print("| part | ms | share |\n|---|---|---|")
     labels = {"plan": "plan (encode, sample, predict, score)", "ik": "push primitive: pixels -> table, mink IK plan and checks",
-              "sim": "simulation (MuJoCo, joint controller)", "render": "render and log the boundary"}
+              "sim": "simulation (MuJoCo, the arm's actuators)", "render": "render and log the boundary"}
     for k, label in labels.items():
         print(f"| {label} | {1e3 * t[k].mean():.1f} | {100 * t[k].sum() / total.sum():.0f}% |")
     print(f"| whole step | {1e3 * total.mean():.1f} | 100% |")
