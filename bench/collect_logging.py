@@ -1,13 +1,13 @@
 """Collection benchmark: logging overhead, bytes per push, and throughput with 1 and 2 workers.
 
-    python bench/collect_logging.py [--episodes 4] [--pushes 30] [--repeats 2] [--worker-episodes 16]
+    python bench/collect_logging.py [--episodes 2] [--pushes 90] [--repeats 2] [--worker-episodes 8]
 
 Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
 NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
 pushes/s of each is collection's rate on one core, each episode's world built as collect builds it.
 Interleaved with those, bench/push_throughput.py's pushes on one world (the same 3 blocks and cameras),
 the rate collection with logging is held to (target: within 10%). Workers: whole collect commands (process start
-included) of --worker-episodes x 30 pushes into fresh folders with 1 and 2 worker processes; the
+included) of --worker-episodes x --pushes pushes into fresh folders with 1 and 2 worker processes; the
 1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores).
 """
 
@@ -76,7 +76,7 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
     for r in range(repeats):
         for n in ((1, 2) if r % 2 == 0 else (2, 1)):
             out = tmp / f"workers_{n}_{r}"
-            args = ["--episodes", str(episodes), "--pushes", "30", "--seed", str(config.seed), "--cameras", ",".join(config.world.cameras)]
+            args = ["--episodes", str(episodes), "--pushes", str(config.pushes), "--seed", str(config.seed), "--cameras", ",".join(config.world.cameras)]
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "kinet_manip.collect", *args, "--workers", str(n), "--out", str(out)],
                            check=True, capture_output=True)
@@ -88,10 +88,10 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=4)
-    p.add_argument("--pushes", type=int, default=30)
+    p.add_argument("--episodes", type=int, default=2)
+    p.add_argument("--pushes", type=int, default=90, help="pushes per episode (default 90, collect's)")
     p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--worker-episodes", type=int, default=16, help="episodes of 30 pushes per worker comparison (default 16)")
+    p.add_argument("--worker-episodes", type=int, default=8, help="episodes of --pushes pushes per worker comparison (default 8)")
     args = p.parse_args()
     config = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -111,8 +111,8 @@ def main() -> None:
     print(f"| collection with logging against those pushes, median of triples | {o['logged_vs_push'] * 100:+.1f}% (target: within 10%) |")
     print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
     print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
-    print(f"| collect, {args.worker_episodes} x 30 pushes, 1 worker | {w[1]:.2f} pushes/s |")
-    print(f"| collect, {args.worker_episodes} x 30 pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of adjacent pairs) |")
+    print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 1 worker | {w[1]:.2f} pushes/s |")
+    print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of adjacent pairs) |")
 
 
 if __name__ == "__main__":
