@@ -96,7 +96,6 @@ class PushWorld:
         self.arm_qpos_idx = np.array(m.jnt_qposadr[arm_ids])
         self.arm_dof_idx = np.array(m.jnt_dofadr[arm_ids])
         self.arm_actuators = scene.arm_actuators
-        self._arm_controls = scene.arm_controls
         self.ee_site = m.site(self.robot_spec.grip_site).id
         self.control_substeps = int(round(1.0 / self.config.control_freq / m.opt.timestep))
         self.timestep = float(m.opt.timestep)
@@ -226,7 +225,7 @@ class PushWorld:
         record_site, if given, receives the grip-site position after every substep (substeps, 3);
         the same physics, stepped one at a time (for tracking checks at the physics rate).
         """
-        self.data.ctrl[self.arm_actuators] = self._arm_controls(arm_target)
+        self.data.ctrl[self.arm_actuators] = self.scene.arm_controls(arm_target)
         if record_site is None:
             mujoco.mj_step(self.model, self.data, substeps)
             return
