@@ -49,11 +49,10 @@ def _stamp(t_ns: int) -> Timestamp:
     return Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
 
 
-def _transform(t_ns: int, parent: str, child: str, pos: Sequence[float], quat_xyzw: Sequence[float],
-               stamp: Timestamp | None = None) -> FrameTransform:
+def _transform(stamp: Timestamp, parent: str, child: str, pos: Sequence[float], quat_xyzw: Sequence[float]) -> FrameTransform:
     x, y, z = (float(v) for v in pos)
     qx, qy, qz, qw = (float(v) for v in quat_xyzw)
-    return FrameTransform(timestamp=stamp or _stamp(t_ns), parent_frame_id=parent, child_frame_id=child,
+    return FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
                           translation=Vector3(x=x, y=y, z=z), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
 
 
@@ -147,15 +146,16 @@ class EpisodeWriter:
 
     def static_frames(self, t_ns: int, cameras: dict[str, tuple[np.ndarray, np.ndarray]], robot_base: tuple[np.ndarray, np.ndarray]) -> None:
         """/tf: world -> each camera's optical frame (position, xyzw) and world -> robot base (position, wxyz)."""
-        transforms = [_transform(t_ns, S.WORLD_FRAME, S.camera_frame(name), pos, q) for name, (pos, q) in cameras.items()]
-        transforms.append(_transform(t_ns, S.WORLD_FRAME, S.ROBOT_BASE_FRAME, robot_base[0], wxyz_to_xyzw(robot_base[1])))
+        stamp = _stamp(t_ns)
+        transforms = [_transform(stamp, S.WORLD_FRAME, S.camera_frame(name), pos, q) for name, (pos, q) in cameras.items()]
+        transforms.append(_transform(stamp, S.WORLD_FRAME, S.ROBOT_BASE_FRAME, robot_base[0], wxyz_to_xyzw(robot_base[1])))
         self._proto(S.TF_TOPIC, t_ns, FrameTransforms(transforms=transforms))
 
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
         """/objects: (N, 7) positions and wxyz quaternions."""
         rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()  # plain floats, once
         stamp = _stamp(t_ns)
-        transforms = [_transform(t_ns, S.WORLD_FRAME, S.object_frame(i), r[:3], r[3:], stamp) for i, r in enumerate(rows)]
+        transforms = [_transform(stamp, S.WORLD_FRAME, S.object_frame(i), r[:3], r[3:]) for i, r in enumerate(rows)]
         self._proto(S.OBJECTS_TOPIC, t_ns, FrameTransforms(transforms=transforms))
 
     def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None:
@@ -188,7 +188,8 @@ class EpisodeWriter:
         frame = S.camera_frame(camera)
         self._proto(S.GOAL_IMAGE_TOPIC, t_ns, CompressedImage(timestamp=_stamp(t_ns), frame_id=frame, data=encode_png(rgb), format="png"))
         quats = wxyz_to_xyzw(poses[:, 3:7])
-        transforms = [_transform(t_ns, S.WORLD_FRAME, S.goal_object_frame(i), p[:3], q) for i, (p, q) in enumerate(zip(poses, quats))]
+        stamp = _stamp(t_ns)
+        transforms = [_transform(stamp, S.WORLD_FRAME, S.goal_object_frame(i), p[:3], q) for i, (p, q) in enumerate(zip(poses, quats))]
         self._proto(S.GOAL_OBJECTS_TOPIC, t_ns, FrameTransforms(transforms=transforms))
 
     def plan_step(self, t_ns: int, record: dict) -> None:
