@@ -18,7 +18,6 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
@@ -49,6 +48,17 @@ def _stamp(t_ns: int) -> Timestamp:
     return Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
 
 
+def _set_stamp(stamp: Timestamp, t_ns: int) -> None:
+    stamp.seconds, stamp.nanos = divmod(t_ns, 1_000_000_000)
+
+
+def _present(*messages) -> None:
+    """Mark sub-messages as set even while all their fields are zero, as passing them to a constructor
+    does, so that a message filled in place serialises to the bytes of one built anew."""
+    for m in messages:
+        m.SetInParent()
+
+
 def _transform(stamp: Timestamp, parent: str, child: str, pos: Sequence[float], quat_xyzw: Sequence[float]) -> FrameTransform:
     x, y, z = (float(v) for v in pos)
     qx, qy, qz, qw = (float(v) for v in quat_xyzw)
@@ -69,6 +79,11 @@ class EpisodeWriter:
         self._json_schemas: dict[str, int] = {}
         self._proto_schemas: dict[str, int] = {}
         self.bytes_by_topic: dict[str, int] = {}
+        # Control-rate messages, filled in place each step: building their nested messages anew took
+        # two thirds of their logging time, for the same bytes.
+        self._pose = PoseInFrame(frame_id=S.WORLD_FRAME)
+        _present(self._pose.timestamp, self._pose.pose.position, self._pose.pose.orientation)
+        self._objects = FrameTransforms()
         self._file = None
         try:  # a Ctrl-C here comes before __enter__, so __exit__ would never remove the file
             self._file = open(self.partial_path, "wb")
@@ -154,18 +169,28 @@ class EpisodeWriter:
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
         """/objects: (N, 7) positions and wxyz quaternions."""
         rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()  # plain floats, once
-        stamp = _stamp(t_ns)
-        transforms = [_transform(stamp, S.WORLD_FRAME, S.object_frame(i), r[:3], r[3:]) for i, r in enumerate(rows)]
-        self._proto(S.OBJECTS_TOPIC, t_ns, FrameTransforms(transforms=transforms))
+        msg = self._objects
+        while len(msg.transforms) < len(rows):
+            tr = msg.transforms.add(parent_frame_id=S.WORLD_FRAME, child_frame_id=S.object_frame(len(msg.transforms)))
+            _present(tr.timestamp, tr.translation, tr.rotation)
+        del msg.transforms[len(rows):]
+        for tr, (x, y, z, qx, qy, qz, qw) in zip(msg.transforms, rows):
+            _set_stamp(tr.timestamp, t_ns)
+            p, q = tr.translation, tr.rotation
+            p.x, p.y, p.z = x, y, z
+            q.x, q.y, q.z, q.w = qx, qy, qz, qw
+        self._proto(S.OBJECTS_TOPIC, t_ns, msg)
 
     def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None:
         """/robot/ee_pose (grip site) and /robot/ee_target (where the IK aimed it; orientation as the pose's)."""
-        qx, qy, qz, qw = wxyz_to_xyzw(quat_wxyz).tolist()
-        stamp = _stamp(t_ns)
-        for topic, p in ((S.EE_POSE_TOPIC, pos), (S.EE_TARGET_TOPIC, target)):
-            x, y, z = np.asarray(p, dtype=float).tolist()
-            pose = Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
-            self._proto(topic, t_ns, PoseInFrame(timestamp=stamp, frame_id=S.WORLD_FRAME, pose=pose))
+        msg = self._pose
+        _set_stamp(msg.timestamp, t_ns)
+        q = msg.pose.orientation
+        q.x, q.y, q.z, q.w = wxyz_to_xyzw(quat_wxyz).tolist()
+        p = msg.pose.position
+        for topic, xyz in ((S.EE_POSE_TOPIC, pos), (S.EE_TARGET_TOPIC, target)):
+            p.x, p.y, p.z = np.asarray(xyz, dtype=float).tolist()
+            self._proto(topic, t_ns, msg)
 
     def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None:
         payload = {

@@ -288,3 +288,46 @@ def test_replay_of_ten_episodes_lists_each_once(episodes, tmp_path, capsys):
     assert out.startswith(f"{ten}: 10 episodes")
     for i in range(10):
         assert out.count(S.episode_name(i)) == 1, (i, out)
+
+
+def test_control_rate_messages_filled_in_place_match_messages_built_anew(tmp_path):
+    """The writer reuses its /objects and /robot/ee_* messages from step to step; each must serialise to
+    the bytes of a message built from scratch, zeros (which proto3 leaves out) and shrinking counts included."""
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from foxglove_schemas_protobuf.Pose_pb2 import Pose
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+    from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    from google.protobuf.timestamp_pb2 import Timestamp
+    from mcap.reader import make_reader
+
+    rng = np.random.default_rng(0)
+    steps = [(1_500_000_123, rng.normal(size=(3, 7))), (2_000_000_000, np.zeros((3, 7))), (3_000_000_007, rng.normal(size=(2, 7)))]
+    steps[1][1][:, 3] = 1.0  # identity quaternions at the origin: every other field zero
+    with EpisodeWriter(tmp_path, 0, {}) as writer:
+        for t_ns, poses in steps:
+            writer.objects(t_ns, poses)
+            writer.ee(t_ns, poses[0, :3], poses[0, 3:], poses[-1, :3])
+
+    def stamp(t_ns):
+        return Timestamp(seconds=t_ns // 10**9, nanos=t_ns % 10**9)
+
+    def pose(t_ns, xyz, q):
+        return PoseInFrame(timestamp=stamp(t_ns), frame_id=S.WORLD_FRAME,
+                           pose=Pose(position=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))
+
+    expected = {S.OBJECTS_TOPIC: [], S.EE_POSE_TOPIC: [], S.EE_TARGET_TOPIC: []}
+    for t_ns, poses in steps:
+        q = wxyz_to_xyzw(poses[:, 3:])
+        expected[S.OBJECTS_TOPIC].append(FrameTransforms(transforms=[
+            FrameTransform(timestamp=stamp(t_ns), parent_frame_id=S.WORLD_FRAME, child_frame_id=S.object_frame(i),
+                           translation=Vector3(x=p[0], y=p[1], z=p[2]), rotation=Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]))
+            for i, (p, r) in enumerate(zip(poses[:, :3], q))]).SerializeToString())
+        expected[S.EE_POSE_TOPIC].append(pose(t_ns, poses[0, :3], q[0]).SerializeToString())
+        expected[S.EE_TARGET_TOPIC].append(pose(t_ns, poses[-1, :3], q[0]).SerializeToString())
+    with open(tmp_path / S.episode_name(0), "rb") as f:
+        written = {topic: [] for topic in expected}
+        for _, channel, message in make_reader(f).iter_messages(topics=list(expected)):
+            written[channel.topic].append(message.data)
+    assert written == expected
