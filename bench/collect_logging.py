@@ -1,6 +1,7 @@
 """Collection benchmark: logging overhead, bytes per push, and throughput with 1 and 2 workers.
 
     python bench/collect_logging.py [--episodes 2] [--pushes 90] [--repeats 2] [--worker-episodes 8]
+    python bench/collect_logging.py --parts       # where one logged episode's time goes, by part
 
 Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
 NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
@@ -86,14 +87,63 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
     return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": ratio}
 
 
+def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
+    """ms per push of each part of one logged episode (the second of two, so first calls are out):
+    each method below timed where it is called, the rest of the episode as "other"."""
+    import functools
+
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.data.writer import EpisodeWriter
+    from kinet_manip.sim.world import PushWorld
+
+    spent: dict[str, float] = {}
+    timed = [(PushWorld, "__init__", "build the world"), (Pusher, "plan", "plan (IK, contact checks)"),
+             (Pusher, "execute", "execute (physics)"), (PushWorld, "render", "render colour"),
+             (PushWorld, "segmentation", "render segmentation")]
+    timed += [(EpisodeWriter, name, f"log {name}") for name in ("objects", "ee", "joints", "image", "push", "finish")]
+    originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
+
+    def timer(f, label):
+        @functools.wraps(f)
+        def wrapped(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                spent[label] = spent.get(label, 0.0) + time.perf_counter() - t0
+        return wrapped
+
+    one = CollectConfig(config.world, episodes=1, pushes=config.pushes, seed=config.seed)
+    write_episode(one, 0, tmp)
+    try:
+        for cls, name, label in timed:
+            setattr(cls, name, timer(getattr(cls, name), label))
+        t0 = time.perf_counter()
+        write_episode(one, 1, tmp)
+        total = time.perf_counter() - t0
+    finally:
+        for cls, name, f in originals:
+            setattr(cls, name, f)
+    spent["other"] = total - sum(spent.values())
+    return {label: 1e3 * v / one.pushes for label, v in sorted(spent.items(), key=lambda kv: -kv[1])} | {"total": 1e3 * total / one.pushes}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--pushes", type=int, default=90, help="pushes per episode (default 90, collect's)")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--worker-episodes", type=int, default=8, help="episodes of --pushes pushes per worker comparison (default 8)")
+    p.add_argument("--parts", action="store_true", help="only: time each part of one logged episode")
     args = p.parse_args()
     config = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
+    if args.parts:
+        with tempfile.TemporaryDirectory() as tmp_name:
+            ms = parts(config, Path(tmp_name))
+        print(f"one logged episode of {config.pushes} pushes, 3 blocks, both cameras at 64x64\n\n| part | ms / push | share |\n|---|---|---|")
+        for label, v in ms.items():
+            print(f"| {label} | {v:.2f} | {100 * v / ms['total']:.0f}% |")
+        return
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         o = overhead(config, args.repeats, tmp)
