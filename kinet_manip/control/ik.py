@@ -11,17 +11,20 @@ SOLVER = "quadprog"
 
 
 class ArmIK:
-    """mink IK over the arm's joints only (fingers and object joints are held still).
+    """mink IK over the arm's joints only (fingers and any other joints are held still).
 
     A position task on the grip site, an orientation task keeping the gripper vertical, a weak
     posture task that keeps the elbow where the home pose has it, and joint-range limits.
+    `model` may hold the arm alone (sim.scene.ArmModel): `scene_qpos` then gives the address of each
+    of its joint positions in the scene's qpos, which is what `reset` takes.
     """
 
-    def __init__(self, model, site: str, arm_qpos_idx: np.ndarray, arm_dof_idx: np.ndarray, damping: float = 1e-3,
-                 position_cost: float = 1.0, orientation_cost: float = 0.5, posture_cost: float = 1e-3) -> None:
+    def __init__(self, model, site: str, arm_qpos_idx: np.ndarray, arm_dof_idx: np.ndarray, scene_qpos: np.ndarray | None = None,
+                 damping: float = 1e-3, position_cost: float = 1.0, orientation_cost: float = 0.5, posture_cost: float = 1e-3) -> None:
         self.model = model
         self.site = site
         self.arm_qpos_idx = np.asarray(arm_qpos_idx)
+        self._scene_qpos = None if scene_qpos is None else np.asarray(scene_qpos)
         self.configuration = mink.Configuration(model)
         self.frame_task = mink.FrameTask(site, "site", position_cost=position_cost, orientation_cost=orientation_cost, lm_damping=1e-6)
         self.posture_task = mink.PostureTask(model, cost=posture_cost)
@@ -33,13 +36,17 @@ class ArmIK:
         self._frozen = np.ones(model.nv, dtype=bool)
         self._frozen[np.asarray(arm_dof_idx)] = False
 
+    def _own(self, qpos_scene: np.ndarray) -> np.ndarray:
+        q = np.asarray(qpos_scene, dtype=float)
+        return q.copy() if self._scene_qpos is None else q[self._scene_qpos]
+
     def reset(self, qpos_full: np.ndarray, posture: np.ndarray | None = None) -> None:
-        """Start from the full-model configuration `qpos_full`; `posture` is the posture target."""
-        q = np.array(qpos_full, dtype=float)
+        """Start from the scene's configuration `qpos_full`; `posture` (the same layout) is the posture target."""
+        q = self._own(qpos_full)
         # Closed fingers press a hair past their range; mink's limit check would warn every step.
         q[self._limited_qpos] = np.clip(q[self._limited_qpos], self._range[:, 0], self._range[:, 1])
         self.configuration.update(q)
-        self.posture_task.set_target(np.array(qpos_full if posture is None else posture, dtype=float))
+        self.posture_task.set_target(self._own(qpos_full if posture is None else posture))
 
     @property
     def arm_q(self) -> np.ndarray:

@@ -101,8 +101,9 @@ class Pusher:
         self.lead = spec.lead / np.sqrt(spec.kp)
         self.push_height = spec.push_height
         self.home_ee = np.array([spec.home[0], spec.home[1], TABLE_TOP_Z + spec.home[2]])
-        self.ik = ArmIK(world.model, spec.grip_site, world.arm_qpos_idx, world.arm_dof_idx, position_cost=spec.position_cost,
-                        orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
+        arm = world.scene.arm
+        self.ik = ArmIK(arm.model, spec.grip_site, arm.arm_qpos_idx, arm.arm_dof_idx, scene_qpos=arm.scene_qpos(world.model),
+                        position_cost=spec.position_cost, orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
         start = world.data.qpos.copy()
         start[world.arm_qpos_idx] = world.init_qpos
         self.ik.reset(start)

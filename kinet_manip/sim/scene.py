@@ -26,6 +26,7 @@ from robosuite.models.bases import robot_base_factory
 from robosuite.models.grippers import gripper_factory
 from robosuite.models.robots import create_robot
 from robosuite.models.tasks import ManipulationTask
+from robosuite.models.world import MujocoWorldBase
 
 from kinet_manip.sim.arena import build_arena, light_task
 from kinet_manip.sim.models import build_object
@@ -37,7 +38,29 @@ ARM = "right"  # robosuite's name for a single arm
 ROBOT_IDN = 0
 GRIPPER_CLOSE_CALLS = 20  # robosuite's grippers move a fifth of the way per action; 20 calls saturate every one
 PARKED = (2.0, 2.0, 0.2)  # objects wait here, apart and off the table, until PushWorld places them
-_ARM_INERTIA: dict[RobotSpec, np.ndarray] = {}  # per arm: its joint-space inertia at robosuite's default pose
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """The arm with its mount and gripper compiled alone, placed as in every scene: the model mink
+    solves IK on (nv 9 against a scene's 27 to 39; the same joints, 12-24% less time a step) and where
+    the arm's inertia is taken.
+
+    arm_qpos_idx, arm_dof_idx: the arm joints' addresses in this model
+    inertia: (7, 7) the arm joints' block of the joint-space inertia at robosuite's default pose
+    """
+
+    model: mujoco.MjModel
+    arm_qpos_idx: np.ndarray
+    arm_dof_idx: np.ndarray
+    inertia: np.ndarray
+
+    def scene_qpos(self, scene: mujoco.MjModel) -> np.ndarray:
+        """(nq,) the address in `scene`'s qpos of each of this model's joint positions (joints by name)."""
+        return np.array([scene.jnt_qposadr[scene.joint(self.model.joint(j).name).id] for j in range(self.model.njnt)])
+
+
+_ARM_MODELS: dict[RobotSpec, ArmModel] = {}  # one per arm: the same in every scene
 
 
 @dataclass(frozen=True)
@@ -51,6 +74,7 @@ class Scene:
     init_qpos: robosuite's default arm configuration
     gripper_joints, gripper_init_qpos: the finger joints and robosuite's start for them
     object_bodies: each object's root body name, in the order of the ObjectSpecs
+    arm: the arm compiled alone (IK)
     """
 
     model: mujoco.MjModel
@@ -63,6 +87,7 @@ class Scene:
     gripper_joints: tuple[str, ...]
     gripper_init_qpos: np.ndarray
     object_bodies: tuple[str, ...]
+    arm: ArmModel
 
     def arm_controls(self, arm_target: np.ndarray) -> np.ndarray:
         """The arm actuators' controls that hold the joints at `arm_target`."""
@@ -71,14 +96,7 @@ class Scene:
 
 def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: Path, spec: RobotSpec) -> Scene:
     """The arm of `spec` in front of the table with `objects`; compiled, gains set, objects parked."""
-    robot = create_robot(spec.robosuite, idn=ROBOT_IDN)
-    robot.add_base(robot_base_factory(robot.default_base, idn=ROBOT_IDN))
-    robot.update_joints()
-    robot.update_actuators()
-    gripper_name = robot.default_gripper[ARM] if spec.gripper == "default" else spec.gripper
-    gripper = gripper_factory(gripper_name, idn=f"{ROBOT_IDN}_{ARM}")
-    robot.add_gripper(gripper, robot.eef_name[ARM])
-    robot.set_base_xpos(robot.base_xpos_offset["table"](TABLE_FULL_SIZE[0]))
+    robot, gripper = _placed_robot(spec)
     mujoco_objects = [build_object(s, workdir) for s in objects]
     task = ManipulationTask(mujoco_arena=build_arena(table_texture), mujoco_robots=[robot], mujoco_objects=mujoco_objects)
     root = task.root
@@ -86,11 +104,8 @@ def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: P
     _exclude_contacts(root, spec.contact_excludes)
     _compensate_gravity(root, prefixes=(robot.naming_prefix, gripper.naming_prefix))
     init_qpos = np.array(robot.init_qpos, dtype=float)
-    if spec not in _ARM_INERTIA:  # the arm's alone: the same for every scene of this arm
-        _ARM_INERTIA[spec] = _arm_mass_matrix(mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode")),
-                                              robot.joints, init_qpos)
-    inertia = _ARM_INERTIA[spec]
-    mu, vectors = np.linalg.eigh(inertia)
+    arm = arm_model(spec)
+    mu, vectors = np.linalg.eigh(arm.inertia)
     modes = vectors.T
     arm_actuator_names = _mode_actuators(root, robot.joints, modes, spec.kp * mu, 2.0 * np.sqrt(spec.kp) * mu)
     model = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
@@ -107,7 +122,34 @@ def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: P
         gripper_joints=tuple(gripper.joints),
         gripper_init_qpos=np.array(gripper.init_qpos, dtype=float),
         object_bodies=tuple(obj.root_body for obj in mujoco_objects),
+        arm=arm,
     )
+
+
+def _placed_robot(spec: RobotSpec):
+    """robosuite's robot of `spec` on its mount, with its gripper, where the table's arena wants it."""
+    robot = create_robot(spec.robosuite, idn=ROBOT_IDN)
+    robot.add_base(robot_base_factory(robot.default_base, idn=ROBOT_IDN))
+    robot.update_joints()
+    robot.update_actuators()
+    gripper_name = robot.default_gripper[ARM] if spec.gripper == "default" else spec.gripper
+    gripper = gripper_factory(gripper_name, idn=f"{ROBOT_IDN}_{ARM}")
+    robot.add_gripper(gripper, robot.eef_name[ARM])
+    robot.set_base_xpos(robot.base_xpos_offset["table"](TABLE_FULL_SIZE[0]))
+    return robot, gripper
+
+
+def arm_model(spec: RobotSpec) -> ArmModel:
+    """The arm of `spec` compiled alone (built once per arm and process)."""
+    if spec not in _ARM_MODELS:
+        robot, _ = _placed_robot(spec)
+        world = MujocoWorldBase()
+        world.merge(robot)
+        model = mujoco.MjModel.from_xml_string(ET.tostring(world.root, encoding="unicode"))
+        ids = [model.joint(j).id for j in robot.joints]
+        _ARM_MODELS[spec] = ArmModel(model, np.array(model.jnt_qposadr[ids]), np.array(model.jnt_dofadr[ids]),
+                                     _arm_mass_matrix(model, robot.joints, np.array(robot.init_qpos, dtype=float)))
+    return _ARM_MODELS[spec]
 
 
 def _exclude_contacts(root: ET.Element, pairs: tuple[tuple[str, str], ...]) -> None:
