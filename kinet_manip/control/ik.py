@@ -36,17 +36,18 @@ class ArmIK:
         self._frozen = np.ones(model.nv, dtype=bool)
         self._frozen[np.asarray(arm_dof_idx)] = False
 
-    def _own(self, qpos_scene: np.ndarray) -> np.ndarray:
+    def _model_qpos(self, qpos_scene: np.ndarray) -> np.ndarray:
+        """`qpos_scene` (the scene's layout) as this model's qpos."""
         q = np.asarray(qpos_scene, dtype=float)
         return q.copy() if self._scene_qpos is None else q[self._scene_qpos]
 
     def reset(self, qpos_full: np.ndarray, posture: np.ndarray | None = None) -> None:
         """Start from the scene's configuration `qpos_full`; `posture` (the same layout) is the posture target."""
-        q = self._own(qpos_full)
+        q = self._model_qpos(qpos_full)
         # Closed fingers press a hair past their range; mink's limit check would warn every step.
         q[self._limited_qpos] = np.clip(q[self._limited_qpos], self._range[:, 0], self._range[:, 1])
         self.configuration.update(q)
-        self.posture_task.set_target(self._own(qpos_full if posture is None else posture))
+        self.posture_task.set_target(self._model_qpos(qpos_full if posture is None else posture))
 
     @property
     def arm_q(self) -> np.ndarray:

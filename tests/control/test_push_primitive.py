@@ -126,3 +126,23 @@ def test_a_traced_push_is_the_same_physics_as_an_untraced_one(one_block):
     np.testing.assert_array_equal(traced.ee_pos, plain.ee_pos)
     substeps = world.control_substeps
     np.testing.assert_array_equal(traced.site_path[substeps - 1 :: substeps], plain.site_path)
+
+
+def test_ik_on_the_arm_alone_reaches_the_joints_it_reaches_on_the_whole_scene(one_block):
+    """The pusher solves IK on the arm compiled alone (sim.scene.ArmModel); the scene's other joints
+    (fingers held, objects free) must change nothing about the arm joints mink reaches."""
+    from kinet_manip.control.ik import ArmIK
+
+    world, pusher = one_block
+    spec, arm = world.robot_spec, world.scene.arm
+    costs = dict(position_cost=spec.position_cost, orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
+    whole = ArmIK(world.model, spec.grip_site, world.arm_qpos_idx, world.arm_dof_idx, **costs)
+    alone = ArmIK(arm.model, spec.grip_site, arm.arm_qpos_idx, arm.arm_dof_idx, scene_qpos=arm.scene_qpos(world.model), **costs)
+    assert arm.model.nv < world.model.nv
+    start = world.data.qpos.copy()
+    for ik in (whole, alone):
+        ik.reset(start)
+    np.testing.assert_array_equal(whole.site_position(), alone.site_position())
+    for k in range(40):
+        target = whole.site_position() + 0.004 * np.array([np.cos(k / 5), np.sin(k / 7), -0.5])
+        np.testing.assert_allclose(alone.step(target, 0.05), whole.step(target, 0.05), atol=1e-12, rtol=0)
