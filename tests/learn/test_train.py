@@ -196,8 +196,9 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
     junk.mkdir()
     for i in range(2):
         (junk / f"episode_00000{i}.mcap").write_bytes(b"not an episode")
-    assert _code(["--data", str(junk), "--out", str(fresh)]) == 2
-    lines = capsys.readouterr().err.splitlines()  # a warning per skipped file, then the error: one line each
+    with pytest.warns(UserWarning, match=r"skipping .*junk.*episode_00000\d\.mcap: NotMCAP"):
+        assert _code(["--data", str(junk), "--out", str(fresh)]) == 2
+    lines = capsys.readouterr().err.splitlines()  # pytest holds the warnings; what is left is the error, one line
     assert lines[-1] == f"python -m kinet_manip.train: error: 1 episode files in {junk}: no usable transitions (1 episode files, 1 skipped, 0 usable with 0 executed pushes)", lines
     assert all(line.startswith("python -m kinet_manip.train: ") for line in lines) and "PosixPath" not in " ".join(lines)
     assert not fresh.exists()
