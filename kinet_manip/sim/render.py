@@ -3,8 +3,8 @@
 One GL context per process, and one MuJoCo render context (meshes and textures on the GPU, or in
 software GL here) per set of assets: uploading the arm's meshes (370,000 vertices for the Sawyer)
 took 0.6 s, most of building a world, and every world of a block collection on one table has the
-same meshes and textures, so a new world reuses the context of the last one with the same assets
-(`assets_key`). robosuite's own offscreen renderer is never created: with a second renderer in the
+same meshes and textures, so a new world reuses the context of one with the same assets
+(`render_assets`, compared array by array). robosuite's own offscreen renderer is never created: with a second renderer in the
 process, images came back wrong without an error.
 
 The arm and its mount are moved to a geom group that colour renders leave out: out of view at home,
@@ -14,7 +14,6 @@ they would still cost about 60 ms a frame to draw.
 from __future__ import annotations
 
 import atexit
-import hashlib
 from dataclasses import dataclass, field
 
 import mujoco
@@ -35,53 +34,64 @@ _ASSET_FIELDS = ("mesh_vert", "mesh_normal", "mesh_texcoord", "mesh_face", "mesh
                  "skin_vert", "skin_face")
 
 
-def assets_key(model: mujoco.MjModel) -> str:
-    """A digest of what a render context uploads from `model`: two models with the same key can share one."""
-    digest = hashlib.blake2b(digest_size=16)
-    for name in _ASSET_FIELDS:
-        value = getattr(model, name, None)
-        if value is not None:
-            digest.update(name.encode())
-            digest.update(np.ascontiguousarray(value).tobytes())
+def render_assets(model: mujoco.MjModel) -> dict[str, np.ndarray]:
+    """What a render context uploads from `model` (its own arrays, not copies) and the buffer settings."""
+    assets = {name: np.asarray(getattr(model, name)) for name in _ASSET_FIELDS if getattr(model, name, None) is not None}
     g = model.vis.global_
-    digest.update(np.array([g.offwidth, g.offheight, model.vis.quality.offsamples, model.vis.quality.shadowsize,
-                            FONT_SCALE.value], dtype=np.int64).tobytes())
-    return digest.hexdigest()
+    assets["buffer"] = np.array([g.offwidth, g.offheight, model.vis.quality.offsamples, model.vis.quality.shadowsize,
+                                 FONT_SCALE.value], dtype=np.int64)
+    return assets
+
+
+def same_assets(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    """Whether one render context serves both (exact comparison: about 20 ms for the Sawyer's 35 MB,
+    where hashing them took 60 ms of every world's build)."""
+    return a.keys() == b.keys() and all(x.shape == b[k].shape and np.array_equal(x, b[k]) for k, x in a.items())
+
+
+@dataclass(eq=False)  # one entry is one context: compared by identity, never by its arrays
+class _Context:
+    """A render context, a copy of the assets it was built from, and how many worlds use it."""
+
+    assets: dict[str, np.ndarray]
+    context: mujoco.MjrContext
+    users: int = 0
 
 
 @dataclass
 class _Shared:
-    """This process's GL context and its render contexts by assets key, with how many worlds use each."""
+    """This process's GL context and its render contexts, least recently used first."""
 
     gl: object | None = None
-    contexts: dict[str, mujoco.MjrContext] = field(default_factory=dict)
-    users: dict[str, int] = field(default_factory=dict)
+    contexts: list[_Context] = field(default_factory=list)
 
-    def acquire(self, model: mujoco.MjModel) -> tuple[str, mujoco.MjrContext]:
+    def acquire(self, model: mujoco.MjModel) -> _Context:
         if self.gl is None:
             self.gl = mujoco.GLContext(model.vis.global_.offwidth, model.vis.global_.offheight)
             self.gl.make_current()
             atexit.register(self.free)
-        key = assets_key(model)
-        if key not in self.contexts:
-            self.contexts[key] = mujoco.MjrContext(model, FONT_SCALE.value)
-        self.contexts[key] = self.contexts.pop(key)  # most recently used last
-        self.users[key] = self.users.get(key, 0) + 1
-        return key, self.contexts[key]
+        assets = render_assets(model)
+        entry = next((c for c in self.contexts if same_assets(assets, c.assets)), None)
+        if entry is None:
+            entry = _Context({k: v.copy() for k, v in assets.items()}, mujoco.MjrContext(model, FONT_SCALE.value))
+        else:
+            self.contexts.remove(entry)
+        self.contexts.append(entry)  # most recently used last
+        entry.users += 1
+        return entry
 
-    def release(self, key: str) -> None:
-        self.users[key] -= 1
-        idle = [k for k in self.contexts if not self.users.get(k)]
-        for k in idle[: max(0, len(idle) - SPARE_CONTEXTS)]:  # oldest first
-            self.contexts.pop(k).free()
-            self.users.pop(k, None)
+    def release(self, entry: _Context) -> None:
+        entry.users -= 1
+        idle = [c for c in self.contexts if not c.users]
+        for c in idle[: max(0, len(idle) - SPARE_CONTEXTS)]:  # oldest first
+            self.contexts.remove(c)
+            c.context.free()
 
     def free(self) -> None:
         """Free every render context, then the GL context (EGL complains at exit otherwise, pitfall 11)."""
-        for context in self.contexts.values():
-            context.free()
+        for c in self.contexts:
+            c.context.free()
         self.contexts.clear()
-        self.users.clear()
         if self.gl is not None:
             self.gl.free()
             self.gl = None
@@ -100,7 +110,8 @@ class SceneRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         self._model = model
-        self._key, self._context = _SHARED.acquire(model)
+        self._entry = _SHARED.acquire(model)
+        self._context = self._entry.context
         self._scene = mujoco.MjvScene(model, maxgeom=MAX_GEOM)
         for flag in (mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_SHADOW):
             self._scene.flags[flag] = False
@@ -154,5 +165,5 @@ class SceneRenderer:
     def close(self) -> None:
         """Give the render context back (kept for the next world with the same assets)."""
         if self._context is not None:
-            _SHARED.release(self._key)
+            _SHARED.release(self._entry)
             self._context = None

@@ -208,3 +208,35 @@ def test_a_random_table_keeps_the_scene_of_the_fixed_one():
             scenes[background] = (world.object_poses(), [o.rgba for o in world.objects], world.table_texture)
     assert np.allclose(scenes["fixed"][0], scenes["random"][0]) and scenes["fixed"][1] == scenes["random"][1]
     assert scenes["fixed"][2] is None and scenes["random"][2] is not None
+
+
+def test_worlds_share_a_render_context_only_when_their_assets_are_the_same():
+    """Block scenes on one table upload the same meshes and textures, so a world reuses a render
+    context; a random table's texture is its own, and so is its context, and its images."""
+    from kinet_manip.sim.render import render_assets, same_assets
+
+    config = WorldConfig(objects=3, cameras=("top",), image_size=64)
+    with PushWorld(config, seed=1) as a, PushWorld(config, seed=2) as b, \
+            PushWorld(WorldConfig(objects=3, cameras=("top",), image_size=64, background="random"), seed=1) as textured:
+        assert same_assets(render_assets(a.model), render_assets(b.model))
+        assert not same_assets(render_assets(a.model), render_assets(textured.model))
+        assert a._renderer._context is b._renderer._context
+        assert textured._renderer._context is not a._renderer._context
+        table = a.segmentation("top", show_robot=False) == 0
+        assert np.abs(a.render("top")[table].astype(int) - textured.render("top")[table].astype(int)).mean() > 10
+
+
+def test_idle_render_contexts_beyond_the_spare_are_freed_while_another_is_in_use():
+    from kinet_manip.sim import render
+
+    textured = [WorldConfig(objects=3, cameras=("top",), image_size=64, background="random")] * 4
+    with PushWorld(WorldConfig(objects=3, cameras=("top",), image_size=64), seed=1) as held:
+        textures = set()
+        for seed, config in enumerate(textured):
+            with PushWorld(config, seed=seed) as world:
+                textures.add(world.table_texture)
+                world.render("top")
+            assert [c.users for c in render._SHARED.contexts].count(0) <= render.SPARE_CONTEXTS
+        assert len(textures) > 1  # so that an idle context behind the held one was freed
+        assert held._renderer._context in [c.context for c in render._SHARED.contexts]
+        held.render("top")
