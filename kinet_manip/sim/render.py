@@ -7,8 +7,9 @@ same meshes and textures, so a new world reuses the context of one with the same
 (`render_assets`, compared array by array). robosuite's own offscreen renderer is never created: with a second renderer in the
 process, images came back wrong without an error.
 
-The arm and its mount are moved to a geom group that colour renders leave out: out of view at home,
-they would still cost about 60 ms a frame to draw.
+Scenes hold no visual meshes of the arm (sim/scene.py); its collision geoms, which enclose them, are
+moved to a geom group that only renders asked to show the arm draw: out of view at home, the arm
+would still cost time every frame to draw.
 """
 
 from __future__ import annotations
@@ -104,8 +105,7 @@ class SceneRenderer:
     """Renders named cameras at one size; colour without the arm, segmentation with or without."""
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int, robot_geoms: np.ndarray, object_of_geom: np.ndarray) -> None:
-        robot_visual = robot_geoms[model.geom_group[robot_geoms] == VISUAL_GROUP]
-        model.geom_group[robot_visual] = HIDDEN_ROBOT_GROUP
+        model.geom_group[robot_geoms] = HIDDEN_ROBOT_GROUP
         model.vis.quality.offsamples = 0
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)

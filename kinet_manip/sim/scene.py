@@ -38,6 +38,8 @@ ARM = "right"  # robosuite's name for a single arm
 ROBOT_IDN = 0
 GRIPPER_CLOSE_CALLS = 20  # robosuite's grippers move a fifth of the way per action; 20 calls saturate every one
 PARKED = (2.0, 2.0, 0.2)  # objects wait here, apart and off the table, until PushWorld places them
+ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")  # the arm, its gripper and its mount
+VISUAL_GROUP = "1"  # robosuite's group for geoms that are drawn and never collide
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,8 @@ def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: P
     mujoco_objects = [build_object(s, workdir) for s in objects]
     task = ManipulationTask(mujoco_arena=build_arena(table_texture), mujoco_robots=[robot], mujoco_objects=mujoco_objects)
     root = task.root
+    _drop_robot_visuals(root)
+    _drop_undrawn_assets(root)
     light_task(root)
     _exclude_contacts(root, spec.contact_excludes)
     _compensate_gravity(root, prefixes=(robot.naming_prefix, gripper.naming_prefix))
@@ -145,11 +149,45 @@ def arm_model(spec: RobotSpec) -> ArmModel:
         robot, _ = _placed_robot(spec)
         world = MujocoWorldBase()
         world.merge(robot)
+        _drop_robot_visuals(world.root)
         model = mujoco.MjModel.from_xml_string(ET.tostring(world.root, encoding="unicode"))
         ids = [model.joint(j).id for j in robot.joints]
         _ARM_MODELS[spec] = ArmModel(model, np.array(model.jnt_qposadr[ids]), np.array(model.jnt_dofadr[ids]),
                                      _arm_mass_matrix(model, robot.joints, np.array(robot.init_qpos, dtype=float)))
     return _ARM_MODELS[spec]
+
+
+def _drop_robot_visuals(root: ET.Element) -> None:
+    """Remove the robot's visual geoms and the meshes only they used. No image shows the arm (it is out
+    of view at every push boundary), yet parsing their 45 MB of OBJ files took 1.4 s of each process's
+    first scene and uploading them 0.6 s of its render context. Inertia comes from the collision geoms
+    and the bodies' own inertials (robosuite's inertiagrouprange is 0 0), so physics is unchanged."""
+    for body in root.iter("body"):
+        if (body.get("name") or "").startswith(ROBOT_BODY_PREFIXES):
+            for geom in body.findall("geom"):
+                if geom.get("group") == VISUAL_GROUP:
+                    body.remove(geom)
+    used = {geom.get("mesh") for geom in root.iter("geom")}
+    for asset in root.iter("asset"):
+        for mesh in asset.findall("mesh"):
+            if mesh.get("name") not in used:
+                asset.remove(mesh)
+
+
+def _drop_undrawn_assets(root: ET.Element) -> None:
+    """Remove materials no element uses and textures no kept material uses, the skybox's among them
+    (renders leave the skybox out): each texture is uploaded into every render context, and the
+    arena's unused table and sky textures were 9.6 of its 14 MB."""
+    used = {e.get("material") for e in root.iter() if e.get("material")}
+    for asset in root.iter("asset"):
+        for material in asset.findall("material"):
+            if material.get("name") not in used:
+                asset.remove(material)
+    textures = {e.get("texture") for e in root.iter() if e.tag != "texture" and e.get("texture")}
+    for asset in root.iter("asset"):
+        for texture in asset.findall("texture"):
+            if texture.get("name") not in textures:
+                asset.remove(texture)
 
 
 def _exclude_contacts(root: ET.Element, pairs: tuple[tuple[str, str], ...]) -> None:

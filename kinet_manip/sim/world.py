@@ -22,12 +22,11 @@ from kinet_manip.sim.cameras import camera_from_sim
 from kinet_manip.sim.objects import ObjectSpec, sample_blocks
 from kinet_manip.sim.render import SceneRenderer
 from kinet_manip.sim.robot import load_robot
-from kinet_manip.sim.scene import PARKED, Scene, build_scene
+from kinet_manip.sim.scene import PARKED, ROBOT_BODY_PREFIXES, Scene, build_scene
 from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION, TABLE_TOP_Z
 
 GRIPPER_CLOSING_TIME = 0.2  # s for the fingers to close from robosuite's open start (a compact pusher)
 MIN_GAP = 0.01  # free space kept between objects at placement (m)
-ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")
 GRIPPER_BODY_PREFIX = "gripper0_"
 
 
