@@ -12,6 +12,10 @@ import os
 # (OSMesa is not installed). A user's own choice wins.
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+# Mesa's software rasteriser (llvmpipe) splits each frame over worker threads; on 64 px frames the
+# hand-offs cost more than they save: 1.6 -> 1.0 ms a colour frame, 1.06 -> 0.79 ms a mask, on the calling thread
+# (bench/render_frame.py). Ignored by GPU drivers.
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 from kinet_manip.errors import (
     ArenaError,
