@@ -2,7 +2,9 @@
 
 The writer speaks the contract of `data/schema.py` in numpy terms (images as arrays, poses as
 position + quaternion) and does the Foxglove conversions; quaternions arrive in MuJoCo's (w, x, y, z)
-order and are written (x, y, z, w).
+order and are written (x, y, z, w). Files are written with Foxglove's own SDK (foxglove-sdk: its
+message types, protobuf encoding and MCAP writer run in Rust): four messages go out per control
+step, 216 a push, and mcap's Python writer with upb messages spent 20-35 us on each.
 """
 
 from __future__ import annotations
@@ -13,23 +15,38 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+import foxglove
 import numpy as np
-from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
-from google.protobuf.timestamp_pb2 import Timestamp
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import register_schema
+from foxglove import Channel, Context, Schema
+from foxglove.channels import (
+    CameraCalibrationChannel,
+    CompressedImageChannel,
+    FrameTransformsChannel,
+    PoseInFrameChannel,
+    RawImageChannel,
+)
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.messages import (
+    CameraCalibration,
+    CompressedImage,
+    FrameTransform,
+    FrameTransforms,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    RawImage,
+    Timestamp,
+    Vector3,
+)
 from PIL import Image
 
 from kinet_manip.data import schema as S
 from kinet_manip.runfolder import fsync_dir
+
+# compression_threads=0: compress on the writing thread (one core per worker); profile as before.
+WRITE_OPTIONS = dict(compression=MCAPCompression.Zstd, profile="", compression_threads=0)
+_TYPED_CHANNELS = {cls.__name__.removesuffix("Channel"): cls for cls in
+                   (CameraCalibrationChannel, CompressedImageChannel, FrameTransformsChannel, PoseInFrameChannel, RawImageChannel)}
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -45,25 +62,23 @@ def encode_png(rgb: np.ndarray) -> bytes:
 
 
 def _stamp(t_ns: int) -> Timestamp:
-    return Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
+    seconds, nanos = divmod(int(t_ns), 1_000_000_000)
+    return Timestamp(seconds, nanos)
 
 
-def _set_stamp(stamp: Timestamp, t_ns: int) -> None:
-    stamp.seconds, stamp.nanos = divmod(t_ns, 1_000_000_000)
+def _pose(pos: Sequence[float], quat_xyzw: Sequence[float]) -> tuple[Vector3, Quaternion]:
+    x, y, z = pos
+    qx, qy, qz, qw = quat_xyzw
+    return Vector3(x=x, y=y, z=z), Quaternion(x=qx, y=qy, z=qz, w=qw)
 
 
-def _present(*messages) -> None:
-    """Mark sub-messages as set even while all their fields are zero, as passing them to a constructor
-    does, so that a message filled in place serialises to the bytes of one built anew."""
-    for m in messages:
-        m.SetInParent()
-
-
-def _transform(stamp: Timestamp, parent: str, child: str, pos: Sequence[float], quat_xyzw: Sequence[float]) -> FrameTransform:
-    x, y, z = (float(v) for v in pos)
-    qx, qy, qz, qw = (float(v) for v in quat_xyzw)
-    return FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
-                          translation=Vector3(x=x, y=y, z=z), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+def _transforms(stamp: Timestamp, frames: Sequence[tuple[str, str, Sequence[float], Sequence[float]]]) -> FrameTransforms:
+    """(parent, child, position, xyzw quaternion), plain floats, all at `stamp`."""
+    out = []
+    for parent, child, pos, quat in frames:
+        translation, rotation = _pose(pos, quat)
+        out.append(FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child, translation=translation, rotation=rotation))
+    return FrameTransforms(transforms=out)
 
 
 class EpisodeWriter:
@@ -75,21 +90,14 @@ class EpisodeWriter:
         self.index = index
         self.final_path = self.out_dir / S.episode_name(index)
         self.partial_path = self.out_dir / S.partial_name(index)
-        self._channels: dict[str, int] = {}
-        self._json_schemas: dict[str, int] = {}
-        self._proto_schemas: dict[str, int] = {}
-        self.bytes_by_topic: dict[str, int] = {}
-        # Control-rate messages, filled in place each step: building their nested messages anew took
-        # two thirds of their logging time, for the same bytes.
-        self._pose = PoseInFrame(frame_id=S.WORLD_FRAME)
-        _present(self._pose.timestamp, self._pose.pose.position, self._pose.pose.orientation)
-        self._objects = FrameTransforms()
-        self._file = None
+        self._context = Context()  # this file's channels only: episodes written side by side stay apart
+        self._channels: dict[str, object] = {}
+        self._writer = None
         try:  # a Ctrl-C here comes before __enter__, so __exit__ would never remove the file
-            self._file = open(self.partial_path, "wb")
-            self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
-            self._writer.start(profile="", library=f"kinet_manip episode v{S.FORMAT_VERSION}")
-            self._writer.add_metadata(S.METADATA_NAME, self._metadata_record(metadata))
+            record = self._metadata_record(metadata)
+            self._writer = foxglove.open_mcap(self.partial_path, allow_overwrite=True, context=self._context,
+                                              writer_options=MCAPWriteOptions(**WRITE_OPTIONS))
+            self._writer.write_metadata(S.METADATA_NAME, record)
         except BaseException:
             self.discard()
             raise
@@ -102,37 +110,19 @@ class EpisodeWriter:
         return record
 
     # --- channels ------------------------------------------------------------------------------
-    def _channel(self, topic: str, schema_name: str, encoding: str) -> int:
+    def _log(self, topic: str, t_ns: int, message) -> None:
+        """A Foxglove message on its typed channel (opened on first use)."""
         channel = self._channels.get(topic)
-        if channel is not None:
-            return channel
-        if encoding == "json":
-            schema_id = self._json_schemas.get(schema_name)
-            if schema_id is None:
-                data = json.dumps(S.JSON_SCHEMAS[schema_name], sort_keys=True).encode()
-                schema_id = self._writer.register_schema(schema_name, SchemaEncoding.JSONSchema, data)
-                self._json_schemas[schema_name] = schema_id
-            message_encoding = MessageEncoding.JSON
-        else:
-            schema_id = self._proto_schemas.get(schema_name)
-            if schema_id is None:
-                schema_id = register_schema(self._writer, S.PROTOBUF_TYPES[schema_name])
-                self._proto_schemas[schema_name] = schema_id
-            message_encoding = MessageEncoding.Protobuf
-        channel = self._writer.register_channel(topic=topic, message_encoding=message_encoding, schema_id=schema_id)
-        self._channels[topic] = channel
-        return channel
-
-    def _write(self, topic: str, schema_name: str, encoding: str, t_ns: int, payload: bytes) -> None:
-        channel = self._channel(topic, schema_name, encoding)
-        self._writer.add_message(channel_id=channel, log_time=t_ns, publish_time=t_ns, data=payload)
-        self.bytes_by_topic[topic] = self.bytes_by_topic.get(topic, 0) + len(payload)
-
-    def _proto(self, topic: str, t_ns: int, message) -> None:
-        self._write(topic, type(message).DESCRIPTOR.full_name, "protobuf", t_ns, message.SerializeToString())
+        if channel is None:
+            channel = self._channels[topic] = _TYPED_CHANNELS[type(message).__name__](topic, context=self._context)
+        channel.log(message, log_time=t_ns)
 
     def _json(self, topic: str, schema_name: str, t_ns: int, payload: dict) -> None:
-        self._write(topic, schema_name, "json", t_ns, json.dumps(payload, separators=(",", ":")).encode())
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema = Schema(name=schema_name, encoding="jsonschema", data=json.dumps(S.JSON_SCHEMAS[schema_name], sort_keys=True).encode())
+            channel = self._channels[topic] = Channel(topic, message_encoding="json", schema=schema, context=self._context)
+        channel.log(json.dumps(payload, separators=(",", ":")).encode(), log_time=t_ns)
 
     # --- topics --------------------------------------------------------------------------------
     def calibration(self, t_ns: int, camera: str, calib: dict) -> None:
@@ -142,55 +132,39 @@ class EpisodeWriter:
             width=calib["width"],
             height=calib["height"],
             distortion_model=calib["distortion_model"],
-            D=calib["D"],
-            K=calib["K"],
-            R=calib["R"],
-            P=calib["P"],
+            D=[float(v) for v in calib["D"]],
+            K=[float(v) for v in calib["K"]],
+            R=[float(v) for v in calib["R"]],
+            P=[float(v) for v in calib["P"]],
         )
-        self._proto(S.calibration_topic(camera), t_ns, msg)
+        self._log(S.calibration_topic(camera), t_ns, msg)
 
     def image(self, t_ns: int, camera: str, rgb: np.ndarray, segmentation: np.ndarray) -> None:
         """The RGB frame (png) and its segmentation (mono8) at one push boundary."""
-        frame = S.camera_frame(camera)
-        self._proto(S.image_topic(camera), t_ns, CompressedImage(timestamp=_stamp(t_ns), frame_id=frame, data=encode_png(rgb), format="png"))
+        frame, stamp = S.camera_frame(camera), _stamp(t_ns)
+        self._log(S.image_topic(camera), t_ns, CompressedImage(timestamp=stamp, frame_id=frame, data=encode_png(rgb), format="png"))
         seg = np.ascontiguousarray(segmentation, dtype=np.uint8)
-        raw = RawImage(
-            timestamp=_stamp(t_ns), frame_id=frame, width=seg.shape[1], height=seg.shape[0], encoding="mono8", step=seg.shape[1], data=seg.tobytes()
-        )
-        self._proto(S.segmentation_topic(camera), t_ns, raw)
+        self._log(S.segmentation_topic(camera), t_ns, RawImage(timestamp=stamp, frame_id=frame, width=seg.shape[1], height=seg.shape[0],
+                                                        encoding="mono8", step=seg.shape[1], data=seg.tobytes()))
 
     def static_frames(self, t_ns: int, cameras: dict[str, tuple[np.ndarray, np.ndarray]], robot_base: tuple[np.ndarray, np.ndarray]) -> None:
         """/tf: world -> each camera's optical frame (position, xyzw) and world -> robot base (position, wxyz)."""
-        stamp = _stamp(t_ns)
-        transforms = [_transform(stamp, S.WORLD_FRAME, S.camera_frame(name), pos, q) for name, (pos, q) in cameras.items()]
-        transforms.append(_transform(stamp, S.WORLD_FRAME, S.ROBOT_BASE_FRAME, robot_base[0], wxyz_to_xyzw(robot_base[1])))
-        self._proto(S.TF_TOPIC, t_ns, FrameTransforms(transforms=transforms))
+        frames = [(S.WORLD_FRAME, S.camera_frame(name), np.asarray(pos, float).tolist(), np.asarray(q, float).tolist())
+                  for name, (pos, q) in cameras.items()]
+        frames.append((S.WORLD_FRAME, S.ROBOT_BASE_FRAME, np.asarray(robot_base[0], float).tolist(), wxyz_to_xyzw(robot_base[1]).tolist()))
+        self._log(S.TF_TOPIC, t_ns, _transforms(_stamp(t_ns), frames))
 
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
         """/objects: (N, 7) positions and wxyz quaternions."""
         rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()  # plain floats, once
-        msg = self._objects
-        while len(msg.transforms) < len(rows):
-            tr = msg.transforms.add(parent_frame_id=S.WORLD_FRAME, child_frame_id=S.object_frame(len(msg.transforms)))
-            _present(tr.timestamp, tr.translation, tr.rotation)
-        del msg.transforms[len(rows):]
-        for tr, (x, y, z, qx, qy, qz, qw) in zip(msg.transforms, rows):
-            _set_stamp(tr.timestamp, t_ns)
-            p, q = tr.translation, tr.rotation
-            p.x, p.y, p.z = x, y, z
-            q.x, q.y, q.z, q.w = qx, qy, qz, qw
-        self._proto(S.OBJECTS_TOPIC, t_ns, msg)
+        self._log(S.OBJECTS_TOPIC, t_ns, _transforms(_stamp(t_ns), [(S.WORLD_FRAME, S.object_frame(i), r[:3], r[3:]) for i, r in enumerate(rows)]))
 
     def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None:
         """/robot/ee_pose (grip site) and /robot/ee_target (where the IK aimed it; orientation as the pose's)."""
-        msg = self._pose
-        _set_stamp(msg.timestamp, t_ns)
-        q = msg.pose.orientation
-        q.x, q.y, q.z, q.w = wxyz_to_xyzw(quat_wxyz).tolist()
-        p = msg.pose.position
+        stamp, quat = _stamp(t_ns), wxyz_to_xyzw(quat_wxyz).tolist()
         for topic, xyz in ((S.EE_POSE_TOPIC, pos), (S.EE_TARGET_TOPIC, target)):
-            p.x, p.y, p.z = np.asarray(xyz, dtype=float).tolist()
-            self._proto(topic, t_ns, msg)
+            position, orientation = _pose(np.asarray(xyz, dtype=float).tolist(), quat)
+            self._log(topic, t_ns, PoseInFrame(timestamp=stamp, frame_id=S.WORLD_FRAME, pose=Pose(position=position, orientation=orientation)))
 
     def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None:
         payload = {
@@ -210,12 +184,10 @@ class EpisodeWriter:
 
     def goal(self, t_ns: int, camera: str, rgb: np.ndarray, poses: np.ndarray) -> None:
         """A planning episode's goal: the image the planner sees, and the object poses (N, 7, wxyz) behind it."""
-        frame = S.camera_frame(camera)
-        self._proto(S.GOAL_IMAGE_TOPIC, t_ns, CompressedImage(timestamp=_stamp(t_ns), frame_id=frame, data=encode_png(rgb), format="png"))
-        quats = wxyz_to_xyzw(poses[:, 3:7])
         stamp = _stamp(t_ns)
-        transforms = [_transform(stamp, S.WORLD_FRAME, S.goal_object_frame(i), p[:3], q) for i, (p, q) in enumerate(zip(poses, quats))]
-        self._proto(S.GOAL_OBJECTS_TOPIC, t_ns, FrameTransforms(transforms=transforms))
+        self._log(S.GOAL_IMAGE_TOPIC, t_ns, CompressedImage(timestamp=stamp, frame_id=S.camera_frame(camera), data=encode_png(rgb), format="png"))
+        rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()
+        self._log(S.GOAL_OBJECTS_TOPIC, t_ns, _transforms(stamp, [(S.WORLD_FRAME, S.goal_object_frame(i), r[:3], r[3:]) for i, r in enumerate(rows)]))
 
     def plan_step(self, t_ns: int, record: dict) -> None:
         """/planning/step: one decision, in the layout of schema.PLAN_STEP_SCHEMA."""
@@ -227,17 +199,18 @@ class EpisodeWriter:
     # --- lifecycle -----------------------------------------------------------------------------
     def finish(self) -> Path:
         """Write the summary, fsync, rename to the final name, fsync the folder; returns the path."""
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
+        self._writer.close()
+        self._writer = None
+        with open(self.partial_path, "rb+") as f:
+            os.fsync(f.fileno())
         os.replace(self.partial_path, self.final_path)
         fsync_dir(self.out_dir)
         return self.final_path
 
     def discard(self) -> None:
-        if self._file is not None and not self._file.closed:
-            self._file.close()
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
         self.partial_path.unlink(missing_ok=True)
 
     def __enter__(self) -> EpisodeWriter:
@@ -248,4 +221,3 @@ class EpisodeWriter:
             self.finish()
         else:
             self.discard()
-

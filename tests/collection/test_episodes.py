@@ -290,9 +290,10 @@ def test_replay_of_ten_episodes_lists_each_once(episodes, tmp_path, capsys):
         assert out.count(S.episode_name(i)) == 1, (i, out)
 
 
-def test_control_rate_messages_filled_in_place_match_messages_built_anew(tmp_path):
-    """The writer reuses its /objects and /robot/ee_* messages from step to step; each must serialise to
-    the bytes of a message built from scratch, zeros (which proto3 leaves out) and shrinking counts included."""
+def test_control_rate_messages_carry_the_bytes_protobuf_writes(tmp_path):
+    """The writer's /objects and /robot/ee_* messages (encoded by foxglove-sdk) are the bytes that
+    Foxglove's protobuf classes serialise for the same values, zeros (which proto3 leaves out) and
+    changing transform counts included."""
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
     from foxglove_schemas_protobuf.Pose_pb2 import Pose
