@@ -1,15 +1,14 @@
 """Offscreen rendering with MuJoCo's own calls: colour images and segmentation masks.
 
 One GL context per process, and one MuJoCo render context (meshes and textures on the GPU, or in
-software GL here) per set of assets: uploading the arm's meshes (370,000 vertices for the Sawyer)
-took 0.6 s, most of building a world, and every world of a block collection on one table has the
-same meshes and textures, so a new world reuses the context of one with the same assets
-(`render_assets`, compared array by array). robosuite's own offscreen renderer is never created: with a second renderer in the
+software GL here) per set of assets: making one for a block scene (3.8 MB of textures) takes about
+0.12 s, and every world of a block collection on one table has the same meshes and textures, so a
+new world reuses the context of one with the same assets (`render_assets`, compared array by array). robosuite's own offscreen renderer is never created: with a second renderer in the
 process, images came back wrong without an error.
 
-Scenes hold no visual meshes of the arm (sim/scene.py); its collision geoms, which enclose them, are
-moved to a geom group that only renders asked to show the arm draw: out of view at home, the arm
-would still cost time every frame to draw.
+Scenes hold no visual meshes of the arm (sim/scene.py); its collision geoms are moved to a geom
+group that only renders asked to show the arm draw: out of view at home, the arm would still cost
+time every frame to draw.
 """
 
 from __future__ import annotations
@@ -45,8 +44,7 @@ def render_assets(model: mujoco.MjModel) -> dict[str, np.ndarray]:
 
 
 def same_assets(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
-    """Whether one render context serves both (exact comparison: about 20 ms for the Sawyer's 35 MB,
-    where hashing them took 60 ms of every world's build)."""
+    """Whether one render context serves both (an exact comparison, cheaper than hashing the arrays)."""
     return a.keys() == b.keys() and all(x.shape == b[k].shape and np.array_equal(x, b[k]) for k, x in a.items())
 
 
