@@ -1,7 +1,9 @@
 """Executed pushes per second of one worker (3 blocks, both cameras at 64x64) against the floor.
 
-The floor, measured in the same run on the same model: the same number of physics steps in one raw
-mujoco.mj_step call, plus one raw render per camera per push. The ratio is what matters (this
+The floor, measured in the same run on the same model, straight after each push (this machine's speed
+drifts within a run): as many physics steps as the push took in one raw mujoco.mj_step call, from the
+scene at rest, plus one raw render per camera. ratio_to_floor is total time over total floor;
+median_push_ratio the median of the pushes' own ratios. The ratio is what matters (this
 machine is shared and noisy); targets: ratio <= 2 (aim 1.5) and >= 8 pushes/s.
 
     .venv/bin/python bench/push_throughput.py [--pushes 30] [--seed 0] [--robot sawyer|panda] [--json out.json]
@@ -37,10 +39,10 @@ def measure(pushes: int = 30, seed: int = 0, robot: str = "sawyer") -> dict:
             pusher.push(policy.sample(rng, world.objects, world.object_poses()))
         except PushRejected:
             pass
-        plan_s = exec_s = render_s = 0.0
+        plan_s = exec_s = render_s = floor_physics = floor_render = 0.0
         substeps = executed = rejected = 0
-        medians, maxima = [], []
-        t_all = time.perf_counter()
+        medians, maxima, ratios = [], [], []
+        floor_data = mujoco.MjData(world.model)
         for _ in range(pushes):
             t0 = time.perf_counter()
             try:
@@ -55,29 +57,27 @@ def measure(pushes: int = 30, seed: int = 0, robot: str = "sawyer") -> dict:
             for cam in world.cameras:
                 world.render(cam)
             t3 = time.perf_counter()
+            # This push's floor, straight after it (the machine's speed drifts within a run): as many
+            # raw physics steps in one call from the scene at rest, and one raw render per camera.
+            steps = len(plan.arm_targets) * world.control_substeps
+            floor_data.qpos[:], floor_data.qvel[:], floor_data.ctrl[:] = world.data.qpos, 0.0, world.data.ctrl
+            t4 = time.perf_counter()
+            mujoco.mj_step(world.model, floor_data, steps)
+            t5 = time.perf_counter()
+            for cam in world.cameras:
+                world._renderer.rgb(floor_data, cam)
+            t6 = time.perf_counter()
             plan_s, exec_s, render_s = plan_s + t1 - t0, exec_s + t2 - t1, render_s + t3 - t2
-            substeps += len(plan.arm_targets) * world.control_substeps
+            floor_physics, floor_render = floor_physics + t5 - t4, floor_render + t6 - t5
+            ratios.append((t3 - t0) / (t6 - t4))
+            substeps += steps
             executed += 1
             track = result.tracking_mm()
             medians.append(track["median"])
             maxima.append(track["max"])
-        total = time.perf_counter() - t_all
+        total = plan_s + exec_s + render_s  # rejected pushes cost their planning time, counted here
 
-        # Floor: raw physics for the same number of steps in one call, one raw render per camera per push.
-        model = world.model
-        data = mujoco.MjData(model)
-        data.qpos[:] = world.data.qpos
-        data.ctrl[:] = world.data.ctrl
-        t0 = time.perf_counter()
-        mujoco.mj_step(model, data, substeps)
-        floor_physics = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for _ in range(executed):
-            for cam in world.cameras:
-                world._renderer.rgb(data, cam)
-        floor_render = time.perf_counter() - t0
-
-    per_push = total / max(executed, 1)  # rejected pushes cost their planning time, counted here
+    per_push = total / max(executed, 1)
     floor = (floor_physics + floor_render) / max(executed, 1)
     out = {
         "robot": robot,
@@ -88,6 +88,7 @@ def measure(pushes: int = 30, seed: int = 0, robot: str = "sawyer") -> dict:
         "ms_per_push": per_push * 1e3,
         "floor_ms_per_push": floor * 1e3,
         "ratio_to_floor": per_push / floor,
+        "median_push_ratio": float(np.median(ratios)),
         "plan_ms": plan_s / pushes * 1e3,
         "execute_ms": exec_s / max(executed, 1) * 1e3,
         "render_ms": render_s / max(executed, 1) * 1e3,

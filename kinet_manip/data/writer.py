@@ -43,7 +43,7 @@ from PIL import Image
 from kinet_manip.data import schema as S
 from kinet_manip.runfolder import fsync_dir
 
-# compression_threads=0: compress on the writing thread (one core per worker); profile as before.
+# zstd chunks with CRCs (the SDK's defaults), compressed on the writing thread: a worker is one core.
 WRITE_OPTIONS = dict(compression=MCAPCompression.Zstd, profile="", compression_threads=0)
 _TYPED_CHANNELS = {cls.__name__.removesuffix("Channel"): cls for cls in
                    (CameraCalibrationChannel, CompressedImageChannel, FrameTransformsChannel, PoseInFrameChannel, RawImageChannel)}

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from conftest import ARMS
+from conftest import ARM_PARAMS, ARMS
 
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
@@ -240,3 +240,44 @@ def test_idle_render_contexts_beyond_the_spare_are_freed_while_another_is_in_use
         assert len(textures) > 1  # so that an idle context behind the held one was freed
         assert held._renderer._context in [c.context for c in render._SHARED.contexts]
         held.render("top")
+
+
+@pytest.mark.parametrize("robot", ARM_PARAMS)
+def test_scenes_leave_out_what_nothing_draws_and_keep_the_arm_s_inertia(robot):
+    """No visual mesh of the arm, no mesh, material or texture that no geom uses; the arm's bodies
+    weigh exactly what robosuite's full model of them weighs."""
+    import xml.etree.ElementTree as ET
+
+    from robosuite.models.world import MujocoWorldBase
+
+    from kinet_manip.sim.robot import load_robot
+    from kinet_manip.sim.scene import _placed_robot
+
+    with PushWorld(WorldConfig(objects=3, image_size=64, robot=robot, background="random"), seed=2) as world:
+        m = world.model
+        meshes = set(m.geom_dataid[m.geom_type == mujoco.mjtGeom.mjGEOM_MESH].tolist())
+        assert meshes == set(range(m.nmesh))
+        materials = set(m.geom_matid.tolist()) - {-1}
+        assert materials == set(range(m.nmat))
+        assert {int(t) for mat in materials for t in m.mat_texid[mat] if t >= 0} == set(range(m.ntex))
+        full_world = MujocoWorldBase()
+        full_world.merge(_placed_robot(load_robot(robot))[0])
+        full = mujoco.MjModel.from_xml_string(ET.tostring(full_world.root, encoding="unicode"))
+        assert full.nmesh > m.nmesh
+        assert len(world.robot_geoms) == np.count_nonzero(full.geom_group != 1)  # its collision geoms only
+        bodies = [full.body(i).name for i in range(1, full.nbody)]
+        for field in ("body_mass", "body_inertia", "body_ipos", "body_iquat"):
+            np.testing.assert_array_equal([getattr(full, field)[full.body(b).id] for b in bodies],
+                                          [getattr(m, field)[m.body(b).id] for b in bodies], err_msg=field)
+
+
+def test_mesa_renders_on_the_calling_thread_unless_the_user_chose():
+    import os
+    import subprocess
+    import sys
+
+    code = "import os, kinet_manip; print(os.environ['LP_NUM_THREADS'])"
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip() == "0"
+    env["LP_NUM_THREADS"] = "3"
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip() == "3"
