@@ -4,7 +4,7 @@ The writer speaks the contract of `data/schema.py` in numpy terms (images as arr
 position + quaternion) and does the Foxglove conversions; quaternions arrive in MuJoCo's (w, x, y, z)
 order and are written (x, y, z, w). Files are written with Foxglove's own SDK (foxglove-sdk: its
 message types, protobuf encoding and MCAP writer run in Rust): four messages go out per control
-step, 216 a push, and mcap's Python writer with upb messages spent 20-35 us on each.
+step, 216 a push, and mcap's Python writer cost about 5 us a message before any encoding.
 """
 
 from __future__ import annotations
