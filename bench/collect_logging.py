@@ -6,8 +6,8 @@
 Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
 NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
 pushes/s of each is collection's rate on one core, each episode's world built as collect builds it.
-Interleaved with those, bench/push_throughput.py's pushes on one world (the same 3 blocks and cameras),
-the rate collection with logging is held to (target: within 10%). Workers: whole collect commands (process start
+Interleaved with those, bench/push_throughput.py's push loop on each episode's own world and pushes
+(the same seeds, so the same physics), the rate collection with logging is held to (target: within 10%). Workers: whole collect commands (process start
 included) of --worker-episodes x --pushes pushes into fresh folders with 1 and 2 worker processes; the
 1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores).
 """
@@ -26,7 +26,7 @@ import numpy as np
 from push_throughput import measure as push_rate  # bench/ is this script's folder
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
-from kinet_manip.collection.episode import NullSink, record_episode, write_episode
+from kinet_manip.collection.episode import NullSink, episode_seed, record_episode, write_episode
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.data import schema as S
@@ -35,8 +35,8 @@ from kinet_manip.data.reader import read_raw
 
 
 def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
-    """Per episode, back to back: the push loop for as many pushes, the episode into a NullSink and into
-    MCAP (those two in alternating order). Ratios are taken within each triple and their median reported,
+    """Per episode, back to back: the push loop on the episode's own world and pushes (its seeds), the
+    episode into a NullSink and into MCAP (those two in alternating order). Ratios are taken within each triple and their median reported,
     since this machine's speed drifts by more than the effects measured."""
     record_episode(config, 0, lambda meta: NullSink())  # first calls and imports out of the timings
     null, logged, pushed = [], [], []
@@ -44,7 +44,8 @@ def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
         out = tmp / f"overhead_{r}"
         out.mkdir(exist_ok=True)
         for i in range(config.episodes):
-            pushed.append(config.pushes / push_rate(config.pushes, seed=r * config.episodes + i)["pushes_per_s"])
+            seed = episode_seed(config.seed, i)  # the episode's own world and pushes, with no episode around them
+            pushed.append(config.pushes / push_rate(config.pushes, seed=seed, policy_seed=[seed, 2], warm_up=False)["pushes_per_s"])
             for which in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
                 t0 = time.perf_counter()
                 if which == 0:

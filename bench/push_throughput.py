@@ -29,16 +29,19 @@ from kinet_manip.errors import PushRejected  # noqa: E402
 from kinet_manip.sim.world import PushWorld  # noqa: E402
 
 
-def measure(pushes: int = 30, seed: int = 0, robot: str = "sawyer") -> dict:
-    """One worker's pushes on one world, timed by part, and the floor measured in the same call."""
+def measure(pushes: int = 30, seed: int = 0, robot: str = "sawyer", policy_seed=None, warm_up: bool = True) -> dict:
+    """One worker's pushes on one world, timed by part, and the floor measured in the same call.
+    policy_seed: the push policy's seed (default `seed`); bench/collect_logging.py passes an episode's
+    world and policy seeds, without the warm-up push, to time the very pushes of that episode."""
     with PushWorld(WorldConfig(objects=3, cameras=("top", "angled"), image_size=64, robot=robot), seed=seed) as world:
         pusher = Pusher(world)
         pusher.reset()
-        policy, rng = RandomPushPolicy(), np.random.default_rng(seed)
-        try:  # warm-up: the first push pays for first calls (mink's solver set-up, lazy imports)
-            pusher.push(policy.sample(rng, world.objects, world.object_poses()))
-        except PushRejected:
-            pass
+        policy, rng = RandomPushPolicy(), np.random.default_rng(seed if policy_seed is None else policy_seed)
+        if warm_up:  # the first push pays for first calls (mink's solver set-up, lazy imports)
+            try:
+                pusher.push(policy.sample(rng, world.objects, world.object_poses()))
+            except PushRejected:
+                pass
         plan_s = exec_s = render_s = floor_physics = floor_render = 0.0
         substeps = executed = rejected = 0
         medians, maxima, ratios = [], [], []
