@@ -40,7 +40,7 @@ def main() -> None:
         start = iks["full scene"].site_position()
         k = np.arange(args.steps)[:, None]
         targets = start + 0.1 * np.hstack([np.sin(k / 10), np.cos(k / 13) - 1, -0.5 * np.sin(k / 7)])
-        print(f"| model | nv | ms per IK step |\n|---|---|---|")
+        print("| model | nv | ms per IK step |\n|---|---|---|")
         reached = {}
         for name, ik in iks.items():
             for target in targets[:20]:  # first calls out of the timing
