@@ -17,6 +17,7 @@ from pathlib import Path
 
 import foxglove
 import numpy as np
+import orjson
 from foxglove import Channel, Context, Schema
 from foxglove.channels import (
     CameraCalibrationChannel,
@@ -117,12 +118,13 @@ class EpisodeWriter:
             channel = self._channels[topic] = _TYPED_CHANNELS[type(message).__name__](topic, context=self._context)
         channel.log(message, log_time=t_ns)
 
-    def _json(self, topic: str, schema_name: str, t_ns: int, payload: dict) -> None:
+    def _json(self, topic: str, schema_name: str, t_ns: int, payload: dict | bytes) -> None:
         channel = self._channels.get(topic)
         if channel is None:
             schema = Schema(name=schema_name, encoding="jsonschema", data=json.dumps(S.JSON_SCHEMAS[schema_name], sort_keys=True).encode())
             channel = self._channels[topic] = Channel(topic, message_encoding="json", schema=schema, context=self._context)
-        channel.log(json.dumps(payload, separators=(",", ":")).encode(), log_time=t_ns)
+        data = payload if isinstance(payload, bytes) else json.dumps(payload, separators=(",", ":")).encode()
+        channel.log(data, log_time=t_ns)
 
     # --- topics --------------------------------------------------------------------------------
     def calibration(self, t_ns: int, camera: str, calib: dict) -> None:
@@ -167,13 +169,16 @@ class EpisodeWriter:
             self._log(topic, t_ns, PoseInFrame(timestamp=stamp, frame_id=S.WORLD_FRAME, pose=Pose(position=position, orientation=orientation)))
 
     def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None:
+        """/robot/joint_states, JSON printed by orjson: `json.dumps` spent 17 us of a message printing its 21
+        floats, the largest cost of the control-rate topics. The same numbers come back (shortest
+        round-trip form); a non-finite value is written as null, since JSON has no NaN."""
         payload = {
             "name": list(names),
-            "position": np.asarray(position, dtype=float).tolist(),
-            "velocity": np.asarray(velocity, dtype=float).tolist(),
-            "target": np.asarray(target, dtype=float).tolist(),
+            "position": np.ascontiguousarray(position, dtype=float),
+            "velocity": np.ascontiguousarray(velocity, dtype=float),
+            "target": np.ascontiguousarray(target, dtype=float),
         }
-        self._json(S.JOINT_STATES_TOPIC, S.JOINT_STATES_SCHEMA_NAME, t_ns, payload)
+        self._json(S.JOINT_STATES_TOPIC, S.JOINT_STATES_SCHEMA_NAME, t_ns, orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY))
 
     def push(self, t_ns: int, record: dict) -> None:
         """/push: one attempt, in the layout of schema.PUSH_SCHEMA."""

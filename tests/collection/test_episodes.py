@@ -332,3 +332,22 @@ def test_control_rate_messages_carry_the_bytes_protobuf_writes(tmp_path):
         for _, channel, message in make_reader(f).iter_messages(topics=list(expected)):
             written[channel.topic].append(message.data)
     assert written == expected
+
+
+def test_joint_states_read_back_exactly_and_non_finite_values_as_nan(tmp_path):
+    """JSON has no NaN: a non-finite joint value is written as null and read back as NaN; every finite
+    value comes back to the last bit, whatever its size."""
+    rng = np.random.default_rng(3)
+    position = rng.normal(size=7) * 10.0 ** rng.integers(-12, 12, size=7)
+    velocity = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 5e-324, 1.7976931348623157e308])
+    target = rng.normal(size=(7, 2))[:, 0]  # a strided column
+    names = [f"j{i}" for i in range(7)]
+    with EpisodeWriter(tmp_path, 0, {}) as writer:
+        writer.joints(1_000, names, position, velocity, target)
+    messages = [m for m in read_raw(tmp_path / S.episode_name(0)).messages if m.topic == S.JOINT_STATES_TOPIC]
+    record = json.loads(messages[0].data)
+    assert record["name"] == names and record["velocity"][:3] == [None, None, None]
+    np.testing.assert_array_equal(np.array(record["position"], dtype=float), position)
+    np.testing.assert_array_equal(np.array(record["velocity"], dtype=float), [np.nan, np.nan, np.nan, *velocity[3:]])
+    assert np.signbit(np.array(record["velocity"], dtype=float)[4])
+    np.testing.assert_array_equal(np.array(record["target"], dtype=float), target)
