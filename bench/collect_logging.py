@@ -84,8 +84,8 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
                            check=True, capture_output=True)
             elapsed = time.perf_counter() - t0
             rates[n].append(sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]) / elapsed)
-    ratio = float(np.median(np.array(rates[2]) / np.array(rates[1])))
-    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": ratio}
+    pairs = np.array(rates[2]) / np.array(rates[1])
+    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": float(np.median(pairs)), "pairs": pairs.tolist()}
 
 
 def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
@@ -164,6 +164,7 @@ def main() -> None:
     print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
     print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 1 worker | {w[1]:.2f} pushes/s |")
     print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of adjacent pairs) |")
+    print(f"| the adjacent pairs, 2 workers against 1 | {', '.join(f'{r:.2f}x' for r in w['pairs'])} |")
 
 
 if __name__ == "__main__":
