@@ -4,7 +4,7 @@ The writer speaks the contract of `data/schema.py` in numpy terms (images as arr
 position + quaternion) and does the Foxglove conversions; quaternions arrive in MuJoCo's (w, x, y, z)
 order and are written (x, y, z, w). Files are written with Foxglove's own SDK (foxglove-sdk: its
 message types, protobuf encoding and MCAP writer run in Rust): four messages go out per control
-step, 216 a push, and mcap's Python writer cost about 5 us a message before any encoding.
+step, 216 a push, and mcap's Python writer was most of their cost (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -169,9 +169,9 @@ class EpisodeWriter:
             self._log(topic, t_ns, PoseInFrame(timestamp=stamp, frame_id=S.WORLD_FRAME, pose=Pose(position=position, orientation=orientation)))
 
     def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None:
-        """/robot/joint_states, JSON printed by orjson: `json.dumps` spent 17 us of a message printing its 21
-        floats, the largest cost of the control-rate topics. The same numbers come back (shortest
-        round-trip form); a non-finite value is written as null, since JSON has no NaN."""
+        """/robot/joint_states, JSON printed by orjson: `json.dumps` spent most of the message's time
+        printing its 21 floats, the largest cost of the control-rate topics. The same numbers come
+        back (shortest round-trip form); a non-finite value is written as null, since JSON has no NaN."""
         payload = {
             "name": list(names),
             "position": np.ascontiguousarray(position, dtype=float),
