@@ -64,11 +64,11 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(reference, tmp_path):
     )
     try:
         deadline = time.monotonic() + 180
-        # Kill while episode 1 is being written: its .partial file exists, episode 0 is final.
+        # Kill while episode 1 is being written: its .partial file exists, episode 0 is final. Kill at
+        # once: a two-push episode takes about 0.2 s, and one that finished would leave nothing to test.
         while not (out / S.partial_name(1)).exists():
             assert proc.poll() is None and time.monotonic() < deadline, "collect ended before episode 1 started"
-            time.sleep(0.02)
-        time.sleep(0.3)
+            time.sleep(0.005)
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
