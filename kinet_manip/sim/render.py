@@ -104,9 +104,11 @@ class SceneRenderer:
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int, robot_geoms: np.ndarray, object_of_geom: np.ndarray) -> None:
         model.geom_group[robot_geoms] = HIDDEN_ROBOT_GROUP
+        # The context's buffers only as large as what is drawn: no multisampling, no shadow map (renders
+        # leave shadows out; MuJoCo's default map is 4096 x 4096), an offscreen buffer of the image's size.
         model.vis.quality.offsamples = 0
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        model.vis.quality.shadowsize = 0
+        model.vis.global_.offwidth, model.vis.global_.offheight = width, height
         self._model = model
         self._entry = _SHARED.acquire(model)
         self._context = self._entry.context
