@@ -12,7 +12,7 @@ from __future__ import annotations
 import io
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import foxglove
@@ -80,6 +80,12 @@ def _transforms(stamp: Timestamp, frames: Sequence[tuple[str, str, Sequence[floa
         translation, rotation = _pose(pos, quat)
         out.append(FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child, translation=translation, rotation=rotation))
     return FrameTransforms(transforms=out)
+
+
+def _world_transforms(stamp: Timestamp, poses: np.ndarray, child: Callable[[int], str]) -> FrameTransforms:
+    """world -> child(i) for each row i of (N, 7) positions and wxyz quaternions."""
+    rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()  # plain floats, once
+    return _transforms(stamp, [(S.WORLD_FRAME, child(i), r[:3], r[3:]) for i, r in enumerate(rows)])
 
 
 class EpisodeWriter:
@@ -158,8 +164,7 @@ class EpisodeWriter:
 
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
         """/objects: (N, 7) positions and wxyz quaternions."""
-        rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()  # plain floats, once
-        self._log(S.OBJECTS_TOPIC, t_ns, _transforms(_stamp(t_ns), [(S.WORLD_FRAME, S.object_frame(i), r[:3], r[3:]) for i, r in enumerate(rows)]))
+        self._log(S.OBJECTS_TOPIC, t_ns, _world_transforms(_stamp(t_ns), poses, S.object_frame))
 
     def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None:
         """/robot/ee_pose (grip site) and /robot/ee_target (where the IK aimed it; orientation as the pose's)."""
@@ -191,8 +196,7 @@ class EpisodeWriter:
         """A planning episode's goal: the image the planner sees, and the object poses (N, 7, wxyz) behind it."""
         stamp = _stamp(t_ns)
         self._log(S.GOAL_IMAGE_TOPIC, t_ns, CompressedImage(timestamp=stamp, frame_id=S.camera_frame(camera), data=encode_png(rgb), format="png"))
-        rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()
-        self._log(S.GOAL_OBJECTS_TOPIC, t_ns, _transforms(stamp, [(S.WORLD_FRAME, S.goal_object_frame(i), r[:3], r[3:]) for i, r in enumerate(rows)]))
+        self._log(S.GOAL_OBJECTS_TOPIC, t_ns, _world_transforms(stamp, poses, S.goal_object_frame))
 
     def plan_step(self, t_ns: int, record: dict) -> None:
         """/planning/step: one decision, in the layout of schema.PLAN_STEP_SCHEMA."""
