@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-VISUAL_GROUP = 1
+VISUAL_GROUP = 1  # robosuite's group for geoms that are drawn and never collide
 HIDDEN_ROBOT_GROUP = 4
 ROBOT_LABEL = 255  # segmentation value of robot pixels; 0 is background, i + 1 is object_i
 MAX_GEOM = 10000

@@ -31,6 +31,7 @@ from robosuite.models.world import MujocoWorldBase
 from kinet_manip.sim.arena import build_arena, light_task
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.objects import ObjectSpec
+from kinet_manip.sim.render import VISUAL_GROUP
 from kinet_manip.sim.robot import RobotSpec
 from kinet_manip.sim.workspace import TABLE_FULL_SIZE
 
@@ -39,7 +40,6 @@ ROBOT_IDN = 0
 GRIPPER_CLOSE_CALLS = 20  # robosuite's grippers move a fifth of the way per action; 20 calls saturate every one
 PARKED = (2.0, 2.0, 0.2)  # objects wait here, apart and off the table, until PushWorld places them
 ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")  # the arm, its gripper and its mount
-VISUAL_GROUP = "1"  # robosuite's group for geoms that are drawn and never collide
 
 
 @dataclass(frozen=True)
@@ -165,29 +165,25 @@ def _drop_robot_visuals(root: ET.Element) -> None:
     for body in root.iter("body"):
         if (body.get("name") or "").startswith(ROBOT_BODY_PREFIXES):
             for geom in body.findall("geom"):
-                if geom.get("group") == VISUAL_GROUP:
+                if geom.get("group") == str(VISUAL_GROUP):
                     body.remove(geom)
-    used = {geom.get("mesh") for geom in root.iter("geom")}
-    for asset in root.iter("asset"):
-        for mesh in asset.findall("mesh"):
-            if mesh.get("name") not in used:
-                asset.remove(mesh)
+    _remove_unused(root, "mesh", {geom.get("mesh") for geom in root.iter("geom")})
 
 
 def _drop_undrawn_assets(root: ET.Element) -> None:
     """Remove materials no element uses and textures no kept material uses, the skybox's among them
     (renders leave the skybox out): each texture is uploaded into every render context, and the
     arena's unused table and sky textures were 9.6 of its 14 MB."""
-    used = {e.get("material") for e in root.iter() if e.get("material")}
+    _remove_unused(root, "material", {e.get("material") for e in root.iter() if e.get("material")})
+    _remove_unused(root, "texture", {e.get("texture") for e in root.iter() if e.tag != "texture" and e.get("texture")})
+
+
+def _remove_unused(root: ET.Element, tag: str, used: set[str | None]) -> None:
+    """Remove every <asset> child `tag` whose name is not in `used`."""
     for asset in root.iter("asset"):
-        for material in asset.findall("material"):
-            if material.get("name") not in used:
-                asset.remove(material)
-    textures = {e.get("texture") for e in root.iter() if e.tag != "texture" and e.get("texture")}
-    for asset in root.iter("asset"):
-        for texture in asset.findall("texture"):
-            if texture.get("name") not in textures:
-                asset.remove(texture)
+        for element in asset.findall(tag):
+            if element.get("name") not in used:
+                asset.remove(element)
 
 
 def _exclude_contacts(root: ET.Element, pairs: tuple[tuple[str, str], ...]) -> None:
