@@ -38,6 +38,9 @@ class PushRejected(KinetError):
         self.reason = reason
         self.detail = detail
 
+    def __reduce__(self):  # rebuilt from its arguments when it crosses processes (workers, Ray)
+        return type(self), (self.reason, self.detail)
+
 
 class EpisodeError(KinetError):
     """An episode file cannot be read; ``path`` names it and the message says what is wrong."""
@@ -46,6 +49,9 @@ class EpisodeError(KinetError):
         super().__init__(f"{path}: {detail}")
         self.path = path
         self.detail = detail
+
+    def __reduce__(self):  # rebuilt from its arguments when it crosses processes (workers, Ray)
+        return type(self), (self.path, self.detail)
 
 
 class TruncatedEpisode(EpisodeError):

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-import mujoco
 import numpy as np
 
 from kinet_manip.collection.config import CollectConfig
@@ -76,6 +75,7 @@ def episode_object_count(config: CollectConfig, seed: int) -> int:
 def _versions() -> dict:
     from importlib.metadata import version
 
+    import mujoco
     import robosuite
 
     import kinet_manip
@@ -84,6 +84,8 @@ def _versions() -> dict:
 
 
 def _mat_to_wxyz(mats: np.ndarray) -> np.ndarray:
+    import mujoco
+
     out = np.empty((len(mats), 4))
     for k, m in enumerate(mats):
         mujoco.mju_mat2Quat(out[k], np.ascontiguousarray(m, dtype=float).reshape(9))

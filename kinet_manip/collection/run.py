@@ -6,15 +6,12 @@ any moment loses at most the episodes in progress; their .partial files are remo
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-import threading
-import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from kinet_manip.collection.episode import EpisodeStats, episode_seed, write_episode
+from kinet_manip.collection.local_pool import run_local
 from kinet_manip.collection.progress import Progress
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.settings import differences
@@ -66,8 +63,8 @@ def _adopt_finished(out: Path, index: DatasetIndex) -> list[int]:
     ones that read back fully and belong to this run; remove the rest and every .partial file."""
     from kinet_manip.data.reader import read_raw
 
-    for partial in out.glob(".episode_*.mcap.partial"):
-        partial.unlink()
+    for leftover in out.glob(".episode_*.mcap.partial"):
+        leftover.unlink()
     adopted = []
     for path in episode_files(out):
         try:
@@ -89,23 +86,8 @@ def _adopt_finished(out: Path, index: DatasetIndex) -> list[int]:
     return adopted
 
 
-PARENT_POLL_S = 0.5
-
-
-def _exit_with_parent(parent: int) -> None:
-    """Worker initializer: end this worker when the collecting process is gone (kill -9, SIGTERM),
-    rather than finish an episode that a resume may be writing too. Its .partial file is left for
-    the resume to remove."""
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(PARENT_POLL_S)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
-def _run_one(config_json: dict, index: int, out: str) -> EpisodeStats:
-    """Worker entry point (module level so that spawned processes can import it)."""
+def _run_one(config_json: dict, out: str, index: int) -> EpisodeStats:
+    """One episode, in this process or a spawned worker (module level, so that the worker can import it)."""
     return write_episode(CollectConfig.from_json(config_json), index, Path(out))
 
 
@@ -115,7 +97,7 @@ BACKENDS = ("local", "ray")
 def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = False, progress: Progress | None = None,
             backend: str = "local", ray_address: str | None = None) -> CollectionResult:
     """Write episodes 0..config.episodes-1 that `out` does not hold yet; returns what was done.
-    backend "local": this process (workers 1) or a process pool; "ray": Ray tasks (collection.ray_backend),
+    backend "local": this process and workers - 1 spawned ones (collection.local_pool); "ray": Ray tasks (collection.ray_backend),
     on a local Ray with `workers` CPUs or on the cluster at `ray_address`."""
     out = Path(out)
     if backend not in BACKENDS:
@@ -150,48 +132,17 @@ def _collect(config: CollectConfig, out: Path, workers: int, index: DatasetIndex
         result.written.append(stats.index)
         progress.update(stats)
 
+    def failed(i: int, exc: KinetError) -> None:
+        result.failed[i] = str(exc)
+
     try:
         if backend == "ray":
             from kinet_manip.collection.ray_backend import run_ray
 
             if todo:
                 run_ray(config, out, todo, workers, finished, result.failed)
-        elif workers == 1 or len(todo) <= 1:
-            for i in todo:
-                try:
-                    finished(write_episode(config, i, out))
-                except KinetError as exc:
-                    result.failed[i] = str(exc)
         else:
-            _run_pool(config, out, todo, workers, finished, result)
+            run_local(todo, workers, partial(_run_one, config.to_json(), str(out)), finished, failed)
     finally:
         progress.close()
     return result
-
-
-def _run_pool(config: CollectConfig, out: Path, todo: list[int], workers: int, finished, result: CollectionResult) -> None:
-    ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_exit_with_parent,
-                               initargs=(os.getpid(),))
-    pending: dict[Future, int] = {}
-    queue = list(todo)
-    try:
-        while queue or pending:
-            while queue and len(pending) < 2 * workers:
-                i = queue.pop(0)
-                pending[pool.submit(_run_one, config.to_json(), i, str(out))] = i
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in sorted(done, key=lambda f: pending[f]):
-                i = pending.pop(future)
-                try:
-                    finished(future.result())
-                except KinetError as exc:
-                    result.failed[i] = str(exc)
-    except BaseException:
-        for future in pending:
-            future.cancel()
-        for proc in list(getattr(pool, "_processes", {}).values()):
-            proc.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)

@@ -114,10 +114,11 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
-    """kill -9 of `collect --workers 2` leaves no worker writing on, so a resume is the only writer."""
+    """kill -9 of `collect --workers 3` (itself and two spawned workers) leaves no worker writing on, so a
+    resume is the only writer."""
     out = tmp_path / "data"
     proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", "--episodes", "4", "--pushes", "20", "--seed", "4",
-                             "--workers", "2", "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "--workers", "3", "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 180
         while not list(out.glob(".*.partial")):

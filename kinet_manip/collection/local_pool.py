@@ -1,0 +1,96 @@
+"""Episodes on this machine's processes: this one and `workers - 1` spawned ones, each fed as it frees.
+
+This process collects too. A spawned worker pays its imports and first world again (about a second
+before its first push), and a pool of `workers` would leave this process idle for the whole run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
+from typing import TypeVar
+
+from kinet_manip.errors import KinetError
+
+T = TypeVar("T")
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: end this worker when the collecting process is gone (kill -9, SIGTERM),
+    rather than finish an episode that a resume may be writing too. Its .partial file is left for
+    the resume to remove."""
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Callable[[T], None],
+              failed: Callable[[int, KinetError], None]) -> None:
+    """task(i) for every i of `todo` on `workers` processes at once (this one included), in order of
+    `todo` as processes free up. `task` must pickle (a module-level function or a partial of one).
+
+    done(result) or failed(i, error) is called for each item as it ends, from whichever thread saw it
+    end, one call at a time. A task's KinetError is its failure; any other exception, or a worker
+    that dies, stops the run and is raised here once this process's own task has ended. On any
+    exception here (Ctrl-C included) the spawned workers are terminated."""
+    queue = deque(todo)
+    lock = threading.Lock()
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def take() -> int | None:
+        with lock:
+            return queue.popleft() if queue and not stop.is_set() else None
+
+    def record(i: int, run: Callable[[], T]) -> None:
+        try:
+            value = run()
+        except KinetError as exc:
+            with lock:
+                failed(i, exc)
+            return
+        with lock:
+            done(value)
+
+    def feed(pool: ProcessPoolExecutor) -> None:
+        """Keep one spawned worker busy: submit, wait, record, repeat."""
+        try:
+            while (i := take()) is not None:
+                record(i, pool.submit(task, i).result)
+        except BaseException as exc:
+            if not stop.is_set():
+                errors.append(exc)
+                stop.set()
+
+    spawned = max(0, min(workers, len(todo)) - 1)
+    pool = ProcessPoolExecutor(max_workers=spawned, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_exit_with_parent, initargs=(os.getpid(),)) if spawned else None
+    feeders = [threading.Thread(target=feed, args=(pool,), name=f"feed-worker-{k}", daemon=True) for k in range(spawned)]
+    try:
+        for thread in feeders:
+            thread.start()
+        while (i := take()) is not None:
+            record(i, partial(task, i))
+        for thread in feeders:
+            thread.join()
+    except BaseException:
+        stop.set()
+        if pool is not None:
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    if pool is not None:
+        pool.shutdown(wait=True)
+    if errors:
+        raise errors[0]

@@ -1,0 +1,85 @@
+"""collection.local_pool.run_local: this process works beside its spawned workers; failures, bugs and
+Ctrl-C end where they should. Real spawned processes run the tasks below (they import this module)."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from functools import partial
+from pathlib import Path
+
+import pytest
+
+from kinet_manip.collection.local_pool import run_local
+from kinet_manip.errors import EpisodeError
+
+pytestmark = pytest.mark.slow  # starts processes
+
+
+def _wait_for(path: Path, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        if time.monotonic() > deadline:
+            raise TimeoutError(path)
+        time.sleep(0.01)
+
+
+def meet_then_report(folder: str, i: int) -> tuple[int, int]:
+    """Tasks 0 and 1 each wait until the other has started (so they run at once, in two processes);
+    task 3 fails as an episode would."""
+    if i in (0, 1):
+        (Path(folder) / f"started_{i}").touch()
+        _wait_for(Path(folder) / f"started_{1 - i}")
+    if i == 3:
+        raise EpisodeError(f"episode_{i}.mcap", "failed")
+    return i, os.getpid()
+
+
+def fail_in_a_spawned_worker(parent: int, i: int) -> int:
+    if os.getpid() != parent:
+        raise ValueError(f"a bug in task {i}")
+    time.sleep(0.05)
+    return i
+
+
+def interrupt_here_once_a_worker_runs(folder: str, parent: int, i: int) -> int:
+    if os.getpid() == parent:
+        _wait_for(Path(folder) / "worker_started")
+        raise KeyboardInterrupt
+    (Path(folder) / "worker_started").touch()
+    time.sleep(60)
+    return i
+
+
+def test_this_process_and_a_spawned_one_share_the_work_and_failures_are_reported(tmp_path):
+    done, failed = [], {}
+    run_local(list(range(6)), 2, partial(meet_then_report, str(tmp_path)), done.append,
+              lambda i, exc: failed.__setitem__(i, str(exc)))
+    assert sorted(i for i, _ in done) == [0, 1, 2, 4, 5] and failed == {3: "episode_3.mcap: failed"}
+    pids = {pid for _, pid in done}
+    assert os.getpid() in pids and len(pids) == 2
+
+
+def test_a_bug_in_a_spawned_worker_is_raised_here():
+    done = []
+    with pytest.raises(ValueError, match="a bug in task"):
+        run_local(list(range(40)), 2, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
+    assert len(done) < 40  # the run stopped instead of finishing every task here
+
+
+def test_ctrl_c_here_terminates_the_spawned_workers(tmp_path):
+    with pytest.raises(KeyboardInterrupt):
+        run_local([0, 1], 2, partial(interrupt_here_once_a_worker_runs, str(tmp_path), os.getpid()), lambda v: None,
+                  lambda i, exc: None)
+    deadline = time.monotonic() + 10
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert multiprocessing.active_children() == []
+
+
+def test_one_worker_or_one_task_spawns_nothing():
+    done = []
+    run_local([0, 1, 2], 1, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
+    run_local([7], 4, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
+    assert done == [0, 1, 2, 7] and multiprocessing.active_children() == []
