@@ -6,8 +6,10 @@ before its first push), and a pool of `workers` would leave this process idle fo
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections import deque
@@ -22,16 +24,25 @@ T = TypeVar("T")
 PARENT_POLL_S = 0.5
 
 
-def _exit_with_parent(parent: int) -> None:
+def _init_worker(parent: int) -> None:
     """Worker initializer: end this worker when the collecting process is gone (kill -9, SIGTERM),
-    rather than finish an episode that a resume may be writing too. Its .partial file is left for
-    the resume to remove."""
+    rather than finish an episode that a resume may be writing too; its .partial file is left for the
+    resume to remove. And end it without tearing its modules down once the pool lets it go: every
+    result has been sent and every file closed by then, and the teardown (robosuite, numba, MuJoCo)
+    takes about 0.4 s that the collecting process would wait for."""
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(PARENT_POLL_S)
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+    atexit.register(_exit_now)
+
+
+def _exit_now() -> None:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Callable[[T], None],
@@ -74,7 +85,7 @@ def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Cal
 
     spawned = max(0, min(workers, len(todo)) - 1)
     pool = ProcessPoolExecutor(max_workers=spawned, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_exit_with_parent, initargs=(os.getpid(),)) if spawned else None
+                               initializer=_init_worker, initargs=(os.getpid(),)) if spawned else None
     feeders = [threading.Thread(target=feed, args=(pool,), name=f"feed-worker-{k}", daemon=True) for k in range(spawned)]
     try:
         for thread in feeders:

@@ -52,6 +52,25 @@ def interrupt_here_once_a_worker_runs(folder: str, parent: int, i: int) -> int:
     return i
 
 
+class _WritesAtTeardown:
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __del__(self) -> None:
+        self.path.write_text("torn down")
+
+
+_kept: list[_WritesAtTeardown] = []
+
+
+def keep_until_teardown(folder: str, i: int) -> int:
+    """Leaves an object that writes a file when the interpreter tears its modules down."""
+    if not _kept:
+        _kept.append(_WritesAtTeardown(Path(folder) / f"teardown_{os.getpid()}"))
+    time.sleep(0.2)
+    return os.getpid()
+
+
 def test_this_process_and_a_spawned_one_share_the_work_and_failures_are_reported(tmp_path):
     done, failed = [], {}
     run_local(list(range(6)), 2, partial(meet_then_report, str(tmp_path)), done.append,
@@ -83,3 +102,12 @@ def test_one_worker_or_one_task_spawns_nothing():
     run_local([0, 1, 2], 1, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
     run_local([7], 4, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
     assert done == [0, 1, 2, 7] and multiprocessing.active_children() == []
+
+
+def test_spawned_workers_end_without_tearing_their_modules_down(tmp_path):
+    """Their results are in and their files closed; the teardown would only keep the parent waiting."""
+    pids = []
+    run_local(list(range(8)), 2, partial(keep_until_teardown, str(tmp_path)), pids.append, lambda i, exc: None)
+    spawned = set(pids) - {os.getpid()}
+    assert len(spawned) == 1 and multiprocessing.active_children() == []
+    assert not (tmp_path / f"teardown_{spawned.pop()}").exists()
