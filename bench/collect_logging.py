@@ -2,6 +2,7 @@
 
     python bench/collect_logging.py [--episodes 2] [--pushes 90] [--repeats 2] [--worker-episodes 8]
     python bench/collect_logging.py --parts       # where one logged episode's time goes, by part
+    python bench/collect_logging.py --workers-only [--repeats 6]   # only 1 against 2 workers
 
 Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
 NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -71,21 +73,46 @@ def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
     return {"png_per_push_per_camera": image_bytes / pushes / len(cameras), "file_per_push": files / pushes}
 
 
+def timed_collect(args: list[str], out: Path) -> dict[str, float]:
+    """Run one `collect` command into `out`, watching the folder every 10 ms: seconds from the command's
+    start to its first episode file (process start), to the last episode's end, and to the command's
+    end; and the tail, from the second-to-last episode's end to the last's (with two workers, the time
+    one process was left working alone)."""
+    seen: dict[str, float] = {}
+    with tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=err)
+        while proc.poll() is None:
+            if out.is_dir():
+                for name in os.listdir(out):
+                    seen.setdefault(name, time.perf_counter() - t0)
+            time.sleep(0.01)
+        total = time.perf_counter() - t0
+        if proc.returncode != 0:
+            err.seek(0)
+            raise SystemExit(f"collect failed: {err.read().decode()}")
+    starts = sorted(t for name, t in seen.items() if name.endswith(".partial"))
+    ends = sorted(t for name, t in seen.items() if name.startswith("episode_"))
+    return {"start": starts[0], "end": ends[-1], "total": total, "tail": ends[-1] - ends[-2] if len(ends) > 1 else 0.0}
+
+
 def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> dict:
     """pushes/s of whole `python -m kinet_manip.collect` runs (process start included), 1 and 2 workers
-    alternating `repeats` times; the median of each and of the ratios of adjacent runs."""
+    alternating `repeats` times; the median of each and of the ratios of adjacent runs, and the medians
+    of each side's process start, tail and exit (timed_collect)."""
     rates: dict[int, list[float]] = {1: [], 2: []}
+    times: dict[int, list[dict]] = {1: [], 2: []}
     for r in range(repeats):
         for n in ((1, 2) if r % 2 == 0 else (2, 1)):
             out = tmp / f"workers_{n}_{r}"
             args = ["--episodes", str(episodes), "--pushes", str(config.pushes), "--seed", str(config.seed), "--cameras", ",".join(config.world.cameras)]
-            t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "kinet_manip.collect", *args, "--workers", str(n), "--out", str(out)],
-                           check=True, capture_output=True)
-            elapsed = time.perf_counter() - t0
-            rates[n].append(sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]) / elapsed)
+            t = timed_collect([*args, "--workers", str(n)], out)
+            times[n].append(t)
+            rates[n].append(sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]) / t["total"])
     pairs = np.array(rates[2]) / np.array(rates[1])
-    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": float(np.median(pairs)), "pairs": pairs.tolist()}
+    phases = {n: {k: float(np.median([t[k] for t in times[n]])) for k in ("start", "tail")} | {"exit": float(np.median([t["total"] - t["end"] for t in times[n]]))}
+              for n in (1, 2)}
+    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": float(np.median(pairs)), "pairs": pairs.tolist(), "phases": phases}
 
 
 def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
@@ -136,6 +163,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--worker-episodes", type=int, default=8, help="episodes of --pushes pushes per worker comparison (default 8)")
     p.add_argument("--parts", action="store_true", help="only: time each part of one logged episode")
+    p.add_argument("--workers-only", action="store_true", help="only: whole collect commands with 1 and 2 workers")
     args = p.parse_args()
     config = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
     if args.parts:
@@ -147,24 +175,30 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        o = overhead(config, args.repeats, tmp)
-        s2 = sizes(tmp / "overhead_0", config.world.cameras)
-        one_cam = CollectConfig(WorldConfig(cameras=("top",), image_size=64), episodes=1, pushes=args.pushes, seed=11)
-        write_episode(one_cam, 0, tmp)
-        s = sizes(tmp, one_cam.world.cameras)
+        if not args.workers_only:
+            o = overhead(config, args.repeats, tmp)
+            s2 = sizes(tmp / "overhead_0", config.world.cameras)
+            one_cam = CollectConfig(WorldConfig(cameras=("top",), image_size=64), episodes=1, pushes=args.pushes, seed=11)
+            write_episode(one_cam, 0, tmp)
+            s = sizes(tmp, one_cam.world.cameras)
         w = workers(config, tmp, args.worker_episodes, args.repeats)
     print(f"{config.episodes} episodes x {config.pushes} pushes, 3 blocks, both cameras at 64x64, {args.repeats} repeats\n")
     print("| measure | value |\n|---|---|")
-    print(f"| episode time without logging (floor) | {o['null_s']:.1f} s (median {o['null_rate']:.2f} pushes/s) |")
-    print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s (median {o['logged_rate']:.2f} pushes/s) |")
-    print(f"| logging overhead, median of episode pairs | {o['overhead'] * 100:+.1f}% (target at most 5%) |")
-    print(f"| pushes on one world, no episodes (push_throughput) | median {o['push_rate']:.2f} pushes/s |")
-    print(f"| collection with logging against those pushes, median of triples | {o['logged_vs_push'] * 100:+.1f}% (target: within 10%) |")
-    print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
-    print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
+    if not args.workers_only:
+        print(f"| episode time without logging (floor) | {o['null_s']:.1f} s (median {o['null_rate']:.2f} pushes/s) |")
+        print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s (median {o['logged_rate']:.2f} pushes/s) |")
+        print(f"| logging overhead, median of episode pairs | {o['overhead'] * 100:+.1f}% (target at most 5%) |")
+        print(f"| pushes on one world, no episodes (push_throughput) | median {o['push_rate']:.2f} pushes/s |")
+        print(f"| collection with logging against those pushes, median of triples | {o['logged_vs_push'] * 100:+.1f}% (target: within 10%) |")
+        print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
+        print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
     print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 1 worker | {w[1]:.2f} pushes/s |")
     print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of adjacent pairs) |")
     print(f"| the adjacent pairs, 2 workers against 1 | {', '.join(f'{r:.2f}x' for r in w['pairs'])} |")
+    ph = w["phases"]
+    print(f"| to the first episode file, 1 / 2 workers (medians) | {ph[1]['start']:.2f} / {ph[2]['start']:.2f} s |")
+    print(f"| 2 workers: one process left working alone at the end (median) | {ph[2]['tail']:.2f} s |")
+    print(f"| from the last episode's end to the command's end, 1 / 2 workers | {ph[1]['exit']:.2f} / {ph[2]['exit']:.2f} s |")
 
 
 if __name__ == "__main__":
