@@ -37,7 +37,7 @@ def parser() -> argparse.ArgumentParser:
     add_options(p, WorldConfig, WORLD[1:], DEFAULTS.world)
     add_options(p, CollectConfig, RUN[3:], DEFAULTS)
     p.add_argument("--workers", type=int, default=1,
-                   help="episodes run at once: local processes, or CPUs of a local Ray (default 1)")
+                   help="episodes run at once: this process and N-1 spawned ones, or the CPUs of a local Ray (default 1)")
     p.add_argument("--backend", default="local", choices=("local", "ray"),
                    help="local: this machine's processes; ray: Ray tasks, retried if a worker dies (the ray extra) (default local)")
     p.add_argument("--ray-address", default=None, metavar="ADDR",

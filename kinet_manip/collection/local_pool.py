@@ -1,7 +1,8 @@
 """Episodes on this machine's processes: this one and `workers - 1` spawned ones, each fed as it frees.
 
-This process collects too. A spawned worker pays its imports and first world again (about a second
-before its first push), and a pool of `workers` would leave this process idle for the whole run.
+This process collects too. A spawned worker pays its imports and first world again (about 2 s before
+its first push); a parent that only waited for `workers` of them would put its own start before
+theirs and then sit idle for the whole run.
 """
 
 from __future__ import annotations

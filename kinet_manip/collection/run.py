@@ -97,8 +97,8 @@ BACKENDS = ("local", "ray")
 def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = False, progress: Progress | None = None,
             backend: str = "local", ray_address: str | None = None) -> CollectionResult:
     """Write episodes 0..config.episodes-1 that `out` does not hold yet; returns what was done.
-    backend "local": this process and workers - 1 spawned ones (collection.local_pool); "ray": Ray tasks (collection.ray_backend),
-    on a local Ray with `workers` CPUs or on the cluster at `ray_address`."""
+    backend "local": this process and workers - 1 spawned ones (collection.local_pool); "ray": Ray
+    tasks (collection.ray_backend), on a local Ray with `workers` CPUs or on the cluster at `ray_address`."""
     out = Path(out)
     if backend not in BACKENDS:
         raise DatasetError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
