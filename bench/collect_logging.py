@@ -22,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from fnmatch import fnmatch
 from pathlib import Path
 
 import numpy as np
@@ -92,7 +93,7 @@ def timed_collect(args: list[str], out: Path) -> dict[str, float]:
             err.seek(0)
             raise SystemExit(f"collect failed: {err.read().decode()}")
     starts = sorted(t for name, t in seen.items() if name.endswith(".partial"))
-    ends = sorted(t for name, t in seen.items() if name.startswith("episode_"))
+    ends = sorted(t for name, t in seen.items() if fnmatch(name, S.EPISODE_GLOB))
     return {"start": starts[0], "end": ends[-1], "total": total, "tail": ends[-1] - ends[-2] if len(ends) > 1 else 0.0}
 
 
@@ -182,7 +183,8 @@ def main() -> None:
             write_episode(one_cam, 0, tmp)
             s = sizes(tmp, one_cam.world.cameras)
         w = workers(config, tmp, args.worker_episodes, args.repeats)
-    print(f"{config.episodes} episodes x {config.pushes} pushes, 3 blocks, both cameras at 64x64, {args.repeats} repeats\n")
+    shown = f"{args.worker_episodes} x {config.pushes}-push collect commands" if args.workers_only else f"{config.episodes} episodes x {config.pushes} pushes"
+    print(f"{shown}, 3 blocks, both cameras at 64x64, {args.repeats} repeats\n")
     print("| measure | value |\n|---|---|")
     if not args.workers_only:
         print(f"| episode time without logging (floor) | {o['null_s']:.1f} s (median {o['null_rate']:.2f} pushes/s) |")
