@@ -114,26 +114,31 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
-    """kill -9 of `collect --workers 3` (itself and two spawned workers) leaves no worker writing on, so a
-    resume is the only writer."""
+    """kill -9 of `collect --workers 3` (itself and two spawned workers) while all three write an episode
+    leaves no worker writing on, so a resume is the only writer."""
     out = tmp_path / "data"
-    proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", "--episodes", "4", "--pushes", "20", "--seed", "4",
+    proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", "--episodes", "6", "--pushes", "40", "--seed", "4",
                              "--workers", "3", "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 180
-        while not list(out.glob(".*.partial")):
-            assert proc.poll() is None and time.monotonic() < deadline, "collect ended before an episode started"
-            time.sleep(0.05)
+        # Kill as soon as every process has an episode in progress: a 40-push episode takes seconds, far
+        # longer than a worker takes to notice that its parent is gone.
+        while len(list(out.glob(".*.partial"))) < 3:
+            assert proc.poll() is None and time.monotonic() < deadline, "collect ended before three episodes ran at once"
+            time.sleep(0.01)
         workers = _workers_of(proc.pid)
         assert len(workers) == 2
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
+    finished_before = sorted(out.glob(S.EPISODE_GLOB))
     deadline = time.monotonic() + 5
     while any(_alive(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(w) for w in workers)
-    assert not list(out.glob(S.EPISODE_GLOB))  # the episodes in progress were never finished behind our back
+    time.sleep(1.0)  # a worker that had lived on would be writing on, or have finished, by now
+    assert sorted(out.glob(S.EPISODE_GLOB)) == finished_before  # nothing in progress was finished behind our back
+    assert len(list(out.glob(".*.partial"))) >= 2  # the workers' episodes were left unfinished, for the resume to remove
 
 
 def test_resume_adopts_a_finished_unlisted_episode_and_drops_partials(reference, tmp_path):
@@ -254,6 +259,38 @@ def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(re
     again = run_collect(command[3:])
     assert again.returncode == 0, again.stderr
     assert decoded(out) == decoded(reference)
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_ctrl_c_at_a_terminal_with_workers_stops_every_process_and_keeps_what_finished(tmp_path):
+    """Ctrl-C reaches the whole process group: the collecting process and its spawned worker."""
+    out = tmp_path / "data"
+    args = ["--episodes", "6", "--pushes", "20", "--seed", "4", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 180
+    while not (list(out.glob(S.EPISODE_GLOB)) and list(out.glob(".*.partial"))):  # one finished, one in progress
+        assert proc.poll() is None and time.monotonic() < deadline, "collect ended before the signal"
+        time.sleep(0.02)
+    workers = _workers_of(proc.pid)
+    assert len(workers) == 1
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].split()[3:] == ["--out", str(out), "--resume"]
+    deadline = time.monotonic() + 5
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers)
+    finals = sorted(p.name for p in out.glob(S.EPISODE_GLOB))
+    for name in finals:  # every file under a final name reads completely; one may be unlisted (the resume adopts it)
+        read_raw(out / name)
+    assert finals and {e["file"] for e in index_episodes(out)} <= set(finals)
+    resumed = run_collect(["--out", str(out), "--resume"])
+    assert resumed.returncode == 0, resumed.stderr
+    assert len(index_episodes(out)) == 6 and not list(out.glob(".*.partial"))
+    assert {e["file"] for e in index_episodes(out)} >= set(finals)  # nothing that finished was lost
 
 
 def test_resume_reads_the_settings_back_and_refuses_an_option_that_disagrees(reference, tmp_path, capsys):
