@@ -20,7 +20,7 @@ from kinet_manip.errors import (
     KinetError,
     YCBError,
 )
-from kinet_manip.sim.render import ROBOT_LABEL
+from kinet_manip.sim.render import ROBOT_LABEL, VISUAL_GROUP
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 from kinet_manip.sim.world import PushWorld
 from robosuite.utils import camera_utils  # after sim.world, which imports robosuite quietly
@@ -264,7 +264,7 @@ def test_scenes_leave_out_what_nothing_draws_and_keep_the_arm_s_inertia(robot):
         full_world.merge(_placed_robot(load_robot(robot))[0])
         full = mujoco.MjModel.from_xml_string(ET.tostring(full_world.root, encoding="unicode"))
         assert full.nmesh > m.nmesh
-        assert len(world.robot_geoms) == np.count_nonzero(full.geom_group != 1)  # its collision geoms only
+        assert len(world.robot_geoms) == np.count_nonzero(full.geom_group != VISUAL_GROUP)  # its collision geoms only
         bodies = [full.body(i).name for i in range(1, full.nbody)]
         for field in ("body_mass", "body_inertia", "body_ipos", "body_iquat"):
             np.testing.assert_array_equal([getattr(full, field)[full.body(b).id] for b in bodies],
