@@ -10,12 +10,14 @@ from __future__ import annotations
 import atexit
 import multiprocessing
 import os
+import signal
 import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from functools import partial
 from typing import TypeVar
 
@@ -30,7 +32,10 @@ def _init_worker(parent: int) -> None:
     rather than finish an episode that a resume may be writing too; its .partial file is left for the
     resume to remove. And end it without tearing its modules down once the pool lets it go: every
     result has been sent and every file closed by then, and the teardown (robosuite, numba, MuJoCo)
-    takes about 0.4 s that the collecting process would wait for."""
+    takes about 0.4 s that the collecting process would wait for. Ctrl-C is the collecting process's
+    to answer (it terminates the workers), so a worker ignores it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(PARENT_POLL_S)
@@ -38,6 +43,26 @@ def _init_worker(parent: int) -> None:
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
     atexit.register(_exit_now)
+
+
+@contextmanager
+def _children_ignore_ctrl_c() -> Iterator[None]:
+    """Processes started inside inherit SIGINT ignored from their first instruction: at a terminal
+    Ctrl-C reaches the whole process group, and a worker still starting (before its initializer)
+    would print a KeyboardInterrupt traceback of its own. This process ignores it for those few
+    milliseconds too."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _ready() -> None:
+    """A first task for each worker, so that all of them start here, inside _children_ignore_ctrl_c."""
 
 
 def _exit_now() -> None:
@@ -89,6 +114,10 @@ def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Cal
                                initializer=_init_worker, initargs=(os.getpid(),)) if spawned else None
     feeders = [threading.Thread(target=feed, args=(pool,), name=f"feed-worker-{k}", daemon=True) for k in range(spawned)]
     try:
+        if pool is not None:
+            with _children_ignore_ctrl_c():
+                for _ in range(spawned):  # each submit starts one process while none is idle yet
+                    pool.submit(_ready)
         for thread in feeders:
             thread.start()
         while (i := take()) is not None:

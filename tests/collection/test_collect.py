@@ -16,6 +16,7 @@ import pytest
 
 from kinet_manip.collect import main as collect_main
 from kinet_manip.collection.episode import EpisodeStats
+from kinet_manip.collection.local_pool import PARENT_POLL_S
 from kinet_manip.collection.progress import Progress
 from kinet_manip.data import schema as S
 from kinet_manip.data.reader import iter_decoded, read_raw
@@ -130,15 +131,17 @@ def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
         assert len(workers) == 2
     finally:
         os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
-    finished_before = sorted(out.glob(S.EPISODE_GLOB))
+        proc.wait()  # a killed process can take seconds to be gone; its workers go on meanwhile
+    gone = time.time()
     deadline = time.monotonic() + 5
     while any(_alive(w) for w in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(w) for w in workers)
     time.sleep(1.0)  # a worker that had lived on would be writing on, or have finished, by now
-    assert sorted(out.glob(S.EPISODE_GLOB)) == finished_before  # nothing in progress was finished behind our back
-    assert len(list(out.glob(".*.partial"))) >= 2  # the workers' episodes were left unfinished, for the resume to remove
+    # A worker may finish the episode it was ending while it notices; nothing is written after that.
+    last_write = max(p.stat().st_mtime for p in out.iterdir())
+    assert last_write < gone + PARENT_POLL_S + 0.5, f"written {last_write - gone:.2f} s after the parent was gone"
+    assert list(out.glob(".*.partial"))  # the episodes in progress were left unfinished, for the resume to remove
 
 
 def test_resume_adopts_a_finished_unlisted_episode_and_drops_partials(reference, tmp_path):

@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
+import subprocess
+import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -111,3 +114,43 @@ def test_spawned_workers_end_without_tearing_their_modules_down(tmp_path):
     spawned = set(pids) - {os.getpid()}
     assert len(spawned) == 1 and multiprocessing.active_children() == []
     assert not (tmp_path / f"teardown_{spawned.pop()}").exists()
+
+
+_CTRL_C_SCRIPT = '''
+import os, signal, sys, time
+from functools import partial
+from pathlib import Path
+from kinet_manip.collection.local_pool import run_local
+
+def task(folder, parent, i):
+    if os.getpid() != parent:  # the worker ends its task at once and then idles, waiting for the next
+        (Path(folder) / "worker_idle").touch()
+        return i
+    try:
+        time.sleep(60)
+    except KeyboardInterrupt:  # as an episode closes its file, and slow enough for a worker to answer too
+        time.sleep(1)
+        raise
+    return i
+
+if __name__ == "__main__":
+    try:
+        run_local([0, 1], 2, partial(task, sys.argv[1], os.getpid()), lambda v: None, lambda i, exc: None)
+    except KeyboardInterrupt:
+        sys.exit(130)
+'''
+
+
+def test_ctrl_c_to_the_process_group_ends_an_idle_worker_without_a_traceback(tmp_path):
+    """At a terminal Ctrl-C reaches every process of the group; the parent ends the workers itself, so
+    a worker, busy or idle, must not answer the signal with a traceback of its own."""
+    script = tmp_path / "collect_like.py"
+    script.write_text(_CTRL_C_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    _wait_for(tmp_path / "worker_idle")
+    time.sleep(0.3)  # the worker is back in the pool's queue
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "Traceback" not in err, err
