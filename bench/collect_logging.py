@@ -129,7 +129,7 @@ def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
     timed = [(PushWorld, "__init__", "build the world"), (Pusher, "plan", "plan (IK, contact checks)"),
              (Pusher, "execute", "execute (physics)"), (PushWorld, "render", "render colour"),
              (PushWorld, "segmentation", "render segmentation")]
-    timed += [(EpisodeWriter, name, f"log {name}") for name in ("objects", "ee", "joints", "image", "push", "finish")]
+    timed += [(EpisodeWriter, name, f"log {name}") for name in ("control", "objects", "image", "push", "finish")]
     originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
 
     def timer(f, label):

@@ -1,5 +1,6 @@
 """Time a 64 px colour frame and segmentation mask with Mesa's llvmpipe on its worker threads and on the
-calling thread alone (LP_NUM_THREADS=0, the package's default), in fresh processes, alternating.
+calling thread alone (LP_NUM_THREADS=0, the package's default), in fresh processes, alternating;
+and, for scale, a mask drawn with the scenery (floor, walls, table legs) that masks leave out.
 
     .venv/bin/python bench/render_frame.py [--frames 200] [--repeats 3]
 
@@ -22,9 +23,11 @@ SETTINGS = {"llvmpipe on one thread per CPU (Mesa's default)": None, "calling th
 
 
 def frames(n: int) -> dict[str, float]:
-    """ms per colour frame and per segmentation mask, both cameras, 3 blocks placed on the table."""
+    """ms per colour frame and per segmentation mask, both cameras, 3 blocks placed on the table; and
+    per mask drawn with the scenery."""
     import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
     from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.render import SCENERY_GROUP, VISUAL_GROUP
     from kinet_manip.sim.config import WorldConfig
     from kinet_manip.sim.world import PushWorld
 
@@ -41,8 +44,14 @@ def frames(n: int) -> dict[str, float]:
             for camera in world.cameras:
                 world.segmentation(camera, show_robot=False)
         t2 = time.perf_counter()
+        world.model.geom_group[world.scenery_geoms] = VISUAL_GROUP
+        for _ in range(n):
+            for camera in world.cameras:
+                world.segmentation(camera, show_robot=False)
+        t3 = time.perf_counter()
+        world.model.geom_group[world.scenery_geoms] = SCENERY_GROUP
     per = 1e3 / (n * len(world.cameras))
-    return {"rgb_ms": (t1 - t0) * per, "seg_ms": (t2 - t1) * per}
+    return {"rgb_ms": (t1 - t0) * per, "seg_ms": (t2 - t1) * per, "seg_scenery_ms": (t3 - t2) * per}
 
 
 def main() -> None:
@@ -64,9 +73,9 @@ def main() -> None:
             runs[name].append(json.loads(out.strip().splitlines()[-1]))
     threaded, alone = (runs[name] for name in SETTINGS)
     print(f"64x64, both cameras, {args.frames} frames each, {args.repeats} processes per setting (medians)\n")
-    print("| | colour frame | segmentation mask |\n|---|---|---|")
+    print("| | colour frame | segmentation mask | mask drawing the scenery too |\n|---|---|---|---|")
     for name, rs in runs.items():
-        print(f"| {name} | {np.median([r['rgb_ms'] for r in rs]):.2f} ms | {np.median([r['seg_ms'] for r in rs]):.2f} ms |")
+        print(f"| {name} | " + " | ".join(f"{np.median([r[k] for r in rs]):.2f} ms" for k in ("rgb_ms", "seg_ms", "seg_scenery_ms")) + " |")
     for key, label in (("rgb_ms", "colour"), ("seg_ms", "segmentation")):
         ratio = np.median([a[key] / t[key] for a, t in zip(alone, threaded)])
         print(f"\n{label}: the calling thread alone takes {ratio:.2f}x the threaded time (median of adjacent pairs)", end="")

@@ -27,8 +27,9 @@ class EpisodeSink(Protocol):
     def image(self, t_ns: int, camera: str, rgb: np.ndarray, segmentation: np.ndarray) -> None: ...
     def static_frames(self, t_ns: int, cameras: dict, robot_base: tuple) -> None: ...
     def objects(self, t_ns: int, poses: np.ndarray) -> None: ...
-    def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None: ...
-    def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None: ...
+    def control(self, t_ns: Sequence[int], ee_pos: np.ndarray, ee_quat_wxyz: np.ndarray, ee_target: np.ndarray,
+                joint_names: Sequence[str], joint_position: np.ndarray, joint_velocity: np.ndarray, joint_target: np.ndarray,
+                object_poses: np.ndarray) -> None: ...
     def push(self, t_ns: int, record: dict) -> None: ...
     def __enter__(self): ...
     def __exit__(self, exc_type, exc, tb) -> None: ...
@@ -193,18 +194,13 @@ def log_start(sink: EpisodeSink, world) -> dict[str, np.ndarray]:
 def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequence[str]):
     """Execute a checked push plan and log it at control rate; returns the PushResult and the log time
     (ns since t0, the episode's start in simulation seconds) for the boundary that follows."""
-    world = pusher.world
-    t_start = world.time
+    t_start = pusher.world.time
     result = pusher.execute(plan)
-    quats = _mat_to_wxyz(result.ee_mat)
-    t_ns = 0
-    for k in range(len(result.times)):
-        t_ns = seconds_to_ns(t_start + result.times[k] - t0)
-        sink.ee(t_ns, result.ee_pos[k], quats[k], plan.ee_targets[k])
-        sink.joints(t_ns, joint_names, result.joint_q[k], result.joint_qd[k], plan.arm_targets[k])
-        if k < len(result.times) - 1:
-            sink.objects(t_ns, result.object_poses[k])
-    return result, t_ns
+    t_ns = [seconds_to_ns(t_start + t - t0) for t in result.times]
+    # the last step's object poses are the boundary's, logged with its images
+    sink.control(t_ns, result.ee_pos, _mat_to_wxyz(result.ee_mat), plan.ee_targets, joint_names, result.joint_q,
+                 result.joint_qd, plan.arm_targets, result.object_poses[: len(t_ns) - 1])
+    return result, (t_ns[-1] if t_ns else 0)
 
 
 def log_boundary(sink: EpisodeSink, world, t_ns: int) -> dict[str, np.ndarray]:

@@ -4,7 +4,8 @@ The writer speaks the contract of `data/schema.py` in numpy terms (images as arr
 position + quaternion) and does the Foxglove conversions; quaternions arrive in MuJoCo's (w, x, y, z)
 order and are written (x, y, z, w). Files are written with Foxglove's own SDK (foxglove-sdk: its
 message types, protobuf encoding and MCAP writer run in Rust): four messages go out per control
-step, 216 a push, and mcap's Python writer was most of their cost (docs/benchmarks.md).
+step, 216 a push, and mcap's Python writer was most of their cost (docs/benchmarks.md). A push's
+control-rate topics come in one call, so that its arrays become plain floats once.
 """
 
 from __future__ import annotations
@@ -82,10 +83,18 @@ def _transforms(stamp: Timestamp, frames: Sequence[tuple[str, str, Sequence[floa
     return FrameTransforms(transforms=out)
 
 
-def _world_transforms(stamp: Timestamp, poses: np.ndarray, child: Callable[[int], str]) -> FrameTransforms:
-    """world -> child(i) for each row i of (N, 7) positions and wxyz quaternions."""
-    rows = np.concatenate([poses[:, :3], wxyz_to_xyzw(poses[:, 3:7])], axis=1).tolist()  # plain floats, once
-    return _transforms(stamp, [(S.WORLD_FRAME, child(i), r[:3], r[3:]) for i, r in enumerate(rows)])
+def _xyzw_rows(poses: np.ndarray) -> list:
+    """(..., 7) positions and wxyz quaternions as nested lists of plain floats, quaternions xyzw."""
+    poses = np.asarray(poses, dtype=float)
+    return np.concatenate([poses[..., :3], wxyz_to_xyzw(poses[..., 3:7])], axis=-1).tolist()
+
+
+def _world_transforms(stamp: Timestamp, rows: Sequence[Sequence[float]], child: Callable[[int], str]) -> FrameTransforms:
+    """world -> child(i) for each row i of _xyzw_rows."""
+    return FrameTransforms(transforms=[
+        FrameTransform(timestamp=stamp, parent_frame_id=S.WORLD_FRAME, child_frame_id=child(i),
+                       translation=Vector3(x=r[0], y=r[1], z=r[2]), rotation=Quaternion(x=r[3], y=r[4], z=r[5], w=r[6]))
+        for i, r in enumerate(rows)])
 
 
 class EpisodeWriter:
@@ -164,26 +173,33 @@ class EpisodeWriter:
 
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
         """/objects: (N, 7) positions and wxyz quaternions."""
-        self._log(S.OBJECTS_TOPIC, t_ns, _world_transforms(_stamp(t_ns), poses, S.object_frame))
+        self._log(S.OBJECTS_TOPIC, t_ns, _world_transforms(_stamp(t_ns), _xyzw_rows(poses), S.object_frame))
 
-    def ee(self, t_ns: int, pos: np.ndarray, quat_wxyz: np.ndarray, target: np.ndarray) -> None:
-        """/robot/ee_pose (grip site) and /robot/ee_target (where the IK aimed it; orientation as the pose's)."""
-        stamp, quat = _stamp(t_ns), wxyz_to_xyzw(quat_wxyz).tolist()
-        for topic, xyz in ((S.EE_POSE_TOPIC, pos), (S.EE_TARGET_TOPIC, target)):
-            position, orientation = _pose(np.asarray(xyz, dtype=float).tolist(), quat)
-            self._log(topic, t_ns, PoseInFrame(timestamp=stamp, frame_id=S.WORLD_FRAME, pose=Pose(position=position, orientation=orientation)))
+    def control(self, t_ns: Sequence[int], ee_pos: np.ndarray, ee_quat_wxyz: np.ndarray, ee_target: np.ndarray,
+                joint_names: Sequence[str], joint_position: np.ndarray, joint_velocity: np.ndarray, joint_target: np.ndarray,
+                object_poses: np.ndarray) -> None:
+        """One push's control-rate topics, step k (row k of each array) at t_ns[k]: /robot/ee_pose (grip
+        site), /robot/ee_target (where the IK aimed it; orientation as the pose's), /robot/joint_states
+        and, for the steps that `object_poses` (M, N, 7) has rows for, /objects; in that order per step.
 
-    def joints(self, t_ns: int, names: Sequence[str], position: np.ndarray, velocity: np.ndarray, target: np.ndarray) -> None:
-        """/robot/joint_states, JSON printed by orjson: `json.dumps` spent most of the message's time
-        printing its 21 floats, the largest cost of the control-rate topics. The same numbers come
-        back (shortest round-trip form); a non-finite value is written as null, since JSON has no NaN."""
-        payload = {
-            "name": list(names),
-            "position": np.ascontiguousarray(position, dtype=float),
-            "velocity": np.ascontiguousarray(velocity, dtype=float),
-            "target": np.ascontiguousarray(target, dtype=float),
-        }
-        self._json(S.JOINT_STATES_TOPIC, S.JOINT_STATES_SCHEMA_NAME, t_ns, orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY))
+        Joint states are JSON printed by orjson: `json.dumps` spent most of the message's time printing
+        its 21 floats. The same numbers come back (shortest round-trip form); a non-finite value is
+        written as null, since JSON has no NaN."""
+        pos, target = np.asarray(ee_pos, dtype=float).tolist(), np.asarray(ee_target, dtype=float).tolist()
+        quat = wxyz_to_xyzw(ee_quat_wxyz).tolist()
+        q, qd, q_target = (np.asarray(a, dtype=float).tolist() for a in (joint_position, joint_velocity, joint_target))
+        objects = _xyzw_rows(object_poses)
+        names = list(joint_names)
+        for k, t in enumerate(t_ns):
+            stamp, (qx, qy, qz, qw) = _stamp(t), quat[k]
+            orientation = Quaternion(x=qx, y=qy, z=qz, w=qw)
+            for topic, (x, y, z) in ((S.EE_POSE_TOPIC, pos[k]), (S.EE_TARGET_TOPIC, target[k])):
+                pose = Pose(position=Vector3(x=x, y=y, z=z), orientation=orientation)
+                self._log(topic, t, PoseInFrame(timestamp=stamp, frame_id=S.WORLD_FRAME, pose=pose))
+            state = {"name": names, "position": q[k], "velocity": qd[k], "target": q_target[k]}
+            self._json(S.JOINT_STATES_TOPIC, S.JOINT_STATES_SCHEMA_NAME, t, orjson.dumps(state))
+            if k < len(objects):
+                self._log(S.OBJECTS_TOPIC, t, _world_transforms(stamp, objects[k], S.object_frame))
 
     def push(self, t_ns: int, record: dict) -> None:
         """/push: one attempt, in the layout of schema.PUSH_SCHEMA."""
@@ -196,7 +212,7 @@ class EpisodeWriter:
         """A planning episode's goal: the image the planner sees, and the object poses (N, 7, wxyz) behind it."""
         stamp = _stamp(t_ns)
         self._log(S.GOAL_IMAGE_TOPIC, t_ns, CompressedImage(timestamp=stamp, frame_id=S.camera_frame(camera), data=encode_png(rgb), format="png"))
-        self._log(S.GOAL_OBJECTS_TOPIC, t_ns, _world_transforms(stamp, poses, S.goal_object_frame))
+        self._log(S.GOAL_OBJECTS_TOPIC, t_ns, _world_transforms(stamp, _xyzw_rows(poses), S.goal_object_frame))
 
     def plan_step(self, t_ns: int, record: dict) -> None:
         """/planning/step: one decision, in the layout of schema.PLAN_STEP_SCHEMA."""

@@ -9,6 +9,11 @@ process, images came back wrong without an error.
 Scenes hold no visual meshes of the arm (sim/scene.py); its collision geoms are moved to a geom
 group that only renders asked to show the arm draw: out of view at home, the arm would still cost
 time every frame to draw.
+
+A segmentation labels objects and the arm; everything else is 0. It draws what it labels and the
+table top (which hides what sinks into it), not the scenery (floor, walls, table legs): those can
+hide nothing from a camera over the table, and drawing them was three quarters of a segmentation's
+render time. Sites (robosuite's markers) are drawn in no image.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import mujoco
 import numpy as np
 
 VISUAL_GROUP = 1  # robosuite's group for geoms that are drawn and never collide
+SCENERY_GROUP = 3  # drawn in colour images only
 HIDDEN_ROBOT_GROUP = 4
 ROBOT_LABEL = 255  # segmentation value of robot pixels; 0 is background, i + 1 is object_i
 MAX_GEOM = 10000
@@ -102,8 +108,10 @@ _SHARED = _Shared()
 class SceneRenderer:
     """Renders named cameras at one size; colour without the arm, segmentation with or without."""
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, robot_geoms: np.ndarray, object_of_geom: np.ndarray) -> None:
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, robot_geoms: np.ndarray, object_of_geom: np.ndarray,
+                 scenery_geoms: np.ndarray) -> None:
         model.geom_group[robot_geoms] = HIDDEN_ROBOT_GROUP
+        model.geom_group[scenery_geoms] = SCENERY_GROUP
         # The context's buffers only as large as what is drawn: no multisampling, no shadow map (renders
         # leave shadows out; MuJoCo's default map is 4096 x 4096), an offscreen buffer of the image's size.
         model.vis.quality.offsamples = 0
@@ -119,25 +127,26 @@ class SceneRenderer:
         self._rgb = np.empty((height, width, 3), dtype=np.uint8)
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self._without_robot = self._option(robot=False)
-        self._with_robot = self._option(robot=True)
+        self._options = {(robot, segment): self._option(robot, scenery=not segment) for robot in (False, True) for segment in (False, True)}
         labels = np.zeros(model.ngeom + 1, dtype=np.uint8)  # last slot: "no geom" (-1)
         labels[:-1] = object_of_geom + 1
         labels[robot_geoms] = ROBOT_LABEL
         self._geom_labels = labels
 
     @staticmethod
-    def _option(robot: bool) -> mujoco.MjvOption:
+    def _option(robot: bool, scenery: bool) -> mujoco.MjvOption:
         option = mujoco.MjvOption()
         option.geomgroup[:] = 0
+        option.sitegroup[:] = 0
         option.geomgroup[VISUAL_GROUP] = 1
+        option.geomgroup[SCENERY_GROUP] = int(scenery)
         option.geomgroup[HIDDEN_ROBOT_GROUP] = int(robot)
         return option
 
     def _draw(self, data: mujoco.MjData, camera: str, show_robot: bool, segment: bool) -> np.ndarray:
         """Draw `camera` into the offscreen buffer and read it back, top row first."""
         self._camera.fixedcamid = self._model.camera(camera).id
-        option = self._with_robot if show_robot else self._without_robot
+        option = self._options[show_robot, segment]
         mujoco.mjv_updateScene(self._model, data, option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segment
         self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segment

@@ -20,7 +20,7 @@ from kinet_manip.sim import ycb
 from kinet_manip.sim.arena import table_texture
 from kinet_manip.sim.cameras import camera_from_sim
 from kinet_manip.sim.objects import ObjectSpec, sample_blocks
-from kinet_manip.sim.render import SceneRenderer
+from kinet_manip.sim.render import VISUAL_GROUP, SceneRenderer
 from kinet_manip.sim.robot import load_robot
 from kinet_manip.sim.scene import PARKED, ROBOT_BODY_PREFIXES, Scene, build_scene
 from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION, TABLE_TOP_Z
@@ -71,7 +71,7 @@ class PushWorld:
                 for name in config.cameras
             }
             self._renderer = SceneRenderer(
-                self.model, config.image_size, config.image_size, self.robot_geoms, self.object_of_geom
+                self.model, config.image_size, config.image_size, self.robot_geoms, self.object_of_geom, self.scenery_geoms
             )
         except BaseException:
             self.close()
@@ -111,6 +111,10 @@ class PushWorld:
         gripper_body = np.array([name.startswith(GRIPPER_BODY_PREFIX) for name in body_names])
         self.gripper_geoms = np.flatnonzero(gripper_body[m.geom_bodyid])
         self.table_geoms = np.array([m.geom("table_collision").id])
+        # drawn geoms that can hide no object from a camera over the table: floor, walls, table legs
+        scenery = (m.geom_group == VISUAL_GROUP) & (self.object_of_geom < 0) & ~robot_body[m.geom_bodyid]
+        scenery[m.geom("table_visual").id] = False
+        self.scenery_geoms = np.flatnonzero(scenery)
         # robosuite's start: arm at its default pose, fingers open, objects parked off the table.
         self.data.qpos[self.arm_qpos_idx] = scene.init_qpos
         self.data.ctrl[self.arm_actuators] = scene.arm_controls(scene.init_qpos)

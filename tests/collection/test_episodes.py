@@ -55,13 +55,15 @@ class Recording(EpisodeWriter):
         self._keep("objects", t_ns, poses)
         super().objects(t_ns, poses)
 
-    def ee(self, t_ns, pos, quat_wxyz, target):
-        self._keep("ee", t_ns, pos, quat_wxyz, target)
-        super().ee(t_ns, pos, quat_wxyz, target)
-
-    def joints(self, t_ns, names, position, velocity, target):
-        self._keep("joints", t_ns, position, velocity, target)
-        super().joints(t_ns, names, position, velocity, target)
+    def control(self, t_ns, ee_pos, ee_quat_wxyz, ee_target, joint_names, joint_position, joint_velocity, joint_target,
+                object_poses):
+        for k, t in enumerate(t_ns):  # as one step at a time: the file holds them in this order
+            self._keep("ee", t, ee_pos[k], ee_quat_wxyz[k], ee_target[k])
+            self._keep("joints", t, joint_position[k], joint_velocity[k], joint_target[k])
+            if k < len(object_poses):
+                self._keep("objects", t, object_poses[k])
+        super().control(t_ns, ee_pos, ee_quat_wxyz, ee_target, joint_names, joint_position, joint_velocity, joint_target,
+                        object_poses)
 
     def push(self, t_ns, record):
         self._keep("push", t_ns, record)
@@ -308,8 +310,9 @@ def test_control_rate_messages_carry_the_bytes_protobuf_writes(tmp_path):
     steps[1][1][:, 3] = 1.0  # identity quaternions at the origin: every other field zero
     with EpisodeWriter(tmp_path, 0, {}) as writer:
         for t_ns, poses in steps:
-            writer.objects(t_ns, poses)
-            writer.ee(t_ns, poses[0, :3], poses[0, 3:], poses[-1, :3])
+            zeros = np.zeros((1, 7))
+            writer.control([t_ns], poses[None, 0, :3], poses[None, 0, 3:], poses[None, -1, :3], [f"j{i}" for i in range(7)],
+                           zeros, zeros, zeros, poses[None])
 
     def stamp(t_ns):
         return Timestamp(seconds=t_ns // 10**9, nanos=t_ns % 10**9)
@@ -343,7 +346,9 @@ def test_joint_states_read_back_exactly_and_non_finite_values_as_nan(tmp_path):
     target = rng.normal(size=(7, 2))[:, 0]  # a strided column
     names = [f"j{i}" for i in range(7)]
     with EpisodeWriter(tmp_path, 0, {}) as writer:
-        writer.joints(1_000, names, position, velocity, target)
+        one = np.zeros((1, 3))
+        writer.control([1_000], one, np.array([[1.0, 0, 0, 0]]), one, names, position[None], velocity[None], target[None],
+                       np.zeros((0, 1, 7)))
     messages = [m for m in read_raw(tmp_path / S.episode_name(0)).messages if m.topic == S.JOINT_STATES_TOPIC]
     record = json.loads(messages[0].data)
     assert record["name"] == names and record["velocity"][:3] == [None, None, None]

@@ -20,7 +20,7 @@ from kinet_manip.errors import (
     KinetError,
     YCBError,
 )
-from kinet_manip.sim.render import ROBOT_LABEL, VISUAL_GROUP
+from kinet_manip.sim.render import ROBOT_LABEL, SCENERY_GROUP, VISUAL_GROUP
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 from kinet_manip.sim.world import PushWorld
 from robosuite.utils import camera_utils  # after sim.world, which imports robosuite quietly
@@ -88,6 +88,55 @@ def test_images_for_learning_contain_no_robot_pixels(three_blocks):
         from kinet_manip.control.policy import RandomPushPolicy
 
         pusher.push(RandomPushPolicy().sample(np.random.default_rng(1), world.objects, world.object_poses()))
+
+
+def test_colour_images_draw_no_sites(three_blocks):
+    """robosuite's site markers are in no image (the arm's grip-site cylinder showed in the angled
+    camera while the arm itself was hidden): the pictures do not change when every site is made invisible."""
+    world, _ = three_blocks
+    before = {camera: (world.render(camera), world.render_with_robot(camera)) for camera in world.cameras}
+    alpha = world.model.site_rgba[:, 3].copy()
+    world.model.site_rgba[:, 3] = 0.0
+    try:
+        for camera in world.cameras:
+            assert np.array_equal(world.render(camera), before[camera][0]), camera
+            assert np.array_equal(world.render_with_robot(camera), before[camera][1]), camera
+    finally:
+        world.model.site_rgba[:, 3] = alpha
+
+
+@pytest.mark.parametrize("arena", ["blocks", "ycb"])
+def test_segmentations_drawn_without_the_scenery_label_every_pixel_as_with_it(arena, ycb_root):
+    """The floor, walls and table legs hide no object and no part of the arm from either camera, at
+    rest, after pushes and with the arm reaching over the table."""
+    from kinet_manip.control.policy import RandomPushPolicy
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.errors import PushRejected
+
+    config = WorldConfig(objects=4, arena=arena, ycb_root=str(ycb_root) if arena == "ycb" else None, image_size=64)
+    with PushWorld(config, seed=3) as world:
+        pusher = Pusher(world)
+        pusher.reset()
+        assert len(world.scenery_geoms) >= 3
+
+        def check() -> None:
+            for camera in world.cameras:
+                for show_robot in (False, True):
+                    without = world.segmentation(camera, show_robot=show_robot)
+                    world.model.geom_group[world.scenery_geoms] = VISUAL_GROUP
+                    try:
+                        assert np.array_equal(without, world.segmentation(camera, show_robot=show_robot)), (camera, show_robot)
+                    finally:
+                        world.model.geom_group[world.scenery_geoms] = SCENERY_GROUP
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            check()
+            try:
+                pusher.push(RandomPushPolicy().sample(rng, world.objects, world.object_poses()))
+            except PushRejected:
+                pass
+        world.set_arm(world.init_qpos)
+        check()
 
 
 def test_the_segmentation_sees_the_arm_when_it_is_in_view(three_blocks):
