@@ -63,7 +63,7 @@ def _adopt_finished(out: Path, index: DatasetIndex) -> list[int]:
     ones that read back fully and belong to this run; remove the rest and every .partial file."""
     from kinet_manip.data.reader import read_raw
 
-    for leftover in out.glob(".episode_*.mcap.partial"):
+    for leftover in out.glob(S.PARTIAL_GLOB):
         leftover.unlink()
     adopted = []
     for path in episode_files(out):

@@ -72,7 +72,7 @@ def inspect(root: Path, check_index: bool = True) -> Report:
         report.episodes.append(summarise(raw))
     if root.is_dir() and check_index:
         _check_index(root, report)
-    for partial in sorted(root.glob(".episode_*.partial")) if root.is_dir() else []:
+    for partial in sorted(root.glob(S.PARTIAL_GLOB)) if root.is_dir() else []:
         report.problem(partial, "unfinished episode (a run was interrupted; --resume removes it)")
     return report
 

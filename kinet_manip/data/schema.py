@@ -18,6 +18,7 @@ FORMAT = "kinet_manip.episode"
 FORMAT_VERSION = 1
 METADATA_NAME = "episode"
 EPISODE_GLOB = "episode_*.mcap"
+PARTIAL_GLOB = ".episode_*.mcap.partial"  # partial_name of any index
 DATASET_INDEX = "dataset.json"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

@@ -86,7 +86,7 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
         for planner in config.planners:
             folder = out / planner
             folder.mkdir(exist_ok=True)
-            for partial in folder.glob(".episode_*.mcap.partial"):
+            for partial in folder.glob(S.PARTIAL_GLOB):
                 partial.unlink()
             index = DatasetIndex(config=_dataset_config(config), episodes={})
             outcomes[planner] = []

@@ -83,7 +83,7 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(reference, tmp_path):
     assert refused.returncode == 2 and "--resume" in refused.stderr
     resumed = run_collect([*RUN, "--out", str(out), "--resume"])
     assert resumed.returncode == 0, resumed.stderr
-    assert not list(out.glob(".*.partial"))
+    assert not list(out.glob(S.PARTIAL_GLOB))
     assert decoded(out) == decoded(reference)  # workers 2 vs 1, and killed + resumed vs not
     assert index_episodes(out) == index_episodes(reference)
     assert json.loads((out / S.DATASET_INDEX).read_text())["complete"] is True
@@ -124,7 +124,7 @@ def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
         deadline = time.monotonic() + 180
         # Kill as soon as every process has an episode in progress: a 40-push episode takes seconds, far
         # longer than a worker takes to notice that its parent is gone.
-        while len(list(out.glob(".*.partial"))) < 3:
+        while len(list(out.glob(S.PARTIAL_GLOB))) < 3:
             assert proc.poll() is None and time.monotonic() < deadline, "collect ended before three episodes ran at once"
             time.sleep(0.01)
         workers = _workers_of(proc.pid)
@@ -141,7 +141,7 @@ def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
     # A worker may finish the episode it was ending while it notices; nothing is written after that.
     last_write = max(p.stat().st_mtime for p in out.iterdir())
     assert last_write < gone + PARENT_POLL_S + 0.5, f"written {last_write - gone:.2f} s after the parent was gone"
-    assert list(out.glob(".*.partial"))  # the episodes in progress were left unfinished, for the resume to remove
+    assert list(out.glob(S.PARTIAL_GLOB))  # the episodes in progress were left unfinished, for the resume to remove
 
 
 def test_resume_adopts_a_finished_unlisted_episode_and_drops_partials(reference, tmp_path):
@@ -255,7 +255,7 @@ def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(re
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and not list(out.glob(".*.partial"))
+    assert "Traceback" not in err and not list(out.glob(S.PARTIAL_GLOB))
     assert [e["file"] for e in index_episodes(out)] == [S.episode_name(0)]
     command = err.strip().splitlines()[-1].split()
     assert command == ["python", "-m", "kinet_manip.collect", "--out", str(out), "--resume"]
@@ -273,7 +273,7 @@ def test_ctrl_c_at_a_terminal_with_workers_stops_every_process_and_keeps_what_fi
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 180
-    while not (list(out.glob(S.EPISODE_GLOB)) and list(out.glob(".*.partial"))):  # one finished, one in progress
+    while not (list(out.glob(S.EPISODE_GLOB)) and list(out.glob(S.PARTIAL_GLOB))):  # one finished, one in progress
         assert proc.poll() is None and time.monotonic() < deadline, "collect ended before the signal"
         time.sleep(0.02)
     workers = _workers_of(proc.pid)
@@ -292,7 +292,7 @@ def test_ctrl_c_at_a_terminal_with_workers_stops_every_process_and_keeps_what_fi
     assert finals and {e["file"] for e in index_episodes(out)} <= set(finals)
     resumed = run_collect(["--out", str(out), "--resume"])
     assert resumed.returncode == 0, resumed.stderr
-    assert len(index_episodes(out)) == 6 and not list(out.glob(".*.partial"))
+    assert len(index_episodes(out)) == 6 and not list(out.glob(S.PARTIAL_GLOB))
     assert {e["file"] for e in index_episodes(out)} >= set(finals)  # nothing that finished was lost
 
 

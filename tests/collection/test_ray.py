@@ -51,7 +51,7 @@ def test_ray_episodes_equal_local_ones_message_for_message(local, tmp_path):
     assert not result.failed and sorted(result.written) == [0, 1]
     ours, theirs = messages(out), messages(local)
     assert list(ours) == [S.episode_name(0), S.episode_name(1)] and ours == theirs
-    assert not list(out.glob(".*.partial"))
+    assert not list(out.glob(S.PARTIAL_GLOB))
     index = json.loads((out / S.DATASET_INDEX).read_text())
     assert index["complete"] is True and [e["file"] for e in index["episodes"]] == list(ours)
 
@@ -83,5 +83,5 @@ def test_a_worker_killed_mid_episode_is_retried_and_the_dataset_is_complete(loca
     killed = parse_attempt_marker(first)[0]
     assert tries == {name: 2 if name == killed else 1 for name in (S.episode_name(0), S.episode_name(1))}, tries
     assert messages(out) == messages(local)  # the retried episode is the same file
-    assert not list(out.glob(".*.partial"))
+    assert not list(out.glob(S.PARTIAL_GLOB))
     assert inspect(out).ok and json.loads((out / S.DATASET_INDEX).read_text())["complete"] is True
