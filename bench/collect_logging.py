@@ -1,7 +1,7 @@
 """Collection benchmark: logging overhead, bytes per push, and throughput with 1 and 2 workers.
 
     python bench/collect_logging.py [--episodes 2] [--pushes 90] [--repeats 2] [--worker-episodes 8]
-    python bench/collect_logging.py --parts       # where one logged episode's time goes, by part
+    python bench/collect_logging.py --parts [--repeats 2]   # where a logged episode's time goes, by part
     python bench/collect_logging.py --workers-only [--repeats 6]   # only 1 against 2 workers
 
 Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
@@ -116,11 +116,17 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
     return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": float(np.median(pairs)), "pairs": pairs.tolist(), "phases": phases}
 
 
+SAMPLE = "sample the push (policy)"
+# What the push loop does too; the rest of a logged episode is collection's own work.
+SHARED_PARTS = ("execute (physics)", "plan (IK, contact checks)", "render colour", SAMPLE)
+
+
 def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
     """ms per push of each part of one logged episode (the second of two, so first calls are out):
     each method below timed where it is called, the rest of the episode as "other"."""
     import functools
 
+    from kinet_manip.control.policy import RandomPushPolicy
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.data.writer import EpisodeWriter
     from kinet_manip.sim.world import PushWorld
@@ -128,7 +134,7 @@ def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
     spent: dict[str, float] = {}
     timed = [(PushWorld, "__init__", "build the world"), (Pusher, "plan", "plan (IK, contact checks)"),
              (Pusher, "execute", "execute (physics)"), (PushWorld, "render", "render colour"),
-             (PushWorld, "segmentation", "render segmentation")]
+             (PushWorld, "segmentation", "render segmentation"), (RandomPushPolicy, "sample", SAMPLE)]
     timed += [(EpisodeWriter, name, f"log {name}") for name in ("control", "objects", "image", "push", "finish")]
     originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
 
@@ -169,10 +175,18 @@ def main() -> None:
     config = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
     if args.parts:
         with tempfile.TemporaryDirectory() as tmp_name:
-            ms = parts(config, Path(tmp_name))
-        print(f"one logged episode of {config.pushes} pushes, 3 blocks, both cameras at 64x64\n\n| part | ms / push | share |\n|---|---|---|")
+            runs = [parts(config, Path(tmp_name)) for _ in range(args.repeats)]
+        ms = {label: float(np.median([r[label] for r in runs])) for label in runs[0]}
+        print(f"logged episodes of {config.pushes} pushes, 3 blocks, both cameras at 64x64, {args.repeats} repeats (medians)\n\n"
+              "| part | ms / push | share |\n|---|---|---|")
         for label, v in ms.items():
             print(f"| {label} | {v:.2f} | {100 * v / ms['total']:.0f}% |")
+        # Both sides timed in the same episode, a push at a time, so the machine's drift cancels.
+        own = [r["total"] - sum(r[k] for k in SHARED_PARTS) for r in runs]
+        against = [r["total"] / (r["total"] - o) for r, o in zip(runs, own)]
+        print(f"\ncollection's own work (all but {', '.join(SHARED_PARTS)}): {', '.join(f'{o:.2f}' for o in own)} ms a push;"
+              f" collection against those pushes alone: {', '.join(f'{1 / a - 1:+.1%}' for a in against)}"
+              f" (median {float(np.median([1 / a - 1 for a in against])):+.1%}; target: within 10%)")
         return
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)

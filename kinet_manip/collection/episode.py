@@ -87,9 +87,10 @@ def _versions() -> dict:
 def _mat_to_wxyz(mats: np.ndarray) -> np.ndarray:
     import mujoco
 
-    out = np.empty((len(mats), 4))
-    for k, m in enumerate(mats):
-        mujoco.mju_mat2Quat(out[k], np.ascontiguousarray(m, dtype=float).reshape(9))
+    flat = np.ascontiguousarray(mats, dtype=float).reshape(-1, 9)
+    out = np.empty((len(flat), 4))
+    for k in range(len(flat)):
+        mujoco.mju_mat2Quat(out[k], flat[k])
     return out
 
 

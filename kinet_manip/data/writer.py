@@ -189,6 +189,7 @@ class EpisodeWriter:
         quat = wxyz_to_xyzw(ee_quat_wxyz).tolist()
         q, qd, q_target = (np.asarray(a, dtype=float).tolist() for a in (joint_position, joint_velocity, joint_target))
         objects = _xyzw_rows(object_poses)
+        frames = [S.object_frame(i) for i in range(len(objects[0]) if objects else 0)].__getitem__
         names = list(joint_names)
         for k, t in enumerate(t_ns):
             stamp, (qx, qy, qz, qw) = _stamp(t), quat[k]
@@ -199,7 +200,7 @@ class EpisodeWriter:
             state = {"name": names, "position": q[k], "velocity": qd[k], "target": q_target[k]}
             self._json(S.JOINT_STATES_TOPIC, S.JOINT_STATES_SCHEMA_NAME, t, orjson.dumps(state))
             if k < len(objects):
-                self._log(S.OBJECTS_TOPIC, t, _world_transforms(stamp, objects[k], S.object_frame))
+                self._log(S.OBJECTS_TOPIC, t, _world_transforms(stamp, objects[k], frames))
 
     def push(self, t_ns: int, record: dict) -> None:
         """/push: one attempt, in the layout of schema.PUSH_SCHEMA."""
