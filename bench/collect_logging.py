@@ -135,7 +135,9 @@ def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
     timed = [(PushWorld, "__init__", "build the world"), (Pusher, "plan", "plan (IK, contact checks)"),
              (Pusher, "execute", "execute (physics)"), (PushWorld, "render", "render colour"),
              (PushWorld, "segmentation", "render segmentation"), (RandomPushPolicy, "sample", SAMPLE)]
-    timed += [(EpisodeWriter, name, f"log {name}") for name in ("control", "objects", "image", "push", "finish")]
+    # The writer queues each message and writes them together (EpisodeWriter.flush, at finish).
+    timed += [(EpisodeWriter, name, "queue messages") for name in ("control", "objects", "image", "push")]
+    timed += [(EpisodeWriter, "flush", "write messages (build, PNG, MCAP)")]
     originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
 
     def timer(f, label):

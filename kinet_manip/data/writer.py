@@ -6,10 +6,16 @@ order and are written (x, y, z, w). Files are written with Foxglove's own SDK (f
 message types, protobuf encoding and MCAP writer run in Rust): four messages go out per control
 step, 216 a push, and mcap's Python writer was most of their cost (docs/benchmarks.md). A push's
 control-rate topics come in one call, so that its arrays become plain floats once.
+
+Messages are queued and written in batches (at `finish`, or once the queued arrays pass
+FLUSH_BYTES): the same calls in the same order, so the same bytes, at about half the cost of writing
+each between pushes, where the physics in between has left the writer's code and data out of the
+caches. The file is published only at `finish` either way, so a crash loses nothing more.
 """
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
@@ -45,6 +51,7 @@ from PIL import Image
 from kinet_manip.data import schema as S
 from kinet_manip.runfolder import fsync_dir
 
+FLUSH_BYTES = 8 << 20  # queued array bytes before a batch is written: about 150 pushes at 64 px, 15 at 256
 # zstd chunks with CRCs (the SDK's defaults), compressed on the writing thread: a worker is one core.
 WRITE_OPTIONS = dict(compression=MCAPCompression.Zstd, profile="", compression_threads=0)
 _TYPED_CHANNELS = {cls.__name__.removesuffix("Channel"): cls for cls in
@@ -97,6 +104,24 @@ def _world_transforms(stamp: Timestamp, rows: Sequence[Sequence[float]], child: 
         for i, r in enumerate(rows)])
 
 
+def _queued(write: Callable[..., None]) -> Callable[..., None]:
+    """The decorated writing method runs later, in call order with the others (EpisodeWriter._later)."""
+    @functools.wraps(write)
+    def later(self: EpisodeWriter, *args, **kwargs) -> None:
+        self._later(functools.partial(write, self), *args, **kwargs)
+    return later
+
+
+def _json_bytes(record: dict) -> bytes:
+    return json.dumps(record, separators=(",", ":")).encode()
+
+
+def _require(record: dict, schema: dict, what: str) -> None:
+    missing = [k for k in schema["required"] if k not in record]
+    if missing:
+        raise ValueError(f"{what} lacks {missing}")
+
+
 class EpisodeWriter:
     """One episode file. Use as a context manager: a clean exit finishes and publishes the file
     under its final name; an exception leaves only the .partial file (removed by `discard`)."""
@@ -108,6 +133,8 @@ class EpisodeWriter:
         self.partial_path = self.out_dir / S.partial_name(index)
         self._context = Context()  # this file's channels only: episodes written side by side stay apart
         self._channels: dict[str, object] = {}
+        self._queue: list[Callable[[], None]] = []
+        self._queued_bytes = 0
         self._writer = None
         try:  # a Ctrl-C here comes before __enter__, so __exit__ would never remove the file
             record = self._metadata_record(metadata)
@@ -125,6 +152,22 @@ class EpisodeWriter:
             record[key] = value if isinstance(value, str) else json.dumps(value, sort_keys=True)
         return record
 
+    # --- the queue -----------------------------------------------------------------------------
+    def _later(self, write: Callable[..., None], *args, **kwargs) -> None:
+        """Queue write(*args, **kwargs); arrays are copied, since a caller may reuse its buffers."""
+        args = tuple(np.array(a) if isinstance(a, np.ndarray) else a for a in args)
+        kwargs = {k: np.array(a) if isinstance(a, np.ndarray) else a for k, a in kwargs.items()}
+        self._queue.append(functools.partial(write, *args, **kwargs))
+        self._queued_bytes += sum(a.nbytes for a in (*args, *kwargs.values()) if isinstance(a, np.ndarray))
+        if self._queued_bytes > FLUSH_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write every queued message now (to the .partial file; `finish` publishes it)."""
+        queue, self._queue, self._queued_bytes = self._queue, [], 0
+        for write in queue:
+            write()
+
     # --- channels ------------------------------------------------------------------------------
     def _log(self, topic: str, t_ns: int, message) -> None:
         """A Foxglove message on its typed channel (opened on first use)."""
@@ -133,15 +176,15 @@ class EpisodeWriter:
             channel = self._channels[topic] = _TYPED_CHANNELS[type(message).__name__](topic, context=self._context)
         channel.log(message, log_time=t_ns)
 
-    def _json(self, topic: str, schema_name: str, t_ns: int, payload: dict | bytes) -> None:
+    def _json(self, topic: str, schema_name: str, t_ns: int, data: bytes) -> None:
         channel = self._channels.get(topic)
         if channel is None:
             schema = Schema(name=schema_name, encoding="jsonschema", data=json.dumps(S.JSON_SCHEMAS[schema_name], sort_keys=True).encode())
             channel = self._channels[topic] = Channel(topic, message_encoding="json", schema=schema, context=self._context)
-        data = payload if isinstance(payload, bytes) else json.dumps(payload, separators=(",", ":")).encode()
         channel.log(data, log_time=t_ns)
 
     # --- topics --------------------------------------------------------------------------------
+    @_queued
     def calibration(self, t_ns: int, camera: str, calib: dict) -> None:
         msg = CameraCalibration(
             timestamp=_stamp(t_ns),
@@ -156,6 +199,7 @@ class EpisodeWriter:
         )
         self._log(S.calibration_topic(camera), t_ns, msg)
 
+    @_queued
     def image(self, t_ns: int, camera: str, rgb: np.ndarray, segmentation: np.ndarray) -> None:
         """The RGB frame (png) and its segmentation (mono8) at one push boundary."""
         frame, stamp = S.camera_frame(camera), _stamp(t_ns)
@@ -164,6 +208,7 @@ class EpisodeWriter:
         self._log(S.segmentation_topic(camera), t_ns, RawImage(timestamp=stamp, frame_id=frame, width=seg.shape[1], height=seg.shape[0],
                                                         encoding="mono8", step=seg.shape[1], data=seg.tobytes()))
 
+    @_queued
     def static_frames(self, t_ns: int, cameras: dict[str, tuple[np.ndarray, np.ndarray]], robot_base: tuple[np.ndarray, np.ndarray]) -> None:
         """/tf: world -> each camera's optical frame (position, xyzw) and world -> robot base (position, wxyz)."""
         frames = [(S.WORLD_FRAME, S.camera_frame(name), np.asarray(pos, float).tolist(), np.asarray(q, float).tolist())
@@ -171,10 +216,12 @@ class EpisodeWriter:
         frames.append((S.WORLD_FRAME, S.ROBOT_BASE_FRAME, np.asarray(robot_base[0], float).tolist(), wxyz_to_xyzw(robot_base[1]).tolist()))
         self._log(S.TF_TOPIC, t_ns, _transforms(_stamp(t_ns), frames))
 
+    @_queued
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
         """/objects: (N, 7) positions and wxyz quaternions."""
         self._log(S.OBJECTS_TOPIC, t_ns, _world_transforms(_stamp(t_ns), _xyzw_rows(poses), S.object_frame))
 
+    @_queued
     def control(self, t_ns: Sequence[int], ee_pos: np.ndarray, ee_quat_wxyz: np.ndarray, ee_target: np.ndarray,
                 joint_names: Sequence[str], joint_position: np.ndarray, joint_velocity: np.ndarray, joint_target: np.ndarray,
                 object_poses: np.ndarray) -> None:
@@ -203,12 +250,11 @@ class EpisodeWriter:
                 self._log(S.OBJECTS_TOPIC, t, _world_transforms(stamp, objects[k], frames))
 
     def push(self, t_ns: int, record: dict) -> None:
-        """/push: one attempt, in the layout of schema.PUSH_SCHEMA."""
-        missing = [k for k in S.PUSH_SCHEMA["required"] if k not in record]
-        if missing:
-            raise ValueError(f"push record lacks {missing}")
-        self._json(S.PUSH_TOPIC, S.PUSH_SCHEMA_NAME, t_ns, record)
+        """/push: one attempt, in the layout of schema.PUSH_SCHEMA (checked, and printed, now)."""
+        _require(record, S.PUSH_SCHEMA, "push record")
+        self._later(self._json, S.PUSH_TOPIC, S.PUSH_SCHEMA_NAME, t_ns, _json_bytes(record))
 
+    @_queued
     def goal(self, t_ns: int, camera: str, rgb: np.ndarray, poses: np.ndarray) -> None:
         """A planning episode's goal: the image the planner sees, and the object poses (N, 7, wxyz) behind it."""
         stamp = _stamp(t_ns)
@@ -216,15 +262,15 @@ class EpisodeWriter:
         self._log(S.GOAL_OBJECTS_TOPIC, t_ns, _world_transforms(stamp, _xyzw_rows(poses), S.goal_object_frame))
 
     def plan_step(self, t_ns: int, record: dict) -> None:
-        """/planning/step: one decision, in the layout of schema.PLAN_STEP_SCHEMA."""
-        missing = [k for k in S.PLAN_STEP_SCHEMA["required"] if k not in record]
-        if missing:
-            raise ValueError(f"plan step record lacks {missing}")
-        self._json(S.PLAN_STEP_TOPIC, S.PLAN_STEP_SCHEMA_NAME, t_ns, record)
+        """/planning/step: one decision, in the layout of schema.PLAN_STEP_SCHEMA (checked, and printed, now)."""
+        _require(record, S.PLAN_STEP_SCHEMA, "plan step record")
+        self._later(self._json, S.PLAN_STEP_TOPIC, S.PLAN_STEP_SCHEMA_NAME, t_ns, _json_bytes(record))
 
     # --- lifecycle -----------------------------------------------------------------------------
     def finish(self) -> Path:
-        """Write the summary, fsync, rename to the final name, fsync the folder; returns the path."""
+        """Write what is queued and the summary, fsync, rename to the final name, fsync the folder;
+        returns the path."""
+        self.flush()
         self._writer.close()
         self._writer = None
         with open(self.partial_path, "rb+") as f:
@@ -234,6 +280,7 @@ class EpisodeWriter:
         return self.final_path
 
     def discard(self) -> None:
+        self._queue, self._queued_bytes = [], 0
         if self._writer is not None:
             self._writer.close()
             self._writer = None

@@ -356,3 +356,54 @@ def test_joint_states_read_back_exactly_and_non_finite_values_as_nan(tmp_path):
     np.testing.assert_array_equal(np.array(record["velocity"], dtype=float), [np.nan, np.nan, np.nan, *velocity[3:]])
     assert np.signbit(np.array(record["velocity"], dtype=float)[4])
     np.testing.assert_array_equal(np.array(record["target"], dtype=float), target)
+
+
+def _control_step(writer: EpisodeWriter, t_ns: int, ee_pos: np.ndarray) -> None:
+    zeros = np.zeros((1, 7))
+    writer.control([t_ns], ee_pos, np.array([[1.0, 0, 0, 0]]), ee_pos, [f"j{i}" for i in range(7)], zeros, zeros, zeros,
+                   np.zeros((0, 1, 7)))
+
+
+def _ee_positions(path: Path) -> list[list[float]]:
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+    raws = [m for m in read_raw(path).messages if m.topic == S.EE_POSE_TOPIC]
+    return [[p.x, p.y, p.z] for p in (PoseInFrame.FromString(m.data).pose.position for m in raws)]
+
+
+def test_the_writer_keeps_what_it_was_given_not_what_the_caller_did_to_it_later(tmp_path):
+    """Messages are queued and written at finish: an array the caller reuses after a call (a buffer
+    it fills again) must not change what that call logged."""
+    buf = np.array([[0.1, 0.2, 0.3]])
+    with EpisodeWriter(tmp_path, 0, {}) as writer:
+        _control_step(writer, 1_000, buf)
+        buf[:] = 9.0
+        _control_step(writer, 2_000, buf)
+    assert _ee_positions(tmp_path / S.episode_name(0)) == [[0.1, 0.2, 0.3], [9.0, 9.0, 9.0]]
+
+
+def test_the_writer_writes_its_queue_once_it_passes_flush_bytes(tmp_path, monkeypatch):
+    """Memory stays bounded in long episodes of large images: past FLUSH_BYTES of queued arrays the
+    queue goes to the .partial file, and the finished file holds every message once, in order."""
+    from kinet_manip.data import writer as writer_module
+
+    monkeypatch.setattr(writer_module, "FLUSH_BYTES", 4096)
+    rgb = np.random.default_rng(0).integers(0, 255, size=(32, 32, 3), dtype=np.uint8)  # 3 KB a frame
+    with EpisodeWriter(tmp_path, 0, {}) as writer:
+        writer.image(0, "top", rgb, np.zeros((32, 32), np.uint8))
+        assert len(writer._queue) == 1
+        writer.image(1, "top", rgb, np.zeros((32, 32), np.uint8))  # past 4 KB: written now
+        assert writer._queue == []
+        for k in range(5):
+            _control_step(writer, 10 + k, np.full((1, 3), float(k)))
+        assert len(writer._queue) == 5
+    messages = read_raw(tmp_path / S.episode_name(0)).messages
+    assert [m.log_time for m in messages if m.topic == S.image_topic("top")] == [0, 1]
+    assert _ee_positions(tmp_path / S.episode_name(0)) == [[float(k)] * 3 for k in range(5)]
+
+
+def test_a_bad_push_record_is_refused_at_the_call_not_at_finish(tmp_path):
+    with EpisodeWriter(tmp_path, 0, {}) as writer:
+        with pytest.raises(ValueError, match="lacks"):
+            writer.push(0, {"index": 0})
+        assert writer._queue == []
