@@ -269,12 +269,16 @@ class EpisodeWriter:
     # --- lifecycle -----------------------------------------------------------------------------
     def finish(self) -> Path:
         """Write what is queued and the summary, fsync, rename to the final name, fsync the folder;
-        returns the path."""
-        self.flush()
-        self._writer.close()
-        self._writer = None
-        with open(self.partial_path, "rb+") as f:
-            os.fsync(f.fileno())
+        returns the path. A failure (or Ctrl-C) before the rename removes the .partial file."""
+        try:
+            self.flush()
+            writer, self._writer = self._writer, None
+            writer.close()
+            with open(self.partial_path, "rb+") as f:
+                os.fsync(f.fileno())
+        except BaseException:
+            self.discard()
+            raise
         os.replace(self.partial_path, self.final_path)
         fsync_dir(self.out_dir)
         return self.final_path

@@ -407,3 +407,15 @@ def test_a_bad_push_record_is_refused_at_the_call_not_at_finish(tmp_path):
         with pytest.raises(ValueError, match="lacks"):
             writer.push(0, {"index": 0})
         assert writer._queue == []
+
+
+def test_a_write_that_fails_at_finish_leaves_no_partial_file(tmp_path):
+    """Writing happens at finish now, so an error (or Ctrl-C) there must clean up as one mid-episode does."""
+    with pytest.raises(KeyboardInterrupt):
+        with EpisodeWriter(tmp_path, 0, {}) as writer:
+            _control_step(writer, 1_000, np.zeros((1, 3)))
+
+            def interrupted() -> None:
+                raise KeyboardInterrupt
+            writer._queue.append(interrupted)
+    assert list(tmp_path.iterdir()) == []
