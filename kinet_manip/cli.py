@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -19,6 +20,14 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
         sys.exit(USAGE_ERROR)
+
+
+def exit_now(code: int) -> NoReturn:
+    """End the process with `code` once everything is written and closed, without unloading its
+    modules: robosuite, numba and MuJoCo take about 0.3 s to tear down, a fifth of a short command."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def fail(prog: str, exc: KinetError, options: dict[str, str] | None = None) -> int:

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, given_options, python_command, ycb_root_option
+from kinet_manip.cli import Parser, exit_now, fail, given_options, python_command, ycb_root_option
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data.schema import DATASET_INDEX
 from kinet_manip.errors import ConfigError, KinetError
@@ -24,6 +24,7 @@ from kinet_manip.settings import add_options, chosen
 from kinet_manip.sim.config import WorldConfig
 
 PROG = "python -m kinet_manip.collect"
+INTERRUPTED = 130  # the exit code of a run ended by Ctrl-C, as a shell reports SIGINT
 DEFAULTS = CollectConfig()
 WORLD = ("arena", "robot", "geometry", "background", "cameras", "image_size", "ycb_root")
 RUN = ("objects", "episodes", "pushes", "seed")
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished episodes are kept in {out}. Continue with:\n  {PROG} --out {shlex.quote(str(out))} --resume",
               file=sys.stderr)
-        return 130
+        return INTERRUPTED
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     elapsed = time.perf_counter() - t0
@@ -128,4 +129,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    if code == INTERRUPTED:
+        sys.exit(code)  # the workers were stopped mid-run: the interpreter's exit releases their queues
+    exit_now(code)  # every file is closed, the index written and the workers gone by now

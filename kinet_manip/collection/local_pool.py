@@ -11,7 +11,6 @@ import atexit
 import multiprocessing
 import os
 import signal
-import sys
 import threading
 import time
 from collections import deque
@@ -21,6 +20,7 @@ from contextlib import contextmanager
 from functools import partial
 from typing import TypeVar
 
+from kinet_manip.cli import exit_now
 from kinet_manip.errors import KinetError
 
 T = TypeVar("T")
@@ -42,7 +42,7 @@ def _init_worker(parent: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-    atexit.register(_exit_now)
+    atexit.register(exit_now, 0)
 
 
 @contextmanager
@@ -63,12 +63,6 @@ def _children_ignore_ctrl_c() -> Iterator[None]:
 
 def _ready() -> None:
     """A first task for each worker, so that all of them start here, inside _children_ignore_ctrl_c."""
-
-
-def _exit_now() -> None:
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)
 
 
 def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Callable[[T], None],
