@@ -135,7 +135,8 @@ def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
     timed = [(PushWorld, "__init__", "build the world"), (Pusher, "plan", "plan (IK, contact checks)"),
              (Pusher, "execute", "execute (physics)"), (PushWorld, "render", "render colour"),
              (PushWorld, "segmentation", "render segmentation"), (RandomPushPolicy, "sample", SAMPLE)]
-    # The writer queues each message and writes them together (EpisodeWriter.flush, at finish).
+    # The writer queues each message and writes them together (EpisodeWriter.flush, at finish; a
+    # 64 px episode's queue stays under FLUSH_BYTES, so no flush is timed inside a queueing call too).
     timed += [(EpisodeWriter, name, "queue messages") for name in ("control", "objects", "image", "push")]
     timed += [(EpisodeWriter, "flush", "write messages (build, PNG, MCAP)")]
     originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
