@@ -75,21 +75,6 @@ def _stamp(t_ns: int) -> Timestamp:
     return Timestamp(seconds, nanos)
 
 
-def _pose(pos: Sequence[float], quat_xyzw: Sequence[float]) -> tuple[Vector3, Quaternion]:
-    x, y, z = pos
-    qx, qy, qz, qw = quat_xyzw
-    return Vector3(x=x, y=y, z=z), Quaternion(x=qx, y=qy, z=qz, w=qw)
-
-
-def _transforms(stamp: Timestamp, frames: Sequence[tuple[str, str, Sequence[float], Sequence[float]]]) -> FrameTransforms:
-    """(parent, child, position, xyzw quaternion), plain floats, all at `stamp`."""
-    out = []
-    for parent, child, pos, quat in frames:
-        translation, rotation = _pose(pos, quat)
-        out.append(FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child, translation=translation, rotation=rotation))
-    return FrameTransforms(transforms=out)
-
-
 def _xyzw_rows(poses: np.ndarray) -> list:
     """(..., 7) positions and wxyz quaternions as nested lists of plain floats, quaternions xyzw."""
     poses = np.asarray(poses, dtype=float)
@@ -211,10 +196,10 @@ class EpisodeWriter:
     @_queued
     def static_frames(self, t_ns: int, cameras: dict[str, tuple[np.ndarray, np.ndarray]], robot_base: tuple[np.ndarray, np.ndarray]) -> None:
         """/tf: world -> each camera's optical frame (position, xyzw) and world -> robot base (position, wxyz)."""
-        frames = [(S.WORLD_FRAME, S.camera_frame(name), np.asarray(pos, float).tolist(), np.asarray(q, float).tolist())
-                  for name, (pos, q) in cameras.items()]
-        frames.append((S.WORLD_FRAME, S.ROBOT_BASE_FRAME, np.asarray(robot_base[0], float).tolist(), wxyz_to_xyzw(robot_base[1]).tolist()))
-        self._log(S.TF_TOPIC, t_ns, _transforms(_stamp(t_ns), frames))
+        names = [S.camera_frame(name) for name in cameras] + [S.ROBOT_BASE_FRAME]
+        rows = [np.r_[np.asarray(pos, float), np.asarray(q, float)].tolist() for pos, q in cameras.values()]
+        rows.append(np.r_[np.asarray(robot_base[0], float), wxyz_to_xyzw(robot_base[1])].tolist())
+        self._log(S.TF_TOPIC, t_ns, _world_transforms(_stamp(t_ns), rows, names.__getitem__))
 
     @_queued
     def objects(self, t_ns: int, poses: np.ndarray) -> None:
