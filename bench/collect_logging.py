@@ -10,7 +10,9 @@ pushes/s of each is collection's rate on one core, each episode's world built as
 Interleaved with those, bench/push_throughput.py's push loop on each episode's own world and pushes
 (the same seeds, so the same physics), the rate collection with logging is held to (target: within 10%). Workers: whole collect commands (process start
 included) of --worker-episodes x --pushes pushes into fresh folders with 1 and 2 worker processes; the
-1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores).
+1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores); beside them, two
+independent 1-worker commands of half the episodes each, started together, the bound this machine's
+two cores set on any two processes.
 """
 
 from __future__ import annotations
@@ -74,46 +76,90 @@ def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
     return {"png_per_push_per_camera": image_bytes / pushes / len(cameras), "file_per_push": files / pushes}
 
 
+def _collect_command(args: list[str], out: Path, err) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=err)
+
+
 def timed_collect(args: list[str], out: Path) -> dict[str, float]:
     """Run one `collect` command into `out`, watching the folder every 10 ms: seconds from the command's
     start to its first episode file (process start), to the last episode's end, and to the command's
-    end; and the tail, from the second-to-last episode's end to the last's (with two workers, the time
-    one process was left working alone)."""
+    end; the tail, from the second-to-last episode's end to the last's (with two workers, the time
+    one process was left working alone); and each episode's wall time, from its .partial file to its
+    final name."""
     seen: dict[str, float] = {}
     with tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=err)
+        proc = _collect_command(args, out, err)
         while proc.poll() is None:
             if out.is_dir():
                 for name in os.listdir(out):
                     seen.setdefault(name, time.perf_counter() - t0)
             time.sleep(0.01)
         total = time.perf_counter() - t0
-        if proc.returncode != 0:
-            err.seek(0)
-            raise SystemExit(f"collect failed: {err.read().decode()}")
+        _check(proc, err)
     starts = sorted(t for name, t in seen.items() if name.endswith(".partial"))
     ends = sorted(t for name, t in seen.items() if fnmatch(name, S.EPISODE_GLOB))
-    return {"start": starts[0], "end": ends[-1], "total": total, "tail": ends[-1] - ends[-2] if len(ends) > 1 else 0.0}
+    episodes = [seen[S.episode_name(i)] - seen[S.partial_name(i)] for i in range(len(ends))
+                if S.episode_name(i) in seen and S.partial_name(i) in seen]
+    return {"start": starts[0], "end": ends[-1], "total": total, "tail": ends[-1] - ends[-2] if len(ends) > 1 else 0.0,
+            "episodes": episodes}
+
+
+def timed_pair(args: list[list[str]], outs: list[Path]) -> float:
+    """Seconds until two independent one-worker `collect` commands, started together, have both ended."""
+    with tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        procs = [_collect_command(a, o, err) for a, o in zip(args, outs)]
+        for proc in procs:
+            proc.wait()
+        total = time.perf_counter() - t0
+        for proc in procs:
+            _check(proc, err)
+    return total
+
+
+def _check(proc: subprocess.Popen, err) -> None:
+    if proc.returncode != 0:
+        err.seek(0)
+        raise SystemExit(f"collect failed: {err.read().decode()}")
+
+
+def _executed(out: Path) -> int:
+    return sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"])
 
 
 def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> dict:
-    """pushes/s of whole `python -m kinet_manip.collect` runs (process start included), 1 and 2 workers
-    alternating `repeats` times; the median of each and of the ratios of adjacent runs, and the medians
-    of each side's process start, tail and exit (timed_collect)."""
-    rates: dict[int, list[float]] = {1: [], 2: []}
+    """pushes/s of whole `python -m kinet_manip.collect` runs (process start included): 1 worker, 2
+    workers, and two independent 1-worker commands of half the episodes each, started together (the
+    most two processes on this machine give with no pool, no shared episodes and no bookkeeping between
+    them; the halves use seeds --seed and --seed + 1, so as much work, not the same episodes). Rotated `repeats` times; the median of each, of the ratios within each round, and the
+    medians of each side's process start, tail and exit (timed_collect)."""
+    rates: dict[int | str, list[float]] = {1: [], 2: [], "pair": []}
+    simulated: list[float] = []
     times: dict[int, list[dict]] = {1: [], 2: []}
+    base = ["--pushes", str(config.pushes), "--cameras", ",".join(config.world.cameras)]
+    kinds: list[int | str] = [1, 2, "pair"]
     for r in range(repeats):
-        for n in ((1, 2) if r % 2 == 0 else (2, 1)):
+        for n in kinds[r % 3:] + kinds[:r % 3]:
             out = tmp / f"workers_{n}_{r}"
-            args = ["--episodes", str(episodes), "--pushes", str(config.pushes), "--seed", str(config.seed), "--cameras", ",".join(config.world.cameras)]
-            t = timed_collect([*args, "--workers", str(n)], out)
+            if n == "pair":
+                halves = [out / "a", out / "b"]
+                args = [[*base, "--episodes", str(k), "--seed", str(config.seed + j)] for j, k in enumerate((episodes - episodes // 2, episodes // 2))]
+                total = timed_pair(args, halves)
+                rates[n].append(sum(_executed(h) for h in halves) / total)
+                continue
+            t = timed_collect([*base, "--episodes", str(episodes), "--seed", str(config.seed), "--workers", str(n)], out)
             times[n].append(t)
-            rates[n].append(sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]) / t["total"])
+            rates[n].append(_executed(out) / t["total"])
+            if n == 1:
+                simulated += [e["sim_seconds"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]]
     pairs = np.array(rates[2]) / np.array(rates[1])
+    bound = np.array(rates["pair"]) / np.array(rates[1])
     phases = {n: {k: float(np.median([t[k] for t in times[n]])) for k in ("start", "tail")} | {"exit": float(np.median([t["total"] - t["end"] for t in times[n]]))}
               for n in (1, 2)}
-    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": float(np.median(pairs)), "pairs": pairs.tolist(), "phases": phases}
+    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": float(np.median(pairs)), "pairs": pairs.tolist(),
+            "bound": float(np.median(bound)), "bounds": bound.tolist(), "phases": phases,
+            "episode_s": [e for t in times[1] for e in t["episodes"]], "simulated_s": simulated}
 
 
 SAMPLE = "sample the push (policy)"
@@ -212,12 +258,17 @@ def main() -> None:
         print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
         print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
     print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 1 worker | {w[1]:.2f} pushes/s |")
-    print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of adjacent pairs) |")
-    print(f"| the adjacent pairs, 2 workers against 1 | {', '.join(f'{r:.2f}x' for r in w['pairs'])} |")
+    print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of the rounds) |")
+    print(f"| the rounds, 2 workers against 1 | {', '.join(f'{r:.2f}x' for r in w['pairs'])} |")
+    print(f"| two independent 1-worker commands of {args.worker_episodes - args.worker_episodes // 2} + {args.worker_episodes // 2} episodes at once, against 1 worker | "
+          f"{w['bound']:.2f}x (median; rounds {', '.join(f'{r:.2f}x' for r in w['bounds'])}) |")
     ph = w["phases"]
     print(f"| to the first episode file, 1 / 2 workers (medians) | {ph[1]['start']:.2f} / {ph[2]['start']:.2f} s |")
     print(f"| 2 workers: one process left working alone at the end (median) | {ph[2]['tail']:.2f} s |")
     print(f"| from the last episode's end to the command's end, 1 / 2 workers | {ph[1]['exit']:.2f} / {ph[2]['exit']:.2f} s |")
+    e, sim = np.array(w["episode_s"]), np.array(w["simulated_s"])
+    print(f"| an episode's wall time, 1 worker, min / median / max (simulated {sim.min():.0f}-{sim.max():.0f} s each) | "
+          f"{e.min():.2f} / {float(np.median(e)):.2f} / {e.max():.2f} s |")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,13 @@ Each episode's content depends only on --seed and its index, not on --backend, -
 
 from __future__ import annotations
 
+import os
+
+# numpy's and scipy's OpenBLAS each start a thread pool at import, which collection's 3x3 to 9x9
+# matrices never use; without them this process has one thread when it forks its workers
+# (collection.local_pool). A user's own choice wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import shlex
 import sys
@@ -38,7 +45,7 @@ def parser() -> argparse.ArgumentParser:
     add_options(p, WorldConfig, WORLD[1:], DEFAULTS.world)
     add_options(p, CollectConfig, RUN[3:], DEFAULTS)
     p.add_argument("--workers", type=int, default=1,
-                   help="episodes run at once: this process and N-1 spawned ones, or the CPUs of a local Ray (default 1)")
+                   help="episodes run at once: this process and N-1 more, or the CPUs of a local Ray (default 1)")
     p.add_argument("--backend", default="local", choices=("local", "ray"),
                    help="local: this machine's processes; ray: Ray tasks, retried if a worker dies (the ray extra) (default local)")
     p.add_argument("--ray-address", default=None, metavar="ADDR",

@@ -94,6 +94,15 @@ def _mat_to_wxyz(mats: np.ndarray) -> np.ndarray:
     return out
 
 
+def import_episode_code() -> None:
+    """Import what an episode runs on (robosuite, MuJoCo, mink, the writer), 1-2 s of a process's start;
+    episodes import it on first use, so that `import kinet_manip.collection.run` stays light."""
+    import kinet_manip.control.policy  # noqa: F401
+    import kinet_manip.control.pusher  # noqa: F401
+    import kinet_manip.data.writer  # noqa: F401
+    import kinet_manip.sim.world  # noqa: F401
+
+
 def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict], EpisodeSink]) -> EpisodeStats:
     """Build episode `index`'s world, run its random pushes and send every message to the sink
     that `open_sink(metadata)` returns (entered as a context manager, so a failure discards it)."""

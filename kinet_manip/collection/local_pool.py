@@ -1,8 +1,12 @@
-"""Episodes on this machine's processes: this one and `workers - 1` spawned ones, each fed as it frees.
+"""Episodes on this machine's processes: this one and `workers - 1` more, each fed as it frees.
 
-This process collects too. A spawned worker pays its imports and first world again (about 2 s before
-its first push); a parent that only waited for `workers` of them would put its own start before
-theirs and then sit idle for the whole run.
+This process collects too: a parent that only waited for `workers` others would put its own start
+before theirs and then sit idle for the whole run. On Linux the others are forked from it once it
+has imported the episode code (`prepare`), so they begin their first episode when it does instead of
+importing robosuite, MuJoCo and mink again (about 0.3 s later on two cores). Forking is sound only
+from a process with one thread; from any other, and on other systems, they are spawned and import
+for themselves. Forked workers also hold this process's lock on the run folder, so that a resume
+cannot begin while one of them is still writing.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import atexit
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
 from collections import deque
@@ -27,7 +32,14 @@ T = TypeVar("T")
 PARENT_POLL_S = 0.5
 
 
-def _init_worker(parent: int) -> None:
+def start_method() -> str:
+    """"fork" on Linux from a process whose only thread is this one, otherwise "spawn"."""
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
+def _init_worker(parent: int, prepare: Callable[[], None] | None) -> None:
     """Worker initializer: end this worker when the collecting process is gone (kill -9, SIGTERM),
     rather than finish an episode that a resume may be writing too; its .partial file is left for the
     resume to remove. And end it without tearing its modules down once the pool lets it go: every
@@ -43,6 +55,8 @@ def _init_worker(parent: int) -> None:
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
     atexit.register(exit_now, 0)
+    if prepare is not None:
+        prepare()
 
 
 @contextmanager
@@ -66,14 +80,16 @@ def _ready() -> None:
 
 
 def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Callable[[T], None],
-              failed: Callable[[int, KinetError], None]) -> None:
+              failed: Callable[[int, KinetError], None], prepare: Callable[[], None] | None = None) -> None:
     """task(i) for every i of `todo` on `workers` processes at once (this one included), in order of
-    `todo` as processes free up. `task` must pickle (a module-level function or a partial of one).
+    `todo` as processes free up. `task` (and `prepare`) must pickle: module-level functions or
+    partials of them. `prepare()`, if given, runs in each other process before its first task: here,
+    before forking them, or in each spawned one as it starts.
 
     done(result) or failed(i, error) is called for each item as it ends, from whichever thread saw it
     end, one call at a time. A task's KinetError is its failure; any other exception, or a worker
     that dies, stops the run and is raised here once this process's own task has ended. On any
-    exception here (Ctrl-C included) the spawned workers are terminated."""
+    exception here (Ctrl-C included) the other workers are terminated."""
     queue = deque(todo)
     lock = threading.Lock()
     stop = threading.Event()
@@ -94,7 +110,7 @@ def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Cal
             done(value)
 
     def feed(pool: ProcessPoolExecutor) -> None:
-        """Keep one spawned worker busy: submit, wait, record, repeat."""
+        """Keep one other worker busy: submit, wait, record, repeat."""
         try:
             while (i := take()) is not None:
                 record(i, pool.submit(task, i).result)
@@ -103,14 +119,21 @@ def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Cal
                 errors.append(exc)
                 stop.set()
 
-    spawned = max(0, min(workers, len(todo)) - 1)
-    pool = ProcessPoolExecutor(max_workers=spawned, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker, initargs=(os.getpid(),)) if spawned else None
-    feeders = [threading.Thread(target=feed, args=(pool,), name=f"feed-worker-{k}", daemon=True) for k in range(spawned)]
+    others = max(0, min(workers, len(todo)) - 1)
+    pool = None
+    if others:
+        method = start_method()
+        if method == "fork" and prepare is not None:
+            prepare()
+        sys.stdout.flush()  # a forked worker flushes what it inherits as it ends
+        sys.stderr.flush()
+        pool = ProcessPoolExecutor(max_workers=others, mp_context=multiprocessing.get_context(method), initializer=_init_worker,
+                                   initargs=(os.getpid(), prepare if method == "spawn" else None))
+    feeders = [threading.Thread(target=feed, args=(pool,), name=f"feed-worker-{k}", daemon=True) for k in range(others)]
     try:
         if pool is not None:
             with _children_ignore_ctrl_c():
-                for _ in range(spawned):  # each submit starts one process while none is idle yet
+                for _ in range(others):  # forked workers all start at the first submit; spawned ones one per submit
                     pool.submit(_ready)
         for thread in feeders:
             thread.start()
@@ -123,7 +146,9 @@ def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Cal
         if pool is not None:
             for proc in list((getattr(pool, "_processes", None) or {}).values()):
                 proc.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
+            # Waiting for the pool's own thread to see them gone: an interpreter exit racing it would
+            # write to the pipe it closes and print "Bad file descriptor" from concurrent.futures.
+            pool.shutdown(wait=True, cancel_futures=True)
         raise
     if pool is not None:
         pool.shutdown(wait=True)

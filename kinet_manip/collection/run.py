@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
-from kinet_manip.collection.episode import EpisodeStats, episode_seed, write_episode
+from kinet_manip.collection.episode import EpisodeStats, episode_seed, import_episode_code, write_episode
 from kinet_manip.collection.local_pool import run_local
 from kinet_manip.collection.progress import Progress
 from kinet_manip.collection.config import CollectConfig
@@ -87,7 +87,7 @@ def _adopt_finished(out: Path, index: DatasetIndex) -> list[int]:
 
 
 def _run_one(config_json: dict, out: str, index: int) -> EpisodeStats:
-    """One episode, in this process or a spawned worker (module level, so that the worker can import it)."""
+    """One episode, in this process or another worker (module level, so that a spawned worker can import it)."""
     return write_episode(CollectConfig.from_json(config_json), index, Path(out))
 
 
@@ -97,7 +97,7 @@ BACKENDS = ("local", "ray")
 def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = False, progress: Progress | None = None,
             backend: str = "local", ray_address: str | None = None) -> CollectionResult:
     """Write episodes 0..config.episodes-1 that `out` does not hold yet; returns what was done.
-    backend "local": this process and workers - 1 spawned ones (collection.local_pool); "ray": Ray
+    backend "local": this process and workers - 1 more (collection.local_pool); "ray": Ray
     tasks (collection.ray_backend), on a local Ray with `workers` CPUs or on the cluster at `ray_address`."""
     out = Path(out)
     if backend not in BACKENDS:
@@ -142,7 +142,7 @@ def _collect(config: CollectConfig, out: Path, workers: int, index: DatasetIndex
             if todo:
                 run_ray(config, out, todo, workers, finished, result.failed)
         else:
-            run_local(todo, workers, partial(_run_one, config.to_json(), str(out)), finished, failed)
+            run_local(todo, workers, partial(_run_one, config.to_json(), str(out)), finished, failed, prepare=import_episode_code)
     finally:
         progress.close()
     return result

@@ -90,7 +90,7 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(reference, tmp_path):
 
 
 def _workers_of(pid: int) -> list[int]:
-    """Pool worker processes (multiprocessing spawn children) of process `pid`, from /proc."""
+    """Worker processes of process `pid` (its children but multiprocessing's resource tracker), from /proc."""
     found = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -100,7 +100,7 @@ def _workers_of(pid: int) -> list[int]:
             cmdline = (entry / "cmdline").read_bytes()
         except OSError:
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"spawn_main" in cmdline:
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"resource_tracker" not in cmdline:
             found.append(int(entry.name))
     return found
 
@@ -115,7 +115,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
-    """kill -9 of `collect --workers 3` (itself and two spawned workers) while all three write an episode
+    """kill -9 of `collect --workers 3` (itself and two forked workers) while all three write an episode
     leaves no worker writing on, so a resume is the only writer."""
     out = tmp_path / "data"
     proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", "--episodes", "6", "--pushes", "40", "--seed", "4",
@@ -266,7 +266,7 @@ def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(re
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 def test_ctrl_c_at_a_terminal_with_workers_stops_every_process_and_keeps_what_finished(tmp_path):
-    """Ctrl-C reaches the whole process group: the collecting process and its spawned worker."""
+    """Ctrl-C reaches the whole process group: the collecting process and its forked worker."""
     out = tmp_path / "data"
     args = ["--episodes", "6", "--pushes", "20", "--seed", "4", "--workers", "2", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args], cwd=REPO, stdout=subprocess.PIPE,
@@ -306,3 +306,17 @@ def test_resume_reads_the_settings_back_and_refuses_an_option_that_disagrees(ref
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "pushes: 2 there, 6 now" in err
     assert len(index_episodes(out)) == 3 and decoded(out) == before
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc")
+def test_the_collecting_process_has_one_thread_when_it_forks_its_workers_unless_the_user_chose():
+    """Forking is sound from a process with one thread (collection.local_pool); numpy's and scipy's
+    OpenBLAS would start a pool each at import."""
+    code = ("import os; import kinet_manip.collect;"
+            "from kinet_manip.collection.episode import import_episode_code; import_episode_code();"
+            "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split() == ["1", "1"]
+    env["OPENBLAS_NUM_THREADS"] = "2"
+    threads = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
+    assert threads[0] == "2" and int(threads[1]) > 1

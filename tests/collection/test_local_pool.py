@@ -1,5 +1,6 @@
-"""collection.local_pool.run_local: this process works beside its spawned workers; failures, bugs and
-Ctrl-C end where they should. Real spawned processes run the tasks below (they import this module)."""
+"""collection.local_pool.run_local: this process works beside its other workers, forked or spawned;
+failures, bugs and Ctrl-C end where they should. Real processes run the tasks below (spawned ones
+import this module)."""
 
 from __future__ import annotations
 
@@ -8,16 +9,25 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from functools import partial
 from pathlib import Path
 
 import pytest
 
-from kinet_manip.collection.local_pool import run_local
+from kinet_manip.collection import local_pool
+from kinet_manip.collection.local_pool import run_local, start_method
 from kinet_manip.errors import EpisodeError
 
 pytestmark = pytest.mark.slow  # starts processes
+
+
+@pytest.fixture(params=["fork", "spawn"])
+def method(request, monkeypatch) -> str:
+    """Each test below with the other workers forked, and again with them spawned."""
+    monkeypatch.setattr(local_pool, "start_method", lambda: request.param)
+    return request.param
 
 
 def _wait_for(path: Path, timeout: float = 60.0) -> None:
@@ -39,7 +49,20 @@ def meet_then_report(folder: str, i: int) -> tuple[int, int]:
     return i, os.getpid()
 
 
-def fail_in_a_spawned_worker(parent: int, i: int) -> int:
+PREPARED_IN: list[int] = []
+
+
+def note_prepared() -> None:
+    PREPARED_IN.append(os.getpid())
+
+
+def meet_then_report_prepared(folder: str, i: int) -> tuple[int, list[int]]:
+    """This process's pid and the pids that prepared this process's module state."""
+    meet_then_report(folder, i)
+    return os.getpid(), list(PREPARED_IN)
+
+
+def fail_in_another_worker(parent: int, i: int) -> int:
     if os.getpid() != parent:
         raise ValueError(f"a bug in task {i}")
     time.sleep(0.05)
@@ -74,7 +97,7 @@ def keep_until_teardown(folder: str, i: int) -> int:
     return os.getpid()
 
 
-def test_this_process_and_a_spawned_one_share_the_work_and_failures_are_reported(tmp_path):
+def test_this_process_and_another_share_the_work_and_failures_are_reported(tmp_path, method):
     done, failed = [], {}
     run_local(list(range(6)), 2, partial(meet_then_report, str(tmp_path)), done.append,
               lambda i, exc: failed.__setitem__(i, str(exc)))
@@ -83,14 +106,14 @@ def test_this_process_and_a_spawned_one_share_the_work_and_failures_are_reported
     assert os.getpid() in pids and len(pids) == 2
 
 
-def test_a_bug_in_a_spawned_worker_is_raised_here():
+def test_a_bug_in_another_worker_is_raised_here(method):
     done = []
     with pytest.raises(ValueError, match="a bug in task"):
-        run_local(list(range(40)), 2, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
+        run_local(list(range(40)), 2, partial(fail_in_another_worker, os.getpid()), done.append, lambda i, exc: None)
     assert len(done) < 40  # the run stopped instead of finishing every task here
 
 
-def test_ctrl_c_here_terminates_the_spawned_workers(tmp_path):
+def test_ctrl_c_here_terminates_the_other_workers(tmp_path, method):
     with pytest.raises(KeyboardInterrupt):
         run_local([0, 1], 2, partial(interrupt_here_once_a_worker_runs, str(tmp_path), os.getpid()), lambda v: None,
                   lambda i, exc: None)
@@ -100,26 +123,58 @@ def test_ctrl_c_here_terminates_the_spawned_workers(tmp_path):
     assert multiprocessing.active_children() == []
 
 
-def test_one_worker_or_one_task_spawns_nothing():
+def test_one_worker_or_one_task_starts_no_process():
     done = []
-    run_local([0, 1, 2], 1, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
-    run_local([7], 4, partial(fail_in_a_spawned_worker, os.getpid()), done.append, lambda i, exc: None)
+    run_local([0, 1, 2], 1, partial(fail_in_another_worker, os.getpid()), done.append, lambda i, exc: None)
+    run_local([7], 4, partial(fail_in_another_worker, os.getpid()), done.append, lambda i, exc: None)
     assert done == [0, 1, 2, 7] and multiprocessing.active_children() == []
 
 
-def test_spawned_workers_end_without_tearing_their_modules_down(tmp_path):
+def test_other_workers_end_without_tearing_their_modules_down(tmp_path, method):
     """Their results are in and their files closed; the teardown would only keep the parent waiting."""
     pids = []
     run_local(list(range(8)), 2, partial(keep_until_teardown, str(tmp_path)), pids.append, lambda i, exc: None)
-    spawned = set(pids) - {os.getpid()}
-    assert len(spawned) == 1 and multiprocessing.active_children() == []
-    assert not (tmp_path / f"teardown_{spawned.pop()}").exists()
+    others = set(pids) - {os.getpid()}
+    assert len(others) == 1 and multiprocessing.active_children() == []
+    assert not (tmp_path / f"teardown_{others.pop()}").exists()
+
+
+def test_forked_workers_start_prepared_and_spawned_ones_prepare_themselves(tmp_path, method):
+    """prepare() runs once in each other worker's module state: here before forking (inherited, not
+    run again), or in each spawned worker as it starts, while this process imports on first use."""
+    PREPARED_IN.clear()
+    done = []
+    run_local(list(range(4)), 2, partial(meet_then_report_prepared, str(tmp_path)), done.append, lambda i, exc: None,
+              prepare=note_prepared)
+    here, other = os.getpid(), {pid for pid, _ in done} - {os.getpid()}
+    assert len(other) == 1
+    seen = {pid: prepared for pid, prepared in done}
+    if method == "fork":
+        assert seen == {here: [here], other.pop(): [here]}
+    else:
+        assert seen == {here: [], (pid := other.pop()): [pid]}
+
+
+def test_workers_are_forked_only_from_a_process_with_one_thread():
+    """fork copies one thread: a lock another thread held at that moment stays locked in the child."""
+    fresh = subprocess.run([sys.executable, "-c", "from kinet_manip.collection.local_pool import start_method; print(start_method())"],
+                           capture_output=True, text=True, check=True)
+    assert fresh.stdout.strip() == ("fork" if sys.platform.startswith("linux") else "spawn")
+    stop = threading.Event()
+    busy = threading.Thread(target=stop.wait)
+    busy.start()
+    try:
+        assert start_method() == "spawn"
+    finally:
+        stop.set()
+        busy.join()
 
 
 _CTRL_C_SCRIPT = '''
 import os, signal, sys, time
 from functools import partial
 from pathlib import Path
+from kinet_manip.collection import local_pool
 from kinet_manip.collection.local_pool import run_local
 
 def task(folder, parent, i):
@@ -134,6 +189,7 @@ def task(folder, parent, i):
     return i
 
 if __name__ == "__main__":
+    local_pool.start_method = lambda: sys.argv[2]
     try:
         run_local([0, 1], 2, partial(task, sys.argv[1], os.getpid()), lambda v: None, lambda i, exc: None)
     except KeyboardInterrupt:
@@ -141,12 +197,12 @@ if __name__ == "__main__":
 '''
 
 
-def test_ctrl_c_to_the_process_group_ends_an_idle_worker_without_a_traceback(tmp_path):
+def test_ctrl_c_to_the_process_group_ends_an_idle_worker_without_a_traceback(tmp_path, method):
     """At a terminal Ctrl-C reaches every process of the group; the parent ends the workers itself, so
     a worker, busy or idle, must not answer the signal with a traceback of its own."""
     script = tmp_path / "collect_like.py"
     script.write_text(_CTRL_C_SCRIPT)
-    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path)], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path), method], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for(tmp_path / "worker_idle")
