@@ -11,8 +11,8 @@ Interleaved with those, bench/push_throughput.py's push loop on each episode's o
 (the same seeds, so the same physics), the rate collection with logging is held to (target: within 10%). Workers: whole collect commands (process start
 included) of --worker-episodes x --pushes pushes into fresh folders with 1 and 2 worker processes; the
 1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores); beside them, two
-independent 1-worker commands of half the episodes each, started together, the bound this machine's
-two cores set on any two processes.
+independent 1-worker commands of half the episodes each, started together: what two processes that
+share nothing reach on this machine.
 """
 
 from __future__ import annotations
@@ -130,10 +130,11 @@ def _executed(out: Path) -> int:
 
 def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> dict:
     """pushes/s of whole `python -m kinet_manip.collect` runs (process start included): 1 worker, 2
-    workers, and two independent 1-worker commands of half the episodes each, started together (the
-    most two processes on this machine give with no pool, no shared episodes and no bookkeeping between
-    them; the halves use seeds --seed and --seed + 1, so as much work, not the same episodes). Rotated `repeats` times; the median of each, of the ratios within each round, and the
-    medians of each side's process start, tail and exit (timed_collect)."""
+    workers, and two independent 1-worker commands of half the episodes each, started together (no
+    pool, no shared episodes, no bookkeeping between them; the halves use seeds --seed and --seed + 1,
+    so as much work, not the same episodes). Rotated `repeats` times; the median of each, of the
+    ratios within each round, and the medians of each side's process start, tail and exit
+    (timed_collect), with the one-worker episodes' wall and simulated times."""
     rates: dict[int | str, list[float]] = {1: [], 2: [], "pair": []}
     simulated: list[float] = []
     times: dict[int, list[dict]] = {1: [], 2: []}

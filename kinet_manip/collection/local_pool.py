@@ -2,8 +2,9 @@
 
 This process collects too: a parent that only waited for `workers` others would put its own start
 before theirs and then sit idle for the whole run. On Linux the others are forked from it once it
-has imported the episode code (`prepare`), so they begin their first episode when it does instead of
-importing robosuite, MuJoCo and mink again (about 0.3 s later on two cores). Forking is sound only
+has imported the episode code (`prepare`), so they begin their first episode when it does; spawned,
+they import robosuite, MuJoCo and mink again, and a small two-worker run ends about 0.3 s later on
+two cores. Forking is sound only
 from a process with one thread; from any other, and on other systems, they are spawned and import
 for themselves. Forked workers also hold this process's lock on the run folder, so that a resume
 cannot begin while one of them is still writing.
