@@ -124,8 +124,8 @@ def _check(proc: subprocess.Popen, err) -> None:
         raise SystemExit(f"collect failed: {err.read().decode()}")
 
 
-def _executed(out: Path) -> int:
-    return sum(e["executed"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"])
+def _episodes(out: Path) -> list[dict]:
+    return json.loads((out / S.DATASET_INDEX).read_text())["episodes"]
 
 
 def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> dict:
@@ -147,13 +147,14 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
                 halves = [out / "a", out / "b"]
                 args = [[*base, "--episodes", str(k), "--seed", str(config.seed + j)] for j, k in enumerate((episodes - episodes // 2, episodes // 2))]
                 total = timed_pair(args, halves)
-                rates[n].append(sum(_executed(h) for h in halves) / total)
+                rates[n].append(sum(e["executed"] for h in halves for e in _episodes(h)) / total)
                 continue
             t = timed_collect([*base, "--episodes", str(episodes), "--seed", str(config.seed), "--workers", str(n)], out)
             times[n].append(t)
-            rates[n].append(_executed(out) / t["total"])
+            episodes_done = _episodes(out)
+            rates[n].append(sum(e["executed"] for e in episodes_done) / t["total"])
             if n == 1:
-                simulated += [e["sim_seconds"] for e in json.loads((out / S.DATASET_INDEX).read_text())["episodes"]]
+                simulated += [e["sim_seconds"] for e in episodes_done]
     pairs = np.array(rates[2]) / np.array(rates[1])
     bound = np.array(rates["pair"]) / np.array(rates[1])
     phases = {n: {k: float(np.median([t[k] for t in times[n]])) for k in ("start", "tail")} | {"exit": float(np.median([t["total"] - t["end"] for t in times[n]]))}
