@@ -42,6 +42,10 @@ class PushRejected(KinetError):
         return type(self), (self.reason, self.detail)
 
 
+class ObjectStateWithheld(KinetError):
+    """Planning code read the objects' poses or geometry, which a robot does not know (PushWorld.withheld)."""
+
+
 class EpisodeError(KinetError):
     """An episode file cannot be read; ``path`` names it and the message says what is wrong."""
 

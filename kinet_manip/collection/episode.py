@@ -15,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.data.schema import episode_name, seconds_to_ns
+from kinet_manip.data.schema import TOUCHED, episode_name, seconds_to_ns
 
 MAX_ATTEMPTS_PER_PUSH = 5  # rejected draws are logged and redrawn, up to this many per executed push
 
@@ -147,8 +147,7 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
                 except PushRejected as exc:
                     sink.push(t_push, record | {"executed": False, "reason": exc.reason})
                     continue
-                sink.push(t_push, record)
-                _, t_ns = execute_logged(sink, pusher, plan, t0, joint_names)
+                _, t_ns = execute_logged(sink, pusher, plan, t0, joint_names, (t_push, record))
                 log_boundary(sink, world, t_ns)
                 executed += 1
         sim_seconds = world.time - t0
@@ -201,15 +200,23 @@ def log_start(sink: EpisodeSink, world) -> dict[str, np.ndarray]:
     return log_boundary(sink, world, 0)
 
 
-def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequence[str]):
+def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequence[str], push: tuple[int, dict] | None = None):
     """Execute a checked push plan and log it at control rate; returns the PushResult and the log time
-    (ns since t0, the episode's start in simulation seconds) for the boundary that follows."""
+    (ns since t0, the episode's start in simulation seconds) for the boundary that follows.
+
+    push: (log time, /push record) of the attempt, logged before the control messages; a push the
+    arm cut short on touching an object (a planner's pusher) gets the reason schema.TOUCHED."""
     t_start = pusher.world.time
     result = pusher.execute(plan)
+    if push is not None:
+        
+        t_push, record = push
+        sink.push(t_push, record if result.touched is None else record | {"reason": TOUCHED})
     t_ns = [seconds_to_ns(t_start + t - t0) for t in result.times]
+    executed = result.plan  # what ran: a touch replaces the plan's rest with a lift and a return home
     # the last step's object poses are the boundary's, logged with its images
-    sink.control(t_ns, result.ee_pos, _mat_to_wxyz(result.ee_mat), plan.ee_targets, joint_names, result.joint_q,
-                 result.joint_qd, plan.arm_targets, result.object_poses[: len(t_ns) - 1])
+    sink.control(t_ns, result.ee_pos, _mat_to_wxyz(result.ee_mat), executed.ee_targets, joint_names, result.joint_q,
+                 result.joint_qd, executed.arm_targets, result.object_poses[: len(t_ns) - 1])
     return result, (t_ns[-1] if t_ns else 0)
 
 

@@ -6,6 +6,13 @@ the target sent 2/sqrt(kp) ahead to cancel the controller's lag) and checked:
 reachable, no contact with the table or itself, not landing on an object. Only a plan that
 passes is executed: each joint target goes to the arm's MuJoCo position actuators for one control
 step of physics (sim/scene.py).
+
+Two ways to know the scene. Collection's pusher (`knows_objects=True`) checks a plan against the
+objects where they are and clears the tallest of them. A planner's pusher (`knows_objects=False`)
+knows what a robot knows: the table, its own arm and reach, and how tall its arena's objects can be
+(workspace.OBJECT_HEIGHT_BOUND). It plans without the objects, and on the way down it feels for them:
+when the gripper presses on anything but the table or itself (the force a wrist sensor reads), the
+arm stops, lifts straight up and goes home, and the result says when it touched (`PushResult.touched`; its /push reason is schema.TOUCHED).
 """
 
 from __future__ import annotations
@@ -19,7 +26,8 @@ import numpy as np
 from kinet_manip.control.ik import ArmIK
 from kinet_manip.control.trajectory import Segment, Trajectory, min_jerk
 from kinet_manip.errors import CameraError, PushRejected
-from kinet_manip.sim.workspace import PUSH_REGION, TABLE_REGION, TABLE_TOP_Z
+from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION, TABLE_REGION, TABLE_TOP_Z
+from kinet_manip.sim.scene import PARKED
 from kinet_manip.sim.world import PushWorld
 
 MIN_PUSH = 0.005  # m
@@ -28,6 +36,7 @@ HOLD_TIME = 0.1  # s at home after the push (the arm is hidden from images; obje
 MAX_IK_RESIDUAL = 0.01  # m: a plan whose IK stays further than this from its target is unreachable
 IK_CONVERGED = 0.002  # m: below this one IK iteration per control step is enough
 EXTRA_IK_ITERATIONS = 4
+TOUCH_FORCE = 0.5  # N: a contact force on the arm above this, on its way down, is an object met
 REJECT_REASONS = ("invalid", "too_short", "too_long", "off_table", "outside_region", "unreachable", "hits_table", "self_collision", "lands_on_object")
 
 
@@ -78,6 +87,7 @@ class PushResult:
     objects_after: np.ndarray  # (N, 7)
     wall_time: float
     line_error: np.ndarray = field(default_factory=lambda: np.zeros(0))  # m, along the push segment
+    touched: float | None = None  # s since the push began when the gripper met an object on its way down
 
     def tracking_mm(self) -> dict[str, float]:
         """Median and max distance (mm) of the grip site from the commanded push line (at the rate of site_path)."""
@@ -92,10 +102,15 @@ def _distance_to_segment(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np
 
 class Pusher:
     """Plans and executes pushes in a PushWorld with its arm (world.robot_spec: heights, speeds, home,
-    gains); owns the arm's camera-clear home pose."""
+    gains); owns the arm's camera-clear home pose.
 
-    def __init__(self, world: PushWorld) -> None:
+    knows_objects: True for collection (plans are checked against the objects as they are); False for
+    a planner, which plans from the table, the arm and the arena's height bound and feels its way down
+    (the module's docstring)."""
+
+    def __init__(self, world: PushWorld, knows_objects: bool = True) -> None:
         self.world = world
+        self.knows_objects = knows_objects
         self.spec = spec = world.robot_spec
         self.dt = 1.0 / world.config.control_freq
         self.lead = spec.lead / np.sqrt(spec.kp)
@@ -119,6 +134,12 @@ class Pusher:
         self._gripper_geom[world.gripper_geoms] = True
         self._table_geom = np.zeros(world.model.ngeom, dtype=bool)
         self._table_geom[world.table_geoms] = True
+        self._known_geom = self._robot_geom | self._table_geom  # what the arm may touch without an object being there
+        # A planner's kinematic check sees a scene without objects: theirs stay parked off the table.
+        object_qpos = (world.object_qpos_adr[:, None] + np.arange(7)).ravel()
+        self._own_qpos = np.setdiff1d(np.arange(world.model.nq), object_qpos)
+        for i, adr in enumerate(world.object_qpos_adr):
+            self._scratch.qpos[adr : adr + 7] = (PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0)
 
     # --- episode set-up ------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -165,12 +186,20 @@ class Pusher:
         trajectory, push_z = self._trajectory(start, end, height)
         return self._rollout(push, trajectory, push_z)
 
+    def clear_z(self, push_z: float) -> float:
+        """The height the gripper travels at between pushes: the arm's clearance above the tallest object
+        (a planner's pusher: above the arena's height bound), and at least 5 cm above the push."""
+        if self.knows_objects:
+            tallest = max(spec.height for spec in self.world.objects)
+        else:
+            tallest = OBJECT_HEIGHT_BOUND[self.world.config.arena]
+        return max(TABLE_TOP_Z + tallest + self.spec.clearance, push_z + 0.05)
+
     def _trajectory(self, start: np.ndarray, end: np.ndarray, height: float) -> tuple[Trajectory, float]:
         world = self.world
         push_z = TABLE_TOP_Z + height
-        tallest = max(spec.height for spec in world.objects)
         spec = self.spec
-        clear_z = max(TABLE_TOP_Z + tallest + spec.clearance, push_z + 0.05)
+        clear_z = self.clear_z(push_z)
         ee_now, _ = world.ee_pose()
         a, b = np.r_[start, push_z], np.r_[end, push_z]
         above_a, above_b = np.r_[start, clear_z], np.r_[end, clear_z]
@@ -239,7 +268,10 @@ class Pusher:
         """Kinematic collision check of the planned pose against the current scene; returns the
         grip-site position of that pose."""
         world, scratch = self.world, self._scratch
-        scratch.qpos[:] = world.data.qpos
+        if self.knows_objects:
+            scratch.qpos[:] = world.data.qpos
+        else:
+            scratch.qpos[self._own_qpos] = world.data.qpos[self._own_qpos]
         scratch.qpos[world.arm_qpos_idx] = arm_q
         mujoco.mj_kinematics(world.model, scratch)
         mujoco.mj_collision(world.model, scratch)
@@ -269,50 +301,123 @@ class Pusher:
         """Run a checked plan on the arm's position actuators; returns what happened.
 
         trace: also record the grip site after every physics step (site_path at the physics rate, for
-        tracking checks); the same physics, stepped one step per MuJoCo call.
+        tracking checks); the same physics, stepped one step per MuJoCo call. A planner's pusher steps
+        the way down one physics step at a time, feeling for objects; if it meets one, the rest of the
+        plan is dropped for a lift and a return home (`_retreat`), and the result's plan is what ran.
         """
         world = self.world
-        steps, substeps = len(plan.arm_targets), world.control_substeps
-        n_obj = len(world.objects)
+        substeps = world.control_substeps
         t0_wall, t0_sim = time.perf_counter(), world.time
-        traced = np.empty((steps * substeps, 3)) if trace else None
-        ee_pos, ee_mat = np.empty((steps, 3)), np.empty((steps, 3, 3))
-        joint_q, object_poses = np.empty((steps, len(world.arm_qpos_idx))), np.empty((steps, n_obj, 7))
-        joint_qd = np.empty_like(joint_q)
-        times = np.empty(steps)
+        rows: dict[str, list[np.ndarray]] = {k: [] for k in ("times", "ee_pos", "ee_mat", "joint_q", "joint_qd", "objects")}
+        traced: list[np.ndarray] = []
         before = world.object_poses()
         data, site = world.data, world.ee_site
+        feel_until = -1.0 if self.knows_objects else plan.trajectory.window("descend")[1]
+        touched: float | None = None
+
+        def run(q: np.ndarray, feel: bool) -> bool:
+            """One control step; whether it was cut short by touch."""
+            sites = np.empty((substeps, 3)) if trace else None
+            done = self._step_feeling(q, substeps, sites) if feel else substeps
+            if not feel:
+                world.step(q, substeps, record_site=sites)
+            rows["times"].append(data.time - t0_sim)
+            rows["ee_pos"].append(data.site_xpos[site].copy())
+            rows["ee_mat"].append(data.site_xmat[site].reshape(3, 3).copy())
+            rows["joint_q"].append(data.qpos[world.arm_qpos_idx].copy())
+            rows["joint_qd"].append(data.qvel[world.arm_dof_idx].copy())
+            rows["objects"].append(world.object_poses())
+            if sites is not None:
+                traced.append(sites[:done])
+            return done < substeps
+
         for k, q in enumerate(plan.arm_targets):
-            world.step(q, substeps, record_site=None if traced is None else traced[k * substeps : (k + 1) * substeps])
-            times[k] = data.time - t0_sim
-            ee_pos[k] = data.site_xpos[site]
-            ee_mat[k] = data.site_xmat[site].reshape(3, 3)
-            joint_q[k] = data.qpos[world.arm_qpos_idx]
-            joint_qd[k] = data.qvel[world.arm_dof_idx]
-            object_poses[k] = world.object_poses()
+            if run(q, k * self.dt < feel_until):
+                touched = data.time - t0_sim
+                retreat = self._retreat(plan)
+                for q_back in retreat.arm_targets:
+                    run(q_back, False)
+                plan = PushPlan(plan.push, plan.trajectory, plan.push_z, np.concatenate([plan.arm_targets[: k + 1], retreat.arm_targets]),
+                                np.concatenate([plan.ee_targets[: k + 1], retreat.ee_targets]))
+                break
         wall = time.perf_counter() - t0_wall
-        if traced is None:
-            site_path, site_times = ee_pos, times
+        times, ee_pos = np.array(rows["times"]), np.array(rows["ee_pos"])
+        if trace:
+            site_path = np.concatenate(traced)
+            site_times = (np.arange(len(site_path)) + 1) * world.timestep
         else:
-            site_path, site_times = traced, (np.arange(steps * substeps) + 1) * world.timestep
-        t_start, t_end = plan.trajectory.window("push")
-        on_line = (site_times >= t_start) & (site_times <= t_end)
-        a, b = np.r_[plan.push.start, plan.push_z], np.r_[plan.push.end, plan.push_z]
+            site_path, site_times = ee_pos, times
+        line_error = np.zeros(0)
+        if touched is None:
+            t_start, t_end = plan.trajectory.window("push")
+            on_line = (site_times >= t_start) & (site_times <= t_end)
+            a, b = np.r_[plan.push.start, plan.push_z], np.r_[plan.push.end, plan.push_z]
+            line_error = _distance_to_segment(site_path[on_line], a, b)
         return PushResult(
             plan=plan,
             times=times,
             ee_pos=ee_pos,
-            ee_mat=ee_mat,
-            joint_q=joint_q,
-            joint_qd=joint_qd,
-            object_poses=object_poses,
+            ee_mat=np.array(rows["ee_mat"]),
+            joint_q=np.array(rows["joint_q"]),
+            joint_qd=np.array(rows["joint_qd"]),
+            object_poses=np.array(rows["objects"]),
             site_path=site_path,
             site_times=site_times,
             objects_before=before,
             objects_after=world.object_poses(),
             wall_time=wall,
-            line_error=_distance_to_segment(site_path[on_line], a, b),
+            line_error=line_error,
+            touched=touched,
         )
+
+    def _step_feeling(self, q: np.ndarray, substeps: int, sites: np.ndarray | None) -> int:
+        """Up to `substeps` physics steps towards joint target q, one at a time, stopping after the
+        first in which the arm presses on something other than the table or itself; returns how many ran."""
+        world = self.world
+        for i in range(substeps):
+            world.step(q, 1)
+            if sites is not None:
+                sites[i] = world.data.site_xpos[world.ee_site]
+            if self._touching():
+                return i + 1
+        return substeps
+
+    def _touching(self) -> bool:
+        """Whether a contact presses on the arm with more than TOUCH_FORCE newtons from a geom that is
+        neither the table nor the arm: what a wrist force sensor tells the arm's controller."""
+        world = self.world
+        contact = world.data.contact
+        g1, g2 = contact.geom1, contact.geom2
+        foreign = (self._robot_geom[g1] & ~self._known_geom[g2]) | (self._robot_geom[g2] & ~self._known_geom[g1])
+        if not foreign.any():
+            return False
+        force = np.zeros(6)
+        for i in np.flatnonzero(foreign):
+            mujoco.mj_contactForce(world.model, world.data, int(i), force)
+            if force[0] > TOUCH_FORCE:
+                return True
+        return False
+
+    def _retreat(self, plan: PushPlan) -> PushPlan:
+        """After a touch: straight up from where the grip site is to the travel height, then home and
+        hold, as a push ends. If IK cannot plan the lift, the joints go home directly."""
+        spec, world = self.spec, self.world
+        ee_now, _ = world.ee_pose()
+        above = np.r_[ee_now[:2], self.clear_z(plan.push_z)]
+        home = self.home_ee.copy()
+        trajectory = Trajectory([
+            Segment("ascend", ee_now, above, max(0.3, float(above[2] - ee_now[2]) / spec.vertical_speed)),
+            Segment("transfer_out", above, home, spec.transfer_time),
+            Segment("hold", home, home, HOLD_TIME),
+        ])
+        try:
+            return self._rollout(plan.push, trajectory, plan.push_z)
+        except PushRejected:
+            steps = int(np.ceil((spec.transfer_time + HOLD_TIME) / self.dt))
+            q_from = world.arm_qpos()
+            s = min_jerk(np.arange(1, steps + 1) * self.dt / spec.transfer_time)[:, None]
+            arm_targets = q_from + (self.home_q - q_from) * s
+            return PushPlan(plan.push, trajectory, plan.push_z, arm_targets, np.repeat(home[None], steps, axis=0))
 
     def push(self, push: Push, height: float | None = None, trace: bool = False) -> PushResult:
         """Plan, check and execute; raises PushRejected before anything moves if the push is refused."""

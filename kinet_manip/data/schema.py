@@ -74,6 +74,7 @@ _POINT3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItem
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
 
 PUSH_SCHEMA_NAME = "kinet_manip.Push"
+TOUCHED = "touched_object"  # the reason of an executed push cut short: the gripper met an object on its way down
 PUSH_SCHEMA = {
     "title": PUSH_SCHEMA_NAME,
     "description": "One push attempt. Pixels are (u, v) of `camera`, world points (x, y, z) in metres; "
@@ -87,7 +88,8 @@ PUSH_SCHEMA = {
         "start_world": _POINT3,
         "end_world": _POINT3,
         "executed": {"type": "boolean"},
-        "reason": {"type": ["string", "null"], "description": "why the push was rejected; null if executed"},
+        "reason": {"type": ["string", "null"], "description": "why the push was rejected; for an executed one, null if it ran "
+                   "to its end, or touched_object if the gripper met an object on its way down and the arm lifted and went home"},
     },
     "required": ["index", "camera", "start_px", "end_px", "start_world", "end_world", "executed", "reason"],
 }

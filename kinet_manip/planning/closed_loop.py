@@ -8,6 +8,7 @@ GOAL_OBJECTS_TOPIC, PLAN_STEP_TOPIC), so `replay` reads it like a collected one.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,6 +45,7 @@ class EpisodeOutcome:
     seed: int
     distances: np.ndarray  # (T + 1, N) m
     pushes: list[list[float] | None]  # the executed push per step, (u0, v0, u1, v1) pixels; None if none could run
+    touched: list[int] = field(default_factory=list)  # steps whose push met an object on the way down (cut short)
     timing: dict[str, list[float]] = field(default_factory=dict)  # seconds per step: plan, ik, sim, render
     path: str | None = None
     images: dict[str, np.ndarray] = field(default_factory=dict)  # "goal", "start", "final" frames of the camera (not read back)
@@ -58,14 +60,14 @@ class EpisodeOutcome:
             "planner": self.planner, "index": self.index, "seed": self.seed, "path": self.path,
             "mean_distance_mm": (self.distances.mean(axis=1) * 1e3).round(3).tolist(),
             "distances_mm": (self.distances * 1e3).round(3).tolist(),
-            "pushes": self.pushes, "success": self.success,
+            "pushes": self.pushes, "touched": self.touched, "success": self.success,
             "timing": {k: [round(v, 5) for v in vs] for k, vs in self.timing.items()},
         }
 
 
 def first_feasible(pusher, camera: str, candidates: np.ndarray):
-    """Try candidates (M, 4) pixels best first, at most MAX_TRIES, until the push primitive plans one.
-    Returns (its index or None, its PushPlan or None, how many were tried, [(Push, reason)] refused)."""
+    """Try candidates (M, 4) pixels best first, at most MAX_TRIES, until the push primitive plans one
+    (a planner's pusher checks only the table, the arm itself and its reach). Returns (its index or None, its PushPlan or None, how many were tried, [(Push, reason)] refused)."""
     rejected = []
     for i, c in enumerate(candidates[:MAX_TRIES]):
         try:
@@ -80,8 +82,11 @@ def first_feasible(pusher, camera: str, candidates: np.ndarray):
 
 
 def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
-                open_sink: Callable[[dict], EpisodeSink]) -> EpisodeOutcome:
-    """Run episode `index` with one planner; every message goes to the sink `open_sink(metadata)` returns."""
+                open_sink: Callable[[dict], EpisodeSink], withhold: bool = True) -> EpisodeOutcome:
+    """Run episode `index` with one planner; every message goes to the sink `open_sink(metadata)` returns.
+
+    withhold: the planner's decisions and push checks run inside `PushWorld.withheld()`, where reading the
+    objects' poses or geometry raises (False only to show that nothing it decides changes with it)."""
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.workspace import PUSH_REGION
     from kinet_manip.sim.world import PushWorld
@@ -89,7 +94,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
     seed = episode_seed(config.seed, index)
     camera = config.camera
     with PushWorld(config.world, seed=seed) as world:
-        pusher = Pusher(world)
+        pusher = Pusher(world, knows_objects=False)
         pusher.reset()  # the goal scene
         goal_poses, goal_image = world.object_poses(), world.render(camera)
         world.place_objects()  # the start scene; the planner sees only the goal image
@@ -99,6 +104,9 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION)
         planner = make_planner(planner_name, model, goal_image, settings, pusher=pusher, camera=camera, goal_poses=goal_poses,
                                valid=valid, objects=ObjectView(world, camera, goal_poses))
+        # What the planner decides from: images, its arm, the table. Ground truth is the oracle's (the
+        # ceiling) and the baselines' (they take object positions as input, as the paper gives them).
+        sensing = world.withheld if withhold and not planner.reads_ground_truth else contextlib.nullcontext
         rng = np.random.default_rng([seed, 3])
         metadata = {
             "index": index, "seed": seed, "run_seed": config.seed, "arena": config.world.arena, "geometry": config.world.geometry,
@@ -111,6 +119,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         distances = [goal_distances(world.object_poses(), goal_poses)]
         pushes: list[list[float] | None] = []
         timing: dict[str, list[float]] = {"plan": [], "ik": [], "sim": [], "render": []}
+        touched: list[int] = []
         t0 = world.time
         attempts = 0
         with open_sink(metadata) as sink:
@@ -118,10 +127,11 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
             sink.goal(0, camera, goal_image, goal_poses)
             for step in range(config.steps):
                 t_ns = seconds_to_ns(world.time - t0)
-                decision = planner.decide(image, rng)
-                t_ik = time.perf_counter()
-                chosen, plan, tried, rejected = first_feasible(pusher, camera, decision.candidates)
-                ik_seconds = time.perf_counter() - t_ik
+                with sensing():
+                    decision = planner.decide(image, rng)
+                    t_ik = time.perf_counter()
+                    chosen, plan, tried, rejected = first_feasible(pusher, camera, decision.candidates)
+                    ik_seconds = time.perf_counter() - t_ik
                 sink.plan_step(t_ns, {
                     "step": step, "planner": planner_name, "camera": camera,
                     "candidates": decision.candidates.round(3).tolist(),
@@ -142,16 +152,18 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                     timing["render"].append(0.0)
                     distances.append(distances[-1])
                     continue
-                sink.push(t_ns, push_record(attempts, camera, cam_model, plan.push))
+                result, t_end = execute_logged(sink, pusher, plan, t0, joint_names,
+                                               (t_ns, push_record(attempts, camera, cam_model, plan.push)))
                 attempts += 1
-                result, t_end = execute_logged(sink, pusher, plan, t0, joint_names)
+                if result.touched is not None:
+                    touched.append(step)
                 t_render = time.perf_counter()
                 image = log_boundary(sink, world, t_end)[camera]
                 timing["render"].append(time.perf_counter() - t_render)
                 timing["sim"].append(result.wall_time)
                 pushes.append([round(float(v), 3) for v in decision.candidates[chosen]])
                 distances.append(goal_distances(world.object_poses(), goal_poses))
-    return EpisodeOutcome(planner_name, index, seed, np.array(distances), pushes, timing,
+    return EpisodeOutcome(planner_name, index, seed, np.array(distances), pushes, touched, timing,
                           images={"goal": goal_image, "start": start_image, "final": image})
 
 

@@ -21,7 +21,7 @@ from kinet_manip.errors import ConfigError, PushRejected
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.candidates import PushSampler
-from kinet_manip.planning.object_scoring import ObjectView, scorer_for
+from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView, scorer_for
 
 
 DISTINCT_PX = 2.0  # CEM's first pushes start at least this far apart (px at 64 px; the closed gripper is about 2):
@@ -90,7 +90,8 @@ def _ranked(candidates: np.ndarray, scores: np.ndarray) -> Ranking:
 
 
 class Planner:
-    """Base: holds the model's view of the goal and the shared sampler."""
+    """Base: holds the model's view of the goal and the shared sampler. reads_ground_truth: whether it
+    decides from the simulator's object state (the oracle; a baseline's true object positions)."""
 
     name = "base"
 
@@ -100,6 +101,7 @@ class Planner:
         self.valid = valid
         self.scorer = scorer_for(model, goal_image, settings.score, objects)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
+        self.reads_ground_truth = isinstance(self.scorer, ObjectScorer)
 
     def decide(self, image: np.ndarray, rng: np.random.Generator) -> Decision:
         t0 = time.perf_counter()
@@ -191,6 +193,7 @@ class OraclePlanner(Planner):
                  goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None,
                  objects: ObjectView | None = None) -> None:
         super().__init__(model, goal_image, settings, valid, objects)
+        self.reads_ground_truth = True
         self.pusher, self.camera = pusher, camera
         self.goal_poses = np.asarray(goal_poses)
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kinet_manip.data.schema import TOUCHED
 from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
 from kinet_manip.planning.closed_loop import EpisodeOutcome
 
@@ -35,6 +36,7 @@ def summarise(outcomes: dict[str, list[EpisodeOutcome]]) -> dict:
             "reduction": round(reduction(float(start.mean()), float(final.mean())), 4),
             "success_rate": round(float(np.mean([e.success for e in episodes])), 4),
             "no_push_steps": int(sum(p is None for e in episodes for p in e.pushes)),
+            "touched_steps": int(sum(len(e.touched) for e in episodes)),
             "plan_ms_mean": round(1e3 * float(np.mean(plan)), 3) if plan else None,
             "episode_files": [e.path for e in episodes],
             "per_episode": [e.to_json() for e in episodes],
@@ -84,6 +86,9 @@ def outcome_from_episode(ep) -> EpisodeOutcome:
     final = goal_distances(ep.boundary_poses[-1], log.goal_poses)
     pushes = [None if s["chosen"] is None else [round(float(v), 3) for v in s["candidates"][s["chosen"]]] for s in log.steps]
     timing = {"plan": [float(s["plan_seconds"]) for s in log.steps]}
+    executed_steps = [k for k, s in enumerate(log.steps) if s["chosen"] is not None]  # the executed pushes' steps, in order
+    reasons = [r for r, done in zip(ep.pushes.reasons, ep.pushes.executed) if done]
+    touched = [k for k, r in zip(executed_steps, reasons) if r == TOUCHED]
     meta = ep.metadata
     return EpisodeOutcome(meta["planning"]["planner"], int(meta["index"]), int(meta["seed"]), np.array([*before, final]),
-                          pushes, timing, str(ep.path))
+                          pushes, touched, timing, str(ep.path))

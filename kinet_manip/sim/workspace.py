@@ -74,4 +74,8 @@ TABLE_REGION = Region(x_min=-TABLE_HALF_X, x_max=TABLE_HALF_X, y_min=-TABLE_HALF
 PUSH_REGION = Region(x_min=-0.22, x_max=0.12, y_min=-0.19, y_max=0.19)
 # Object centres are sampled this far inside the push region so a push can start behind them.
 OBJECT_MARGIN = 0.03
+# How tall an arena's objects can stand as they rest: what a robot is told about its workspace, and all
+# that a planner's push clears between pushes (it knows neither the objects' poses nor their shapes).
+# Blocks are at most 5 cm tall (sim/objects.py); YCB objects as the default draw rests them (sim/ycb.py).
+OBJECT_HEIGHT_BOUND = {"blocks": 0.05, "ycb": 0.10}
 

@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from kinet_manip.sim.config import WorldConfig
-from kinet_manip.errors import ArenaError, CameraError
+from kinet_manip.errors import ArenaError, CameraError, ObjectStateWithheld
 from kinet_manip.sim import ycb
 from kinet_manip.sim.arena import table_texture
 from kinet_manip.sim.cameras import camera_from_sim
@@ -60,8 +62,9 @@ class PushWorld:
         self.robot_spec = load_robot(config.robot)
         self._workdir = Path(tempfile.mkdtemp(prefix="kinet_world_"))
         self._renderer: SceneRenderer | None = None
+        self._withheld = False
         try:
-            self.objects = self._sample_objects()
+            self._objects = self._sample_objects()
             # Its own stream: a random table leaves the objects and poses of seed's fixed-table scene unchanged.
             self.table_texture = table_texture(config.background, np.random.default_rng([self.seed, 11]), config.arena)
             self.scene = build_scene(self.objects, self.table_texture, self._workdir, self.robot_spec)
@@ -130,8 +133,29 @@ class PushWorld:
     def time(self) -> float:
         return float(self.data.time)
 
+    @property
+    def objects(self) -> list[ObjectSpec]:
+        """The objects' specs (shape, size, mass, colour): ground truth, refused inside `withheld()`."""
+        self._refuse_if_withheld("geometry")
+        return self._objects
+
+    @contextmanager
+    def withheld(self) -> Iterator[None]:
+        """Inside it, reading the objects' poses or geometry raises ObjectStateWithheld: a planner's code
+        runs here, so that it decides from what a robot senses (images, its own arm, the table)."""
+        previous, self._withheld = self._withheld, True
+        try:
+            yield
+        finally:
+            self._withheld = previous
+
+    def _refuse_if_withheld(self, what: str) -> None:
+        if self._withheld:
+            raise ObjectStateWithheld(f"the objects' {what} was read while planning; a planner sees images, its own arm and the table")
+
     def object_poses(self) -> np.ndarray:
         """(N, 7): position (m) and orientation quaternion (w, x, y, z, MuJoCo's order) per object."""
+        self._refuse_if_withheld("poses")
         return np.concatenate([self.data.xpos[self.object_bodies], self.data.xquat[self.object_bodies]], axis=1)
 
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from conftest import push_through
 
-from kinet_manip.control.pusher import REJECT_REASONS, Push, PushResult
-from kinet_manip.errors import KinetError, PushRejected
+from kinet_manip.control.pusher import REJECT_REASONS, Push, Pusher, PushResult
+from kinet_manip.errors import KinetError, ObjectStateWithheld, PushRejected
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 
 
@@ -86,6 +86,47 @@ def test_a_push_that_would_land_on_an_object_is_refused(one_block):
     with pytest.raises(PushRejected) as info:
         pusher.push(Push(pose[:2].copy(), pose[:2] + [0.08, 0.0]))
     assert info.value.reason == "lands_on_object"
+
+
+def test_a_planners_pusher_feels_the_block_on_its_way_down_lifts_and_goes_home(one_block):
+    """The same push with the objects unknown: planned (nothing in the check reads them), the arm stops at
+    the first touch, lifts and returns home, and the block all but stays where it was."""
+    world, pusher = one_block
+    blind = Pusher(world, knows_objects=False)
+    pose = _block_at_centre(world, pusher, yaw=0.0)
+    push = Push(pose[:2].copy(), pose[:2] + [0.08, 0.0])
+    result = blind.push(push, trace=True)
+    descend_end = result.plan.trajectory.window("descend")[1]
+    assert result.touched is not None and result.touched < descend_end
+    assert len(result.plan.arm_targets) == len(result.times) < len(blind.plan(push).arm_targets) + 10
+    assert result.site_path[-1][2] > TABLE_TOP_Z + 0.2 and result.line_error.size == 0
+    assert np.linalg.norm(world.ee_pose()[0] - blind.home_ee) < 0.02  # back home: the next image is camera-clear
+    assert np.linalg.norm(result.objects_after[0, :2] - result.objects_before[0, :2]) < 0.002
+    lowest = result.site_path[:, 2].min() - TABLE_TOP_Z
+    assert lowest > blind.push_height + 0.01  # it stopped well above push height: on the block's top
+    # a push from behind the block runs to its end with the same pusher, untouched
+    back = world.objects[0].bbox_max[0] + 0.025
+    full = blind.push(push_through(world.object_poses()[0], 0.0, back=back, length=0.08))
+    assert full.touched is None and np.linalg.norm(full.objects_after[0, :2] - full.objects_before[0, :2]) >= 0.04
+
+
+def test_a_planners_pusher_plans_the_same_with_the_objects_anywhere(one_block):
+    """Its plan reads neither the objects' poses nor their shapes: moved away, the same joint targets."""
+    world, pusher = one_block
+    blind = Pusher(world, knows_objects=False)
+    pose = _block_at_centre(world, pusher, yaw=0.0)
+    push = Push(pose[:2] - [0.05, 0.0], pose[:2] + [0.05, 0.0])
+    world.set_object_poses(pose[None])  # the same forward pass as after the move below (mj_step leaves the sites a step behind)
+    here = blind.plan(push)
+    world.set_object_poses(np.r_[pose[:2] + [0.0, 0.12], pose[2:]][None])
+    with world.withheld():
+        there = blind.plan(push)
+        with pytest.raises(ObjectStateWithheld):
+            world.object_poses()
+        with pytest.raises(ObjectStateWithheld):
+            world.objects
+    np.testing.assert_array_equal(here.arm_targets, there.arm_targets)
+    world.object_poses()  # readable again outside
 
 
 def test_pixels_outside_the_region_or_image_are_refused(one_block):

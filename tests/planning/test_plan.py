@@ -199,6 +199,45 @@ def test_the_oracle_beats_random_and_its_trials_replay_exactly(model, tmp_path):
     assert oracle.distances[-1].mean() < oracle.distances[0].mean()
 
 
+def test_nothing_the_planner_decides_changes_when_the_objects_state_is_withheld(model, tmp_path):
+    """Planning runs inside PushWorld.withheld(), where reading the objects' poses or geometry raises: the
+    episode runs, and its pushes, distances and touches are those of a run where nothing is withheld."""
+    config = PlanConfig(checkpoint=tmp_path, out=tmp_path, steps=4, candidates=32, seed=4)
+    withheld = run_episode(config, model, "graphmpc", 0, lambda meta: NullSink(), withhold=True)
+    seen = run_episode(config, model, "graphmpc", 0, lambda meta: NullSink(), withhold=False)
+    assert withheld.pushes == seen.pushes and None not in withheld.pushes
+    assert withheld.touched == seen.touched
+    np.testing.assert_array_equal(withheld.distances, seen.distances)
+
+
+def test_a_push_cut_short_by_touch_is_logged_executed_with_its_reason_and_an_image_follows(one_block, tmp_path):
+    from kinet_manip.collection.episode import execute_logged, log_boundary, log_start, push_record, world_metadata
+    from kinet_manip.control.pusher import Push, Pusher
+    from kinet_manip.data.check import inspect
+    from kinet_manip.data.reader import open_episode
+    from kinet_manip.data.schema import TOUCHED
+    from kinet_manip.data.writer import EpisodeWriter
+
+    world, pusher = one_block
+    pusher.reset()
+    blind = Pusher(world, knows_objects=False)
+    block = world.object_poses()[0]
+    metadata = {"index": 0, "seed": world.seed, "run_seed": 0, "arena": "blocks", "geometry": "train", "background": "fixed",
+                "cameras": list(world.cameras), "push_camera": "top", "image_size": world.config.image_size} | world_metadata(world)
+    with EpisodeWriter(tmp_path, 0, metadata) as sink:
+        log_start(sink, world)
+        push = Push(block[:2].copy(), block[:2] + [0.06, 0.0])
+        result, t_ns = execute_logged(sink, blind, blind.plan(push), world.time, list(world.arm_joints),
+                                      (0, push_record(0, "top", world.cameras["top"], push)))
+        log_boundary(sink, world, t_ns)
+    assert result.touched is not None
+    report = inspect(tmp_path / "episode_000000.mcap", check_index=False)
+    assert report.ok, report.problems
+    ep = open_episode(tmp_path / "episode_000000.mcap")
+    assert ep.pushes.executed.tolist() == [True] and ep.pushes.reasons == [TOUCHED]
+    assert len(ep.boundary_poses) == 2
+
+
 def _cli(args: list[str], capsys) -> tuple[int, str, str]:
     code = plan_main(args)
     out = capsys.readouterr()
