@@ -149,6 +149,27 @@ class Pusher:
         self.world.settle(self.home_q, 0.3)
         return self.world.object_poses()
 
+    def footprint(self) -> np.ndarray:
+        """(2,) half extents (x, y) in metres, about the grip site, of the gripper's parts that come lower
+        than the arena's objects can stand (workspace.OBJECT_HEIGHT_BOUND) while the arm pushes: what must
+        come down on bare table. Taken from the arm's own collision geoms, as it points down at home."""
+        world, scratch = self.world, self._scratch
+        scratch.qpos[self._own_qpos] = world.data.qpos[self._own_qpos]
+        scratch.qpos[world.arm_qpos_idx] = self.home_q
+        mujoco.mj_kinematics(world.model, scratch)
+        site = scratch.site_xpos[world.ee_site]
+        reach = OBJECT_HEIGHT_BOUND[world.config.arena] - self.push_height  # above the grip site
+        low, high = np.zeros(2), np.zeros(2)
+        for g in world.gripper_geoms:
+            if not (world.model.geom_contype[g] or world.model.geom_conaffinity[g]):
+                continue
+            rot = scratch.geom_xmat[g].reshape(3, 3)
+            aabb = world.model.geom_aabb[g]
+            centre, half = scratch.geom_xpos[g] + rot @ aabb[:3] - site, np.abs(rot) @ aabb[3:]
+            if centre[2] - half[2] < reach:
+                low, high = np.minimum(low, centre[:2] - half[:2]), np.maximum(high, centre[:2] + half[:2])
+        return np.maximum(-low, high)
+
     # --- planning ----------------------------------------------------------------------------------
     def push_from_pixels(self, camera: str, start_px, end_px) -> Push:
         """A Push from (u, v) pixels of `camera`, mapped onto the table plane."""

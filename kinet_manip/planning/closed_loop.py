@@ -30,6 +30,7 @@ from kinet_manip.data.schema import UNSCORED, seconds_to_ns
 from kinet_manip.errors import PushRejected
 from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
 from kinet_manip.model.kinet import KINet
+from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectView
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 
@@ -97,13 +98,14 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         pusher = Pusher(world, knows_objects=False)
         pusher.reset()  # the goal scene
         goal_poses, goal_image = world.object_poses(), world.render(camera)
+        free_space = FreeSpace(world.table_image(camera), world.cameras[camera], pusher.footprint())
         world.place_objects()  # the start scene; the planner sees only the goal image
         world.settle(pusher.home_q, 0.3)
         settings = PlannerSettings(candidates=config.candidates_for(planner_name), score=config.score, horizon=config.horizon,
                                    iterations=config.iterations)
         valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION)
         planner = make_planner(planner_name, model, goal_image, settings, pusher=pusher, camera=camera, goal_poses=goal_poses,
-                               valid=valid, objects=ObjectView(world, camera, goal_poses))
+                               valid=valid, objects=ObjectView(world, camera, goal_poses), free_space=free_space)
         # What the planner decides from: images, its arm, the table. Ground truth is the oracle's (the
         # ceiling) and the baselines' (they take object positions as input, as the paper gives them).
         sensing = world.withheld if withhold and not planner.reads_ground_truth else contextlib.nullcontext

@@ -2,7 +2,8 @@
 
 Every planner draws its candidates from the same PushSampler, anchored at the model's keypoints of
 the current image, and returns them ranked best first: the closed loop executes the first one the
-arm can do (a push the primitive rejects, e.g. one landing on an object, falls to the next).
+arm can do (a push the primitive rejects, e.g. one the arm cannot reach, falls to the next). With a
+FreeSpace (planning/free_space.py) every candidate starts where the image shows bare table.
 
     planner = make_planner("graphmpc", model, goal_image, PlannerSettings(candidates=256))
     decision = planner.decide(image, rng)       # decision.candidates[0] is the push to try first
@@ -21,6 +22,7 @@ from kinet_manip.errors import ConfigError, PushRejected
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.candidates import PushSampler
+from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView, scorer_for
 
 
@@ -96,9 +98,11 @@ class Planner:
     name = "base"
 
     def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings,
-                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None) -> None:
+                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None,
+                 free_space: FreeSpace | None = None) -> None:
         self.settings = settings
         self.valid = valid
+        self.free_space = free_space
         self.scorer = scorer_for(model, goal_image, settings.score, objects)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
         self.reads_ground_truth = isinstance(self.scorer, ObjectScorer)
@@ -107,13 +111,16 @@ class Planner:
         t0 = time.perf_counter()
         graph = self.scorer.encode(image)
         keypoints = self.scorer.keypoints_px(graph)
-        candidates = self.settings.sampler.sample(rng, keypoints, self.settings.candidates, self.valid)
-        ranking = self._rank(graph, candidates, rng)
+        valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid)
+        candidates = self.settings.sampler.sample(rng, keypoints, self.settings.candidates, valid)
+        ranking = self._rank(graph, candidates, rng, valid)
         predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
         return Decision(ranking.candidates, ranking.scores, keypoints, self.goal_keypoints, predicted, time.perf_counter() - t0,
                         ranking.history, ranking.sequences)
 
-    def _rank(self, graph, candidates: np.ndarray, rng: np.random.Generator) -> Ranking:
+    def _rank(self, graph, candidates: np.ndarray, rng: np.random.Generator,
+              valid: Callable[[np.ndarray], np.ndarray] | None) -> Ranking:
+        """Candidates best first; `valid` is this decision's check of a push (region and free start)."""
         raise NotImplementedError
 
 
@@ -122,7 +129,7 @@ class GraphMPC(Planner):
 
     name = "graphmpc"
 
-    def _rank(self, graph, candidates, rng):
+    def _rank(self, graph, candidates, rng, valid):
         return _ranked(candidates, self.scorer.score(graph, candidates))
 
 
@@ -142,7 +149,7 @@ class CEMPlanner(Planner):
         the best score reached so far."""
         return np.maximum.accumulate(stages, axis=1).mean(axis=1)
 
-    def _rank(self, graph, candidates, rng):
+    def _rank(self, graph, candidates, rng, valid):
         s = self.settings
         n, horizon = len(candidates), s.horizon
         elites = max(1, int(round(s.elite_fraction * n)))
@@ -161,8 +168,8 @@ class CEMPlanner(Planner):
             mean, std = population[best].mean(axis=0), population[best].std(axis=0) + 0.5
             fresh = s.sampler.clip(mean + std * rng.standard_normal((n - elites, horizon, 4)))
             fresh_values = self.value(self.scorer.score_sequences(graph, fresh)) if len(fresh) else np.zeros(0)
-            if self.valid is not None and len(fresh):  # a first push the arm cannot make is never chosen
-                fresh_values[~np.asarray(self.valid(fresh[:, 0]), dtype=bool)] = -np.inf
+            if valid is not None and len(fresh):  # a first push the arm cannot make is never chosen
+                fresh_values[~np.asarray(valid(fresh[:, 0]), dtype=bool)] = -np.inf
             population = np.concatenate([population[best], fresh])
             values = np.concatenate([values[best], fresh_values])
         # The fallbacks: the refits crowd around one push, and when the arm refuses it (a start on an
@@ -179,7 +186,7 @@ class RandomPlanner(Planner):
 
     name = "random"
 
-    def _rank(self, graph, candidates, rng):
+    def _rank(self, graph, candidates, rng, valid):
         return Ranking(candidates[rng.permutation(len(candidates))], np.zeros(len(candidates)))
 
 
@@ -191,13 +198,13 @@ class OraclePlanner(Planner):
 
     def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, pusher, camera: str,
                  goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None,
-                 objects: ObjectView | None = None) -> None:
-        super().__init__(model, goal_image, settings, valid, objects)
+                 objects: ObjectView | None = None, free_space: FreeSpace | None = None) -> None:
+        super().__init__(model, goal_image, settings, valid, objects, free_space)
         self.reads_ground_truth = True
         self.pusher, self.camera = pusher, camera
         self.goal_poses = np.asarray(goal_poses)
 
-    def _rank(self, graph, candidates, rng):
+    def _rank(self, graph, candidates, rng, valid):
         world = self.pusher.world
         snapshot = world.snapshot()
         scores = np.full(len(candidates), -np.inf)
@@ -216,15 +223,16 @@ class OraclePlanner(Planner):
 
 def make_planner(name: str, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, *, pusher=None,
                  camera: str | None = None, goal_poses: np.ndarray | None = None,
-                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None) -> Planner:
+                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None,
+                 free_space: FreeSpace | None = None) -> Planner:
     """A planner by name; the oracle also needs the pusher (its world), the camera and the goal poses.
-    valid filters the candidates of every planner alike (PushSampler.sample). objects: the true object
-    positions, which a baseline model plans from (planning.object_scoring)."""
+    valid and free_space filter the candidates of every planner alike (PushSampler.sample). objects: the
+    true object positions, which a baseline model plans from (planning.object_scoring)."""
     if name == "oracle":
         if pusher is None or camera is None or goal_poses is None:
             raise ConfigError("planner 'oracle' needs the simulator: pass pusher, camera and goal_poses")
-        return OraclePlanner(model, goal_image, settings, pusher, camera, goal_poses, valid, objects)
+        return OraclePlanner(model, goal_image, settings, pusher, camera, goal_poses, valid, objects, free_space)
     kinds = {"graphmpc": GraphMPC, "cem": CEMPlanner, "random": RandomPlanner}
     if name not in kinds:
         raise ConfigError(f"planner must be one of {', '.join(PLANNER_NAMES)}, got {name!r}")
-    return kinds[name](model, goal_image, settings, valid, objects)
+    return kinds[name](model, goal_image, settings, valid, objects, free_space)

@@ -24,13 +24,16 @@ from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
 
 
+POSITION_WEIGHT = 0.02  # per unit of normalised distance, beside a cosine distance in [0, 2]: appearance decides (research/goal_matching.py)
+
+
 def match(graph: Graph, goal: Graph) -> np.ndarray:
     """(K,) the goal keypoint matched to each keypoint of `graph` (one graph each): the assignment that
-    minimises the summed cosine distance of the pooled features plus half the position distance
-    (normalised units), so that appearance decides and position breaks ties between look-alikes."""
+    minimises the summed cosine distance of the pooled features plus POSITION_WEIGHT times the position
+    distance (normalised units), so that appearance decides and position breaks ties between look-alikes."""
     visual = 1.0 - F.normalize(graph.visual[0], dim=-1) @ F.normalize(goal.visual[0], dim=-1).T
     distance = torch.cdist(graph.xy[0], goal.xy[0])
-    _, columns = linear_sum_assignment((visual + 0.5 * distance).cpu().numpy())
+    _, columns = linear_sum_assignment((visual + POSITION_WEIGHT * distance).cpu().numpy())
     return columns
 
 
@@ -66,6 +69,13 @@ class GraphScorer:
 
     def _pushes(self, pushes_px: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(pixels_to_normalised(pushes_px, self.size, self.size)).float().to(self.device)
+
+    @torch.no_grad()
+    def goal_distance(self, graph: Graph) -> float:
+        """How far one observed graph is from the goal's: the mean distance (normalised units) of its
+        keypoints to the goal keypoints they are matched to; 0 when it is the goal."""
+        columns = torch.from_numpy(match(graph, self.goal)).to(self.device)
+        return float((graph.xy[0] - self.goal.xy[0, columns]).norm(dim=-1).mean())
 
     @torch.no_grad()
     def score(self, graph: Graph, pushes_px: np.ndarray) -> np.ndarray:

@@ -273,6 +273,17 @@ class PushWorld:
         self._require_camera(camera)
         return self._renderer.rgb(self.data, camera)
 
+    def table_image(self, camera: str) -> np.ndarray:
+        """(H, W, 3) uint8 image of `camera` with every object parked off the table: the empty table, as
+        a robot photographs its workspace before the objects are put down. The state is left as it was."""
+        snapshot = self.snapshot()
+        try:
+            self.set_object_poses(np.array([(PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0)
+                                            for i in range(len(self.object_bodies))]))
+            return self.render(camera)
+        finally:
+            self.restore(snapshot)
+
     def render_with_robot(self, camera: str) -> np.ndarray:
         assert self._renderer is not None
         self._require_camera(camera)

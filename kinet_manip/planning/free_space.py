@@ -1,0 +1,75 @@
+"""Where a push may start, judged from images as a robot judges it.
+
+The robot knows its table: an image of it bare (PushWorld.table_image, the objects parked off the
+table, as a robot photographs its empty workspace). In the current image, a pixel whose colour differs
+from the bare table's by more than `threshold` is occupied. The robot knows its own gripper: the
+footprint of the parts that come lower than its arena's objects can stand when it pushes
+(Pusher.footprint). A push may start only where that footprint, placed at the start on the table and
+seen through the camera, covers no occupied pixel, so that the fingers come down on the table and not
+on an object. Nothing here reads the objects' poses or shapes; where the image misleads, the arm still
+feels its way down (control/pusher.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from kinet_manip.data.camera import PinholeCamera
+from kinet_manip.errors import ConfigError
+from kinet_manip.sim.workspace import TABLE_TOP_Z
+
+THRESHOLD = 24  # of 255: the largest channel difference from the bare table that still counts as table
+MARGIN_M = 0.01  # kept around the footprint: the arm's tracking on the way down, and an object's top seen from an angle
+GRID = (7, 3)  # points across the footprint's x and y that are looked up in the image
+
+
+class FreeSpace:
+    """Occupied pixels of an image against the bare table's image, and a start check for pushes.
+
+    table_image: (H, W, 3) uint8, the bare table through `camera`; footprint: (2,) half extents (x, y) in
+    metres of the gripper's low parts, axis-aligned in the world as the arm holds it while pushing."""
+
+    def __init__(self, table_image: np.ndarray, camera: PinholeCamera, footprint: np.ndarray,
+                 threshold: int = THRESHOLD, margin: float = MARGIN_M) -> None:
+        table = np.asarray(table_image)
+        if table.ndim != 3 or table.shape[2] != 3:
+            raise ConfigError(f"the table image must be (H, W, 3), got shape {table.shape}")
+        half = np.asarray(footprint, dtype=float).reshape(2) + margin
+        if not np.all(np.isfinite(half)) or np.any(half <= 0):
+            raise ConfigError(f"footprint must be two positive half extents (m), got {np.asarray(footprint).tolist()}")
+        self.table = table.astype(np.int16)
+        self.camera = camera
+        self.threshold = int(threshold)
+        gx, gy = np.meshgrid(np.linspace(-half[0], half[0], GRID[0]), np.linspace(-half[1], half[1], GRID[1]))
+        self._offsets = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)  # (P, 3) m
+
+    def occupied(self, image: np.ndarray) -> np.ndarray:
+        """(H, W) bool: pixels whose colour is not the bare table's."""
+        image = np.asarray(image)
+        if image.shape != self.table.shape:
+            raise ConfigError(f"image of shape {image.shape} against a table image of shape {self.table.shape}")
+        return np.abs(image.astype(np.int16) - self.table).max(axis=2) > self.threshold
+
+    def starts_free(self, occupied: np.ndarray, pushes: np.ndarray) -> np.ndarray:
+        """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied pixel."""
+        pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
+        starts = self.camera.pixel_to_plane(pushes[:, :2], TABLE_TOP_Z)  # (M, 3); NaN where a ray misses
+        px = self.camera.project(starts[:, None, :] + self._offsets[None])  # (M, P, 2)
+        h, w = occupied.shape
+        inside = np.all(np.isfinite(px), axis=(1, 2))
+        px = np.nan_to_num(px)
+        u = np.clip(np.rint(px[..., 0]).astype(int), 0, w - 1)
+        v = np.clip(np.rint(px[..., 1]).astype(int), 0, h - 1)
+        return inside & ~occupied[v, u].any(axis=1)
+
+    def check(self, image: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None) -> Callable[[np.ndarray], np.ndarray]:
+        """A sampler `valid` check for pushes (M, 4) pixels in `image`: the start is free (and `valid` holds)."""
+        occupied = self.occupied(image)
+
+        def free(pushes: np.ndarray) -> np.ndarray:
+            ok = self.starts_free(occupied, pushes)
+            return ok if valid is None else ok & np.asarray(valid(pushes), dtype=bool)
+
+        return free
