@@ -17,8 +17,29 @@ from kinet_manip.cli import Parser, fail
 from kinet_manip.errors import CheckpointError, KinetError
 
 PROG = "python -m kinet_manip.export"
-SHIPPED = Path(__file__).resolve().parents[1] / "assets" / "models" / "kinet-blocks.pt"
-"""The model `plan` uses when no --checkpoint is given (trained by the command in assets/models/README.md)."""
+MODELS = Path(__file__).resolve().parents[1] / "assets" / "models"
+SHIPPED = MODELS / "kinet-blocks.pt"
+"""The blocks model: 3 to 5 blocks on the plain table, top camera (assets/models/README.md)."""
+# One shipped model per kind of scene, (arena, background, camera) -> file in MODELS, each trained by the
+# command in assets/models/README.md. A kind whose file is absent is planned with SHIPPED where it shares its camera.
+SHIPPED_MODELS = {
+    ("blocks", "fixed", "top"): "kinet-blocks.pt",
+    ("blocks", "random", "top"): "kinet-blocks-random.pt",
+    ("ycb", "fixed", "top"): "kinet-ycb.pt",
+    ("blocks", "fixed", "angled"): "kinet-blocks-angled.pt",
+}
+
+
+def shipped_for(arena: str, background: str, camera: str) -> tuple[Path, bool]:
+    """The shipped model that fits a scene and whether it was trained on that kind of scene (False: the
+    blocks model, zero-shot). CheckpointError when none is shipped for the camera."""
+    name = SHIPPED_MODELS.get((arena, background, camera))
+    if name is not None and (MODELS / name).is_file():
+        return MODELS / name, True
+    if camera == "top" and SHIPPED.is_file():
+        return SHIPPED, False
+    raise CheckpointError(f"no shipped model for {arena} on a {background} table seen by the {camera} camera; "
+                          f"train one (assets/models/README.md) and pass --checkpoint")
 
 
 def export_model(checkpoint: Path, out: Path) -> Path:

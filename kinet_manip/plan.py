@@ -4,6 +4,7 @@
     python -m kinet_manip.plan --checkpoint logs/runs/first                       # your own model
     python -m kinet_manip.plan --checkpoint logs/runs/first --planner graphmpc,random,oracle --episodes 10
     python -m kinet_manip.plan --checkpoint logs/runs/first --out logs/plan/mine --resume   # continue a run
+    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite       # every scene kind, one table (planning/suite.py)
 
 Each episode places the objects at a random goal, renders the goal image, resets them to a random
 start, then plans and pushes for --steps steps. Episode i's scenes depend only on --seed and i, so every
@@ -37,8 +38,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, default=None,
-                   help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model, "
-                        "assets/models/kinet-blocks.pt, trained on 3 to 5 blocks)")
+                   help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model that fits "
+                        "the arena, background and camera, assets/models/README.md)")
     add_options(p, PlanConfig, RUN, D)
     add_options(p, WorldConfig, WORLD, D.world)
     p.add_argument("--camera", default=None, help=f"the planning view, from {', '.join(CAMERAS)}; must be the model's (default: the model's)")
@@ -68,6 +69,11 @@ def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanC
 
 
 def main(argv: list[str] | None = None) -> int:
+    given = sys.argv[1:] if argv is None else argv
+    if any(a == "--suite" or a.startswith("--suite=") for a in given):
+        from kinet_manip.planning.suite import main as suite_main
+
+        return suite_main(given)
     args = parse(argv)
     import numpy as np
     import torch
@@ -80,15 +86,14 @@ def main(argv: list[str] | None = None) -> int:
     from kinet_manip.planning.report import change_text
     from kinet_manip.planning.run import PLOT, SUMMARY, prepare_output, run_plan
 
-    from kinet_manip.export import SHIPPED
+    from kinet_manip.export import shipped_for
 
     try:
         if args.checkpoint is None:
-            if not SHIPPED.is_file():
-                raise CheckpointError(f"no --checkpoint given and no shipped model at {SHIPPED}")
-            args.checkpoint = SHIPPED
-            print(f"no --checkpoint: planning with the shipped model {SHIPPED.relative_to(SHIPPED.parents[2])} "
-                  "(3 to 5 blocks, top camera; assets/models/README.md)", flush=True)
+            args.checkpoint, fits = shipped_for(args.arena, args.background, args.camera or "top")
+            kind = "trained on this kind of scene" if fits else "trained on blocks on the plain table: zero-shot here"
+            print(f"no --checkpoint: planning with the shipped model {args.checkpoint.relative_to(args.checkpoint.parents[2])} "
+                  f"({kind}; assets/models/README.md)", flush=True)
         model, trained = load_any(args.checkpoint)
         config = build(args, model.config.image_size, trained.get("camera", "top"))
         if model.config.baseline and "cem" in config.planners:

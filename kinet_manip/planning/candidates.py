@@ -17,7 +17,7 @@ import numpy as np
 from kinet_manip.errors import ConfigError
 from kinet_manip.sim.workspace import TABLE_TOP_Z
 
-MAX_ROUNDS = 8  # draws of 2n before the sampler fills up with unchecked candidates
+MAX_ROUNDS = 8  # draws of 2n before the sampler fills up with copies of the ones that passed
 
 
 @dataclass(frozen=True)
@@ -48,8 +48,9 @@ class PushSampler:
     def sample(self, rng: np.random.Generator, anchors: np.ndarray, n: int,
                valid: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
         """(n, 4) pushes through anchors (A, 2) pixels, each anchor equally likely; inside the image.
-        valid: (M, 4) -> (M,) bool, e.g. both ends inside the arm's push region; candidates it refuses
-        are drawn again (a few rounds), so that every planner spends its budget on feasible pushes."""
+        valid: (M, 4) -> (M,) bool, e.g. both ends inside the arm's push region and a free start; candidates
+        it refuses are drawn again (MAX_ROUNDS rounds), so that every planner spends its budget on feasible
+        pushes. If fewer than n pass, the passing ones repeat; if none does, the draws go unchecked."""
         if n < 1:
             raise ConfigError(f"candidates must be a positive integer, got {n}")
         if valid is None:
@@ -60,7 +61,9 @@ class PushSampler:
             kept = np.concatenate([kept, draw[np.asarray(valid(draw), dtype=bool)]])[:n]
             if len(kept) == n:
                 return kept
-        return np.concatenate([kept, self._draw(rng, anchors, n - len(kept))])
+        if len(kept) == 0:
+            return self._draw(rng, anchors, n)
+        return kept[np.arange(n) % len(kept)]
 
     def _draw(self, rng: np.random.Generator, anchors: np.ndarray, n: int) -> np.ndarray:
         anchors = np.asarray(anchors, dtype=float).reshape(-1, 2)

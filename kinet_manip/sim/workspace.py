@@ -76,6 +76,7 @@ PUSH_REGION = Region(x_min=-0.22, x_max=0.12, y_min=-0.19, y_max=0.19)
 OBJECT_MARGIN = 0.03
 # How tall an arena's objects can stand as they rest: what a robot is told about its workspace, and all
 # that a planner's push clears between pushes (it knows neither the objects' poses nor their shapes).
-# Blocks are at most 5 cm tall (sim/objects.py); YCB objects as the default draw rests them (sim/ycb.py).
-OBJECT_HEIGHT_BOUND = {"blocks": 0.05, "ycb": 0.10}
+# Blocks are at most 5 cm tall (sim/objects.py); YCB objects at most as tall as the default draw allows
+# (sim/ycb.py), which keeps below the gripper's palm while it pushes.
+OBJECT_HEIGHT_BOUND = {"blocks": 0.05, "ycb": 0.055}
 

@@ -1,0 +1,70 @@
+"""The generalisation suite: its conditions, the shipped model each plans with, one table and one figure."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from kinet_manip.errors import CheckpointError
+from kinet_manip.export import SHIPPED, SHIPPED_MODELS, shipped_for
+from kinet_manip.plan import main as plan_main
+from kinet_manip.planning.suite import CONDITIONS, condition_row
+
+
+def test_every_condition_names_a_kind_of_scene_with_a_shipped_model_slot():
+    names = [c.name for c in CONDITIONS]
+    assert len(names) == len(set(names))
+    for c in CONDITIONS:
+        assert c.model_kind() in SHIPPED_MODELS, c.name
+        assert c.steps == (80 if c.world.get("objects", 3) >= 4 else 40), c.name
+
+
+def test_the_fitting_shipped_model_is_picked_and_an_absent_one_falls_back_to_blocks_with_the_same_camera():
+    path, fits = shipped_for("blocks", "fixed", "top")
+    assert path == SHIPPED and fits
+    for arena, background, camera in SHIPPED_MODELS:
+        try:
+            path, fits = shipped_for(arena, background, camera)
+        except CheckpointError as exc:
+            assert camera != "top" and camera in str(exc)
+            continue
+        assert path.is_file() and (fits or (path == SHIPPED and camera == "top"))
+
+
+def test_a_condition_row_reports_each_planner_and_the_share_of_the_oracle():
+    def run(curves, success):
+        return {"planners": {p: {"per_episode": [{"mean_distance_mm": c, "success": s, "touched": []} for c, s in zip(curves[p], success[p])]}
+                             for p in curves}}
+    runs = [run({"graphmpc": [[100, 40, 20]], "oracle": [[100, 50, 10]]}, {"graphmpc": [False], "oracle": [True]}),
+            run({"graphmpc": [[100, 30, 20]], "oracle": [[100, 20, 10]]}, {"graphmpc": [True], "oracle": [True]})]
+    row = condition_row("blocks-3", "3 blocks", runs, "kinet-blocks.pt", True)
+    g, o = row["planners"]["graphmpc"], row["planners"]["oracle"]
+    assert g["closer"] == pytest.approx(0.8) and o["closer"] == pytest.approx(0.9)
+    assert (g["solved"], o["solved"], g["episodes"]) == (1, 2, 2)
+    assert row["oracle_cut"] == pytest.approx(0.8 / 0.9, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_the_suite_writes_its_table_and_figure_and_continues_its_folder(tmp_path, capsys):
+    out = tmp_path / "suite"
+    args = ["--suite", "generalisation", "--out", str(out), "--conditions", "blocks-1", "--seeds", "0", "--episodes", "1", "--steps", "2"]
+    assert plan_main(args) == 0
+    table = (out / "generalisation.md").read_text()
+    assert "| 1 block | kinet-blocks.pt |" in table
+    result = json.loads((out / "generalisation.json").read_text())
+    assert [r["condition"] for r in result["conditions"]] == ["blocks-1"]
+    assert (out / "generalisation.png").stat().st_size > 0 and (out / "blocks-1" / "seed0" / "graphmpc" / "episode_000000.mcap").is_file()
+    capsys.readouterr()
+    assert plan_main(args) == 0  # a second call reads the finished episode back
+    assert "found finished" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, needle", [(["--conditions", "blocks-9"], "condition"), (["--planner", "greedy"], "planner"),
+                                           (["--episodes", "0"], "--episodes"), (["--seeds", "a"], "--seeds")])
+def test_bad_suite_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
+    out = tmp_path / "suite"
+    assert plan_main(["--suite", "generalisation", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err, err
+    assert not out.exists()
