@@ -41,24 +41,27 @@ def main() -> None:
     parser.add_argument("--geometry", default="train")
     parser.add_argument("--planner", default="graphmpc")
     parser.add_argument("--free-starts", default="on", help="on, off or on,off")
+    parser.add_argument("--explore", default="objects", help="objects (through pixels the image shows occupied), image, or both")
+    parser.add_argument("--background", default="fixed")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)
-    world = WorldConfig(objects=args.objects, geometry=args.geometry, cameras=("top",))
+    world = WorldConfig(objects=args.objects, geometry=args.geometry, background=args.background, cameras=("top",))
     config = PlanConfig(checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed)
-    print("| position weight | free starts | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    check = FreeSpace.check
-    variants = [(float(w), f) for f in args.free_starts.split(",") for w in args.weights.split(",")]
-    for weight, free in variants:
+    print("| position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    check, object_pixels = FreeSpace.check, FreeSpace.object_pixels
+    variants = [(float(w), f, e) for e in args.explore.split(",") for f in args.free_starts.split(",") for w in args.weights.split(",")]
+    for weight, free, explore in variants:
         scoring.POSITION_WEIGHT = weight
         FreeSpace.check = check if free == "on" else (lambda self, image, valid=None: valid)
+        FreeSpace.object_pixels = object_pixels if explore == "objects" else (lambda self, image: None)
         t0 = time.perf_counter()
         outcomes = [run_episode(config, model, args.planner, i, lambda meta: NullSink()) for i in range(args.episodes)]
         start = np.mean([o.distances[0].mean() for o in outcomes]) * 1e3
         final = np.mean([o.distances[-1].mean() for o in outcomes]) * 1e3
         per = ", ".join(f"{100 * (1 - o.distances[-1].mean() / o.distances[0].mean()):.0f}" for o in outcomes)
-        print(f"| {weight} | {free} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
+        print(f"| {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
               f"| {per} | {sum(len(o.touched) for o in outcomes)} | {time.perf_counter() - t0:.0f} |", flush=True)
 
 

@@ -46,32 +46,39 @@ class PushSampler:
         return self.image_size / 64.0
 
     def sample(self, rng: np.random.Generator, anchors: np.ndarray, n: int,
-               valid: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+               valid: Callable[[np.ndarray], np.ndarray] | None = None, explore_points: np.ndarray | None = None) -> np.ndarray:
         """(n, 4) pushes through anchors (A, 2) pixels, each anchor equally likely; inside the image.
+        explore_points: (P, 2) pixels the exploring share passes through, e.g. where the image shows
+        something other than the table (FreeSpace.object_pixels); None or empty: anywhere in the image.
         valid: (M, 4) -> (M,) bool, e.g. both ends inside the arm's push region and a free start; candidates
         it refuses are drawn again (MAX_ROUNDS rounds), so that every planner spends its budget on feasible
         pushes. If fewer than n pass, the passing ones repeat; if none does, the draws go unchecked."""
         if n < 1:
             raise ConfigError(f"candidates must be a positive integer, got {n}")
         if valid is None:
-            return self._draw(rng, anchors, n)
+            return self._draw(rng, anchors, n, explore_points)
         kept = np.zeros((0, 4))
         for _ in range(MAX_ROUNDS):
-            draw = self._draw(rng, anchors, 2 * n)
+            draw = self._draw(rng, anchors, 2 * n, explore_points)
             kept = np.concatenate([kept, draw[np.asarray(valid(draw), dtype=bool)]])[:n]
             if len(kept) == n:
                 return kept
         if len(kept) == 0:
-            return self._draw(rng, anchors, n)
+            return self._draw(rng, anchors, n, explore_points)
         return kept[np.arange(n) % len(kept)]
 
-    def _draw(self, rng: np.random.Generator, anchors: np.ndarray, n: int) -> np.ndarray:
+    def _draw(self, rng: np.random.Generator, anchors: np.ndarray, n: int, explore_points: np.ndarray | None = None) -> np.ndarray:
         anchors = np.asarray(anchors, dtype=float).reshape(-1, 2)
         if len(anchors) == 0:
             anchors = rng.uniform(0, self.image_size - 1, size=(1, 2))
         pick = anchors[rng.integers(len(anchors), size=n)]
         wander = rng.random(n) < self.explore
-        pick[wander] = rng.uniform(0, self.image_size - 1, size=(int(wander.sum()), 2))
+        k = int(wander.sum())
+        if explore_points is not None and len(explore_points):
+            points = np.asarray(explore_points, dtype=float).reshape(-1, 2)
+            pick[wander] = points[rng.integers(len(points), size=k)] + rng.uniform(-0.5, 0.5, size=(k, 2))
+        else:
+            pick[wander] = rng.uniform(0, self.image_size - 1, size=(k, 2))
         heading = rng.uniform(-np.pi, np.pi, size=n)
         direction = np.stack([np.cos(heading), np.sin(heading)], axis=1)
         gap = rng.uniform(self.min_gap, self.max_gap, size=(n, 1)) * self.scale

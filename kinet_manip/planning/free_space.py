@@ -52,6 +52,11 @@ class FreeSpace:
             raise ConfigError(f"image of shape {image.shape} against a table image of shape {self.table.shape}")
         return np.abs(image.astype(np.int16) - self.table).max(axis=2) > self.threshold
 
+    def object_pixels(self, image: np.ndarray) -> np.ndarray:
+        """(P, 2) the (u, v) pixels of `image` where something other than the bare table shows."""
+        v, u = np.nonzero(self.occupied(image))
+        return np.stack([u, v], axis=1).astype(float)
+
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied pixel."""
         pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
