@@ -3,7 +3,8 @@
     .venv/bin/python bench/plan_latency.py [--checkpoint RUN] [--steps 10] [--threads 1]
 
 Decisions: GraphMPC with 256 and 1024 candidates (one batched forward pass each) and CEM (3 iterations,
-horizon 3) on a real frame, median of --rounds decisions, against the floor measured in the same run:
+horizon 3) on a real frame, each with the closed loop's candidate checks (push region and a free start
+under the gripper's footprint), median of --rounds decisions, against the floor measured in the same run:
 encoding one image (the part every decision pays). Target: at most 50 ms for 256 candidates. The
 closed-loop table runs one GraphMPC episode of --steps steps and splits each step's wall time.
 Latency does not depend on the weights, so without --checkpoint a fresh default-size model is used.
@@ -29,8 +30,10 @@ from kinet_manip.control.pusher import Pusher
 from kinet_manip.learn.inference import load_model
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import run_episode
+from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 from kinet_manip.planning.scoring import image_tensor
+from kinet_manip.sim.workspace import PUSH_REGION
 from kinet_manip.sim.world import PushWorld
 
 
@@ -57,17 +60,20 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     model = load_model(args.checkpoint) if args.checkpoint else KINet(KINetConfig()).eval()
     with PushWorld(WorldConfig(objects=3, cameras=("top",)), seed=0) as world:
-        pusher = Pusher(world)
+        pusher = Pusher(world, knows_objects=False)
         pusher.reset()
         goal = world.render("top")
         pusher.reset()
         image = world.render("top")
+        camera = world.cameras["top"]
+        free_space = FreeSpace(world.table_image("top"), camera, pusher.footprint())
     rng = np.random.default_rng(0)
     with torch.no_grad():
         floor = median_ms(lambda: model.encode(image_tensor(image, torch.device("cpu"))), args.rounds)
     rows = []
     for name, n in (("graphmpc", 256), ("graphmpc", 1024), ("cem", 256)):
-        planner = make_planner(name, model, goal, PlannerSettings(candidates=n))
+        settings = PlannerSettings(candidates=n)
+        planner = make_planner(name, model, goal, settings, valid=settings.sampler.in_region(camera, PUSH_REGION), free_space=free_space)
         rows.append((name, n, median_ms(lambda: planner.decide(image, rng), args.rounds)))
     print(f"CPU, {torch.get_num_threads()} threads, K = {model.config.keypoints}, {model.config.image_size} px; "
           f"median of {args.rounds} decisions\n")
