@@ -124,7 +124,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         touched: list[int] = []
         t0 = world.time
         attempts = 0
-        with open_sink(metadata) as sink:
+        with contextlib.closing(planner), open_sink(metadata) as sink:
             image = start_image = log_start(sink, world)[camera]
             sink.goal(0, camera, goal_image, goal_poses)
             for step in range(config.steps):

@@ -38,7 +38,7 @@ class PlanConfig:
     steps: int = 40
     episodes: int = 5
     planners: tuple[str, ...] = field(default=("graphmpc",), metadata=option(flag="--planner", metavar="PLANNER"))
-    candidates: int | None = field(default=None, metadata=option(show="256; the oracle, which simulates each, 16"))
+    candidates: int | None = field(default=None, metadata=option(show="256"))
     score: str = field(default="keypoints", metadata=option(choices=PLAN_SCORES))
     horizon: int = 3
     iterations: int = 3
@@ -63,9 +63,8 @@ class PlanConfig:
         return self.world.cameras[0]
 
     def candidates_for(self, planner: str) -> int:
-        if self.candidates is not None:
-            return self.candidates
-        return 16 if planner == "oracle" else 256
+        """Every planner, the oracle too, scores the same number of candidates (256 unless given)."""
+        return 256 if self.candidates is None else self.candidates
 
     def to_json(self) -> dict:
         return to_json(self)

@@ -124,6 +124,9 @@ class Planner:
         """Candidates best first; `valid` is this decision's check of a push (region and free start)."""
         raise NotImplementedError
 
+    def close(self) -> None:
+        """Free what the planner holds beside the model (the oracle: its simulator)."""
+
 
 class GraphMPC(Planner):
     """The paper's planner: every candidate predicted in one batch, ranked by S(G^_t+1, G_goal)."""
@@ -192,34 +195,48 @@ class RandomPlanner(Planner):
 
 
 class OraclePlanner(Planner):
-    """The ceiling: tries each candidate in the simulator itself (state saved and restored) and ranks
-    them by the true mean object distance to the goal afterwards. Evaluation only."""
+    """The ceiling: simulates every candidate from the current state and ranks them by the true mean object
+    distance to the goal afterwards. Evaluation only: it reads the objects' poses.
+
+    It scores as many candidates as GraphMPC (256 by default) by replaying each push's descent, line and
+    lift with the gripper's low parts alone (sim/finger_world.py: the same table and objects, the arm's
+    fingers as a kinematic body), since the arm's transfers move no object and simulating the whole arm
+    costs about 80 ms a candidate. The closed loop then executes the best it can plan with the real arm."""
 
     name = "oracle"
 
     def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, pusher, camera: str,
                  goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None,
                  objects: ObjectView | None = None, free_space: FreeSpace | None = None) -> None:
+        from kinet_manip.control.pusher import MAX_PUSH, MIN_PUSH
+        from kinet_manip.sim.finger_world import FingerWorld
+        from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND
+
         super().__init__(model, goal_image, settings, valid, objects, free_space)
         self.reads_ground_truth = True
         self.pusher, self.camera = pusher, camera
         self.goal_poses = np.asarray(goal_poses)
+        world = pusher.world
+        self.lengths = (MIN_PUSH, MAX_PUSH)
+        self.finger = FingerWorld(world, pusher.push_height, pusher.spec.push_speed,
+                                  OBJECT_HEIGHT_BOUND[world.config.arena] - pusher.push_height)
 
     def _rank(self, graph, candidates, rng, valid):
-        world = self.pusher.world
-        snapshot = world.snapshot()
+        poses = self.pusher.world.object_poses()
         scores = np.full(len(candidates), -np.inf)
         for i, c in enumerate(candidates):
             try:
-                plan = self.pusher.plan(self.pusher.push_from_pixels(self.camera, c[:2], c[2:]))  # plans never move the world
+                push = self.pusher.push_from_pixels(self.camera, c[:2], c[2:])
             except PushRejected:
                 continue
-            try:
-                self.pusher.execute(plan)
-                scores[i] = -float(goal_distances(world.object_poses(), self.goal_poses).mean())
-            finally:
-                world.restore(snapshot)
+            if not self.lengths[0] <= push.length <= self.lengths[1]:
+                continue
+            after = self.finger.simulate(poses, push.start, push.end)
+            scores[i] = -float(goal_distances(after, self.goal_poses).mean())
         return _ranked(candidates, scores)
+
+    def close(self) -> None:
+        self.finger.close()
 
 
 def make_planner(name: str, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, *, pusher=None,
