@@ -24,16 +24,24 @@ from kinet_manip.sim.objects import MeshSource, ObjectSpec
 YCB_ROOT_ENV = "KINET_YCB_ROOT"
 MESH_SUBDIR = "google_16k"
 HULL_DENSITY = 400.0  # kg/m^3, for objects the manifest does not weigh
-# The default draw keeps to objects that only the fingers touch. While the grip site pushes 2 cm
-# above the table the gripper's palm (a 5 cm-radius cylinder) starts 6 cm above it: a taller
-# object is pushed by the palm, high up, and topples (cans then roll about, and the descending
-# palm lands on them). Boxes rest on their largest face (see load_object), so the draw is: at
-# most 5.5 cm tall as it rests, with a footprint radius of at most 9 cm.
-# In ../shared/ycb this leaves 007, 008, 009 and 010 (lying): at most four at a time (the sugar
-# box, lying, is 5.5 cm tall but 10 cm in radius: five objects with it do not fit the push region).
-# Name others explicitly.
-DEFAULT_MAX_HEIGHT = 0.055
-DEFAULT_MAX_RADIUS = 0.09
+# The default draw keeps to objects that rest below the gripper's palm. While the grip site pushes
+# 2 cm above the table the palm (a 5 cm-radius cylinder) rides 6 cm above it (5.8 cm on the Panda
+# gripper, which pushes at 3.2 cm): a taller object is pushed by the palm, high up, and topples, and
+# the descending palm lands on it (the push is refused). Each object rests as load_object puts it.
+# Measured (docs/notes/ycb-rest-poses.md, `research/ycb_rest_poses.py --pushes 20 --seeds 3`, 60
+# random pushes per pose): every pose below the palm tipped 0% of its pushes and had no refusals;
+# every pose above it but the flat cracker box tipped 50-100%. In ../shared/ycb the draw is 004
+# (flat), 006 and 035 (on their sides), 007 (standing), 008, 009 and 010 (flat): at most 5.8 cm tall.
+# Out: 002 and 005 (standing they topple, lying they roll), 003 (flat it does not tip, but at 6.6 cm
+# its top is above the palm: 13-15% of pushes refused).
+DEFAULT_MAX_HEIGHT = 0.058
+# Placement gives each object a random yaw and keeps every corner of its footprint OBJECT_MARGIN
+# inside the push region, so wide objects only fit few at a time. By scene size, 1 to 5 objects: the
+# widest footprint radius for which every set of that size was placed in 20 of 20 tries
+# (`research/ycb_rest_poses.py --fit 10 --seeds 2`): the drill (13.1 cm) alone, the mustard bottle
+# (10.7 cm) in twos, the sugar box (9.9 cm) in threes, four of 007-010 (at most 7.1 cm). No five of
+# ../shared/ycb fit: even the smallest five (with the sugar box) were placed in 0 of 20 tries.
+DEFAULT_MAX_RADIUS = (0.14, 0.11, 0.10, 0.09, 0.09)
 # A texture atlas leaves its unused area black. Texture coordinates that land there for most
 # vertices are read in the wrong row order (meshes converted from MuJoCo's .msh keep MuJoCo's
 # top-down v, where OBJ counts v from the bottom): the texture is then loaded flipped.
@@ -114,15 +122,80 @@ def texcoords_top_down(mesh: Path, texture: Path) -> bool:
     return _texcoords_top_down(Path(mesh).resolve(), Path(texture).resolve(), stamp)
 
 
-# Rotations (wxyz) that turn a box's x or y axis upright.
-_REST_QUATS = {0: (np.sqrt(0.5), 0.0, -np.sqrt(0.5), 0.0), 1: (np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0)}
+# Rest poses, named by the side of the object's own frame (its manifest or mesh frame) that faces the
+# table, and the rotation (wxyz) that puts it there; "-z" is the frame's own orientation. LOWEST is
+# the pose whose centre of mass is lowest: a box on its largest face, a cylinder on whichever of its
+# end or its side is lower, a hull on the stable face of its convex hull (trimesh) that is lowest.
+_H = float(np.sqrt(0.5))
+REST_QUATS: dict[str, tuple[float, float, float, float] | None] = {
+    "-z": None,
+    "+z": (0.0, 1.0, 0.0, 0.0),
+    "-x": (_H, 0.0, -_H, 0.0),
+    "+x": (_H, 0.0, _H, 0.0),
+    "-y": (_H, _H, 0.0, 0.0),
+    "+y": (_H, -_H, 0.0, 0.0),
+}
+LOWEST = "lowest"
+REST_POSES = (*REST_QUATS, LOWEST)
 
 
-def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
-    """The ObjectSpec of YCB object `object_id` under `root`, named `name` in the scene.
+def default_rest(kind: str) -> str:
+    """The rest pose of an object whose collision shape is `kind` (see load_object)."""
+    return "-z" if kind == "cylinder" else LOWEST
 
-    A box primitive rests on its largest face (standing on a small one, a box topples at the first
-    push); a cylinder stands (lying, it would roll); a hull keeps the mesh's own orientation."""
+
+def _matrix(quat: tuple[float, float, float, float] | None) -> np.ndarray:
+    if quat is None:
+        return np.eye(3)
+    flat = np.zeros(9)
+    mujoco.mju_quat2Mat(flat, np.array(quat, dtype=float))
+    return flat.reshape(3, 3)
+
+
+def _quat(rot: np.ndarray) -> tuple[float, float, float, float] | None:
+    if np.allclose(rot, np.eye(3)):
+        return None
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(rot).ravel())
+    return tuple(float(v) for v in quat)
+
+
+@functools.lru_cache(maxsize=64)
+def _lowest_hull_rotation(mesh: Path, stamp: tuple) -> np.ndarray:
+    """The rotation (3x3) that rests the convex hull of `mesh` on its stable face with the lowest centre of
+    mass, turned about the vertical so its footprint's bounding box is smallest. `stamp` keys the cache."""
+    import trimesh
+
+    hull = trimesh.Trimesh(vertices=_obj_vertices(mesh)).convex_hull
+    transforms, _ = trimesh.poses.compute_stable_poses(hull, n_samples=1, sigma=0.0)
+    heights = [(t[:3, :3] @ hull.center_mass + t[:3, 3])[2] for t in transforms]
+    rot = np.asarray(transforms[int(np.argmin(heights))][:3, :3])
+    xy = hull.vertices @ rot[:2].T
+    yaws = np.radians(np.arange(0.0, 90.0, 0.5))
+    turns = np.stack([np.cos(yaws), -np.sin(yaws), np.sin(yaws), np.cos(yaws)], axis=1).reshape(-1, 2, 2)
+    spans = np.ptp(np.einsum("kij,nj->kni", turns, xy), axis=1)
+    yaw = yaws[int(np.argmin(spans.prod(axis=1)))]
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rot
+
+
+def _rest_rotation(kind: str, rest: str, half: np.ndarray, mesh: Path) -> tuple[np.ndarray, tuple | None]:
+    """The rotation (3x3) and quaternion (wxyz, None for none) of rest pose `rest`."""
+    if rest == LOWEST and kind == "hull":
+        rot = _lowest_hull_rotation(mesh.resolve(), (mesh.stat().st_size, mesh.stat().st_mtime_ns))
+        return rot, _quat(rot)
+    if rest == LOWEST:
+        sides = ("-x", "-y", "-z") if kind == "box" else ("-z", "-x")
+        rest = min(sides, key=lambda side: (np.abs(_matrix(REST_QUATS[side])) @ half)[2])
+    return _matrix(REST_QUATS[rest]), REST_QUATS[rest]
+
+
+def load_object(root: Path, object_id: str, name: str, rest: str | None = None) -> ObjectSpec:
+    """The ObjectSpec of YCB object `object_id` under `root`, named `name` in the scene, resting in pose
+    `rest` (one of REST_POSES; default: `default_rest`), its footprint centred on the body origin.
+
+    By default a box primitive and a convex hull rest in their lowest pose (a box on its largest face:
+    standing on a small one, it topples at the first push); a cylinder stands (lying, it rolls)."""
     folder = root / object_id / MESH_SUBDIR
     mesh = folder / "textured.obj"
     if not mesh.is_file():
@@ -130,20 +203,19 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
     texture = folder / "texture_map.png"
     entry = _read_manifest(root).get(object_id, {})
     col = entry.get("collision") or {}
-    visual_pos = tuple(float(v) for v in entry.get("visual_pos", (0.0, 0.0, 0.0)))
+    visual_pos = np.array(entry.get("visual_pos", (0.0, 0.0, 0.0)), dtype=float)
     kind = col.get("type") if col.get("type") in ("box", "cylinder") else "hull"
-    pos = np.array(col.get("pos", visual_pos), dtype=float)
+    collision_pos = np.array(col.get("pos", visual_pos), dtype=float)
+    verts = None
     if kind == "box":
         half = np.array(col["size"], dtype=float)
-        size = tuple(half)
+        size = tuple(float(v) for v in half)
     elif kind == "cylinder":
         r, hh = (float(v) for v in col["size"])
-        half = np.array([r, r, hh])
-        size = (r, hh)
+        half, size = np.array([r, r, hh]), (r, hh)
     else:
-        verts = _obj_vertices(mesh)
-        lo, hi = (verts + pos).min(axis=0), (verts + pos).max(axis=0)
-        half, pos, size = (hi - lo) / 2, (hi + lo) / 2, ()
+        verts = _obj_vertices(mesh) + collision_pos
+        half, size = np.ptp(verts, axis=0) / 2, ()
     if "mass_kg" in entry:
         mass = float(entry["mass_kg"])
     elif kind == "hull":
@@ -152,19 +224,20 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
         mass = HULL_DENSITY * float(trimesh.Trimesh(vertices=verts).convex_hull.volume)
     else:
         mass = HULL_DENSITY * float(np.prod(2 * half))
-    collision_pos = np.array(pos if kind != "hull" else col.get("pos", visual_pos), dtype=float)
-    visual = np.array(visual_pos)
-    quat = None
-    if kind == "box" and int(np.argmin(half)) != 2:
-        # A box rests on its largest face: turn its shortest axis upright, its centre over the origin.
-        quat = _REST_QUATS[int(np.argmin(half))]
-        rot = np.zeros(9)
-        mujoco.mju_quat2Mat(rot, np.array(quat))
-        rot = rot.reshape(3, 3)
-        half = np.abs(rot) @ half
-        shift = np.array([0.0, 0.0, half[2]]) - rot @ pos
-        pos = rot @ pos + shift
-        collision_pos, visual = pos, rot @ visual + shift
+    rest = default_rest(kind) if rest is None else rest
+    if rest not in REST_POSES:
+        raise YCBError(f"rest pose {rest!r} of YCB object {object_id!r} is not one of {', '.join(REST_POSES)}")
+    rot, quat = _rest_rotation(kind, rest, half, mesh)
+    if verts is None:  # a primitive turned by a quarter turn: its box stays axis-aligned
+        centre, half = rot @ collision_pos, np.abs(rot) @ half
+    else:
+        turned = verts @ rot.T
+        lo, hi = turned.min(axis=0), turned.max(axis=0)
+        centre, half = (hi + lo) / 2, (hi - lo) / 2
+    # Turned onto its side, the shape is moved so that its footprint is centred over the origin, its bottom on it.
+    shift = np.array([0.0, 0.0, half[2]]) - centre
+    pos = centre + shift
+    collision_pos, visual = rot @ collision_pos + shift, rot @ visual_pos + shift
     return ObjectSpec(
         name=name,
         kind="ycb",
@@ -186,21 +259,28 @@ def load_object(root: Path, object_id: str, name: str) -> ObjectSpec:
     )
 
 
+def default_pool(specs: dict[str, ObjectSpec], n: int) -> list[str]:
+    """The objects of `specs` (by id, as load_object rests them) that a scene of `n` draws by default:
+    at most DEFAULT_MAX_HEIGHT tall, and no wider (footprint radius) than DEFAULT_MAX_RADIUS[n - 1]."""
+    cap = DEFAULT_MAX_RADIUS[min(n, len(DEFAULT_MAX_RADIUS)) - 1]
+    return [o for o, s in specs.items() if s.height <= DEFAULT_MAX_HEIGHT and s.footprint_radius <= cap]
+
+
 def sample_objects(rng: np.random.Generator, root: Path, n: int, pool: list[str] | None = None) -> list[ObjectSpec]:
-    """n distinct YCB objects drawn from `pool` (default: the root's objects that are at most
-    DEFAULT_MAX_HEIGHT tall with a footprint radius of at most DEFAULT_MAX_RADIUS)."""
+    """n distinct YCB objects drawn from `pool` (default: `default_pool` of the root's objects)."""
     available = list_objects(root)
     missing = sorted(set(pool or ()) - set(available))
     if missing:
         raise YCBError(f"YCB objects {', '.join(missing)} not found under {str(root)!r}; have: {', '.join(available)}")
     specs = {o: load_object(root, o, o) for o in (available if pool is None else pool)}
-    if pool is None:
-        pool = [o for o, s in specs.items() if s.height <= DEFAULT_MAX_HEIGHT and s.footprint_radius <= DEFAULT_MAX_RADIUS]
-    pool = list(pool)
+    named = pool is not None
+    pool = list(pool) if named else default_pool(specs, n)
     if n > len(pool):
-        raise YCBError(
-            f"asked for {n} YCB objects but the pool holds {len(pool)}: {', '.join(pool) or 'none'} "
-            f"(the default pool keeps objects at most {DEFAULT_MAX_HEIGHT} m tall; name others to use them)"
+        cap = DEFAULT_MAX_RADIUS[min(n, len(DEFAULT_MAX_RADIUS)) - 1]
+        why = "" if named else (
+            f" (the default pool keeps objects at most {DEFAULT_MAX_HEIGHT} m tall as they rest and, in a scene of {n}, "
+            f"at most {cap} m in footprint radius, so that they fit the push region together; name others to use them)"
         )
+        raise YCBError(f"asked for {n} YCB objects but the pool holds {len(pool)}: {', '.join(pool) or 'none'}{why}")
     chosen = rng.choice(len(pool), size=n, replace=False)
     return [replace(specs[pool[int(k)]], name=f"object_{i}") for i, k in enumerate(chosen)]

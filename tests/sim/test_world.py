@@ -51,7 +51,7 @@ def test_block_arenas_step_one_second_without_warnings(objects, geometry, backgr
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("objects", [1, 4])  # four: all of the default draw in ../shared/ycb
+@pytest.mark.parametrize("objects", [1, 4])  # four: all of the default draw of four in ../shared/ycb
 @pytest.mark.parametrize("robot", ARMS)
 def test_ycb_arena_steps_one_second_without_warnings(ycb_root, objects, robot):
     assert _run_one_second(WorldConfig(arena="ycb", objects=objects, ycb_root=ycb_root, robot=robot), seed=3) == {}
@@ -64,13 +64,14 @@ def test_ycb_contact_uses_the_manifest_primitive_else_a_hull(ycb_root, tmp_path)
     box = ycb.load_object(ycb_root, "003_cracker_box", "object_0")
     assert box.mesh.collision == "box" and box.mass == pytest.approx(0.453)
     assert box.height == pytest.approx(0.066)  # a box rests on its largest face: 21 x 16 cm
-    # An official-download layout without manifest.json: the convex hull of the mesh, as the mesh stands.
+    # An official-download layout without manifest.json: the convex hull of the mesh, on the face it rests on lowest.
     (tmp_path / "003_cracker_box").symlink_to(ycb_root / "003_cracker_box")
     hull = ycb.load_object(tmp_path, "003_cracker_box", "object_0")
     assert hull.mesh.collision == "hull" and hull.mass > 0
     extents = lambda spec: sorted(np.subtract(spec.bbox_max, spec.bbox_min))  # noqa: E731
     assert extents(hull) == pytest.approx(extents(box), abs=0.02)
-    assert hull.height == pytest.approx(0.21, abs=0.02)
+    assert hull.height == pytest.approx(box.height, abs=0.01)
+    assert ycb.load_object(tmp_path, "003_cracker_box", "object_0", rest="-z").height == pytest.approx(0.21, abs=0.02)  # as the mesh stands
     with PushWorld(WorldConfig(arena="ycb", objects=1, ycb_root=tmp_path, ycb_objects=("003_cracker_box",)), seed=0) as world:
         geoms = [g for g in range(world.model.ngeom) if world.object_of_geom[g] == 0 and world.model.geom_contype[g]]
         assert [world.model.geom_type[g] for g in geoms] == [mujoco.mjtGeom.mjGEOM_MESH]
