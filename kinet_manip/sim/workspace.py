@@ -78,5 +78,5 @@ OBJECT_MARGIN = 0.03
 # that a planner's push clears between pushes (it knows neither the objects' poses nor their shapes).
 # Blocks are at most 5 cm tall (sim/objects.py); YCB objects at most as tall as the default draw allows
 # (sim/ycb.py), which keeps below the gripper's palm while it pushes.
-OBJECT_HEIGHT_BOUND = {"blocks": 0.05, "ycb": 0.055}
+OBJECT_HEIGHT_BOUND = {"blocks": 0.05, "ycb": 0.058}
 

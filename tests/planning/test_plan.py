@@ -210,6 +210,16 @@ def test_nothing_the_planner_decides_changes_when_the_objects_state_is_withheld(
     np.testing.assert_array_equal(withheld.distances, seen.distances)
 
 
+def test_the_ycb_height_bound_the_planner_knows_holds_every_object_of_the_default_draw(ycb_root):
+    from kinet_manip.sim import ycb
+    from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND
+
+    specs = {o: ycb.load_object(ycb_root, o, o) for o in ycb.list_objects(ycb_root)}
+    pool = {o for n in range(1, 5) for o in ycb.default_pool(specs, n)}
+    assert len(pool) >= 4
+    assert max(specs[o].height for o in pool) <= OBJECT_HEIGHT_BOUND["ycb"]
+
+
 def test_a_push_cut_short_by_touch_is_logged_executed_with_its_reason_and_an_image_follows(one_block, tmp_path):
     from kinet_manip.collection.episode import execute_logged, log_boundary, log_start, push_record, world_metadata
     from kinet_manip.control.pusher import Push, Pusher
