@@ -188,6 +188,9 @@ class PushWorld:
 
     def _try_placement(self, max_tries: int) -> np.ndarray | None:
         region = PUSH_REGION.shrink(OBJECT_MARGIN)
+        # Centres keep OBJECT_MARGIN inside the push region. A block's corners do too; a YCB object's need
+        # only stay in the region itself, or five of the shared objects never fit together.
+        bounds = PUSH_REGION if self.config.arena == "ycb" else region
         placed: list[np.ndarray] = []  # footprint corners (4, 2) of the objects placed so far
         poses = []
         for spec in self.objects:
@@ -199,7 +202,7 @@ class PushWorld:
                 yaw = self.rng.uniform(-np.pi, np.pi)
                 rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
                 corners = local @ rot.T + xy
-                if not region.contains(corners):
+                if not bounds.contains(corners):
                     continue
                 if any(footprints_overlap(corners, other, MIN_GAP) for other in placed):
                     continue

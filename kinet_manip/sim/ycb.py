@@ -35,13 +35,14 @@ HULL_DENSITY = 400.0  # kg/m^3, for objects the manifest does not weigh
 # Out: 002 and 005 (standing they topple, lying they roll), 003 (flat it does not tip, but at 6.6 cm
 # its top is above the palm: 13-15% of pushes refused).
 DEFAULT_MAX_HEIGHT = 0.058
-# Placement gives each object a random yaw and keeps every corner of its footprint OBJECT_MARGIN
-# inside the push region, so wide objects only fit few at a time. By scene size, 1 to 5 objects: the
-# widest footprint radius for which every set of that size was placed in 20 of 20 tries
-# (`research/ycb_rest_poses.py --fit 10 --seeds 2`): the drill (13.1 cm) alone, the mustard bottle
-# (10.7 cm) in twos, the sugar box (9.9 cm) in threes, four of 007-010 (at most 7.1 cm). No five of
-# ../shared/ycb fit: even the smallest five (with the sugar box) were placed in 0 of 20 tries.
-DEFAULT_MAX_RADIUS = (0.14, 0.11, 0.10, 0.09, 0.09)
+# Placement gives each object a random yaw, its centre OBJECT_MARGIN inside the push region and (YCB)
+# every corner of its footprint inside the region, so wide objects only fit few at a time. By scene
+# size, 1 to 5 objects: the widest footprint radius for which every set of that size was placed in 20
+# of 20 tries (`research/ycb_rest_poses.py --fit 10 --seeds 2`; measured for 1-4 with the corners kept
+# 3 cm inside as well, which needs no wider room): the drill (13.1 cm) alone, the mustard bottle
+# (10.7 cm) in twos, the sugar box (9.9 cm) in threes, four of 007-010 (at most 7.1 cm), and five:
+# 004 and 007-010 (placed 20 of 20, docs/notes/ycb-rest-poses.md).
+DEFAULT_MAX_RADIUS = (0.14, 0.11, 0.10, 0.09, 0.10)
 # A texture atlas leaves its unused area black. Texture coordinates that land there for most
 # vertices are read in the wrong row order (meshes converted from MuJoCo's .msh keep MuJoCo's
 # top-down v, where OBJ counts v from the bottom): the texture is then loaded flipped.

@@ -243,8 +243,9 @@ def test_bad_ycb_roots_raise_and_build_nothing(tmp_path, monkeypatch):
 def test_too_many_ycb_objects_for_the_pool(ycb_root):
     with pytest.raises(YCBError, match="pool holds 1"):
         PushWorld(WorldConfig(arena="ycb", objects=2, ycb_root=ycb_root, ycb_objects=("003_cracker_box",)), seed=0)
+    four = ("007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can")
     with pytest.raises(YCBError, match="pool holds 4"):
-        PushWorld(WorldConfig(arena="ycb", objects=5, ycb_root=ycb_root), seed=0)
+        PushWorld(WorldConfig(arena="ycb", objects=5, ycb_root=ycb_root, ycb_objects=four), seed=0)
 
 
 @pytest.mark.slow

@@ -59,11 +59,30 @@ def test_the_default_pool_narrows_with_the_scene_so_that_its_objects_fit(ycb_roo
     assert pools[0] == LOW
     assert pools[1] == LOW - {"035_power_drill"}
     assert pools[2] == SMALL | {"004_sugar_box"}
-    assert pools[3] == pools[4] == SMALL
+    assert pools[3] == SMALL
+    assert pools[4] == SMALL | {"004_sugar_box"}
     drawn = {s.label for seed in range(40) for s in ycb.sample_objects(np.random.default_rng(seed), ycb_root, 1)}
     assert drawn == LOW
-    with pytest.raises(ycb.YCBError, match="pool holds 4.*in a scene of 5.*push region"):
-        ycb.sample_objects(np.random.default_rng(0), ycb_root, 5)
+
+
+@pytest.mark.slow
+def test_five_ycb_objects_of_the_default_draw_are_placed_and_pushed_without_tipping(ycb_root):
+    """Scenes of five: their corners kept inside the push region, every draw of several seeds is placed;
+    a short episode of random pushes tips none of them."""
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.world import PushWorld
+
+    for seed in range(3):
+        with PushWorld(WorldConfig(arena="ycb", objects=5, cameras=("top",), image_size=32, ycb_root=ycb_root), seed=seed) as world:
+            Pusher(world).reset()
+            assert len(world.object_poses()) == 5
+    config = CollectConfig(WorldConfig(arena="ycb", ycb_root=ycb_root, image_size=32, cameras=("top",)), objects=(5, 5), pushes=5, seed=3)
+    sink = _Recorder()
+    record_episode(config, 0, lambda meta: sink)
+    executed = [p for p in sink.pushes if p["executed"]]
+    assert len(executed) == 5 and len(sink.pushes) - len(executed) <= 2
+    tilt = _tilt_deg(np.stack(sink.boundaries)[..., 3:])
+    assert tilt.max() < TILTED_DEG, tilt.max()
 
 
 def test_rest_poses(ycb_root):
