@@ -2,7 +2,7 @@
 the same scenes with the shipped model that fits each, into one table and one figure.
 
     python -m kinet_manip.plan --suite generalisation --out logs/plan/suite
-    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite --planner graphmpc,oracle --resume
+    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite --planner graphmpc,oracle   # continues the folder
 
     out/<condition>/seed<s>/       one `plan` run folder per condition and plan seed (resumable)
     out/generalisation.json        per condition: distances, share removed, successes, each planner
@@ -202,7 +202,6 @@ def main(argv: list[str]) -> int:
     p.add_argument("--candidates", type=int, default=None, help="pushes per decision (default 256; the oracle's default: its own)")
     p.add_argument("--steps", type=int, default=None, help="steps of every condition, for a quick look (default: each its own, 40 or 80)")
     p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects for the ycb conditions (default $KINET_YCB_ROOT)")
-    p.add_argument("--resume", action="store_true", help="accepted for symmetry with plan: the suite always continues its folder")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     args = p.parse_args(argv)
     import torch
