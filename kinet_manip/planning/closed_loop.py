@@ -67,8 +67,9 @@ class EpisodeOutcome:
 
 
 def first_feasible(pusher, camera: str, candidates: np.ndarray):
-    """Try candidates (M, 4) pixels best first, at most MAX_TRIES, until the push primitive plans one
-    (a planner's pusher checks only the table, the arm itself and its reach). Returns (its index or None, its PushPlan or None, how many were tried, [(Push, reason)] refused)."""
+    """Try candidates (M, 4) pixels best first, at most MAX_TRIES, until the push primitive plans one (a
+    planner's pusher checks only the table, the arm itself and its reach). Returns (its index or None,
+    its PushPlan or None, how many were tried, [(Push, reason)] refused)."""
     rejected = []
     for i, c in enumerate(candidates[:MAX_TRIES]):
         try:
