@@ -39,6 +39,11 @@ ARM = "right"  # robosuite's name for a single arm
 ROBOT_IDN = 0
 GRIPPER_CLOSE_CALLS = 20  # robosuite's grippers move a fifth of the way per action; 20 calls saturate every one
 PARKED = (2.0, 2.0, 0.2)  # objects wait here, apart and off the table, until PushWorld places them
+
+
+def parked_poses(n: int) -> np.ndarray:
+    """(n, 7) poses (position, wxyz quaternion) of n objects parked off the table, 0.3 m apart."""
+    return np.array([(PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0) for i in range(n)])
 ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")  # the arm, its gripper and its mount
 
 

@@ -24,7 +24,7 @@ from kinet_manip.sim.cameras import camera_from_sim
 from kinet_manip.sim.objects import ObjectSpec, sample_blocks
 from kinet_manip.sim.render import VISUAL_GROUP, SceneRenderer
 from kinet_manip.sim.robot import load_robot
-from kinet_manip.sim.scene import PARKED, ROBOT_BODY_PREFIXES, Scene, build_scene
+from kinet_manip.sim.scene import ROBOT_BODY_PREFIXES, Scene, build_scene, parked_poses
 from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION, TABLE_TOP_Z
 
 GRIPPER_CLOSING_TIME = 0.2  # s for the fingers to close from robosuite's open start (a compact pusher)
@@ -124,8 +124,8 @@ class PushWorld:
         finger_ids = [m.joint(j).id for j in scene.gripper_joints]
         self.data.qpos[m.jnt_qposadr[finger_ids]] = scene.gripper_init_qpos
         self.data.ctrl[scene.gripper_actuators] = scene.gripper_closed
-        for i, adr in enumerate(self.object_qpos_adr):
-            self.data.qpos[adr : adr + 7] = (PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0)
+        for adr, pose in zip(self.object_qpos_adr, parked_poses(len(self.object_qpos_adr))):
+            self.data.qpos[adr : adr + 7] = pose
         mujoco.mj_forward(m, self.data)
 
     # --- state ----------------------------------------------------------------------------
@@ -281,8 +281,7 @@ class PushWorld:
         a robot photographs its workspace before the objects are put down. The state is left as it was."""
         snapshot = self.snapshot()
         try:
-            self.set_object_poses(np.array([(PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0)
-                                            for i in range(len(self.object_bodies))]))
+            self.set_object_poses(parked_poses(len(self.object_bodies)))
             return self.render(camera)
         finally:
             self.restore(snapshot)
