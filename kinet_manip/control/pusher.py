@@ -12,7 +12,8 @@ objects where they are and clears the tallest of them. A planner's pusher (`know
 knows what a robot knows: the table, its own arm and reach, and how tall its arena's objects can be
 (workspace.OBJECT_HEIGHT_BOUND). It plans without the objects, and on the way down it feels for them:
 when the gripper presses on anything but the table or itself (the force a wrist sensor reads), the
-arm stops, lifts straight up and goes home, and the result says when it touched (`PushResult.touched`; its /push reason is schema.TOUCHED).
+arm stops, lifts straight up and goes home, and the result says when it touched (`PushResult.touched`;
+its /push reason is schema.TOUCHED).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from kinet_manip.control.ik import ArmIK
 from kinet_manip.control.trajectory import Segment, Trajectory, min_jerk
 from kinet_manip.errors import CameraError, PushRejected
 from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION, TABLE_REGION, TABLE_TOP_Z
-from kinet_manip.sim.scene import PARKED
+from kinet_manip.sim.scene import parked_poses
 from kinet_manip.sim.world import PushWorld
 
 MIN_PUSH = 0.005  # m
@@ -138,8 +139,8 @@ class Pusher:
         # A planner's kinematic check sees a scene without objects: theirs stay parked off the table.
         object_qpos = (world.object_qpos_adr[:, None] + np.arange(7)).ravel()
         self._own_qpos = np.setdiff1d(np.arange(world.model.nq), object_qpos)
-        for i, adr in enumerate(world.object_qpos_adr):
-            self._scratch.qpos[adr : adr + 7] = (PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0)
+        for adr, pose in zip(world.object_qpos_adr, parked_poses(len(world.object_qpos_adr))):
+            self._scratch.qpos[adr : adr + 7] = pose
 
     # --- episode set-up ------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -152,23 +153,10 @@ class Pusher:
     def footprint(self) -> np.ndarray:
         """(2,) half extents (x, y) in metres, about the grip site, of the gripper's parts that come lower
         than the arena's objects can stand (workspace.OBJECT_HEIGHT_BOUND) while the arm pushes: what must
-        come down on bare table. Taken from the arm's own collision geoms, as it points down at home."""
-        world, scratch = self.world, self._scratch
-        scratch.qpos[self._own_qpos] = world.data.qpos[self._own_qpos]
-        scratch.qpos[world.arm_qpos_idx] = self.home_q
-        mujoco.mj_kinematics(world.model, scratch)
-        site = scratch.site_xpos[world.ee_site]
-        reach = OBJECT_HEIGHT_BOUND[world.config.arena] - self.push_height  # above the grip site
-        low, high = np.zeros(2), np.zeros(2)
-        for g in world.gripper_geoms:
-            if not (world.model.geom_contype[g] or world.model.geom_conaffinity[g]):
-                continue
-            rot = scratch.geom_xmat[g].reshape(3, 3)
-            aabb = world.model.geom_aabb[g]
-            centre, half = scratch.geom_xpos[g] + rot @ aabb[:3] - site, np.abs(rot) @ aabb[3:]
-            if centre[2] - half[2] < reach:
-                low, high = np.minimum(low, centre[:2] - half[:2]), np.maximum(high, centre[:2] + half[:2])
-        return np.maximum(-low, high)
+        come down on bare table. The same parts the oracle's finger world pushes with."""
+        from kinet_manip.sim.finger_world import footprint
+
+        return footprint(self.world, OBJECT_HEIGHT_BOUND[self.world.config.arena] - self.push_height)
 
     # --- planning ----------------------------------------------------------------------------------
     def push_from_pixels(self, camera: str, start_px, end_px) -> Push:
@@ -189,8 +177,17 @@ class Pusher:
         """Check `push` and plan its joint targets at the grip-site `height` above the table (the arm's
         push height); raises PushRejected (nothing moves) if it fails."""
         height = self.push_height if height is None else height
+        if not np.isfinite(height):
+            raise PushRejected("invalid", f"height must be finite, got {height!r}")
+        start, end = self.check(push)
+        trajectory, push_z = self._trajectory(start, end, height)
+        return self._rollout(push, trajectory, push_z)
+
+    def check(self, push: Push) -> tuple[np.ndarray, np.ndarray]:
+        """The checks of a push that need no IK: finite ends on the table and in the push region, a
+        length within bounds; returns its start and end, or raises PushRejected."""
         start, end = np.asarray(push.start, dtype=float), np.asarray(push.end, dtype=float)
-        if start.shape != (2,) or end.shape != (2,) or not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))) or not np.isfinite(height):
+        if start.shape != (2,) or end.shape != (2,) or not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))):
             raise PushRejected("invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}")
         for label, p in (("start", start), ("end", end)):
             if not TABLE_REGION.contains(p):
@@ -204,8 +201,7 @@ class Pusher:
             raise PushRejected("too_short", f"length {length:.4f} m is below {MIN_PUSH} m")
         if length > MAX_PUSH:
             raise PushRejected("too_long", f"length {length:.3f} m is above {MAX_PUSH} m")
-        trajectory, push_z = self._trajectory(start, end, height)
-        return self._rollout(push, trajectory, push_z)
+        return start, end
 
     def clear_z(self, push_z: float) -> float:
         """The height the gripper travels at between pushes: the arm's clearance above the tallest object
@@ -339,9 +335,11 @@ class Pusher:
         def run(q: np.ndarray, feel: bool) -> bool:
             """One control step; whether it was cut short by touch."""
             sites = np.empty((substeps, 3)) if trace else None
-            done = self._step_feeling(q, substeps, sites) if feel else substeps
-            if not feel:
+            if feel:
+                done = self._step_feeling(q, substeps, sites)
+            else:
                 world.step(q, substeps, record_site=sites)
+                done = substeps
             rows["times"].append(data.time - t0_sim)
             rows["ee_pos"].append(data.site_xpos[site].copy())
             rows["ee_mat"].append(data.site_xmat[site].reshape(3, 3).copy())

@@ -208,7 +208,6 @@ class OraclePlanner(Planner):
     def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, pusher, camera: str,
                  goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None,
                  objects: ObjectView | None = None, free_space: FreeSpace | None = None) -> None:
-        from kinet_manip.control.pusher import MAX_PUSH, MIN_PUSH
         from kinet_manip.sim.finger_world import FingerWorld
         from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND
 
@@ -217,7 +216,6 @@ class OraclePlanner(Planner):
         self.pusher, self.camera = pusher, camera
         self.goal_poses = np.asarray(goal_poses)
         world = pusher.world
-        self.lengths = (MIN_PUSH, MAX_PUSH)
         self.finger = FingerWorld(world, pusher.push_height, pusher.spec.push_speed,
                                   OBJECT_HEIGHT_BOUND[world.config.arena] - pusher.push_height)
 
@@ -226,12 +224,10 @@ class OraclePlanner(Planner):
         scores = np.full(len(candidates), -np.inf)
         for i, c in enumerate(candidates):
             try:
-                push = self.pusher.push_from_pixels(self.camera, c[:2], c[2:])
+                start, end = self.pusher.check(self.pusher.push_from_pixels(self.camera, c[:2], c[2:]))
             except PushRejected:
                 continue
-            if not self.lengths[0] <= push.length <= self.lengths[1]:
-                continue
-            after = self.finger.simulate(poses, push.start, push.end)
+            after = self.finger.simulate(poses, start, end)
             scores[i] = -float(goal_distances(after, self.goal_poses).mean())
         return _ranked(candidates, scores)
 

@@ -39,12 +39,13 @@ import numpy as np
 import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from robosuite.models.tasks import ManipulationTask
 
+from kinet_manip.control.ik import DOWN  # the grip site's orientation while pushing: z down at the table, x along world +x
 from kinet_manip.control.trajectory import min_jerk
 from kinet_manip.errors import ConfigError
 from kinet_manip.sim.arena import build_arena
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.render import VISUAL_GROUP
-from kinet_manip.sim.scene import PARKED
+from kinet_manip.sim.scene import parked_poses
 from kinet_manip.sim.world import GRIPPER_CLOSING_TIME, PushWorld
 from kinet_manip.sim.workspace import TABLE_TOP_Z
 
@@ -61,8 +62,6 @@ TOUCH_DEPTH = 0.0005  # m: boxes overlapping less than this only touch (contacts
 WAKE_GAP = 0.01  # m: a frozen object comes back once another's bounding circle is this close (< 3 mm a chunk at push speed)
 FASTEST = 1.0  # m/s: no point of an object moves faster (pushes peak at 0.32 m/s); paces the waking checks
 REST_SPEED = 1e-3  # m/s and rad/s: every object slower than this is at rest
-# The grip site's orientation while pushing: its z axis down at the table, x along world +x (control/ik.py's target).
-DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 COPIED_GEOM_FIELDS = ("friction", "condim", "solref", "solimp", "margin", "gap", "priority", "contype", "conaffinity", "group")
 _CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
 
@@ -89,7 +88,7 @@ class FingerWorld:
         self.shortcuts = True  # False: every step of the path simulated (the reference the shortcuts are checked against)
         self._workdir = Path(tempfile.mkdtemp(prefix="kinet_fingers_"))
         try:
-            self.finger_geoms = _low_gripper_geoms(world, float(reach))
+            self.finger_geoms = low_gripper_geoms(world, float(reach))
             if not self.finger_geoms:
                 raise ConfigError(f"no colliding gripper geom of {world.robot_spec.name} comes lower than "
                                   f"reach {reach!r} m above its grip site")
@@ -408,7 +407,7 @@ def _rising_from(path: np.ndarray) -> int:
     return int(sideways[-1]) + 1 if len(sideways) else 0
 
 
-def _low_gripper_geoms(world: PushWorld, reach: float) -> list[tuple[int, np.ndarray, np.ndarray]]:
+def low_gripper_geoms(world: PushWorld, reach: float) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """(geom id, position, rotation) in the grip site's frame of every colliding gripper geom whose bottom
     comes lower than `reach` above the grip site while the gripper points down (DOWN), fingers closed.
 
@@ -420,8 +419,8 @@ def _low_gripper_geoms(world: PushWorld, reach: float) -> list[tuple[int, np.nda
     scratch.qpos[world.arm_qpos_idx] = world.init_qpos
     fingers = [m.joint(j).id for j in scene.gripper_joints]
     scratch.qpos[m.jnt_qposadr[fingers]] = scene.gripper_init_qpos
-    for i, adr in enumerate(world.object_qpos_adr):
-        scratch.qpos[adr : adr + 7] = (PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0)
+    for adr, pose in zip(world.object_qpos_adr, parked_poses(len(world.object_qpos_adr))):
+        scratch.qpos[adr : adr + 7] = pose
     scratch.ctrl[world.arm_actuators] = scene.arm_controls(world.init_qpos)
     scratch.ctrl[scene.gripper_actuators] = scene.gripper_closed
     mujoco.mj_forward(m, scratch)
@@ -439,6 +438,18 @@ def _low_gripper_geoms(world: PushWorld, reach: float) -> list[tuple[int, np.nda
         if centre[2] - half[2] < reach:
             low.append((int(g), pos, rot))
     return low
+
+
+def footprint(world: PushWorld, reach: float) -> np.ndarray:
+    """(2,) half extents (x, y) in metres, about the grip site pointing down, of the geoms
+    `low_gripper_geoms` finds: what of the gripper must come down on bare table."""
+    m = world.model
+    extent = np.zeros(2)
+    for g, pos, rot in low_gripper_geoms(world, reach):
+        down = DOWN @ rot
+        centre, half = DOWN @ pos + down @ m.geom_aabb[g][:3], np.abs(down) @ m.geom_aabb[g][3:]
+        extent = np.maximum(extent, np.abs(centre[:2]) + half[:2])
+    return extent
 
 
 def _drop_drawing(root: ET.Element) -> None:
