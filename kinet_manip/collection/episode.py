@@ -209,7 +209,6 @@ def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequ
     t_start = pusher.world.time
     result = pusher.execute(plan)
     if push is not None:
-        
         t_push, record = push
         sink.push(t_push, record if result.touched is None else record | {"reason": TOUCHED})
     t_ns = [seconds_to_ns(t_start + t - t0) for t in result.times]

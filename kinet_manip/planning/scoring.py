@@ -24,7 +24,9 @@ from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
 
 
-POSITION_WEIGHT = 0.02  # per unit of normalised distance, beside a cosine distance in [0, 2]: appearance decides (research/goal_matching.py)
+# The matching's cost per unit of normalised distance, beside a cosine distance in [0, 2]: appearance
+# decides, position breaks ties (research/goal_matching.py).
+POSITION_WEIGHT = 0.02
 
 
 def match(graph: Graph, goal: Graph) -> np.ndarray:
