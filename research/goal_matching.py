@@ -43,16 +43,18 @@ def main() -> None:
     parser.add_argument("--free-starts", default="on", help="on, off or on,off")
     parser.add_argument("--explore", default="objects", help="objects (through pixels the image shows occupied), image, or both")
     parser.add_argument("--background", default="fixed")
+    parser.add_argument("--scores", default="keypoints", help="the scores to compare (config.PLAN_SCORES), comma-separated")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)
     world = WorldConfig(objects=args.objects, geometry=args.geometry, background=args.background, cameras=("top",))
-    config = PlanConfig(checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed)
-    print("| position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     check, object_pixels = FreeSpace.check, FreeSpace.object_pixels
-    variants = [(float(w), f, e) for e in args.explore.split(",") for f in args.free_starts.split(",") for w in args.weights.split(",")]
-    for weight, free, explore in variants:
+    variants = [(sc, float(w), f, e) for sc in args.scores.split(",") for e in args.explore.split(",")
+                for f in args.free_starts.split(",") for w in args.weights.split(",")]
+    for score, weight, free, explore in variants:
+        config = PlanConfig(checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed, score=score)
         scoring.POSITION_WEIGHT = weight
         FreeSpace.check = check if free == "on" else (lambda self, image, valid=None: valid)
         FreeSpace.object_pixels = object_pixels if explore == "objects" else (lambda self, image: None)
@@ -61,7 +63,7 @@ def main() -> None:
         start = np.mean([o.distances[0].mean() for o in outcomes]) * 1e3
         final = np.mean([o.distances[-1].mean() for o in outcomes]) * 1e3
         per = ", ".join(f"{100 * (1 - o.distances[-1].mean() / o.distances[0].mean()):.0f}" for o in outcomes)
-        print(f"| {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
+        print(f"| {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
               f"| {per} | {sum(len(o.touched) for o in outcomes)} | {time.perf_counter() - t0:.0f} |", flush=True)
 
 
