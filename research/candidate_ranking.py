@@ -43,7 +43,7 @@ def main() -> None:
     parser.add_argument("--geometry", default="train")
     parser.add_argument("--arena", default="blocks")
     parser.add_argument("--ycb-root", default=None)
-    parser.add_argument("--scores", default="keypoints,objects")
+    parser.add_argument("--scores", default="keypoints,graph")
     args = parser.parse_args()
     torch.set_num_threads(1)
     from kinet_manip.control.pusher import Pusher
@@ -66,7 +66,7 @@ def main() -> None:
             settings = PlannerSettings(candidates=256)
             planner = make_planner("graphmpc", model, goal, settings, valid=settings.sampler.in_region(camera, PUSH_REGION),
                                    free_space=free_space)
-            scorers = {s: GraphScorer(model, goal, s, free_space) for s in scores}
+            scorers = {s: GraphScorer(model, goal, s) for s in scores}
             finger = FingerWorld(world, pusher.push_height, pusher.spec.push_speed,
                                  OBJECT_HEIGHT_BOUND[config.arena] - pusher.push_height)
             rng = np.random.default_rng(index)

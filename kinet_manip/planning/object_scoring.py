@@ -96,7 +96,7 @@ class ObjectScorer:
         return normalised_to_pixels(predicted[0].cpu().numpy(), self.size, self.size)
 
 
-def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None, free_space=None):
+def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None):
     """GraphScorer for KINet, ObjectScorer for a baseline (which needs the simulator's ObjectView)."""
     from kinet_manip.planning.scoring import GraphScorer
 
@@ -104,4 +104,4 @@ def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | 
         if objects is None:
             raise ConfigError(f"the {model.config.model!r} baseline plans from the objects' true positions: pass an ObjectView")
         return ObjectScorer(model, goal_image, objects)
-    return GraphScorer(model, goal_image, score, free_space)
+    return GraphScorer(model, goal_image, score)

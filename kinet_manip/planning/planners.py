@@ -103,7 +103,7 @@ class Planner:
         self.settings = settings
         self.valid = valid
         self.free_space = free_space
-        self.scorer = scorer_for(model, goal_image, settings.score, objects, free_space)
+        self.scorer = scorer_for(model, goal_image, settings.score, objects)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
         self.reads_ground_truth = isinstance(self.scorer, ObjectScorer)
 

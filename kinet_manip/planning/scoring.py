@@ -19,8 +19,6 @@ from torch.nn import functional as F
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.errors import ConfigError
-from kinet_manip.planning.free_space import FreeSpace
-from kinet_manip.planning.image_objects import ImageObjects, find_objects, pair
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
@@ -52,49 +50,20 @@ class GraphScorer:
     score "graph" (config.PLAN_SCORES): S(G^, G_goal), the paper's similarity of node embeddings, which
     the contrastive loss trains to tell a graph from the other time steps of its episode. "keypoints":
     minus the mean distance between each predicted keypoint and its matched goal keypoint
-    (normalised units); the goal's keypoints are matched to the current ones (`match`). "objects":
-    minus the mean distance of each object the image shows to the goal object that looks like it
-    (planning/image_objects.py), where an object moves by the mean predicted motion of the keypoints on
-    it; it needs the bare table's FreeSpace, and `encode` segments the image it encodes."""
+    (normalised units). Either way the goal's keypoints are matched to the current ones (`match`)."""
 
-    def __init__(self, model: KINet, goal_image: np.ndarray, score: str = "keypoints",
-                 free_space: FreeSpace | None = None) -> None:
+    def __init__(self, model: KINet, goal_image: np.ndarray, score: str = "keypoints") -> None:
         if score not in PLAN_SCORES:
             raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {score!r}")
-        if score == "objects" and free_space is None:
-            raise ConfigError("score 'objects' needs the bare table's image: pass a FreeSpace")
         self.score_kind = score
         self.model = model.eval()
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
-        self.free_space = free_space
-        self._view: tuple[Graph, ImageObjects, np.ndarray] | None = None
         self.goal = self.encode(goal_image)
-        self.goal_objects = None if self._view is None else self._view[1]
 
     @torch.no_grad()
     def encode(self, image: np.ndarray) -> Graph:
-        graph = self.model.encode(image_tensor(image, self.device))
-        if self.score_kind == "objects":
-            objects = find_objects(image, self.free_space.occupied(image))
-            self._view = (graph, objects, objects.owners(self.keypoints_px(graph)))
-        return graph
-
-    def _objects(self, graph: Graph) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """For the image `graph` was encoded from: the centroids (N, 2) of its objects paired with a goal
-        object, the paired goal centroids (N, 2), both normalised, and (N, K) weights that average the
-        keypoints on each object (a row of zeros for an object without keypoints)."""
-        if self._view is None or self._view[0] is not graph:
-            raise ConfigError("score 'objects' scores the graph of the image last encoded: encode it first")
-        _, objects, owners = self._view
-        rows, columns = pair(objects, self.goal_objects)
-        weights = (owners[None, :] == rows[:, None]).astype(np.float32)
-        weights /= np.maximum(weights.sum(axis=1, keepdims=True), 1.0)
-
-        def norm(px: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(pixels_to_normalised(px.reshape(-1, 2), self.size, self.size)).float().to(self.device)
-
-        return norm(objects.centroids[rows]), norm(self.goal_objects.centroids[columns]), torch.from_numpy(weights).to(self.device)
+        return self.model.encode(image_tensor(image, self.device))
 
     def keypoints_px(self, graph: Graph) -> np.ndarray:
         """(K, 2) pixels of a single graph's keypoints."""
@@ -121,23 +90,15 @@ class GraphScorer:
         after push h against the goal, keypoint k against the goal keypoint matched to k."""
         if graph.xy.shape[0] != 1:
             raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
+        columns = torch.from_numpy(match(graph, self.goal)).to(self.device)
+        goal_xy, goal_nodes = self.goal.xy[:, columns], self.goal.nodes[:, columns]
         m, horizon, _ = sequences_px.shape
-        if self.score_kind == "objects":
-            centroids, goals, weights = self._objects(graph)
-            if not len(goals):
-                return np.zeros((m, horizon))
-        else:
-            columns = torch.from_numpy(match(graph, self.goal)).to(self.device)
-            goal_xy, goal_nodes = self.goal.xy[:, columns], self.goal.nodes[:, columns]
         pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
         current = graph  # one graph for the first push of every sequence: its messages computed once
         scores = []
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
-            if self.score_kind == "objects":
-                moved = centroids + torch.einsum("nk,mkd->mnd", weights, prediction.xy_next - graph.xy)
-                scores.append(-(moved - goals).norm(dim=-1).mean(dim=-1))
-            elif self.score_kind == "keypoints":
+            if self.score_kind == "keypoints":
                 scores.append(-(prediction.xy_next - goal_xy).norm(dim=-1).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
