@@ -24,10 +24,7 @@ import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.collection.episode import NullSink
 from kinet_manip.learn.inference import load_model
 from kinet_manip.planning import scoring
-from kinet_manip.planning import closed_loop
-from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.closed_loop import run_episode
-from kinet_manip.planning.planners import PlannerSettings
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.sim.config import WorldConfig
@@ -49,20 +46,18 @@ def main() -> None:
     parser.add_argument("--arena", default="blocks")
     parser.add_argument("--ycb-root", default=None)
     parser.add_argument("--camera", default="top")
-    parser.add_argument("--aims", default="0.5", help="shares of candidates aimed at their goal keypoint (PushSampler.aim)")
     parser.add_argument("--scores", default="keypoints", help="the scores to compare (config.PLAN_SCORES), comma-separated")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)
     world = WorldConfig(arena=args.arena, objects=args.objects, geometry=args.geometry, background=args.background,
                         cameras=(args.camera,), ycb_root=args.ycb_root)
-    print("| aim | score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     check, object_pixels = FreeSpace.check, FreeSpace.object_pixels
-    variants = [(sc, float(w), f, e, float(a)) for a in args.aims.split(",") for sc in args.scores.split(",")
-                for e in args.explore.split(",") for f in args.free_starts.split(",") for w in args.weights.split(",")]
-    for score, weight, free, explore, aim in variants:
-        closed_loop.PlannerSettings = lambda aim=aim, **kw: PlannerSettings(sampler=PushSampler(aim=aim), **kw)
+    variants = [(sc, float(w), f, e) for sc in args.scores.split(",") for e in args.explore.split(",")
+                for f in args.free_starts.split(",") for w in args.weights.split(",")]
+    for score, weight, free, explore in variants:
         config = PlanConfig(checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed, score=score)
         scoring.POSITION_WEIGHT = weight
         FreeSpace.check = check if free == "on" else (lambda self, image, valid=None: valid)
@@ -72,7 +67,7 @@ def main() -> None:
         start = np.mean([o.distances[0].mean() for o in outcomes]) * 1e3
         final = np.mean([o.distances[-1].mean() for o in outcomes]) * 1e3
         per = ", ".join(f"{100 * (1 - o.distances[-1].mean() / o.distances[0].mean()):.0f}" for o in outcomes)
-        print(f"| {aim} | {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
+        print(f"| {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
               f"| {per} | {sum(len(o.touched) for o in outcomes)} | {time.perf_counter() - t0:.0f} |", flush=True)
 
 

@@ -32,16 +32,12 @@ class PushSampler:
     explore: float = 0.25  # share of candidates through a uniformly drawn image point instead of a keypoint,
     # so that an object the detector missed can still be pushed (and the oracle and random planners, which
     # share this sampler, are not limited by the model's keypoints)
-    aim: float = 0.5  # share of candidates headed from their keypoint towards its goal keypoint (when given)
-    aim_spread: float = 0.35  # rad: the spread of an aimed candidate's heading around that direction
 
     def __post_init__(self) -> None:
         if not 0 < self.min_length <= self.max_length:
             raise ConfigError(f"min_length and max_length must satisfy 0 < min <= max, got {self.min_length}, {self.max_length}")
         if not 0.0 <= self.explore <= 1.0:
             raise ConfigError(f"explore must be a share in [0, 1], got {self.explore}")
-        if not 0.0 <= self.aim <= 1.0 - self.explore:
-            raise ConfigError(f"aim must be a share in [0, 1 - explore], got {self.aim}")
         if not 0 <= self.min_gap <= self.max_gap:
             raise ConfigError(f"min_gap and max_gap must satisfy 0 <= min <= max, got {self.min_gap}, {self.max_gap}")
 
@@ -50,11 +46,8 @@ class PushSampler:
         return self.image_size / 64.0
 
     def sample(self, rng: np.random.Generator, anchors: np.ndarray, n: int,
-               valid: Callable[[np.ndarray], np.ndarray] | None = None, explore_points: np.ndarray | None = None,
-               targets: np.ndarray | None = None) -> np.ndarray:
+               valid: Callable[[np.ndarray], np.ndarray] | None = None, explore_points: np.ndarray | None = None) -> np.ndarray:
         """(n, 4) pushes through anchors (A, 2) pixels, each anchor equally likely; inside the image.
-        targets: (A, 2) pixels where each anchor should go (its matched goal keypoint); the `aim` share
-        heads that way, the rest in random directions.
         explore_points: (P, 2) pixels the exploring share passes through, e.g. where the image shows
         something other than the table (FreeSpace.object_pixels); None or empty: anywhere in the image.
         valid: (M, 4) -> (M,) bool, e.g. both ends inside the arm's push region and a free start; candidates
@@ -63,24 +56,22 @@ class PushSampler:
         if n < 1:
             raise ConfigError(f"candidates must be a positive integer, got {n}")
         if valid is None:
-            return self._draw(rng, anchors, n, explore_points, targets)
+            return self._draw(rng, anchors, n, explore_points)
         kept = np.zeros((0, 4))
         for _ in range(MAX_ROUNDS):
-            draw = self._draw(rng, anchors, 2 * n, explore_points, targets)
+            draw = self._draw(rng, anchors, 2 * n, explore_points)
             kept = np.concatenate([kept, draw[np.asarray(valid(draw), dtype=bool)]])[:n]
             if len(kept) == n:
                 return kept
         if len(kept) == 0:
-            return self._draw(rng, anchors, n, explore_points, targets)
+            return self._draw(rng, anchors, n, explore_points)
         return kept[np.arange(n) % len(kept)]
 
-    def _draw(self, rng: np.random.Generator, anchors: np.ndarray, n: int, explore_points: np.ndarray | None = None,
-              targets: np.ndarray | None = None) -> np.ndarray:
+    def _draw(self, rng: np.random.Generator, anchors: np.ndarray, n: int, explore_points: np.ndarray | None = None) -> np.ndarray:
         anchors = np.asarray(anchors, dtype=float).reshape(-1, 2)
         if len(anchors) == 0:
-            anchors, targets = rng.uniform(0, self.image_size - 1, size=(1, 2)), None
-        which = rng.integers(len(anchors), size=n)
-        pick = anchors[which]
+            anchors = rng.uniform(0, self.image_size - 1, size=(1, 2))
+        pick = anchors[rng.integers(len(anchors), size=n)]
         wander = rng.random(n) < self.explore
         k = int(wander.sum())
         if explore_points is not None and len(explore_points):
@@ -89,11 +80,6 @@ class PushSampler:
         else:
             pick[wander] = rng.uniform(0, self.image_size - 1, size=(k, 2))
         heading = rng.uniform(-np.pi, np.pi, size=n)
-        if targets is not None:
-            towards = np.asarray(targets, dtype=float).reshape(-1, 2)[which] - pick
-            aimed = ~wander & (rng.random(n) < self.aim / max(1.0 - self.explore, 1e-9))
-            aimed &= np.linalg.norm(towards, axis=1) > 0.5 * self.scale  # a keypoint at its goal has no way to go
-            heading[aimed] = np.arctan2(towards[aimed, 1], towards[aimed, 0]) + self.aim_spread * rng.standard_normal(int(aimed.sum()))
         direction = np.stack([np.cos(heading), np.sin(heading)], axis=1)
         gap = rng.uniform(self.min_gap, self.max_gap, size=(n, 1)) * self.scale
         length = rng.uniform(self.min_length, self.max_length, size=(n, 1)) * self.scale

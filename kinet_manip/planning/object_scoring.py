@@ -68,10 +68,6 @@ class ObjectScorer:
     def keypoints_px(self, state: dict) -> np.ndarray:
         return state["px"]
 
-    def targets_px(self, state: dict) -> np.ndarray:
-        """(N, 2) pixels: each object's goal position (object i's goal is goal object i)."""
-        return self.objects.goal_px
-
     def _batch(self, state: dict, pushes_px: np.ndarray) -> dict:
         m = len(pushes_px)
         u = torch.from_numpy(pixels_to_normalised(np.asarray(pushes_px, dtype=float), self.size, self.size)).float().to(self.device)

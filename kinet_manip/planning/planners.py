@@ -113,8 +113,7 @@ class Planner:
         keypoints = self.scorer.keypoints_px(graph)
         valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid)
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
-        candidates = self.settings.sampler.sample(rng, keypoints, self.settings.candidates, valid, explore,
-                                                  self.scorer.targets_px(graph))
+        candidates = self.settings.sampler.sample(rng, keypoints, self.settings.candidates, valid, explore)
         ranking = self._rank(graph, candidates, rng, valid)
         predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
         return Decision(ranking.candidates, ranking.scores, keypoints, self.goal_keypoints, predicted, time.perf_counter() - t0,

@@ -69,10 +69,6 @@ class GraphScorer:
         """(K, 2) pixels of a single graph's keypoints."""
         return normalised_to_pixels(graph.xy[0].cpu().numpy(), self.size, self.size)
 
-    def targets_px(self, graph: Graph) -> np.ndarray:
-        """(K, 2) pixels: the goal keypoint each keypoint of a single graph is matched to (`match`)."""
-        return self.keypoints_px(self.goal)[match(graph, self.goal)]
-
     def _pushes(self, pushes_px: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(pixels_to_normalised(pushes_px, self.size, self.size)).float().to(self.device)
 

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from kinet_manip.errors import ConfigError
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.data.coords import pixels_to_normalised
@@ -89,27 +88,6 @@ def test_the_sampler_pushes_through_anchors_inside_the_image_and_the_check():
     assert np.mean(across < 1e-6) > 0.9  # clipping at the border bends a few
     left = sampler.sample(rng, anchors, 200, valid=lambda p: p[:, 0] < 25.0)
     assert np.all(left[:, 0] < 25.0)
-
-
-def test_the_aimed_share_heads_from_each_keypoint_towards_its_goal():
-    anchors = np.array([[20.0, 30.0], [40.0, 12.0]])
-    targets = np.array([[50.0, 30.0], [40.0, 50.0]])  # the first goes +u, the second +v
-    rng = np.random.default_rng(0)
-    pushes = PushSampler(explore=0.0, aim=0.5).sample(rng, anchors, 2000, targets=targets)
-    start, end = pushes[:, :2], pushes[:, 2:]
-    heading = np.arctan2(end[:, 1] - start[:, 1], end[:, 0] - start[:, 0])
-    through_first = np.linalg.norm(start - anchors[0], axis=1) < np.linalg.norm(start - anchors[1], axis=1)
-    for rows, way in ((through_first, 0.0), (~through_first, np.pi / 2)):
-        near = np.abs(np.angle(np.exp(1j * (heading[rows] - way)))) < 0.7  # within two spreads
-        # half aimed (about 95% of them within two spreads) and half uniform (22% of those by chance)
-        assert 0.5 * 0.95 + 0.5 * 0.22 - 0.06 < near.mean() < 0.5 * 0.95 + 0.5 * 0.22 + 0.06, near.mean()
-    # without targets, or with every keypoint at its goal, every heading is uniform
-    for kwargs in ({}, {"targets": anchors}):
-        pushes = PushSampler(explore=0.0, aim=0.5).sample(np.random.default_rng(1), anchors, 2000, **kwargs)
-        heading = np.arctan2(pushes[:, 3] - pushes[:, 1], pushes[:, 2] - pushes[:, 0])
-        assert abs(np.mean(np.abs(heading) < 0.7) - 0.22) < 0.05
-    with pytest.raises(ConfigError, match="aim"):
-        PushSampler(explore=0.5, aim=0.6)
 
 
 @pytest.fixture(scope="module")
