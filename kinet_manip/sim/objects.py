@@ -132,15 +132,6 @@ def _cuboid(rng: np.random.Generator) -> list[Part]:
     return [Part((a, b, rng.uniform(0.02, 0.025)))]
 
 
-def _wide_cuboid(rng: np.random.Generator) -> list[Part]:
-    """A wider training range: cuboids 3-9 cm long with an aspect ratio of at most 2.5."""
-    a = rng.uniform(0.015, 0.03)
-    b = min(a * rng.uniform(1.0, 2.5), 0.045)
-    if rng.uniform() < 0.5:
-        a, b = b, a
-    return [Part((a, b, rng.uniform(0.02, 0.025)))]
-
-
 def _ood_parts(rng: np.random.Generator, shape: str) -> list[Part]:
     hz = rng.uniform(0.02, 0.025)
     if shape == "bar":
@@ -177,8 +168,8 @@ def sample_blocks(rng: np.random.Generator, n: int, geometry: str, mesh_dir: Pat
     specs = []
     for i in range(n):
         name = f"object_{i}"
-        if geometry in ("train", "wide"):
-            specs.append(_box_spec(name, "cuboid", colours[i], (_cuboid if geometry == "train" else _wide_cuboid)(rng)))
+        if geometry == "train":
+            specs.append(_box_spec(name, "cuboid", colours[i], _cuboid(rng)))
             continue
         shape = OOD_SHAPES[int(rng.integers(len(OOD_SHAPES)))]
         if shape == "prism":
