@@ -46,18 +46,20 @@ def main() -> None:
     parser.add_argument("--arena", default="blocks")
     parser.add_argument("--ycb-root", default=None)
     parser.add_argument("--camera", default="top")
+    parser.add_argument("--presence", default="on", help="on, off or on,off: whether only keypoints on something the image shows count")
     parser.add_argument("--scores", default="keypoints", help="the scores to compare (config.PLAN_SCORES), comma-separated")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)
     world = WorldConfig(arena=args.arena, objects=args.objects, geometry=args.geometry, background=args.background,
                         cameras=(args.camera,), ycb_root=args.ycb_root)
-    print("| score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    check, object_pixels = FreeSpace.check, FreeSpace.object_pixels
-    variants = [(sc, float(w), f, e) for sc in args.scores.split(",") for e in args.explore.split(",")
-                for f in args.free_starts.split(",") for w in args.weights.split(",")]
-    for score, weight, free, explore in variants:
+    print("| presence | score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    check, object_pixels, on_objects = FreeSpace.check, FreeSpace.object_pixels, FreeSpace.on_objects
+    variants = [(sc, float(w), f, e, pr) for pr in args.presence.split(",") for sc in args.scores.split(",")
+                for e in args.explore.split(",") for f in args.free_starts.split(",") for w in args.weights.split(",")]
+    for score, weight, free, explore, presence in variants:
+        FreeSpace.on_objects = on_objects if presence == "on" else (lambda self, image, points, within=0: np.ones(len(points), bool))
         config = PlanConfig(checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed, score=score)
         scoring.POSITION_WEIGHT = weight
         FreeSpace.check = check if free == "on" else (lambda self, image, valid=None: valid)
@@ -67,7 +69,7 @@ def main() -> None:
         start = np.mean([o.distances[0].mean() for o in outcomes]) * 1e3
         final = np.mean([o.distances[-1].mean() for o in outcomes]) * 1e3
         per = ", ".join(f"{100 * (1 - o.distances[-1].mean() / o.distances[0].mean()):.0f}" for o in outcomes)
-        print(f"| {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
+        print(f"| {presence} | {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
               f"| {per} | {sum(len(o.touched) for o in outcomes)} | {time.perf_counter() - t0:.0f} |", flush=True)
 
 

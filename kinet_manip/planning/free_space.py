@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from scipy import ndimage
 
 from kinet_manip.data.camera import PinholeCamera
 from kinet_manip.errors import ConfigError
@@ -22,6 +23,7 @@ from kinet_manip.sim.workspace import TABLE_TOP_Z
 
 THRESHOLD = 24  # of 255: the largest channel difference from the bare table that still counts as table
 MARGIN_M = 0.01  # kept around the footprint: the arm's tracking on the way down, and an object's top seen from an angle
+ON_OBJECT_PX = 1.5  # a keypoint this close to an occupied pixel lies on an object: keypoints sit on edges too
 GRID = (7, 3)  # points across the footprint's x and y that are looked up in the image
 
 
@@ -56,6 +58,18 @@ class FreeSpace:
         """(P, 2) the (u, v) pixels of `image` where something other than the bare table shows."""
         v, u = np.nonzero(self.occupied(image))
         return np.stack([u, v], axis=1).astype(float)
+
+    def on_objects(self, image: np.ndarray, points_px: np.ndarray, within: float = ON_OBJECT_PX) -> np.ndarray:
+        """(P,) bool: which points (P, 2) pixels (u, v) lie within `within` px of an occupied pixel of `image`."""
+        occupied = self.occupied(image)
+        if not occupied.any():
+            return np.zeros(len(points_px), dtype=bool)
+        distance = ndimage.distance_transform_edt(~occupied)
+        h, w = occupied.shape
+        px = np.asarray(points_px, dtype=float).reshape(-1, 2)
+        u = np.clip(np.rint(px[:, 0]).astype(int), 0, w - 1)
+        v = np.clip(np.rint(px[:, 1]).astype(int), 0, h - 1)
+        return distance[v, u] <= within
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied pixel."""

@@ -36,7 +36,7 @@ class ObjectView:
 
 
 class ObjectScorer:
-    """GraphScorer's interface (encode, keypoints_px, score, score_sequences, predicted_keypoints, goal)
+    """GraphScorer's interface (encode, keypoints_px, present, score, score_sequences, predicted_keypoints, goal)
     for a baseline; its "keypoints" are the objects' true pixel positions."""
 
     def __init__(self, model: BaselineModel, goal_image: np.ndarray, objects: ObjectView) -> None:
@@ -68,6 +68,10 @@ class ObjectScorer:
     def keypoints_px(self, state: dict) -> np.ndarray:
         return state["px"]
 
+    def present(self, state: dict) -> np.ndarray:
+        """(N,) bool: every object counts (its position is the simulator's)."""
+        return np.ones(len(state["px"]), dtype=bool)
+
     def _batch(self, state: dict, pushes_px: np.ndarray) -> dict:
         m = len(pushes_px)
         u = torch.from_numpy(pixels_to_normalised(np.asarray(pushes_px, dtype=float), self.size, self.size)).float().to(self.device)
@@ -96,12 +100,13 @@ class ObjectScorer:
         return normalised_to_pixels(predicted[0].cpu().numpy(), self.size, self.size)
 
 
-def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None):
-    """GraphScorer for KINet, ObjectScorer for a baseline (which needs the simulator's ObjectView)."""
+def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None, free_space=None):
+    """GraphScorer for KINet (with the bare table's FreeSpace, if given), ObjectScorer for a baseline
+    (which needs the simulator's ObjectView)."""
     from kinet_manip.planning.scoring import GraphScorer
 
     if isinstance(model, BaselineModel):
         if objects is None:
             raise ConfigError(f"the {model.config.model!r} baseline plans from the objects' true positions: pass an ObjectView")
         return ObjectScorer(model, goal_image, objects)
-    return GraphScorer(model, goal_image, score)
+    return GraphScorer(model, goal_image, score, free_space)

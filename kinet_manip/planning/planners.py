@@ -103,7 +103,7 @@ class Planner:
         self.settings = settings
         self.valid = valid
         self.free_space = free_space
-        self.scorer = scorer_for(model, goal_image, settings.score, objects)
+        self.scorer = scorer_for(model, goal_image, settings.score, objects, free_space)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
         self.reads_ground_truth = isinstance(self.scorer, ObjectScorer)
 
@@ -113,11 +113,18 @@ class Planner:
         keypoints = self.scorer.keypoints_px(graph)
         valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid)
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
-        candidates = self.settings.sampler.sample(rng, keypoints, self.settings.candidates, valid, explore)
+        candidates = self.settings.sampler.sample(rng, self.anchors(graph), self.settings.candidates, valid, explore)
         ranking = self._rank(graph, candidates, rng, valid)
         predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
         return Decision(ranking.candidates, ranking.scores, keypoints, self.goal_keypoints, predicted, time.perf_counter() - t0,
                         ranking.history, ranking.sequences)
+
+    def anchors(self, graph) -> np.ndarray:
+        """(A, 2) pixels the candidates run through: the keypoints that lie on something the image shows
+        (scorer.present), all of them if none does."""
+        keypoints = self.scorer.keypoints_px(graph)
+        present = keypoints[self.scorer.present(graph)]
+        return present if len(present) else keypoints
 
     def _rank(self, graph, candidates: np.ndarray, rng: np.random.Generator,
               valid: Callable[[np.ndarray], np.ndarray] | None) -> Ranking:
@@ -157,7 +164,7 @@ class CEMPlanner(Planner):
         s = self.settings
         n, horizon = len(candidates), s.horizon
         elites = max(1, int(round(s.elite_fraction * n)))
-        anchors = self.scorer.keypoints_px(graph)
+        anchors = self.anchors(graph)
         population = np.concatenate(
             [candidates[:, None]] + [s.sampler.sample(rng, anchors, n, self.valid)[:, None] for _ in range(horizon - 1)], axis=1
         )

@@ -19,6 +19,7 @@ from torch.nn import functional as F
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.errors import ConfigError
+from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
@@ -39,6 +40,20 @@ def match(graph: Graph, goal: Graph) -> np.ndarray:
     return columns
 
 
+def pairs(graph: Graph, goal: Graph, present: np.ndarray, goal_present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns): keypoint rows[i] of `graph` is paired with goal keypoint columns[i], by `match`'s
+    cost, among the keypoints that lie on something the image shows (`present`, (K,) bool, and
+    `goal_present` in the goal image). Spare keypoints, on bare table, are left out: nothing a push does
+    moves them, and a planner that chases one stalls. With none present on a side, all keypoints pair."""
+    rows, columns = np.flatnonzero(present), np.flatnonzero(goal_present)
+    if not len(rows) or not len(columns):
+        return np.arange(graph.xy.shape[1]), match(graph, goal)
+    visual = 1.0 - F.normalize(graph.visual[0, rows], dim=-1) @ F.normalize(goal.visual[0, columns], dim=-1).T
+    distance = torch.cdist(graph.xy[0, rows], goal.xy[0, columns])
+    r, c = linear_sum_assignment((visual + POSITION_WEIGHT * distance).cpu().numpy())
+    return rows[r], columns[c]
+
+
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
     """(H, W, 3) uint8 to (1, 3, H, W) float in [0, 1]."""
     return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float().div(255).to(device)
@@ -50,20 +65,40 @@ class GraphScorer:
     score "graph" (config.PLAN_SCORES): S(G^, G_goal), the paper's similarity of node embeddings, which
     the contrastive loss trains to tell a graph from the other time steps of its episode. "keypoints":
     minus the mean distance between each predicted keypoint and its matched goal keypoint
-    (normalised units). Either way the goal's keypoints are matched to the current ones (`match`)."""
+    (normalised units). Either way the goal's keypoints are matched to the current ones (`match`).
+    free_space: the bare table (planning/free_space.py); with it, `encode` also records which keypoints
+    of the image lie on something it shows, and the keypoint score pairs only those (`pairs`)."""
 
-    def __init__(self, model: KINet, goal_image: np.ndarray, score: str = "keypoints") -> None:
+    def __init__(self, model: KINet, goal_image: np.ndarray, score: str = "keypoints",
+                 free_space: FreeSpace | None = None) -> None:
         if score not in PLAN_SCORES:
             raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {score!r}")
         self.score_kind = score
         self.model = model.eval()
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
+        self.free_space = free_space
+        self._present: tuple[Graph, np.ndarray] | None = None
         self.goal = self.encode(goal_image)
+        self.goal_present = self.present(self.goal)
 
     @torch.no_grad()
     def encode(self, image: np.ndarray) -> Graph:
-        return self.model.encode(image_tensor(image, self.device))
+        graph = self.model.encode(image_tensor(image, self.device))
+        if self.free_space is not None:
+            self._present = (graph, self.free_space.on_objects(image, self.keypoints_px(graph)))
+        return graph
+
+    def present(self, graph: Graph) -> np.ndarray:
+        """(K,) bool: which keypoints of a graph this scorer encoded lie on something its image shows
+        (all of them without a FreeSpace, or for a graph it did not encode last)."""
+        if self._present is not None and self._present[0] is graph:
+            return self._present[1]
+        return np.ones(graph.xy.shape[1], dtype=bool)
+
+    def _pairs(self, graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:
+        rows, columns = pairs(graph, self.goal, self.present(graph), self.goal_present)
+        return torch.from_numpy(rows).to(self.device), torch.from_numpy(columns).to(self.device)
 
     def keypoints_px(self, graph: Graph) -> np.ndarray:
         """(K, 2) pixels of a single graph's keypoints."""
@@ -75,9 +110,9 @@ class GraphScorer:
     @torch.no_grad()
     def goal_distance(self, graph: Graph) -> float:
         """How far one observed graph is from the goal's: the mean distance (normalised units) of its
-        keypoints to the goal keypoints they are matched to; 0 when it is the goal."""
-        columns = torch.from_numpy(match(graph, self.goal)).to(self.device)
-        return float((graph.xy[0] - self.goal.xy[0, columns]).norm(dim=-1).mean())
+        keypoints to the goal keypoints they are paired with (`pairs`); 0 when it is the goal."""
+        rows, columns = self._pairs(graph)
+        return float((graph.xy[0, rows] - self.goal.xy[0, columns]).norm(dim=-1).mean())
 
     @torch.no_grad()
     def score(self, graph: Graph, pushes_px: np.ndarray) -> np.ndarray:
@@ -87,11 +122,13 @@ class GraphScorer:
     @torch.no_grad()
     def score_sequences(self, graph: Graph, sequences_px: np.ndarray) -> np.ndarray:
         """(M, H) scores of push sequences (M, H, 4) pixels from one graph: column h scores the graph
-        after push h against the goal, keypoint k against the goal keypoint matched to k."""
+        after push h against the goal: the keypoint score over the pairs of `pairs`, S over every
+        keypoint and the goal keypoint matched to it."""
         if graph.xy.shape[0] != 1:
             raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
-        columns = torch.from_numpy(match(graph, self.goal)).to(self.device)
-        goal_xy, goal_nodes = self.goal.xy[:, columns], self.goal.nodes[:, columns]
+        rows, paired = self._pairs(graph)
+        goal_xy = self.goal.xy[:, paired]
+        goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
         m, horizon, _ = sequences_px.shape
         pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
         current = graph  # one graph for the first push of every sequence: its messages computed once
@@ -99,7 +136,7 @@ class GraphScorer:
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
             if self.score_kind == "keypoints":
-                scores.append(-(prediction.xy_next - goal_xy).norm(dim=-1).mean(dim=-1))
+                scores.append(-(prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:

@@ -1,0 +1,89 @@
+"""What the planner reads off an image against the bare table: occupied pixels, keypoints on objects,
+free starts; and the keypoint score's pairs, which leave out keypoints on bare table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from kinet_manip.export import SHIPPED
+from kinet_manip.learn.inference import load_model
+from kinet_manip.model.graph import Graph
+from kinet_manip.planning.free_space import FreeSpace
+from kinet_manip.planning.scoring import GraphScorer, match, pairs
+from kinet_manip.sim.config import WorldConfig
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A three-block scene: its image, the bare table's, the segmentation (evaluation only) and a FreeSpace."""
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.world import PushWorld
+
+    with PushWorld(WorldConfig(objects=3, cameras=("top",)), seed=3) as world:
+        pusher = Pusher(world)
+        pusher.reset()
+        image, segmentation = world.render("top"), world.segmentation("top", show_robot=False)
+        free = FreeSpace(world.table_image("top"), world.cameras["top"], pusher.footprint())
+        return image, segmentation, free
+
+
+def test_occupied_pixels_are_the_objects(scene):
+    image, segmentation, free = scene
+    occupied = free.occupied(image)
+    objects = segmentation > 0
+    assert occupied[objects].mean() > 0.99  # every object pixel
+    assert occupied[~objects].mean() < 0.02  # and next to no table pixel (edges, shadow)
+    assert not free.occupied(free.table.astype(np.uint8)).any()
+
+
+def test_points_on_objects_are_those_on_or_next_to_an_occupied_pixel(scene):
+    from scipy import ndimage
+
+    image, _, free = scene
+    distance = ndimage.distance_transform_edt(~free.occupied(image))
+    points = {}
+    for name, where in (("on", distance == 0), ("beside", distance == 1), ("off", distance > 3)):
+        v, u = np.nonzero(where)
+        points[name] = np.stack([u, v], axis=1)[:: max(1, len(u) // 50)].astype(float)
+    assert free.on_objects(image, points["on"]).all()
+    assert free.on_objects(image, points["beside"]).all()  # keypoints sit on edges
+    assert not free.on_objects(image, points["off"]).any()
+    assert not free.on_objects(free.table.astype(np.uint8), points["on"]).any()  # nothing on a bare table
+
+
+def _graph(xy: np.ndarray, visual: np.ndarray) -> Graph:
+    xy_t, visual_t = torch.tensor(xy, dtype=torch.float32)[None], torch.tensor(visual, dtype=torch.float32)[None]
+    k = xy_t.shape[1]
+    return Graph(xy_t, visual_t, torch.zeros(1, k, 4), torch.zeros(1, k, k, 3))
+
+
+def test_pairs_leave_out_keypoints_on_bare_table():
+    features = np.eye(4)
+    current = _graph(np.array([[0.0, 0.0], [0.5, 0.5], [-0.5, 0.2], [0.9, -0.9]]), features)
+    goal = _graph(np.array([[0.1, 0.0], [0.4, 0.5], [-0.5, 0.3], [-0.9, 0.9]]), features[[1, 0, 2, 3]])
+    # all present: the assignment of `match` (appearance first: goal 1 looks like current 0)
+    rows, columns = pairs(current, goal, np.ones(4, bool), np.ones(4, bool))
+    assert rows.tolist() == [0, 1, 2, 3] and columns.tolist() == match(current, goal).tolist() == [1, 0, 2, 3]
+    # current keypoint 3 and goal keypoint 2 on bare table: neither is paired
+    rows, columns = pairs(current, goal, np.array([1, 1, 1, 0], bool), np.array([1, 1, 0, 1], bool))
+    assert 3 not in rows and 2 not in columns and len(rows) == 3
+    assert dict(zip(rows.tolist(), columns.tolist()))[0] == 1
+    # none present on one side: every keypoint pairs, as without a FreeSpace
+    rows, columns = pairs(current, goal, np.zeros(4, bool), np.ones(4, bool))
+    assert rows.tolist() == [0, 1, 2, 3] and columns.tolist() == [1, 0, 2, 3]
+
+
+def test_the_score_counts_only_keypoints_on_objects(scene):
+    image, _, free = scene
+    model = load_model(SHIPPED)
+    scorer = GraphScorer(model, image, "keypoints", free)
+    graph = scorer.encode(image)
+    present = scorer.present(graph)
+    assert present.dtype == bool and present.shape == (model.config.keypoints,)
+    assert np.array_equal(present, free.on_objects(image, scorer.keypoints_px(graph)))
+    assert np.array_equal(scorer.goal_present, present)  # the goal is this image
+    assert scorer.goal_distance(graph) < 1e-6
+    # a graph it did not encode last counts every keypoint
+    assert scorer.present(scorer.goal).all()
