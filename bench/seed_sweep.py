@@ -7,7 +7,7 @@ Each seed trains as `python -m kinet_manip.train --seed N --threads 1 --time-lim
 options after `--`), `--parallel` at a time (two: one per core). A seed whose run folder already holds a
 finished run is scored again, not retrained; with --extend it resumes for another M minutes first
 (--extend --minutes 10 on a 10-minute sweep: last.pt after 20 minutes). last.pt is scored on every transition of --test (a
-collection the runs never saw) with the metrics of kinet_manip.learn.metrics; the table has one row per
+collection the runs never saw, in the camera they were trained on) with the metrics of kinet_manip.learn.metrics; the table has one row per
 seed, then the median and the worst of each column. It is also written to <out>/sweep.md and sweep.json.
 """
 
@@ -114,7 +114,8 @@ def main() -> None:
     folder.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(args.parallel) as pool:
         list(pool.map(lambda s: train(args.data, folder / f"seed{s}", s, args.minutes, extra, args.extend), seeds))
-    test = PushTransitions(episode_files(args.test, require=True, what="--test"), camera="top", with_states=True)
+    camera = json.loads((folder / f"seed{seeds[0]}" / "config.json").read_text())["train"]["camera"]  # the view the runs learnt
+    test = PushTransitions(episode_files(args.test, require=True, what="--test"), camera=camera, with_states=True)
     rows = {s: score(folder / f"seed{s}", test) for s in seeds}
     text = (f"{args.name}: {args.minutes:g} min{' more' if args.extend else ''} of one thread per seed, train options {' '.join(extra) or '(defaults)'}; "
             f"last.pt on {len(test)} transitions of {args.test}\n\n" + table(rows))
