@@ -64,24 +64,15 @@ class FreeSpace:
         occupied = self.occupied(image)
         if not occupied.any():
             return np.zeros(len(points_px), dtype=bool)
-        distance = ndimage.distance_transform_edt(~occupied)
-        h, w = occupied.shape
-        px = np.asarray(points_px, dtype=float).reshape(-1, 2)
-        u = np.clip(np.rint(px[:, 0]).astype(int), 0, w - 1)
-        v = np.clip(np.rint(px[:, 1]).astype(int), 0, h - 1)
-        return distance[v, u] <= within
+        return _at(ndimage.distance_transform_edt(~occupied), np.asarray(points_px, dtype=float).reshape(-1, 2)) <= within
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied pixel."""
         pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
         starts = self.camera.pixel_to_plane(pushes[:, :2], TABLE_TOP_Z)  # (M, 3); NaN where a ray misses
         px = self.camera.project(starts[:, None, :] + self._offsets[None])  # (M, P, 2)
-        h, w = occupied.shape
         inside = np.all(np.isfinite(px), axis=(1, 2))
-        px = np.nan_to_num(px)
-        u = np.clip(np.rint(px[..., 0]).astype(int), 0, w - 1)
-        v = np.clip(np.rint(px[..., 1]).astype(int), 0, h - 1)
-        return inside & ~occupied[v, u].any(axis=1)
+        return inside & ~_at(occupied, np.nan_to_num(px)).any(axis=1)
 
     def check(self, image: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None) -> Callable[[np.ndarray], np.ndarray]:
         """A sampler `valid` check for pushes (M, 4) pixels in `image`: the start is free (and `valid` holds)."""
@@ -92,3 +83,11 @@ class FreeSpace:
             return ok if valid is None else ok & np.asarray(valid(pushes), dtype=bool)
 
         return free
+
+
+def _at(grid: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """The values of `grid` (H, W) at pixels px (..., 2) (u, v), rounded to the nearest and clamped inside."""
+    h, w = grid.shape
+    u = np.clip(np.rint(px[..., 0]).astype(int), 0, w - 1)
+    v = np.clip(np.rint(px[..., 1]).astype(int), 0, h - 1)
+    return grid[v, u]

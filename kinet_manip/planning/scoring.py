@@ -30,14 +30,21 @@ from kinet_manip.model.losses import graph_similarity
 POSITION_WEIGHT = 0.02
 
 
-def match(graph: Graph, goal: Graph) -> np.ndarray:
-    """(K,) the goal keypoint matched to each keypoint of `graph` (one graph each): the assignment that
+def _assign(graph: Graph, goal: Graph, rows: np.ndarray, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The assignment between keypoints `rows` of `graph` and `columns` of `goal` (one graph each) that
     minimises the summed cosine distance of the pooled features plus POSITION_WEIGHT times the position
-    distance (normalised units), so that appearance decides and position breaks ties between look-alikes."""
-    visual = 1.0 - F.normalize(graph.visual[0], dim=-1) @ F.normalize(goal.visual[0], dim=-1).T
-    distance = torch.cdist(graph.xy[0], goal.xy[0])
-    _, columns = linear_sum_assignment((visual + POSITION_WEIGHT * distance).cpu().numpy())
-    return columns
+    distance (normalised units); returns the paired (rows, columns)."""
+    visual = 1.0 - F.normalize(graph.visual[0, rows], dim=-1) @ F.normalize(goal.visual[0, columns], dim=-1).T
+    distance = torch.cdist(graph.xy[0, rows], goal.xy[0, columns])
+    r, c = linear_sum_assignment((visual + POSITION_WEIGHT * distance).cpu().numpy())
+    return rows[r], columns[c]
+
+
+def match(graph: Graph, goal: Graph) -> np.ndarray:
+    """(K,) the goal keypoint matched to each keypoint of `graph` (one graph each), by `_assign`'s cost,
+    so that appearance decides and position breaks ties between look-alikes."""
+    every = np.arange(graph.xy.shape[1])
+    return _assign(graph, goal, every, np.arange(goal.xy.shape[1]))[1]
 
 
 def pairs(graph: Graph, goal: Graph, present: np.ndarray, goal_present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,11 +54,8 @@ def pairs(graph: Graph, goal: Graph, present: np.ndarray, goal_present: np.ndarr
     moves them, and a planner that chases one stalls. With none present on a side, all keypoints pair."""
     rows, columns = np.flatnonzero(present), np.flatnonzero(goal_present)
     if not len(rows) or not len(columns):
-        return np.arange(graph.xy.shape[1]), match(graph, goal)
-    visual = 1.0 - F.normalize(graph.visual[0, rows], dim=-1) @ F.normalize(goal.visual[0, columns], dim=-1).T
-    distance = torch.cdist(graph.xy[0, rows], goal.xy[0, columns])
-    r, c = linear_sum_assignment((visual + POSITION_WEIGHT * distance).cpu().numpy())
-    return rows[r], columns[c]
+        rows, columns = np.arange(graph.xy.shape[1]), np.arange(goal.xy.shape[1])
+    return _assign(graph, goal, rows, columns)
 
 
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -126,9 +130,11 @@ class GraphScorer:
         keypoint and the goal keypoint matched to it."""
         if graph.xy.shape[0] != 1:
             raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
-        rows, paired = self._pairs(graph)
-        goal_xy = self.goal.xy[:, paired]
-        goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
+        if self.score_kind == "keypoints":
+            rows, paired = self._pairs(graph)
+            goal_xy = self.goal.xy[:, paired]
+        else:
+            goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
         m, horizon, _ = sequences_px.shape
         pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
         current = graph  # one graph for the first push of every sequence: its messages computed once
