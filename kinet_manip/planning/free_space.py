@@ -61,19 +61,10 @@ class FreeSpace:
 
     def on_objects(self, image: np.ndarray, points_px: np.ndarray, within: float = ON_OBJECT_PX) -> np.ndarray:
         """(P,) bool: which points (P, 2) pixels (u, v) lie within `within` px of an occupied pixel of `image`."""
-        return self.regions(image, points_px, within) > 0
-
-    def regions(self, image: np.ndarray, points_px: np.ndarray, within: float = ON_OBJECT_PX) -> np.ndarray:
-        """(P,) int: the connected region of occupied pixels of `image` (1, 2, ...; 8-connected) nearest
-        to each point (P, 2) pixels (u, v) within `within` px, 0 for a point on bare table."""
         occupied = self.occupied(image)
-        points = np.asarray(points_px, dtype=float).reshape(-1, 2)
         if not occupied.any():
-            return np.zeros(len(points), dtype=int)
-        labels, _ = ndimage.label(occupied, structure=np.ones((3, 3)))
-        distance, (iv, iu) = ndimage.distance_transform_edt(~occupied, return_indices=True)
-        nearest = labels[iv, iu]
-        return np.where(_at(distance, points) <= within, _at(nearest, points), 0)
+            return np.zeros(len(points_px), dtype=bool)
+        return _at(ndimage.distance_transform_edt(~occupied), np.asarray(points_px, dtype=float).reshape(-1, 2)) <= within
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied pixel."""

@@ -82,29 +82,23 @@ class GraphScorer:
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
         self.free_space = free_space
-        self._regions: tuple[Graph, np.ndarray] | None = None
+        self._present: tuple[Graph, np.ndarray] | None = None
         self.goal = self.encode(goal_image)
-        self.goal_regions = self.regions(self.goal)
-        self.goal_present = self.goal_regions > 0
+        self.goal_present = self.present(self.goal)
 
     @torch.no_grad()
     def encode(self, image: np.ndarray) -> Graph:
         graph = self.model.encode(image_tensor(image, self.device))
         if self.free_space is not None:
-            self._regions = (graph, self.free_space.regions(image, self.keypoints_px(graph)))
+            self._present = (graph, self.free_space.on_objects(image, self.keypoints_px(graph)))
         return graph
-
-    def regions(self, graph: Graph) -> np.ndarray:
-        """(K,) int: the image region (FreeSpace.regions) each keypoint of a graph this scorer encoded
-        last lies on, 0 on bare table; one region holding every keypoint otherwise."""
-        if self._regions is not None and self._regions[0] is graph:
-            return self._regions[1]
-        return np.ones(graph.xy.shape[1], dtype=int)
 
     def present(self, graph: Graph) -> np.ndarray:
         """(K,) bool: which keypoints of a graph this scorer encoded lie on something its image shows
         (all of them without a FreeSpace, or for a graph it did not encode last)."""
-        return self.regions(graph) > 0
+        if self._present is not None and self._present[0] is graph:
+            return self._present[1]
+        return np.ones(graph.xy.shape[1], dtype=bool)
 
     def _pairs(self, graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:
         rows, columns = pairs(graph, self.goal, self.present(graph), self.goal_present)
@@ -124,15 +118,6 @@ class GraphScorer:
         rows, columns = self._pairs(graph)
         return float((graph.xy[0, rows] - self.goal.xy[0, columns]).norm(dim=-1).mean())
 
-    def _groups(self, graph: Graph, rows: torch.Tensor, columns: torch.Tensor) -> torch.Tensor:
-        """(G, R) averaging weights: row g averages the pairs (rows, columns) whose keypoint lies on one
-        region of the image and whose goal keypoint on one region of the goal image."""
-        current = torch.from_numpy(self.regions(graph)).to(self.device)[rows]
-        goal = torch.from_numpy(self.goal_regions).to(self.device)[columns]
-        labels = current * (int(self.goal_regions.max()) + 1) + goal
-        onehot = (labels[None] == labels.unique()[:, None]).float()
-        return onehot / onehot.sum(dim=1, keepdim=True)
-
     @torch.no_grad()
     def score(self, graph: Graph, pushes_px: np.ndarray) -> np.ndarray:
         """(M,) scores of one-step pushes (M, 4) pixels from `graph`, in one batch."""
@@ -145,12 +130,9 @@ class GraphScorer:
         keypoint and the goal keypoint matched to it."""
         if graph.xy.shape[0] != 1:
             raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
-        if self.score_kind in ("keypoints", "centroids"):
+        if self.score_kind == "keypoints":
             rows, paired = self._pairs(graph)
             goal_xy = self.goal.xy[:, paired]
-            if self.score_kind == "centroids":
-                groups = self._groups(graph, rows, paired)
-                goal_xy = groups @ goal_xy
         else:
             goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
         m, horizon, _ = sequences_px.shape
@@ -161,8 +143,6 @@ class GraphScorer:
             prediction = self.model.predict(current, pushes[:, h])
             if self.score_kind == "keypoints":
                 scores.append(-(prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
-            elif self.score_kind == "centroids":
-                scores.append(-(groups @ prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
