@@ -10,6 +10,11 @@ to measure what that filter buys: how many steps the arm spends touching an obje
 
     .venv/bin/python research/goal_matching.py --weights 0.5,0.1,0.02 --seed 100 --episodes 6
     .venv/bin/python research/goal_matching.py --weights 0.5,0.02 --free-starts on,off --seed 100
+    .venv/bin/python research/goal_matching.py --weights 0.02 --remember on,off --arena ycb --ycb-root ../shared/ycb \
+        --checkpoint assets/models/kinet-ycb.pt --objects 1
+
+With `--remember off` the planner forgets where the arm touched an object on its way down
+(FreeSpace.remember_touch), and may choose the same start again.
 """
 
 from __future__ import annotations
@@ -48,17 +53,21 @@ def main() -> None:
     parser.add_argument("--camera", default="top")
     parser.add_argument("--presence", default="on", help="on, off or on,off: whether only keypoints on something the image shows count")
     parser.add_argument("--scores", default="keypoints", help="the scores to compare (config.PLAN_SCORES), comma-separated")
+    parser.add_argument("--remember", default="on", help="on, off or on,off: whether touched spots are refused as starts")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)
     world = WorldConfig(arena=args.arena, objects=args.objects, geometry=args.geometry, background=args.background,
                         cameras=(args.camera,), ycb_root=args.ycb_root)
-    print("| presence | score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| remember | presence | score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     check, object_pixels, on_objects = FreeSpace.check, FreeSpace.object_pixels, FreeSpace.on_objects
-    variants = [(sc, float(w), f, e, pr) for pr in args.presence.split(",") for sc in args.scores.split(",")
-                for e in args.explore.split(",") for f in args.free_starts.split(",") for w in args.weights.split(",")]
-    for score, weight, free, explore, presence in variants:
+    remember_touch = FreeSpace.remember_touch
+    variants = [(sc, float(w), f, e, pr, rm) for rm in args.remember.split(",") for pr in args.presence.split(",")
+                for sc in args.scores.split(",") for e in args.explore.split(",") for f in args.free_starts.split(",")
+                for w in args.weights.split(",")]
+    for score, weight, free, explore, presence, remember in variants:
+        FreeSpace.remember_touch = remember_touch if remember == "on" else (lambda self, image, push: None)
         FreeSpace.on_objects = on_objects if presence == "on" else (lambda self, image, points, within=0: np.ones(len(points), bool))
         config = PlanConfig(checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed, score=score)
         scoring.POSITION_WEIGHT = weight
@@ -69,7 +78,7 @@ def main() -> None:
         start = np.mean([o.distances[0].mean() for o in outcomes]) * 1e3
         final = np.mean([o.distances[-1].mean() for o in outcomes]) * 1e3
         per = ", ".join(f"{100 * (1 - o.distances[-1].mean() / o.distances[0].mean()):.0f}" for o in outcomes)
-        print(f"| {presence} | {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
+        print(f"| {remember} | {presence} | {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
               f"| {per} | {sum(len(o.touched) for o in outcomes)} | {time.perf_counter() - t0:.0f} |", flush=True)
 
 

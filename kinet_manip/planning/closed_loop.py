@@ -160,6 +160,7 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                 attempts += 1
                 if result.touched is not None:
                     touched.append(step)
+                    planner.touched(image, decision.candidates[chosen])
                 t_render = time.perf_counter()
                 image = log_boundary(sink, world, t_end)[camera]
                 timing["render"].append(time.perf_counter() - t_render)

@@ -7,7 +7,8 @@ footprint of the parts that come lower than its arena's objects can stand when i
 (Pusher.footprint). A push may start only where that footprint, placed at the start on the table and
 seen through the camera, covers no occupied pixel, so that the fingers come down on the table and not
 on an object. Nothing here reads the objects' poses or shapes; where the image misleads, the arm still
-feels its way down (control/pusher.py).
+feels its way down (control/pusher.py), and the spot where it felt something is remembered
+(`remember_touch`): no push starts there again while the image around it stays as it was.
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ class FreeSpace:
         self.table = table.astype(np.int16)
         self.camera = camera
         self.threshold = int(threshold)
+        self.half = half
+        self._touched: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (xy on the table, window pixels, occupied there)
         gx, gy = np.meshgrid(np.linspace(-half[0], half[0], GRID[0]), np.linspace(-half[1], half[1], GRID[1]))
         self._offsets = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)  # (P, 3) m
 
@@ -66,20 +69,48 @@ class FreeSpace:
             return np.zeros(len(points_px), dtype=bool)
         return _at(ndimage.distance_transform_edt(~occupied), np.asarray(points_px, dtype=float).reshape(-1, 2)) <= within
 
-    def starts_free(self, occupied: np.ndarray, pushes: np.ndarray) -> np.ndarray:
-        """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied pixel."""
+    def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
+        """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied
+        pixel, and the start lies outside the footprint placed at every table point of `touched` (T, 2) m."""
         pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
         starts = self.camera.pixel_to_plane(pushes[:, :2], TABLE_TOP_Z)  # (M, 3); NaN where a ray misses
         px = self.camera.project(starts[:, None, :] + self._offsets[None])  # (M, P, 2)
         inside = np.all(np.isfinite(px), axis=(1, 2))
-        return inside & ~_at(occupied, np.nan_to_num(px)).any(axis=1)
+        free = inside & ~_at(occupied, np.nan_to_num(px)).any(axis=1)
+        if touched is not None and len(touched):
+            near = np.all(np.abs(starts[:, None, :2] - np.asarray(touched)[None]) <= self.half, axis=2).any(axis=1)
+            free &= ~near
+        return free
+
+    def remember_touch(self, image: np.ndarray, push: np.ndarray) -> None:
+        """The arm met something on its way down at the start of `push` (4,) pixels in `image`: pushes
+        that start within the footprint of that spot are refused while the occupied pixels around it
+        (the footprint's pixels, one footprint out) stay as they are in `image`."""
+        start = self.camera.pixel_to_plane(np.asarray(push, dtype=float)[:2], TABLE_TOP_Z)
+        if not np.all(np.isfinite(start)):
+            return
+        window = np.rint(self.camera.project(start[None] + 2 * self._offsets)).astype(int)
+        h, w = self.table.shape[:2]
+        u0, v0 = np.clip(window.min(axis=0), 0, [w - 1, h - 1])
+        u1, v1 = np.clip(window.max(axis=0), 0, [w - 1, h - 1])
+        box = np.array([v0, v1 + 1, u0, u1 + 1])
+        occupied = self.occupied(image)
+        self._touched.append((start[:2], box, occupied[box[0]:box[1], box[2]:box[3]].copy()))
+
+    def touched(self, occupied: np.ndarray) -> np.ndarray:
+        """(T, 2) m: the remembered touch spots whose surroundings in `occupied` (H, W) have not changed;
+        the others are forgotten (something moved there)."""
+        self._touched = [(xy, b, seen) for xy, b, seen in self._touched if np.array_equal(occupied[b[0]:b[1], b[2]:b[3]], seen)]
+        return np.array([xy for xy, _, _ in self._touched]).reshape(-1, 2)
 
     def check(self, image: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None) -> Callable[[np.ndarray], np.ndarray]:
-        """A sampler `valid` check for pushes (M, 4) pixels in `image`: the start is free (and `valid` holds)."""
+        """A sampler `valid` check for pushes (M, 4) pixels in `image`: the start is free, away from the
+        spots the arm touched (`remember_touch`), and `valid` holds."""
         occupied = self.occupied(image)
+        touched = self.touched(occupied)
 
         def free(pushes: np.ndarray) -> np.ndarray:
-            ok = self.starts_free(occupied, pushes)
+            ok = self.starts_free(occupied, pushes, touched)
             return ok if valid is None else ok & np.asarray(valid(pushes), dtype=bool)
 
         return free

@@ -131,6 +131,12 @@ class Planner:
         """Candidates best first; `valid` is this decision's check of a push (region and free start)."""
         raise NotImplementedError
 
+    def touched(self, image: np.ndarray, push: np.ndarray) -> None:
+        """The arm met an object on its way down at the start of `push` (4,) pixels, chosen from `image`:
+        with a FreeSpace no later push starts there while the image around it stays the same."""
+        if self.free_space is not None:
+            self.free_space.remember_touch(image, push)
+
     def close(self) -> None:
         """Free what the planner holds beside the model (the oracle: its simulator)."""
 

@@ -87,3 +87,37 @@ def test_the_score_counts_only_keypoints_on_objects(scene):
     assert scorer.goal_distance(graph) < 1e-6
     # a graph it did not encode last counts every keypoint
     assert scorer.present(scorer.goal).all()
+
+
+def _free_push_near_an_object(image, free, rng):
+    """A push whose start is free but within a few pixels of an occupied pixel (where a touch happens)."""
+    from scipy import ndimage
+
+    distance = ndimage.distance_transform_edt(~free.occupied(image))
+    for _ in range(2000):
+        u, v = rng.uniform(8, 56, size=2)
+        push = np.array([u, v, u + 6.0, v])
+        if 2 <= distance[int(round(v)), int(round(u))] <= 5 and free.check(image)(push[None])[0]:
+            return push
+    raise AssertionError("no free start next to an object in this scene")
+
+
+def test_a_touched_start_is_refused_until_the_image_around_it_changes(scene):
+    image, _, template = scene
+    free = FreeSpace(template.table.astype(np.uint8), template.camera, template.half - 0.01)  # a fresh memory
+    push = _free_push_near_an_object(image, free, np.random.default_rng(0))
+    far = push + np.array([0.0, 30.0, 0.0, 30.0]) if push[1] < 32 else push - np.array([0.0, 30.0, 0.0, 30.0])
+    nudged = push + np.array([0.5, 0.5, 0.5, 0.5])  # the same spot, half a pixel off
+    before = free.check(image)(np.stack([push, nudged, far]))
+    assert before[:2].all()
+    free.remember_touch(image, push)
+    check = free.check(image)
+    assert not check(push[None])[0] and not check(nudged[None])[0]
+    assert check(far[None])[0] == before[2]  # elsewhere as before
+    assert len(free.touched(free.occupied(image))) == 1
+    # something moved next to the spot: the memory goes, and the start is judged by the image alone
+    moved = image.copy()
+    u, v = np.rint(push[:2]).astype(int)
+    moved[max(v - 4, 0):v - 2, max(u - 1, 0):u + 2] = 255 - moved[max(v - 4, 0):v - 2, max(u - 1, 0):u + 2]
+    assert len(free.touched(free.occupied(moved))) == 0
+    assert len(free._touched) == 0  # forgotten for good
