@@ -3,6 +3,7 @@ the same scenes with the shipped model that fits each, into one table and one fi
 
     python -m kinet_manip.plan --suite generalisation --out logs/plan/suite
     python -m kinet_manip.plan --suite generalisation --out logs/plan/suite --planner graphmpc,oracle   # continues the folder
+    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite --table   # the table of what it holds
 
     out/<condition>/seed<s>/       one `plan` run folder per condition and plan seed (resumable)
     out/generalisation.json        per condition: distances, share removed, successes, each planner
@@ -17,6 +18,7 @@ model and says so; one whose camera has no shipped model is listed as not run.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from dataclasses import dataclass, field
@@ -84,7 +86,7 @@ def condition_row(name: str, label: str, runs: list[dict], model: str, fits: boo
     """One condition's results over its runs (summary.json of each seed): per planner the mean distance
     curve, the share removed and the successes, and GraphMPC's cut as a share of the oracle's."""
     row: dict = {"condition": name, "label": label, "model": model, "fits": fits, "planners": {}}
-    planners = [p for p in runs[0]["planners"]] if runs else []
+    planners = [p for p in runs[0]["planners"] if all(p in run["planners"] for run in runs)] if runs else []
     for planner in planners:
         episodes = [e for run in runs for e in run["planners"][planner]["per_episode"]]
         curves = np.stack([e["mean_distance_mm"] for e in episodes])  # (E, T + 1)
@@ -147,9 +149,12 @@ def plot(rows: list[dict], out_png: Path) -> Path:
 
 
 def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_root: Path | None, seeds: tuple[int, ...] = SEEDS,
-              episodes: int = EPISODES, candidates: int | None = None, steps: int | None = None, report=print) -> dict:
+              episodes: int = EPISODES, candidates: int | None = None, steps: int | None = None, report=print,
+              plan: bool = True) -> dict:
     """Plan every named condition (resuming finished episodes) and write the table, the figure and the JSON.
-    steps: every condition's steps instead of its own (a quick look; the table's targets assume their own)."""
+    steps: every condition's steps instead of its own (a quick look; the table's targets assume their own).
+    plan False: plan nothing; the table holds each condition whose every seed has a finished run in `out`
+    (its summary.json), with the planners all its seeds ran (the oracle, say, only where it was run)."""
     from kinet_manip.export import shipped_for
     from kinet_manip.learn.inference import load_any
     from kinet_manip.planning.run import prepare_output, run_plan
@@ -157,6 +162,19 @@ def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_
     models: dict[Path, object] = {}
     rows, skipped = [], {}
     for c in (c for c in CONDITIONS if c.name in names):
+        if not plan:
+            summaries = [out / c.name / f"seed{seed}" / "summary.json" for seed in seeds]
+            if not all(f.is_file() for f in summaries):
+                skipped[c.name] = f"not planned in {out} for every seed"
+                continue
+            runs = [json.loads(f.read_text()) for f in summaries]
+            used = Path(runs[0]["config"]["checkpoint"]).name
+            try:
+                path, fits = shipped_for(*c.model_kind())
+            except CheckpointError:
+                path, fits = None, False
+            rows.append(condition_row(c.name, c.label, runs, used, fits and path is not None and path.name == used))
+            continue
         if c.world.get("arena") == "ycb" and ycb_root is None:
             skipped[c.name] = "no YCB root (--ycb-root or $KINET_YCB_ROOT)"
             continue
@@ -203,6 +221,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--steps", type=int, default=None, help="steps of every condition, for a quick look (default: each its own, 40 or 80)")
     p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects for the ycb conditions (default $KINET_YCB_ROOT)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--table", action="store_true",
+                   help="plan nothing: write the table and figure of the runs --out already holds, each planner where it ran")
     args = p.parse_args(argv)
     import torch
 
@@ -222,8 +242,10 @@ def main(argv: list[str]) -> int:
         ycb_root = None
         if root is not None and any(c.world.get("arena") == "ycb" for c in CONDITIONS if c.name in names):
             ycb_root = ycb_root_option("ycb", Path(root))
+        if args.table and not args.out.is_dir():
+            raise ConfigError(f"--table: {args.out} is not a suite folder")
         result = run_suite(args.out, planners, names, ycb_root, seeds, args.episodes, args.candidates, args.steps,
-                           lambda line: print(line, flush=True))
+                           lambda line: print(line, flush=True), plan=not args.table)
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished episodes are kept in {args.out}. Continue with the same command.", file=sys.stderr)
         return 130

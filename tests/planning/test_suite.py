@@ -68,3 +68,29 @@ def test_bad_suite_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err, err
     assert not out.exists()
+
+
+def test_the_table_alone_reads_the_runs_a_folder_holds_each_planner_where_it_ran(tmp_path, capsys):
+    def summary(planners):
+        return {"config": {"checkpoint": str(SHIPPED)},
+                "planners": {p: {"per_episode": [{"mean_distance_mm": [100, 10], "success": True, "touched": []}]} for p in planners}}
+    out = tmp_path / "suite"
+    for seed, planners in ((0, ("graphmpc", "oracle")), (1, ("graphmpc", "oracle"))):
+        run = out / "blocks-3" / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "summary.json").write_text(json.dumps(summary(planners)))
+    for seed, planners in ((0, ("graphmpc", "oracle")), (1, ("graphmpc",))):  # the oracle ran on one seed only
+        run = out / "blocks-5" / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "summary.json").write_text(json.dumps(summary(planners)))
+    assert plan_main(["--suite", "generalisation", "--out", str(out), "--table"]) == 0
+    result = json.loads((out / "generalisation.json").read_text())
+    rows = {r["condition"]: r for r in result["conditions"]}
+    assert sorted(rows) == ["blocks-3", "blocks-5"]
+    assert sorted(rows["blocks-3"]["planners"]) == ["graphmpc", "oracle"] and rows["blocks-3"]["oracle_cut"] == pytest.approx(1.0)
+    assert sorted(rows["blocks-5"]["planners"]) == ["graphmpc"] and "oracle_cut" not in rows["blocks-5"]
+    assert rows["blocks-3"]["fits"] and rows["blocks-3"]["planners"]["graphmpc"]["episodes"] == 2
+    assert "blocks-1" in result["not_run"]  # nothing planned there
+    assert not (out / "blocks-1").exists()  # and nothing planned by the table
+    assert "| 3 blocks | kinet-blocks.pt |" in (out / "generalisation.md").read_text()
+    capsys.readouterr()
