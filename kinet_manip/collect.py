@@ -34,7 +34,7 @@ PROG = "python -m kinet_manip.collect"
 INTERRUPTED = 130  # the exit code of a run ended by Ctrl-C, as a shell reports SIGINT
 DEFAULTS = CollectConfig()
 WORLD = ("arena", "robot", "geometry", "background", "cameras", "image_size", "ycb_root")
-RUN = ("objects", "episodes", "pushes", "seed", "push_length")
+RUN = ("objects", "episodes", "pushes", "seed")
 
 
 def parser() -> argparse.ArgumentParser:

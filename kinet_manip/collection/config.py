@@ -9,8 +9,6 @@ from kinet_manip.errors import ArenaError, ConfigError
 from kinet_manip.settings import from_json, integer, nest, option, set_field, to_json
 from kinet_manip.sim.config import MAX_OBJECTS, WorldConfig
 
-MAX_PUSH_M = 0.3  # the push region is 34 x 38 cm
-
 
 def object_range(text: str) -> tuple[int, int]:
     """"3" or "2-4" to (min, max) objects per episode."""
@@ -19,15 +17,6 @@ def object_range(text: str) -> tuple[int, int]:
         return (int(lo), int(hi or lo))
     except ValueError:
         raise ConfigError(f"objects must be N or A-B (e.g. 3 or 2-4), got {text!r}") from None
-
-
-def length_range(text: str) -> tuple[float, float]:
-    """"0.04-0.15" (metres) to (min, max) push length."""
-    try:
-        lo, _, hi = text.partition("-")
-        return (float(lo), float(hi or lo))
-    except ValueError:
-        raise ConfigError(f"push_length must be A-B in metres (e.g. 0.04-0.15), got {text!r}") from None
 
 
 @dataclass(frozen=True)
@@ -39,8 +28,6 @@ class CollectConfig:
     episodes: episode files to write
     pushes: executed pushes per episode; rejected draws are logged and redrawn (the paper: 90 blocks, 60 YCB)
     seed: run seed; episode i's seed derives from it and i, so content never depends on workers or resume
-    push_length: A-B metres, the random pushes' length drawn uniformly (control/policy.py); a push starts
-        1.5-3 cm short of the object it aims at, so the shortest pushes barely reach it
     """
 
     world: WorldConfig = WorldConfig(cameras=("top",))
@@ -48,7 +35,6 @@ class CollectConfig:
     episodes: int = 10
     pushes: int = 25
     seed: int = 0
-    push_length: tuple[float, float] = field(default=(0.04, 0.15), metadata=option(parse=length_range, show="0.04-0.15", metavar="A-B"))
 
     def __post_init__(self) -> None:
         lo, hi = tuple(self.objects)
@@ -58,10 +44,6 @@ class CollectConfig:
         integer("episodes", self.episodes, 1, 1_000_000)
         integer("pushes", self.pushes, 1, 10_000)
         integer("seed", self.seed, 0)
-        shortest, longest = (float(v) for v in self.push_length)
-        if not 0.0 < shortest <= longest <= MAX_PUSH_M:
-            raise ConfigError(f"push_length must be A-B metres with 0 < A <= B <= {MAX_PUSH_M}, got {shortest}-{longest}")
-        set_field(self, "push_length", (shortest, longest))
         if self.world.objects != hi:
             set_field(self, "world", dataclasses.replace(self.world, objects=hi))
 

@@ -129,7 +129,7 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
             "push_camera": push_camera,
             "image_size": config.world.image_size,
         } | world_metadata(world)
-        policy = RandomPushPolicy(min_length=config.push_length[0], max_length=config.push_length[1])
+        policy = RandomPushPolicy()
         rng = np.random.default_rng([seed, 2])
         joint_names = list(world.arm_joints)
         t0 = world.time

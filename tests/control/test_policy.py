@@ -36,14 +36,3 @@ def test_policy_is_seeded(three_blocks):
     poses = world.object_poses()
     a = [RandomPushPolicy().sample(np.random.default_rng(3), world.objects, poses) for _ in range(2)]
     assert np.array_equal(a[0].start, a[1].start) and np.array_equal(a[0].end, a[1].end)
-
-
-def test_the_shortest_pushes_of_a_range_reach_an_object_or_stop_just_short_of_it(three_blocks):
-    """--push-length 0.015-0.15: pushes as short as 1.5 cm, so that a dataset shows the small moves and
-    near misses that the last centimetres of a plan are made of."""
-    world, _ = three_blocks
-    policy, rng = RandomPushPolicy(min_length=0.015, max_length=0.15), np.random.default_rng(1)
-    poses = world.object_poses()
-    lengths = np.array([policy.sample(rng, world.objects, poses).length for _ in range(300)])
-    assert lengths.min() >= 0.0075 and lengths.max() <= 0.15 + 1e-9
-    assert (lengths < 0.04).mean() > 0.1  # the default range's shortest push is 4 cm
