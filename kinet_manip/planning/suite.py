@@ -148,6 +148,24 @@ def plot(rows: list[dict], out_png: Path) -> Path:
     return save_png(fig, out_png)
 
 
+def finished_row(out: Path, c: Condition, seeds: tuple[int, ...]) -> dict | None:
+    """Condition c's row from the runs `out` holds (each seed's summary.json), planning nothing; None
+    unless every seed has one. The model is the one the runs used; it fits if it is c's shipped model."""
+    from kinet_manip.export import shipped_for
+    from kinet_manip.planning.run import SUMMARY
+
+    summaries = [out / c.name / f"seed{seed}" / SUMMARY for seed in seeds]
+    if not all(f.is_file() for f in summaries):
+        return None
+    runs = [json.loads(f.read_text()) for f in summaries]
+    used = Path(runs[0]["config"]["checkpoint"]).name
+    try:
+        path, fits = shipped_for(*c.model_kind())
+    except CheckpointError:
+        return condition_row(c.name, c.label, runs, used, False)
+    return condition_row(c.name, c.label, runs, used, fits and path.name == used)
+
+
 def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_root: Path | None, seeds: tuple[int, ...] = SEEDS,
               episodes: int = EPISODES, candidates: int | None = None, steps: int | None = None, report=print,
               plan: bool = True) -> dict:
@@ -163,17 +181,11 @@ def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_
     rows, skipped = [], {}
     for c in (c for c in CONDITIONS if c.name in names):
         if not plan:
-            summaries = [out / c.name / f"seed{seed}" / "summary.json" for seed in seeds]
-            if not all(f.is_file() for f in summaries):
+            row = finished_row(out, c, seeds)
+            if row is None:
                 skipped[c.name] = f"not planned in {out} for every seed"
-                continue
-            runs = [json.loads(f.read_text()) for f in summaries]
-            used = Path(runs[0]["config"]["checkpoint"]).name
-            try:
-                path, fits = shipped_for(*c.model_kind())
-            except CheckpointError:
-                path, fits = None, False
-            rows.append(condition_row(c.name, c.label, runs, used, fits and path is not None and path.name == used))
+            else:
+                rows.append(row)
             continue
         if c.world.get("arena") == "ycb" and ycb_root is None:
             skipped[c.name] = "no YCB root (--ycb-root or $KINET_YCB_ROOT)"

@@ -10,7 +10,7 @@ import torch
 from kinet_manip.export import SHIPPED
 from kinet_manip.learn.inference import load_model
 from kinet_manip.model.graph import Graph
-from kinet_manip.planning.free_space import FreeSpace
+from kinet_manip.planning.free_space import MARGIN_M, FreeSpace
 from kinet_manip.planning.scoring import GraphScorer, match, pairs
 from kinet_manip.sim.config import WorldConfig
 
@@ -104,7 +104,7 @@ def _free_push_near_an_object(image, free, rng):
 
 def test_a_touched_start_is_refused_until_the_image_around_it_changes(scene):
     image, _, template = scene
-    free = FreeSpace(template.table.astype(np.uint8), template.camera, template.half - 0.01)  # a fresh memory
+    free = FreeSpace(template.table.astype(np.uint8), template.camera, template.half - MARGIN_M)  # a fresh memory
     push = _free_push_near_an_object(image, free, np.random.default_rng(0))
     far = push + np.array([0.0, 30.0, 0.0, 30.0]) if push[1] < 32 else push - np.array([0.0, 30.0, 0.0, 30.0])
     nudged = push + np.array([0.5, 0.5, 0.5, 0.5])  # the same spot, half a pixel off
