@@ -11,6 +11,7 @@ from kinet_manip.settings import integer, number, one_of, option, set_field, to_
 from kinet_manip.sim.config import CAMERAS
 
 DEVICES = ("cpu", "cuda", "auto")
+PRECISIONS = ("auto", "float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,10 @@ class TrainConfig:
     clip_image: gradient-norm limit of the image part (f_kp, f_rec). The two
         parts are clipped apart because their typical norms differ by orders of magnitude
     clip_graph: gradient-norm limit of the graph part (node encoder, IN), a guard against single bad steps
+    precision: the arithmetic of the image part (f_kp, f_rec) in training steps; the graph, the IN and
+        validation always run in float32. auto: bfloat16 for KINet where the processor has it natively
+        (AVX512-BF16 or AMX on CPU, compute capability 8 on CUDA), float32 elsewhere and for the
+        baselines. A run folder records what auto chose
 
     best.pt is the validation with the lowest L_rec (images only; for a baseline, which trains on object
     ground truth, the lowest object position error): learn.evaluate.selection_score says why.
@@ -59,6 +64,7 @@ class TrainConfig:
     time_limit_min: float | None = field(default=None, metadata=option(flag="--time-limit", metavar="MIN", show="no limit"))
     clip_image: float | None = field(default=None, metadata=option(show="unclipped"))
     clip_graph: float | None = 100.0
+    precision: str = field(default="auto", metadata=option(choices=PRECISIONS))
 
     def __post_init__(self) -> None:
         set_field(self, "data", Path(self.data))
@@ -74,6 +80,7 @@ class TrainConfig:
             integer("max_steps", self.max_steps, 1)
         number("lr", self.lr, above=0, below=1)
         one_of("device", self.device, DEVICES)
+        one_of("precision", self.precision, PRECISIONS)
         number("val_fraction", self.val_fraction, 0, below=1)
         integer("seed", self.seed, 0)
         one_of("camera", self.camera, CAMERAS, CameraError)

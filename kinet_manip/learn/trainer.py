@@ -59,6 +59,19 @@ def resolve_device(name: str, local_rank: int = 0) -> torch.device:
     return torch.device(name)
 
 
+def resolve_precision(precision: str, device: torch.device, baseline: bool) -> str:
+    """TrainConfig.precision's "auto" made concrete for this device and model (its docstring says how)."""
+    if precision != "auto":
+        return precision
+    if baseline:
+        return "float32"
+    if device.type == "cuda":
+        native = torch.cuda.get_device_capability(device)[0] >= 8
+    else:
+        native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    return "bfloat16" if native else "float32"
+
+
 def split_episodes(files: list[Path], val_fraction: float, seed: int) -> tuple[list[Path], list[Path]]:
     """Held-out episodes chosen by seed; at least one on each side when there are two or more."""
     files = sorted(files)
@@ -143,7 +156,9 @@ class Trainer:
         checkpoint = None
         if resume:
             checkpoint = load_checkpoint(out / LAST)
-            saved = checkpoint["config"]
+            saved = {"precision": "float32", **checkpoint["config"]}  # runs from before the option trained in float32
+            if config.precision == "auto":
+                config = replace(config, precision=saved["precision"])
             if saved["model"]["image_size"] != width:
                 raise CheckpointError(
                     f"{out / LAST}: trained on {saved['model']['image_size']} px frames, --data {config.data} has {width} px"
@@ -156,9 +171,10 @@ class Trainer:
                 raise CheckpointError(f"--resume: the episodes in {config.data} are not the ones {out / LAST} was trained on")
         else:
             config = replace(config, model=replace(config.model, image_size=width))
+        self.device = resolve_device(config.device, self.dist.local_rank)
+        config = replace(config, precision=resolve_precision(config.precision, self.device, baseline))
         self.config = config
         self.out = out
-        self.device = resolve_device(config.device, self.dist.local_rank)
         torch.manual_seed(config.seed)
         self.model = build_model(config.model).to(self.device)
         self.step_module = distributed.wrap(self.model, self.dist, self.device)
@@ -283,7 +299,8 @@ class Trainer:
         self.model.train()
         if self.dist.active:  # each process's edge samples from (seed, step, rank): exact on resume
             torch.manual_seed(self.config.seed * 1_000_003 + self.state.step * 1_009 + self.dist.rank)
-        losses, extras = self.step_module(batch)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bfloat16"):
+            losses, extras = self.step_module(batch)
         self.optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
         norms = {}

@@ -23,9 +23,11 @@ from torch import nn
 
 
 def conv_block(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
-    """3x3 conv, instance norm, ReLU; replicate padding, so the border looks like the table next to it."""
+    """3x3 conv, instance norm, ReLU; replicate padding, so the border looks like the table next to it.
+    The instance norm is GroupNorm with one group per channel: the same function and parameters as
+    InstanceNorm2d(affine=True), on a CPU kernel that costs about half as much per step."""
     return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, padding_mode="replicate"),
-                         nn.InstanceNorm2d(c_out, affine=True), nn.ReLU())
+                         nn.GroupNorm(c_out, c_out), nn.ReLU())
 
 
 def downsampling(image_size: int, map_size: int) -> int:
@@ -80,11 +82,12 @@ class Keypoints:
     spread: torch.Tensor  # (B, K)
 
     def pooled(self) -> torch.Tensor:
-        """(B, K, C): Phi averaged under each keypoint's heatmap (the node's visual part)."""
-        return torch.einsum("bkhw,bchw->bkc", self.heatmaps, self.features)
+        """(B, K, C): Phi averaged under each keypoint's heatmap (the node's visual part), in the
+        heatmaps' precision (float32: the spatial softmax runs in it under autocast too)."""
+        return torch.einsum("bkhw,bchw->bkc", self.heatmaps, self.features.to(self.heatmaps.dtype))
 
-    def __getitem__(self, index: slice) -> Keypoints:
-        """The keypoints of a slice of the batch."""
+    def __getitem__(self, index: slice | torch.Tensor) -> Keypoints:
+        """The keypoints of a slice of the batch, or of the samples an index tensor names."""
         return Keypoints(self.xy[index], self.heatmaps[index], self.features[index], self.spread[index])
 
     def expand(self, n: int) -> Keypoints:

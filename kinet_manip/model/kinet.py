@@ -28,6 +28,19 @@ from kinet_manip.model.reconstruction import Decoder, carry, transport
 LOSS_NAMES = ("total", "rec", "spread", "cover", "fwd", "rollout", "infer", "ctr")
 
 
+def distinct_frames(It: torch.Tensor, It1: torch.Tensor, successor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The frames of [It; It1] (2B, 3, H, W) with each repeated one kept once, and where each of the 2B
+    comes from in them (2B,). A batch of runs of consecutive pushes holds each inner frame twice: I_t+1
+    of sample i is I_t of its successor (`successor`, losses.successors), when their pixels agree."""
+    b = len(It)
+    source = torch.arange(2 * b, device=It.device)
+    has = (successor >= 0).nonzero().squeeze(1)
+    same = (It1[has] == It[successor[has]]).flatten(1).all(dim=1)
+    source[b + has[same]] = successor[has[same]]
+    kept, index = torch.unique(source, return_inverse=True)
+    return torch.cat([It, It1])[kept], index
+
+
 @dataclass
 class Output:
     losses: dict[str, torch.Tensor]
@@ -106,25 +119,32 @@ class KINet(nn.Module):
         b = It.shape[0]
         episode = torch.arange(b, device=It.device) if episode is None else episode.to(It.device).long()
         t = torch.zeros(b, dtype=torch.long, device=It.device) if t is None else t.to(It.device).long()
-        both = self.detect(torch.cat([It, It1], dim=0))
+        successor = losses.successors(episode, t)
+        frames, index = distinct_frames(It, It1, successor)
+        both = self.detect(frames)[index]  # each frame detected once, f_kp's cost in a batch of runs
         kpt, kpt1 = both[:b], both[b:]
         rendered = self.draw(kpt, kpt1)
-        graph = self.graph(kpt)
-        prediction = self.dynamics(graph, u)
         zero = It.new_zeros(())
-        if c.contrastive:
-            positive, allowed = losses.candidates(episode, t, c.negatives)
-            ctr = losses.contrastive(prediction.nodes_next, self.graph(both).nodes, positive, allowed, c.temperature)
         parts = {
             "rec": losses.reconstruction(It1, rendered),
             "spread": losses.spread(both.spread, c.sigma),
             "cover": (losses.cover(losses.change_map(It, It1, c.map_cells), torch.cat([kpt.xy, kpt1.xy], dim=1), c.image_size)
                       if c.w_cover else zero),
-            "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
-            "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), losses.successors(episode, t)),
-            "infer": prediction.kl,
-            "ctr": ctr if c.contrastive else zero,
         }
+        # The graph in float32 whatever precision the image part ran in (the trainer's --precision):
+        # keypoint moves of a tenth of a pixel are what L_fwd and the planner's scores are made of.
+        with torch.autocast(It.device.type, enabled=False):
+            graph = self.graph(kpt)
+            prediction = self.dynamics(graph, u)
+            if c.contrastive:
+                positive, allowed = losses.candidates(episode, t, c.negatives)
+                ctr = losses.contrastive(prediction.nodes_next, self.graph(both).nodes, positive, allowed, c.temperature)
+            parts.update({
+                "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
+                "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), successor),
+                "infer": prediction.kl,
+                "ctr": ctr if c.contrastive else zero,
+            })
         weights = {"rec": c.w_rec, "spread": c.w_spread, "cover": c.w_cover, "fwd": c.w_fwd, "rollout": c.w_rollout, "infer": c.w_infer, "ctr": c.w_ctr}
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()
@@ -153,9 +173,13 @@ class KINet(nn.Module):
         out = self(batch["It"], batch["It1"], batch["u"], batch.get("episode"), batch.get("t"))
         return out.losses, {"kp_forward_px": float(out.kp_error_px)}
 
-    def autoencoder_step(self, source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """The keypoint autoencoder alone (f_kp on both frames, the bottleneck, the decoder): the cost
-        reference of bench/train_throughput.py."""
+    def autoencoder_step(self, source: torch.Tensor, target: torch.Tensor, episode: torch.Tensor | None = None,
+                         t: torch.Tensor | None = None) -> torch.Tensor:
+        """The keypoint autoencoder alone (f_kp on each distinct frame, the bottleneck, the decoder): the
+        cost reference of bench/train_throughput.py. episode and t as in forward."""
         b = source.shape[0]
-        both = self.detect(torch.cat([source, target], dim=0))
+        successor = (losses.successors(episode.long(), t.long()) if episode is not None and t is not None
+                     else torch.full((b,), -1, dtype=torch.long))
+        frames, index = distinct_frames(source, target, successor.to(source.device))
+        both = self.detect(frames)[index]
         return losses.reconstruction(target, self.draw(both[:b], both[b:]))

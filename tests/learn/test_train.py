@@ -125,6 +125,24 @@ def test_best_pt_is_the_validation_with_the_lowest_image_loss(data, tmp_path, mo
     assert load_checkpoint(run / "best.pt")["step"] == val_steps[1]
 
 
+def test_auto_precision_is_recorded_and_a_run_from_before_the_option_resumes_in_float32(data, tmp_path):
+    native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    cpu = torch.device("cpu")
+    assert trainer_module.resolve_precision("auto", cpu, baseline=False) == ("bfloat16" if native else "float32")
+    assert trainer_module.resolve_precision("auto", cpu, baseline=True) == "float32"
+    assert trainer_module.resolve_precision("bfloat16", cpu, baseline=True) == "bfloat16"
+    run = tmp_path / "old"
+    trainer = Trainer(config(data, run, max_steps=2))
+    trainer.run()
+    assert json.loads((run / "config.json").read_text())["train"]["precision"] == trainer.config.precision != "auto"
+    saved = torch.load(run / LAST, weights_only=True)
+    del saved["config"]["precision"]  # as a run of the code before --precision wrote it
+    torch.save(saved, run / LAST)
+    assert Trainer(config(data, run, max_steps=4), resume=True).config.precision == "float32"
+    with pytest.raises(CheckpointError, match="precision: 'float32' in the checkpoint, 'bfloat16' now"):
+        Trainer(config(data, run, max_steps=4, precision="bfloat16"), resume=True)
+
+
 def test_a_checkpoint_of_an_earlier_detector_is_refused_by_name(data, tmp_path):
     from kinet_manip.learn.inference import load_model
 

@@ -1,4 +1,5 @@
-"""KINet's parts: where each loss's gradients go, the bottleneck, the KL, the deterministic variant, equivariance, learning."""
+"""KINet's parts: where each loss's gradients go, the bottleneck, the KL, the deterministic variant, equivariance, learning,
+frames shared by consecutive pushes, mixed precision."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import torch
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.kinet import KINet
-from kinet_manip.model import losses
-from kinet_manip.model.keypoints import cell_centres, gaussian_maps, moments
+from kinet_manip.model import kinet, losses
+from kinet_manip.model.keypoints import cell_centres, conv_block, gaussian_maps, moments
 from kinet_manip.model.reconstruction import carry, transport
 
 B, K, S = 4, 5, 32
@@ -242,3 +243,64 @@ def test_the_rollout_loss_feeds_predictions_back_along_an_episode():
         expected = (losses.forward_error(second, target[1:3]) + losses.forward_error(third, target[2:3])) / 2
         assert float(out.losses["rollout"]) == pytest.approx(float(expected), rel=1e-5)
         assert float(model(It, It1, u).losses["rollout"]) == 0.0  # no episode ids: no successors
+
+
+def runs_batch(seed: int = 2):
+    """Two runs of two consecutive pushes: I_t+1 of samples 0 and 2 is I_t of samples 1 and 3."""
+    g = torch.Generator().manual_seed(seed)
+    frames = torch.rand(2, 3, 3, S, S, generator=g)  # (run, frame of the run, ...)
+    It = torch.cat([frames[0, :2], frames[1, :2]])
+    It1 = torch.cat([frames[0, 1:], frames[1, 1:]])
+    return It, It1, torch.rand(B, 4, generator=g) * 2 - 1, torch.tensor([3, 3, 8, 8]), torch.tensor([0, 1, 4, 5])
+
+
+def test_a_frame_two_transitions_share_is_detected_once_with_the_same_losses_and_gradients(monkeypatch):
+    It, It1, u, episode, t = runs_batch()
+    frames, index = kinet.distinct_frames(It, It1, losses.successors(episode, t))
+    assert len(frames) == 6 and torch.equal(frames[index], torch.cat([It, It1]))
+
+    def run() -> tuple[dict[str, float], list[torch.Tensor]]:
+        model = small()
+        torch.manual_seed(5)  # the edge samples
+        out = model(It, It1, u, episode, t)
+        out.losses["total"].backward()
+        return {k: float(v.detach()) for k, v in out.losses.items()}, [p.grad for p in model.parameters()]
+
+    shared, shared_grads = run()
+    monkeypatch.setattr(kinet, "distinct_frames", lambda a, b, successor: (torch.cat([a, b]), torch.arange(2 * len(a))))
+    every, every_grads = run()
+    assert shared == pytest.approx(every, rel=1e-6)
+    scale = max(float(g.abs().max()) for g in every_grads)  # a conv bias before a norm has only rounding noise
+    for a, b in zip(shared_grads, every_grads):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-5 * scale)
+
+
+def test_a_successor_whose_pixels_differ_keeps_its_own_frame():
+    It, It1, u, episode, t = runs_batch()
+    It = It.clone()
+    It[1, 0, 0, 0] += 0.5  # sample 1's start is no longer sample 0's end
+    frames, index = kinet.distinct_frames(It, It1, losses.successors(episode, t))
+    assert len(frames) == 7 and torch.equal(frames[index], torch.cat([It, It1]))
+
+
+def test_the_encoders_norm_is_instance_norm():
+    block = conv_block(3, 8)
+    reference = torch.nn.InstanceNorm2d(8, affine=True)
+    reference.load_state_dict(block[1].state_dict())  # the same parameters under the same names
+    with torch.no_grad():
+        reference.weight.uniform_(0.5, 2.0), reference.bias.uniform_(-1, 1)
+        block[1].load_state_dict(reference.state_dict())
+        x = block[0](torch.rand(2, 3, 16, 16))
+        assert torch.allclose(block[1](x), reference(x), atol=1e-5)
+
+
+def test_under_bfloat16_autocast_the_images_run_in_bfloat16_and_the_graph_in_float32():
+    model = small()
+    It, It1, u, episode, t = runs_batch()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model(It, It1, u, episode, t)
+    assert out.rendered.dtype == torch.bfloat16 and out.kpt.features.dtype == torch.bfloat16
+    assert out.kpt.xy.dtype == torch.float32 and out.prediction.xy_next.dtype == torch.float32
+    assert all(v.dtype == torch.float32 for v in out.losses.values())
+    full = small()(It, It1, u, episode, t)
+    assert float(out.losses["rec"].detach()) == pytest.approx(float(full.losses["rec"].detach()), rel=0.05)
