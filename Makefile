@@ -11,7 +11,7 @@ ROBOSUITE ?= robosuite==1.5.2
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test test-fast bench install clean
+.PHONY: demo model test test-fast bench install clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ install: $(VENV)/.installed
 
 demo: $(VENV)/.installed
 	$(PY) -m kinet_manip.demo
+
+# A blocks model from nothing: the shipped model's data, KINet trained for 4 minutes, exported.
+model: $(VENV)/.installed
+	$(PY) -m kinet_manip.recipe
 
 # One worker per core; a module's tests stay on one worker, so its shared fixtures are built once.
 PYTEST_WORKERS ?= auto
@@ -42,4 +46,4 @@ bench: $(VENV)/.installed
 	$(PY) bench/loader_throughput.py
 
 clean:
-	rm -rf $(VENV) logs/demo-* logs/collect
+	rm -rf $(VENV) logs/demo-* logs/model-* logs/collect
