@@ -272,12 +272,13 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     """torchrun with 2 CPU processes (gloo) and batch 4 follows a single process with batch 4: every
     step's losses within 1e-4; stopped after 3 steps and resumed to 5, it repeats its uninterrupted
     run exactly. kinet-deterministic with w_ctr 0 and w_rollout 0: no edge sampling, and neither
-    InfoNCE nor L_rollout, whose negatives and successors come from each process's share."""
+    InfoNCE nor L_rollout, whose negatives and successors come from each process's share. In float32:
+    bfloat16's rounding depends on how the batch is split (4e-4 relative at step 2)."""
     import subprocess
     import sys
 
     common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--w-rollout", "0", "--max-steps", "5", "--batch-size", "4", "--window", "2",
-              "--val-fraction", "0.34", "--threads", "1", "--checkpoint-every", "2"]
+              "--val-fraction", "0.34", "--threads", "1", "--checkpoint-every", "2", "--precision", "float32"]
     assert train_main([*common, "--out", str(tmp_path / "one")]) == 0  # the single process, in this one
     env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "kinet_manip.train"]
