@@ -42,6 +42,9 @@ import torch
 
 HERE = Path(__file__).resolve()
 ROOT = HERE.parent.parent
+# Written out, not imported: `--serve` runs this file against older packages, which may lack them.
+KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
+PRECISIONS = ("auto", "float32", "bfloat16")
 
 # Operator name fragments per category of the profile, first match wins.
 CATEGORIES = (
@@ -226,7 +229,7 @@ class Child:
 
 
 def extract(revision: str, into: Path) -> Path:
-    """The package and bench/ of `revision` in a folder of their own (git archive)."""
+    """The package (kinet_manip/) of `revision` in a folder of its own (git archive)."""
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", revision, "kinet_manip"], capture_output=True, check=False)
     if archive.returncode != 0:
         raise SystemExit(f"--against {revision}: {archive.stderr.decode().strip()}")
@@ -249,8 +252,8 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--keypoints", type=int, default=10, help="10, the shipped models'")
-    p.add_argument("--model", default="kinet", choices=("kinet", "kinet-deterministic", "kinet-no-ctr"))
-    p.add_argument("--precision", default="auto", choices=("auto", "float32", "bfloat16"),
+    p.add_argument("--model", default="kinet", choices=KINET_MODELS)
+    p.add_argument("--precision", default="auto", choices=PRECISIONS,
                    help="the image part's arithmetic, as train --precision (versions without that option: float32)")
     p.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -261,8 +264,8 @@ def main() -> None:
         children = [Child("this tree", ROOT, args, args.precision)]
         for spec in args.against:
             rev, _, precision = spec.partition("@")
-            if precision not in ("", "auto", "float32", "bfloat16"):
-                raise SystemExit(f"--against {spec}: the precision after @ must be auto, float32 or bfloat16")
+            if precision and precision not in PRECISIONS:
+                raise SystemExit(f"--against {spec}: the precision after @ must be one of {', '.join(PRECISIONS)}")
             tree = ROOT if rev == "." else extract(rev, Path(tmp))
             children.append(Child("this tree" if rev == "." else rev, tree, args, precision or args.precision))
         dtypes = {"float32": torch.float32, "bfloat16": torch.bfloat16}

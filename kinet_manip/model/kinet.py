@@ -41,6 +41,15 @@ def distinct_frames(It: torch.Tensor, It1: torch.Tensor, successor: torch.Tensor
     return torch.cat([It, It1])[kept], index
 
 
+def _transition_ids(b: int, device: torch.device, episode: torch.Tensor | None,
+                    t: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each sample's episode and push index as long tensors on `device`; None: every sample its own
+    episode at t = 0 (no successors, no shared frames)."""
+    episode = torch.arange(b, device=device) if episode is None else episode.to(device).long()
+    t = torch.zeros(b, dtype=torch.long, device=device) if t is None else t.to(device).long()
+    return episode, t
+
+
 @dataclass
 class Output:
     losses: dict[str, torch.Tensor]
@@ -76,6 +85,12 @@ class KINet(nn.Module):
     def graph(self, kp: Keypoints) -> Graph:
         """G from detected keypoints, cut off from the detector's gradients."""
         return self.node_encoder(kp.xy.detach(), kp.pooled().detach())
+
+    def detect_transitions(self, It: torch.Tensor, It1: torch.Tensor, successor: torch.Tensor) -> Keypoints:
+        """f_kp of [It; It1] (2B), each frame detected once (distinct_frames): in a batch of runs of
+        consecutive pushes, 40 frames of 64 instead of all 64."""
+        frames, index = distinct_frames(It, It1, successor)
+        return self.detect(frames)[index]
 
     def encode(self, images: torch.Tensor) -> Graph:
         return self.graph(self.detect(images))
@@ -117,11 +132,9 @@ class KINet(nn.Module):
         back along the transitions of one episode that follow each other in the batch."""
         c = self.config
         b = It.shape[0]
-        episode = torch.arange(b, device=It.device) if episode is None else episode.to(It.device).long()
-        t = torch.zeros(b, dtype=torch.long, device=It.device) if t is None else t.to(It.device).long()
+        episode, t = _transition_ids(b, It.device, episode, t)
         successor = losses.successors(episode, t)
-        frames, index = distinct_frames(It, It1, successor)
-        both = self.detect(frames)[index]  # each frame detected once, f_kp's cost in a batch of runs
+        both = self.detect_transitions(It, It1, successor)
         kpt, kpt1 = both[:b], both[b:]
         rendered = self.draw(kpt, kpt1)
         zero = It.new_zeros(())
@@ -178,8 +191,6 @@ class KINet(nn.Module):
         """The keypoint autoencoder alone (f_kp on each distinct frame, the bottleneck, the decoder): the
         cost reference of bench/train_throughput.py. episode and t as in forward."""
         b = source.shape[0]
-        successor = (losses.successors(episode.long(), t.long()) if episode is not None and t is not None
-                     else torch.full((b,), -1, dtype=torch.long))
-        frames, index = distinct_frames(source, target, successor.to(source.device))
-        both = self.detect(frames)[index]
+        episode, t = _transition_ids(b, source.device, episode, t)
+        both = self.detect_transitions(source, target, losses.successors(episode, t))
         return losses.reconstruction(target, self.draw(both[:b], both[b:]))
