@@ -10,6 +10,7 @@ error), metrics.jsonl (every step's losses, and every epoch's validation), confi
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shlex
 import sys
@@ -23,9 +24,9 @@ from kinet_manip.settings import add_options, chosen, flags
 
 PROG = "python -m kinet_manip.train"
 RUN = ("epochs", "max_steps", "batch_size", "window", "lr", "device", "seed", "camera", "val_fraction", "checkpoint_every",
-       "time_limit_min", "clip_image", "clip_graph", "precision")
+       "time_limit_min", "clip_image", "clip_graph", "precision", "init")
 SHARED = ("model", "sigma", "w_rec", "w_fwd")
-OWN = {KINetConfig: ("keypoints", "feature_channels", "map_size", "negatives", "w_spread", "w_cover", "w_rollout", "w_infer", "w_ctr",
+OWN = {KINetConfig: ("keypoints", "feature_channels", "map_size", "decoder", "negatives", "w_spread", "w_cover", "w_rollout", "w_infer", "w_ctr",
                      "temperature"),
        BaselineConfig: ("w_feature", "w_inverse", "crop_px")}
 OPTIONS = flags(TrainConfig, ("data", "out", *RUN)) | flags(ModelConfig, SHARED) | flags(KINetConfig, OWN[KINetConfig]) \
@@ -53,13 +54,22 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 def build(args: argparse.Namespace) -> TrainConfig:
-    """The validated config; a setting of the other model family, given on the command line, is refused."""
+    """The validated config; a setting of the other model family, given on the command line, is refused.
+    With --init, the model's architecture is the init model's where the command line does not set it."""
+    given = getattr(args, "given", ())
+    adopted = {}
+    if args.init is not None and not args.resume:
+        from kinet_manip.learn.trainer import architecture
+
+        adopted = {k: v for k, v in architecture(args.init).items() if k not in given}
+        args.model = adopted.get("model", args.model)
     kind = config_class(args.model)
     other = next(k for k in OWN if k is not kind)
-    stray = [n for n in OWN[other] if n in getattr(args, "given", ())]
+    stray = [n for n in OWN[other] if n in given]
     if stray:
         raise ConfigError(f"{stray[0]} is a setting of {'KINet' if other is KINetConfig else 'the baselines'}, not of --model {args.model}")
-    model = kind(**chosen(args, (*SHARED, *OWN[kind])))
+    fields = {f.name for f in dataclasses.fields(kind)} - {"image_size"}  # the image size comes from the data
+    model = kind(**{**chosen(args, (*SHARED, *OWN[kind])), **{k: v for k, v in adopted.items() if k in fields}})
     return TrainConfig(data=args.data, out=args.out, model=model, **chosen(args, RUN))
 
 

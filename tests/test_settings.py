@@ -86,6 +86,8 @@ def test_each_model_family_has_its_own_config_and_old_checkpoints_load_as_theirs
     assert ModelConfig.from_json(recorded) == KINetConfig()
     del recorded["w_cover"]  # recorded before the cover term existed: trained without it
     assert ModelConfig.from_json(recorded) == KINetConfig(w_cover=0.0)
+    del recorded["decoder"]  # recorded before the pixel-shuffle decoder: drawn by upsampling
+    assert ModelConfig.from_json(recorded) == KINetConfig(w_cover=0.0, decoder="upsample")
     baseline = {**BaselineConfig(model="forwinv").to_json(), "keypoints": 6, "negatives": "episode"}
     assert ModelConfig.from_json(baseline) == BaselineConfig(model="forwinv")
     with pytest.raises(ConfigError, match="w_competition belong to an earlier keypoint detector"):

@@ -38,6 +38,10 @@ class TrainConfig:
     clip_image: gradient-norm limit of the image part (f_kp, f_rec). The two
         parts are clipped apart because their typical norms differ by orders of magnitude
     clip_graph: gradient-norm limit of the graph part (node encoder, IN), a guard against single bad steps
+    init: a checkpoint, exported model or run folder whose weights the model starts from instead of
+        random ones (all of them: detector, decoder, graph); the optimizer and the schedule start
+        fresh. Its model must have this run's architecture (model, keypoints, channels, map, decoder,
+        graph widths); the loss weights may differ
     precision: the arithmetic of the image part (f_kp, f_rec) in training steps; the graph, the IN and
         validation always run in float32. auto: bfloat16 for KINet where the processor has it natively
         (AVX512-BF16 or AMX on CPU, compute capability 8 on CUDA), float32 elsewhere and for the
@@ -65,10 +69,13 @@ class TrainConfig:
     clip_image: float | None = field(default=None, metadata=option(show="unclipped"))
     clip_graph: float | None = 100.0
     precision: str = field(default="auto", metadata=option(choices=PRECISIONS))
+    init: Path | None = field(default=None, metadata=option(parse=Path, metavar="CHECKPOINT", show="random weights"))
 
     def __post_init__(self) -> None:
         set_field(self, "data", Path(self.data))
         set_field(self, "out", Path(self.out))
+        if self.init is not None:
+            set_field(self, "init", Path(self.init))
         for name in ("clip_image", "clip_graph", "time_limit_min"):
             if getattr(self, name) is not None:
                 number(name, getattr(self, name), above=0)

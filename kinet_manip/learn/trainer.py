@@ -36,7 +36,9 @@ from kinet_manip.learn.checkpoint import (
 )
 from kinet_manip.learn import distributed
 from kinet_manip.learn.evaluate import evaluate_model, selection_score
+from kinet_manip.learn.inference import load_any
 from kinet_manip.model.baselines import BASELINES
+from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.registry import build_model
 
 LAST = "last.pt"
@@ -99,6 +101,29 @@ def epoch_order(lengths: list[int], seed: int, epoch: int, batch_size: int, wind
     order = torch.randperm(len(runs), generator=g).tolist()
     per_batch = batch_size // window
     return [[i for r in order[b : b + per_batch] for i in runs[r]] for b in range(0, len(order) - per_batch + 1, per_batch)]
+
+
+# The model settings that shape its parameters: an --init checkpoint must agree on these.
+ARCHITECTURE = ("model", "image_size", "keypoints", "feature_channels", "map_size", "decoder", "node_dim", "hidden", "channels",
+                "crop_px")
+
+
+def architecture(path: Path) -> dict:
+    """The ARCHITECTURE settings of the model in checkpoint `path`: what `--init` adopts unless told."""
+    found = load_any(path)[0].config.to_json()
+    return {k: found[k] for k in ARCHITECTURE if k in found}
+
+
+def initial_weights(path: Path, model: ModelConfig) -> dict[str, torch.Tensor]:
+    """The state dict of the model in checkpoint `path` (a .pt file or a run folder), for a run whose model
+    is `model`; CheckpointError names each architecture setting on which the two differ."""
+    trained, _ = load_any(path)
+    wanted, found = model.to_json(), trained.config.to_json()
+    diffs = [f"{k} {found.get(k)!r} there, {wanted[k]!r} in this run" for k in ARCHITECTURE
+             if k in wanted and config_differences({k: found.get(k)}, {k: wanted[k]})]
+    if diffs:
+        raise CheckpointError(f"--init {path}: a model of another architecture: {'; '.join(diffs)}")
+    return trained.state_dict()
 
 
 def _step_of(line: str) -> float:
@@ -181,6 +206,8 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lr_factor(config))
         self.state = RunState()
+        if checkpoint is None and config.init is not None:
+            self.model.load_state_dict(initial_weights(config.init, config.model))
         if checkpoint is not None:
             self.model.load_state_dict(checkpoint["model"])
             self.optimizer.load_state_dict(checkpoint["optimizer"])

@@ -17,11 +17,12 @@ KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
 BASELINE_MODELS = ("forw", "forwinv", "in", "visin")
 MODELS = KINET_MODELS + BASELINE_MODELS
 NEGATIVES = ("episode", "others", "both")
+DECODERS = ("subpixel", "upsample")
 # Removed options, each with the value under which a checkpoint trained with it is this version's
 # model: the bottleneck drew consecutive frames, and no repulsion acted on the keypoints.
 RETIRED = {"pairs": "consecutive", "w_separation": 0.0}
 # Options added since, each with the value that a checkpoint recorded before it existed was trained with.
-ADDED = {"w_cover": 0.0}
+ADDED = {"w_cover": 0.0, "decoder": "upsample"}
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,9 @@ class KINetConfig(ModelConfig):
     feature_channels: channels C of Transporter's feature map. 32 channels at 16 x 16 for 64 px frames:
         a 32 x 32 map with 16 channels put fewer keypoints on the objects
     map_size: side of the feature map in cells: the image side over 2, 4 or 8
+    decoder: how f_rec reaches full resolution: subpixel (its last conv runs at half resolution and
+        draws each pixel's 2 x 2 block, a pixel shuffle; a training step 1.4x faster, keypoints as good)
+        or upsample (a bilinear upsampling and a conv block at full resolution: the models before)
     w_spread: weight of the heatmap spread term (losses.spread), which charges a heatmap for its width
         beyond sqrt(2) sigma. Without it, a keypoint that found no object to take keeps a flat heatmap
         and sits on the table. On seeds 1 and 2 of blocks3k, 0.001 gave coverage 1.0 and 1.0, on object
@@ -117,6 +121,7 @@ class KINetConfig(ModelConfig):
     keypoints: int = 6
     feature_channels: int = 32
     map_size: int | None = field(default=None, metadata=option(show="the image side over 4"))
+    decoder: str = field(default="subpixel", metadata=option(choices=DECODERS))
     w_spread: float = 0.001
     w_cover: float = 0.1
     w_infer: float = 0.01
@@ -129,6 +134,7 @@ class KINetConfig(ModelConfig):
         super().__post_init__()
         one_of("model", self.model, KINET_MODELS)
         one_of("negatives", self.negatives, NEGATIVES)
+        one_of("decoder", self.decoder, DECODERS)
         integer("keypoints", self.keypoints, 1, 64)
         sides = [self.image_size // 2**n for n in (1, 2, 3) if self.image_size % 2**n == 0]
         if self.map_size is not None and (isinstance(self.map_size, bool) or self.map_size not in sides):

@@ -66,7 +66,7 @@ class KINet(nn.Module):
         self.config = config
         c = config
         self.detector = KeypointDetector(c.keypoints, c.feature_channels, c.image_size, c.map_cells)
-        self.reconstructor = Decoder(c.feature_channels, c.image_size, c.map_cells)
+        self.reconstructor = Decoder(c.feature_channels, c.image_size, c.map_cells, c.decoder)
         self.node_encoder = NodeEncoder(c.feature_channels, c.hidden, c.node_dim)
         self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic)
 

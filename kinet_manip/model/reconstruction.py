@@ -54,21 +54,31 @@ def carry(source: torch.Tensor, xy_source: torch.Tensor, xy: torch.Tensor, sigma
 
 class Decoder(nn.Module):
     """A feature map (B, C, h, w) to an image (B, 3, H, W): conv blocks between 2x bilinear upsamplings,
-    C/2 channels from the last, then one conv block and a 3x3 conv to RGB at full resolution
-    (unbounded; the loss is pixel MSE). Nothing wider than C/2 runs at full resolution, where a conv
-    costs 16x what it does on a 16 x 16 map; without the full-resolution block, edges came out blurred."""
+    C/2 channels from the last, then one conv block and a 3x3 conv to RGB (unbounded; the loss is pixel
+    MSE). Nothing wider than C/2 runs at the last resolutions, where a conv costs 4x and 16x what it does
+    on the map.
 
-    def __init__(self, channels: int, image_size: int, map_size: int) -> None:
+    `last` says how the last doubling is made: "subpixel" (the default) keeps the last block at half
+    resolution and its conv draws 3 x 4 channels, each pixel's 2 x 2 block, that a pixel shuffle lays
+    out at full size; "upsample" upsamples once more and runs the block at full resolution, where a
+    training step spent 30% of its time (without that block, edges came out blurred; the pixel shuffle
+    draws them sharp with its own weights per pixel of the block)."""
+
+    def __init__(self, channels: int, image_size: int, map_size: int, last: str = "subpixel") -> None:
         super().__init__()
         halvings = downsampling(image_size, map_size)
+        subpixel = last == "subpixel"
         layers: list[nn.Module] = [conv_block(channels, channels)]
         if halvings == 1:
             layers.append(conv_block(channels, channels // 2))
-        for i in range(halvings):
+        for i in range(halvings - subpixel):
             layers.append(nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False))
             if i < halvings - 1:
                 layers.append(conv_block(channels, channels // 2 if i == halvings - 2 else channels))
-        layers += [conv_block(channels // 2, channels // 2), nn.Conv2d(channels // 2, 3, 3, padding=1, padding_mode="replicate")]
+        out = 3 * 4 if subpixel else 3
+        layers += [conv_block(channels // 2, channels // 2), nn.Conv2d(channels // 2, out, 3, padding=1, padding_mode="replicate")]
+        if subpixel:
+            layers.append(nn.PixelShuffle(2))
         self.net = nn.Sequential(*layers)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:

@@ -125,6 +125,26 @@ def test_best_pt_is_the_validation_with_the_lowest_image_loss(data, tmp_path, mo
     assert load_checkpoint(run / "best.pt")["step"] == val_steps[1]
 
 
+def test_init_starts_from_a_trained_models_weights_and_refuses_another_architecture(data, tmp_path):
+    first = tmp_path / "first"
+    Trainer(config(data, first, max_steps=3)).run()
+    trained = load_checkpoint(first / LAST)["model"]
+    warm = Trainer(config(data, tmp_path / "warm", max_steps=3, init=first, lr=1e-3, seed=5))
+    assert all(torch.equal(v, trained[k]) for k, v in warm.model.state_dict().items())
+    assert warm.state.step == 0  # a new run: optimizer and schedule start fresh
+    cold = Trainer(config(data, tmp_path / "cold", max_steps=3, seed=5)).model.state_dict()
+    assert not torch.equal(cold["detector.phi.0.0.weight"], trained["detector.phi.0.0.weight"])
+    wider = TrainConfig(**{**config(data, tmp_path / "wider").__dict__, "model": KINetConfig(keypoints=6, feature_channels=8, map_size=8,
+                                                                                              node_dim=16, hidden=32), "init": first})
+    with pytest.raises(CheckpointError, match=r"--init .*first: a model of another architecture: keypoints 4 there, 6 in this run"):
+        Trainer(wider)
+    # the command line adopts the init model's architecture where it sets none
+    assert train_main(["--data", str(data), "--out", str(tmp_path / "cli"), "--init", str(first), "--max-steps", "1", "--batch-size", "4",
+                       "--val-fraction", "0.34", "--device", "cpu", "--w-ctr", "0.5"]) == 0
+    recorded = json.loads((tmp_path / "cli" / "config.json").read_text())["train"]["model"]
+    assert (recorded["keypoints"], recorded["feature_channels"], recorded["hidden"], recorded["w_ctr"]) == (4, 8, 32, 0.5)
+
+
 def test_auto_precision_is_recorded_and_a_run_from_before_the_option_resumes_in_float32(data, tmp_path):
     native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
     cpu = torch.device("cpu")

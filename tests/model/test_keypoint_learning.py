@@ -1,5 +1,6 @@
 """The keypoint bottleneck learns: on synthetic frames of moving squares, a few hundred CPU steps of
-L_rec alone put a keypoint on every square, for every seed tried (both reach it by step 400)."""
+L_rec alone put a keypoint on every square, for every seed tried (seeds 0-5: all by step 750 with the
+default pixel-shuffle decoder, five of six by step 450 and all by 600 with the upsampling one)."""
 
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ def test_a_keypoint_settles_on_every_moving_square(seed):
     model = KINet(KINetConfig(keypoints=6, image_size=SIDE, map_size=16, feature_channels=16, sigma=0.15))
     optimizer = torch.optim.Adam(model.image_parameters(), lr=1e-3)
     g = torch.Generator().manual_seed(100 + seed)
-    for _ in range(450):
+    for _ in range(750):
         before, after, _ = square_pairs(g, 16)
         loss = model.autoencoder_step(before, after)
         optimizer.zero_grad()

@@ -11,7 +11,7 @@ from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model import kinet, losses
 from kinet_manip.model.keypoints import cell_centres, conv_block, gaussian_maps, moments
-from kinet_manip.model.reconstruction import carry, transport
+from kinet_manip.model.reconstruction import Decoder, carry, transport
 
 B, K, S = 4, 5, 32
 
@@ -304,3 +304,18 @@ def test_under_bfloat16_autocast_the_images_run_in_bfloat16_and_the_graph_in_flo
     assert all(v.dtype == torch.float32 for v in out.losses.values())
     full = small()(It, It1, u, episode, t)
     assert float(out.losses["rec"].detach()) == pytest.approx(float(full.losses["rec"].detach()), rel=0.05)
+
+
+@pytest.mark.parametrize("map_size", [16, 8, 4])
+def test_the_subpixel_decoder_draws_full_frames_with_no_conv_at_full_resolution(map_size):
+    widths = {}
+    for last in ("subpixel", "upsample"):
+        decoder = Decoder(8, 32, map_size, last)
+        sides = []
+        for layer in decoder.modules():
+            if isinstance(layer, torch.nn.Conv2d):
+                layer.register_forward_hook(lambda _m, _i, out: sides.append(out.shape[-1]))
+        image = decoder(torch.rand(2, 8, map_size, map_size))
+        assert image.shape == (2, 3, 32, 32)
+        widths[last] = max(sides)
+    assert widths == {"subpixel": 16, "upsample": 32}
