@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 
 def mlp(sizes: list[int], last_activation: bool = False) -> nn.Sequential:
@@ -20,6 +21,19 @@ def mlp(sizes: list[int], last_activation: bool = False) -> nn.Sequential:
         if i < len(sizes) - 2 or last_activation:
             layers.append(nn.LeakyReLU(0.1))
     return nn.Sequential(*layers)
+
+
+def pairwise(net: nn.Sequential, nodes: torch.Tensor, edges: torch.Tensor | None = None) -> torch.Tensor:
+    """net([n_i, n_j, e_ij]) for every pair (B, K, K, ...) of nodes (B, K, D) and edges (B, K, K, E), with
+    net's first Linear split by columns: W [n_i, n_j, e_ij] = W_i n_i + W_j n_j + W_e e_ij. Its node
+    parts run on K rows, not K^2, and the pair tensor is never built: the same function and parameters
+    as net on the concatenation."""
+    first, d = net[0], nodes.shape[-1]
+    w = first.weight
+    pre = F.linear(nodes, w[:, :d], first.bias)[:, :, None] + F.linear(nodes, w[:, d:2 * d])[:, None]
+    if edges is not None:
+        pre = pre + F.linear(edges, w[:, 2 * d:])
+    return net[1:](pre)
 
 
 def edge_features(xy: torch.Tensor) -> torch.Tensor:

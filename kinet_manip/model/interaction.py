@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from kinet_manip.model.graph import Graph, mlp, off_diagonal
+from kinet_manip.model.graph import Graph, mlp, off_diagonal, pairwise
 
 
 def gaussian_kl(mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
@@ -41,9 +41,7 @@ class EdgePosterior(nn.Module):
         self.net = mlp([2 * node, hidden, 2])
 
     def forward(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b, k, d = nodes.shape
-        pairs = torch.cat([nodes[:, :, None].expand(b, k, k, d), nodes[:, None].expand(b, k, k, d)], dim=-1)
-        out = self.net(pairs)
+        out = pairwise(self.net, nodes)
         return out[..., 0], out[..., 1].clamp(-5.0, 3.0)
 
 
@@ -74,8 +72,7 @@ class InteractionNetwork(nn.Module):
         nodes, xy = graph.nodes, graph.xy
         b, k, d = nodes.shape
         z, kl = self.edge_weights(nodes)
-        pair = torch.cat([nodes[:, :, None].expand(b, k, k, d), nodes[:, None].expand(b, k, k, d), graph.edges], dim=-1)
-        messages = self.f_e(pair)  # (B, K, K, D): message from j to k at [k, j]
+        messages = pairwise(self.f_e, nodes, graph.edges)  # (B, K, K, D): message from j to k at [k, j]
         aggregate = (z[..., None] * messages).sum(dim=2)
         if b == 1 and push.shape[0] > 1:
             b = push.shape[0]

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from kinet_manip.model.config import KINetConfig
+from kinet_manip.model.graph import mlp, pairwise
 from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model import kinet, losses
@@ -319,3 +320,16 @@ def test_the_subpixel_decoder_draws_full_frames_with_no_conv_at_full_resolution(
         assert image.shape == (2, 3, 32, 32)
         widths[last] = max(sides)
     assert widths == {"subpixel": 16, "upsample": 32}
+
+
+def test_a_pair_mlp_split_by_columns_is_the_mlp_on_the_concatenated_pairs():
+    torch.manual_seed(0)
+    net = mlp([2 * 5 + 3, 16, 4])
+    nodes, edges = torch.randn(2, 6, 5, requires_grad=True), torch.randn(2, 6, 6, 3)
+    pairs = torch.cat([nodes[:, :, None].expand(2, 6, 6, 5), nodes[:, None].expand(2, 6, 6, 5), edges], dim=-1)
+    reference = net(pairs)
+    split = pairwise(net, nodes, edges)
+    assert split.shape == (2, 6, 6, 4) and torch.allclose(split, reference, atol=1e-5)
+    assert (split[0, 1, 2] - net(torch.cat([nodes[0, 1], nodes[0, 2], edges[0, 1, 2]]))).abs().max() < 1e-5
+    grads = [torch.autograd.grad(out.square().sum(), [nodes, *net.parameters()]) for out in (reference, split)]
+    assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(*grads))
