@@ -43,7 +43,7 @@ import torch
 HERE = Path(__file__).resolve()
 ROOT = HERE.parent.parent
 # Written out, not imported: `--serve` runs this file against older packages, which may lack them.
-KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
+KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr", "vcdn")
 PRECISIONS = ("auto", "float32", "bfloat16")
 
 # Operator name fragments per category of the profile, first match wins.

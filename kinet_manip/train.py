@@ -19,7 +19,7 @@ import warnings
 from kinet_manip.cli import Parser, fail, given_options, python_command
 from kinet_manip.errors import ConfigError, KinetError
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.config import BASELINE_MODELS, BaselineConfig, KINetConfig, ModelConfig, config_class
+from kinet_manip.model.config import BASELINE_MODELS, KINET_MODELS, BaselineConfig, KINetConfig, ModelConfig, config_class
 from kinet_manip.settings import add_options, chosen, flags
 
 PROG = "python -m kinet_manip.train"
@@ -41,7 +41,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
     add_options(p.add_argument_group("training"), TrainConfig, RUN)
     add_options(p.add_argument_group("every model (each default with the reason it has that value)"), ModelConfig, SHARED, ModelConfig())
-    add_options(p.add_argument_group("KINet (--model kinet, kinet-deterministic, kinet-no-ctr)"), KINetConfig, OWN[KINetConfig], KINetConfig())
+    add_options(p.add_argument_group(f"KINet (--model {', '.join(KINET_MODELS)})"), KINetConfig, OWN[KINetConfig], KINetConfig())
     add_options(p.add_argument_group(f"the baselines (--model {', '.join(BASELINE_MODELS)})"), BaselineConfig, OWN[BaselineConfig],
                 BaselineConfig())
     return p

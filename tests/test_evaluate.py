@@ -55,6 +55,8 @@ def test_tiny_scale_writes_every_table_and_figure_with_finite_numbers(evaluation
     table2 = json.loads((evaluation / "table2.json").read_text())
     assert set(table2["cells"]["angled"]["forw"]["ood"]) == {"1", "2"}
     assert "| objects | start train | start ood | kinet train |" in (evaluation / "table2.md").read_text()
+    figure6 = json.loads((evaluation / "figure6.json").read_text())["lines"]
+    assert set(figure6) == {f"{m}, {n}" for m in ("kinet", "vcdn") for n in ("1 object", "2 objects")}
     results = (evaluation / "results.md").read_text()
     assert all(f"![{n}]({n}.png)" in results for n in ("figure3a", "figure3b", "figure6")) and "Table 1" in results
 

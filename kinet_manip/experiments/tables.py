@@ -5,7 +5,7 @@ curves, <name>.png into the workspace folder, and returns its markdown.
     table2     distance to goal after MPC, 1-5 objects x train / ood geometry, kinet, kinet-deterministic, forw
     figure3a   distance to goal against step: kinet (GraphMPC), visin, forwinv, forw (MPC on their predictions)
     figure3b   kinet trained on the fixed table, tested on random tables, and trained on random tables
-    figure6    kinet on YCB objects, trained on 3, tested on 1-5
+    figure6    kinet and the V-CDN-style vcdn on YCB objects, trained on 3, tested on 1-5
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ SUPERVISION = {"forw": "Img", "forwinv": "Img", "in": "GT state", "visin": "GT s
                "kinet-deterministic": "Img", "kinet-no-ctr": "Img"}
 TABLE2_MODELS = ("kinet", "kinet-deterministic", "forw")
 FIGURE3A_MODELS = ("kinet", "visin", "forwinv", "forw")
+FIGURE6_MODELS = ("kinet", "vcdn")
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -168,12 +169,13 @@ def figure3b(ws: Workspace) -> str:
 def figure6(ws: Workspace) -> str:
     ws.used.clear()
     s = ws.scale
-    run = ws.trained("kinet", "top", 0, data="ycb")
-    lines = {_plural(n, "object"): ws.mpc(run, arena="ycb", objects=n, episodes=s.figure_episodes, steps=s.figure_steps)
-             for n in s.mpc_objects}
-    return _curves(ws, "figure6", "kinet on YCB objects, trained on 3", lines,
-                   "Figure 6: kinet (K = 9) trained on 3 YCB objects, GraphMPC on 1-5 objects, top view (mean distance "
-                   "per object).")
+    runs = {m: ws.trained(m, "top", 0, data="ycb") for m in FIGURE6_MODELS}
+    lines = {f"{m}, {_plural(n, 'object')}": ws.mpc(runs[m], arena="ycb", objects=n, episodes=s.figure_episodes, steps=s.figure_steps)
+             for m in FIGURE6_MODELS for n in s.mpc_objects}
+    return _curves(ws, "figure6", "kinet and vcdn on YCB objects, trained on 3", lines,
+                   "Figure 6: kinet and vcdn (the paper's V-CDN adaptation: the same keypoint detector, a graph of "
+                   "keypoint positions alone, the push's encoding added to every node), trained on 3 YCB objects, "
+                   "GraphMPC on 1-5 objects, top view (mean distance per object).")
 
 
 EXPERIMENTS: dict[str, Callable[[Workspace], str]] = {

@@ -13,7 +13,7 @@ from typing import Any
 from kinet_manip.errors import ConfigError
 from kinet_manip.settings import integer, number, one_of, option, set_field, to_json
 
-KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr")
+KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr", "vcdn")
 BASELINE_MODELS = ("forw", "forwinv", "in", "visin")
 MODELS = KINET_MODELS + BASELINE_MODELS
 NEGATIVES = ("episode", "others", "both")
@@ -31,8 +31,10 @@ class ModelConfig:
     (docs/notes/keypoint-detector.md has the sweeps behind them).
 
     model: kinet (probabilistic edges + contrastive loss), kinet-deterministic (every edge weight 1),
-        kinet-no-ctr (no contrastive loss), or a baseline of the paper: forw, forwinv, in, visin
-        (model/baselines; these read object ground truth in training)
+        kinet-no-ctr (no contrastive loss), vcdn (the paper's V-CDN adaptation: the same detector, a
+        graph of keypoint positions alone with the push's encoding added to every node, no contrastive
+        loss), or a baseline of the paper: forw, forwinv, in, visin (model/baselines; these read
+        object ground truth in training)
     image_size: square frame side; set from the data, never by hand
     sigma: std of the Gaussian maps drawn at keypoints (and at a baseline's push ends), in normalised
         units (0.1: about 3 px at 64 px, a third of a block)
@@ -158,7 +160,18 @@ class KINetConfig(ModelConfig):
 
     @property
     def contrastive(self) -> bool:
-        return self.model != "kinet-no-ctr"
+        return self.model not in ("kinet-no-ctr", "vcdn")
+
+    @property
+    def visual_nodes(self) -> bool:
+        """Nodes carry the pooled visual features (KINet) or positions alone (V-CDN)."""
+        return self.model != "vcdn"
+
+    @property
+    def push_embedding(self) -> bool:
+        """The push enters as an encoding added to every node before message passing (V-CDN), not
+        beside each node in the node update (KINet)."""
+        return self.model == "vcdn"
 
 
 @dataclass(frozen=True)

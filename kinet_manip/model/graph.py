@@ -60,9 +60,14 @@ class Graph:
 
 
 class NodeEncoder(nn.Module):
-    def __init__(self, visual: int, hidden: int, node: int) -> None:
+    """n_k = f_node([visual feature, x_k]), or f_node(x_k) without visual features (V-CDN's nodes);
+    the graph keeps the features either way (the planner's score reads them)."""
+
+    def __init__(self, visual: int, hidden: int, node: int, use_visual: bool = True) -> None:
         super().__init__()
-        self.net = mlp([visual + 2, hidden, node])
+        self.use_visual = use_visual
+        self.net = mlp([visual + 2 if use_visual else 2, hidden, node])
 
     def forward(self, xy: torch.Tensor, visual: torch.Tensor) -> Graph:
-        return Graph(xy, visual, self.net(torch.cat([visual, xy], dim=-1)), edge_features(xy))
+        inputs = torch.cat([visual, xy], dim=-1) if self.use_visual else xy
+        return Graph(xy, visual, self.net(inputs), edge_features(xy))

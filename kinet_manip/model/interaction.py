@@ -9,7 +9,10 @@
 Shapes: nodes (B, K, D); edges (B, K, K, 3); push u (B, 4) normalised (x0, y0, x1, y1), or B pushes for
 one graph; z (B, K, K),
 zero on the diagonal; outputs xy_next (B, K, 2), nodes_next (B, K, D).
-The deterministic variant fixes z_ij = 1 (fully connected, every edge weight 1).
+The deterministic variant fixes z_ij = 1 (fully connected, every edge weight 1). V-CDN's adaptation in
+the paper (push_embedding) adds an encoding of the push to every node instead, h_k = n_k + f_u(u),
+and passes messages between those: e^_ij = f_e(h_i, h_j, e_ij), n^_k = f_n(h_k, sum_j z_kj e^_kj);
+the edge posterior still reads the push-free nodes (the structure is the scene's, not the push's).
 """
 
 from __future__ import annotations
@@ -46,12 +49,13 @@ class EdgePosterior(nn.Module):
 
 
 class InteractionNetwork(nn.Module):
-    def __init__(self, node: int, hidden: int, probabilistic: bool = True) -> None:
+    def __init__(self, node: int, hidden: int, probabilistic: bool = True, push_embedding: bool = False) -> None:
         super().__init__()
         self.probabilistic = probabilistic
         self.posterior = EdgePosterior(node, hidden) if probabilistic else None
         self.f_e = mlp([2 * node + 3, hidden, node])
-        self.f_n = mlp([node + node + 4 + 4, hidden, node])
+        self.f_u = mlp([4, hidden, node]) if push_embedding else None
+        self.f_n = mlp([node + node if push_embedding else node + node + 4 + 4, hidden, node])
         self.f_state = mlp([node, hidden, 2])
 
     def edge_weights(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -72,6 +76,8 @@ class InteractionNetwork(nn.Module):
         nodes, xy = graph.nodes, graph.xy
         b, k, d = nodes.shape
         z, kl = self.edge_weights(nodes)
+        if self.f_u is not None:
+            return self._push_embedded(graph, push, z, kl)
         messages = pairwise(self.f_e, nodes, graph.edges)  # (B, K, K, D): message from j to k at [k, j]
         aggregate = (z[..., None] * messages).sum(dim=2)
         if b == 1 and push.shape[0] > 1:
@@ -80,4 +86,17 @@ class InteractionNetwork(nn.Module):
         u = push[:, None, :].expand(b, k, 4)
         u_rel = u - xy.repeat(1, 1, 2)
         nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))
+        return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl)
+
+    def _push_embedded(self, graph: Graph, push: torch.Tensor, z: torch.Tensor, kl: torch.Tensor) -> Prediction:
+        """V-CDN's step: the push's encoding added to every node, then messages between those (so one
+        graph for M pushes passes M sets of messages)."""
+        nodes, xy, edges = graph.nodes, graph.xy, graph.edges
+        b, k, d = nodes.shape
+        if b == 1 and push.shape[0] > 1:
+            b = push.shape[0]
+            nodes, xy, edges, z = nodes.expand(b, k, d), xy.expand(b, k, 2), edges.expand(b, k, k, 3), z.expand(b, k, k)
+        h = nodes + self.f_u(push)[:, None]
+        aggregate = (z[..., None] * pairwise(self.f_e, h, edges)).sum(dim=2)
+        nodes_next = self.f_n(torch.cat([h, aggregate], dim=-1))
         return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl)

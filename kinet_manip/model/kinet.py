@@ -67,8 +67,8 @@ class KINet(nn.Module):
         c = config
         self.detector = KeypointDetector(c.keypoints, c.feature_channels, c.image_size, c.map_cells)
         self.reconstructor = Decoder(c.feature_channels, c.image_size, c.map_cells, c.decoder)
-        self.node_encoder = NodeEncoder(c.feature_channels, c.hidden, c.node_dim)
-        self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic)
+        self.node_encoder = NodeEncoder(c.feature_channels, c.hidden, c.node_dim, use_visual=c.visual_nodes)
+        self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic, push_embedding=c.push_embedding)
 
     def image_parameters(self) -> list[nn.Parameter]:
         """f_kp and f_rec: what L_rec trains."""

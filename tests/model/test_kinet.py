@@ -73,8 +73,26 @@ def test_the_no_ctr_variant_has_no_contrastive_loss():
     assert float(small("kinet")(*batch()).losses["ctr"].detach()) > 0.0
 
 
-def test_permuting_keypoints_permutes_the_predictions():
-    model = small()
+def test_the_vcdn_variant_plans_from_positions_alone_with_the_push_in_every_node():
+    model = small("vcdn")
+    out = model(*runs_batch()[:3], *runs_batch()[3:])
+    assert float(out.losses["ctr"].detach()) == 0.0 and float(out.losses["rec"].detach()) > 0.0
+    model.eval()
+    It, _, u = batch()
+    graph = model.encode(It)
+    other = model.node_encoder(graph.xy, torch.randn_like(graph.visual))  # other visual features, same positions
+    torch.testing.assert_close(model.predict(other, u).xy_next, model.predict(graph, u).xy_next)
+    assert not torch.allclose(model.predict(graph, u.flip(0)).xy_next, model.predict(graph, u).xy_next)
+    one, pushes = model.encode(It[:1]), torch.rand(5, 4) * 2 - 1
+    torch.testing.assert_close(model.predict(one, pushes).xy_next, model.predict(one.repeat(5), pushes).xy_next)
+    kinet = small()
+    assert not torch.allclose(kinet.predict(kinet.node_encoder(graph.xy, torch.randn_like(graph.visual)), u).xy_next,
+                              kinet.predict(kinet.node_encoder(graph.xy, graph.visual), u).xy_next)
+
+
+@pytest.mark.parametrize("variant", ["kinet", "vcdn"])
+def test_permuting_keypoints_permutes_the_predictions(variant):
+    model = small(variant)
     model.eval()
     It, _, u = batch()
     graph = model.encode(It)
