@@ -24,7 +24,7 @@ from kinet_manip.settings import add_options, chosen, flags
 
 PROG = "python -m kinet_manip.train"
 RUN = ("epochs", "max_steps", "batch_size", "window", "lr", "device", "seed", "camera", "val_fraction", "checkpoint_every",
-       "time_limit_min", "clip_image", "clip_graph", "precision", "init")
+       "time_limit_min", "plateau", "clip_image", "clip_graph", "precision", "init")
 SHARED = ("model", "sigma", "w_rec", "w_fwd")
 OWN = {KINetConfig: ("keypoints", "feature_channels", "map_size", "decoder", "negatives", "w_spread", "w_cover", "w_rollout", "w_infer", "w_ctr",
                      "temperature"),

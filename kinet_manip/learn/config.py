@@ -35,13 +35,16 @@ class TrainConfig:
     checkpoint_every: steps between checkpoints (one is also written every epoch and at the end)
     camera: which camera's frames to learn from
     time_limit_min: stop after this many minutes of training, then validate, save and plot
+    plateau: stop once this many validations in a row have not bettered, by more than 1%, the best
+        selection score since its last such gain (the validation loss has levelled off); max_steps,
+        epochs and the time limit stay the budget
     clip_image: gradient-norm limit of the image part (f_kp, f_rec). The two
         parts are clipped apart because their typical norms differ by orders of magnitude
     clip_graph: gradient-norm limit of the graph part (node encoder, IN), a guard against single bad steps
     init: a checkpoint, exported model or run folder whose weights the model starts from instead of
         random ones (all of them: detector, decoder, graph); the optimizer and the schedule start
-        fresh. Its model must have this run's architecture (model, keypoints, channels, map, decoder,
-        graph widths); the loss weights may differ
+        fresh. Its architecture (model, keypoints, channels, map, decoder, graph widths) must be this
+        run's; the command line adopts it where it sets none. The loss weights may differ
     precision: the arithmetic of the image part (f_kp, f_rec) in training steps; the graph, the IN and
         validation always run in float32. auto: bfloat16 for KINet where the processor has it natively
         (AVX512-BF16 or AMX on CPU, compute capability 8 on CUDA), float32 elsewhere and for the
@@ -66,6 +69,7 @@ class TrainConfig:
     checkpoint_every: int = 200
     camera: str = field(default="top", metadata=option(choices=CAMERAS))
     time_limit_min: float | None = field(default=None, metadata=option(flag="--time-limit", metavar="MIN", show="no limit"))
+    plateau: int | None = field(default=None, metadata=option(metavar="N", show="train the whole budget"))
     clip_image: float | None = field(default=None, metadata=option(show="unclipped"))
     clip_graph: float | None = 100.0
     precision: str = field(default="auto", metadata=option(choices=PRECISIONS))
@@ -85,6 +89,8 @@ class TrainConfig:
             raise ConfigError(f"batch_size must be a multiple of window {self.window}, got {self.batch_size!r}")
         if self.max_steps is not None:
             integer("max_steps", self.max_steps, 1)
+        if self.plateau is not None:
+            integer("plateau", self.plateau, 1)
         number("lr", self.lr, above=0, below=1)
         one_of("device", self.device, DEVICES)
         one_of("precision", self.precision, PRECISIONS)

@@ -47,7 +47,8 @@ METRICS = "metrics.jsonl"
 RUN_CONFIG = "config.json"
 CURVES = "curves.png"
 # Fields that may change on --resume: how long to train, where, and how often to save.
-RESUMABLE = ("epochs", "max_steps", "device", "checkpoint_every", "out", "time_limit_min")
+RESUMABLE = ("epochs", "max_steps", "device", "checkpoint_every", "out", "time_limit_min", "plateau")
+PLATEAU_GAIN = 0.01  # what counts as a gain for --plateau: 1% of the score it betters
 MAX_VAL_SAMPLES = 256
 
 
@@ -149,6 +150,8 @@ class RunState:
     step: int = 0
     epoch: int = 0
     best_score: float = -math.inf  # the best validation `selection_score` so far (best.pt's)
+    plateau_score: float = -math.inf  # the score of the last gain of more than PLATEAU_GAIN
+    stale: int = 0  # validations since that gain
 
 
 class Trainer:
@@ -212,7 +215,8 @@ class Trainer:
             self.model.load_state_dict(checkpoint["model"])
             self.optimizer.load_state_dict(checkpoint["optimizer"])
             self.scheduler.load_state_dict(checkpoint["scheduler"])
-            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint.get("best_score", checkpoint.get("best_coverage", -math.inf)))
+            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint.get("best_score", checkpoint.get("best_coverage", -math.inf)),
+                                  checkpoint.get("plateau_score", -math.inf), checkpoint.get("stale", 0))
             set_rng_state(checkpoint["rng"])
         self.steps_per_epoch = len(epoch_order(self.train_set.lengths, config.seed, 0, config.batch_size, config.window))
         if self.steps_per_epoch < 1:
@@ -258,6 +262,8 @@ class Trainer:
             step=self.state.step,
             epoch=self.state.epoch,
             best_score=self.state.best_score,
+            plateau_score=self.state.plateau_score,
+            stale=self.state.stale,
             config=self.config.to_json(),
             data_fingerprint=self.fingerprint,
         )
@@ -318,9 +324,20 @@ class Trainer:
                 if score > self.state.best_score:
                     self.state.best_score = score
                     self.save(BEST)
+                if self._levelled_off(score):
+                    self.total_steps = self.state.step
                 self.save()
         progress.close()
         return last_val
+
+    def _levelled_off(self, score: float) -> bool:
+        """Counts this validation for --plateau; True once `plateau` in a row brought no gain."""
+        reference = self.state.plateau_score
+        if score > reference + PLATEAU_GAIN * abs(reference) or (reference == -math.inf and score > reference):
+            self.state.plateau_score, self.state.stale = score, 0
+        else:
+            self.state.stale += 1
+        return self.config.plateau is not None and self.state.stale >= self.config.plateau
 
     def _train_step(self, batch: dict[str, torch.Tensor]) -> dict:
         self.model.train()

@@ -125,6 +125,25 @@ def test_best_pt_is_the_validation_with_the_lowest_image_loss(data, tmp_path, mo
     assert load_checkpoint(run / "best.pt")["step"] == val_steps[1]
 
 
+def test_plateau_stops_once_the_validation_loss_has_levelled_off_and_resumes_its_count(data, tmp_path, monkeypatch):
+    recs = [1.0, 0.5, 0.498, 0.497, 0.3, 0.2, 0.199, 0.1985, 0.198]
+    scripted = iter(dict(rec=r) for r in recs)
+    real_validate = Trainer.validate
+    monkeypatch.setattr(Trainer, "validate", lambda self: {**real_validate(self), **next(scripted)})
+    run = tmp_path / "plateau"
+    trainer = Trainer(config(data, run, epochs=20, plateau=2))
+    trainer.run()
+    val = [json.loads(line) for line in (run / METRICS).read_text().splitlines() if '"val"' in line]
+    assert [v["rec"] for v in val] == [1.0, 0.5, 0.498, 0.497]  # 0.498 and 0.497 are under 1% better than 0.5
+    last = load_checkpoint(run / LAST)
+    assert last["step"] == 4 * trainer.steps_per_epoch and (last["stale"], last["plateau_score"]) == (2, -0.5)
+    assert load_checkpoint(run / "best.pt")["step"] == last["step"]  # best.pt still takes every gain
+    resumed = Trainer(config(data, run, epochs=20, plateau=3), resume=True)
+    resumed.run()  # 0.3 is a gain; then 0.2 is, and 0.199, 0.1985, 0.198 are not
+    val = [json.loads(line) for line in (run / METRICS).read_text().splitlines() if '"val"' in line]
+    assert [v["rec"] for v in val][4:] == [0.3, 0.2, 0.199, 0.1985, 0.198]
+
+
 def test_init_starts_from_a_trained_models_weights_and_refuses_another_architecture(data, tmp_path):
     first = tmp_path / "first"
     Trainer(config(data, first, max_steps=3)).run()
