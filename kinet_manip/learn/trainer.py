@@ -109,19 +109,22 @@ ARCHITECTURE = ("model", "image_size", "keypoints", "feature_channels", "map_siz
                 "crop_px")
 
 
+def _architecture_of(model: ModelConfig) -> dict:
+    return {k: v for k, v in model.to_json().items() if k in ARCHITECTURE}
+
+
 def architecture(path: Path) -> dict:
     """The ARCHITECTURE settings of the model in checkpoint `path`: what `--init` adopts unless told."""
-    found = load_any(path)[0].config.to_json()
-    return {k: found[k] for k in ARCHITECTURE if k in found}
+    return _architecture_of(load_any(path)[0].config)
 
 
 def initial_weights(path: Path, model: ModelConfig) -> dict[str, torch.Tensor]:
     """The state dict of the model in checkpoint `path` (a .pt file or a run folder), for a run whose model
     is `model`; CheckpointError names each architecture setting on which the two differ."""
     trained, _ = load_any(path)
-    wanted, found = model.to_json(), trained.config.to_json()
-    diffs = [f"{k} {found.get(k)!r} there, {wanted[k]!r} in this run" for k in ARCHITECTURE
-             if k in wanted and config_differences({k: found.get(k)}, {k: wanted[k]})]
+    wanted, found = _architecture_of(model), _architecture_of(trained.config)
+    diffs = [f"{k} {found.get(k)!r} there, {v!r} in this run" for k, v in wanted.items()
+             if config_differences({k: found.get(k)}, {k: v})]
     if diffs:
         raise CheckpointError(f"--init {path}: a model of another architecture: {'; '.join(diffs)}")
     return trained.state_dict()
@@ -211,7 +214,7 @@ class Trainer:
         self.state = RunState()
         if checkpoint is None and config.init is not None:
             self.model.load_state_dict(initial_weights(config.init, config.model))
-        if checkpoint is not None:
+        elif checkpoint is not None:
             self.model.load_state_dict(checkpoint["model"])
             self.optimizer.load_state_dict(checkpoint["optimizer"])
             self.scheduler.load_state_dict(checkpoint["scheduler"])
@@ -333,7 +336,8 @@ class Trainer:
     def _levelled_off(self, score: float) -> bool:
         """Counts this validation for --plateau; True once `plateau` in a row brought no gain."""
         reference = self.state.plateau_score
-        if score > reference + PLATEAU_GAIN * abs(reference) or (reference == -math.inf and score > reference):
+        threshold = reference if reference == -math.inf else reference + PLATEAU_GAIN * abs(reference)  # -inf + inf is nan
+        if score > threshold:
             self.state.plateau_score, self.state.stale = score, 0
         else:
             self.state.stale += 1

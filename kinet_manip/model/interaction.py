@@ -90,13 +90,8 @@ class InteractionNetwork(nn.Module):
 
     def _push_embedded(self, graph: Graph, push: torch.Tensor, z: torch.Tensor, kl: torch.Tensor) -> Prediction:
         """V-CDN's step: the push's encoding added to every node, then messages between those (so one
-        graph for M pushes passes M sets of messages)."""
-        nodes, xy, edges = graph.nodes, graph.xy, graph.edges
-        b, k, d = nodes.shape
-        if b == 1 and push.shape[0] > 1:
-            b = push.shape[0]
-            nodes, xy, edges, z = nodes.expand(b, k, d), xy.expand(b, k, 2), edges.expand(b, k, k, 3), z.expand(b, k, k)
-        h = nodes + self.f_u(push)[:, None]
-        aggregate = (z[..., None] * pairwise(self.f_e, h, edges)).sum(dim=2)
+        graph for M pushes passes M sets of messages; the graph's own tensors broadcast over them)."""
+        h = graph.nodes + self.f_u(push)[:, None]
+        aggregate = (z[..., None] * pairwise(self.f_e, h, graph.edges)).sum(dim=2)
         nodes_next = self.f_n(torch.cat([h, aggregate], dim=-1))
-        return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl)
+        return Prediction(graph.xy + self.f_state(nodes_next), nodes_next, z.expand(len(h), -1, -1), kl)
