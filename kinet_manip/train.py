@@ -28,7 +28,7 @@ RUN = ("epochs", "max_steps", "batch_size", "window", "lr", "device", "seed", "c
 SHARED = ("model", "sigma", "w_rec", "w_fwd")
 OWN = {KINetConfig: ("keypoints", "feature_channels", "map_size", "decoder", "negatives", "w_spread", "w_cover", "w_rollout", "w_infer", "w_ctr",
                      "temperature"),
-       BaselineConfig: ("w_feature", "w_inverse", "crop_px")}
+       BaselineConfig: ("w_feature", "w_inverse", "feature_norm", "crop_px")}
 OPTIONS = flags(TrainConfig, ("data", "out", *RUN)) | flags(ModelConfig, SHARED) | flags(KINetConfig, OWN[KINetConfig]) \
     | flags(BaselineConfig, OWN[BaselineConfig])
 
@@ -123,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError:  # rerun-sdk is an optional extra
         pass
     keys = ("coverage", "on_object", "position_error_mm", "nothing_moves_mm", "kp_forward_px")
+    why = {"steps": "its steps are done", "plateau": f"validation levelled off (--plateau {cfg.plateau})",
+           "time": f"--time-limit {cfg.time_limit_min:g} min reached" if cfg.time_limit_min else ""}.get(trainer.state.stopped, "")
+    if why:
+        print(f"stopped at step {trainer.state.step}: {why}")
     print("final validation: " + ", ".join(f"{k} {result[k]:.4g}" for k in keys if isinstance(result.get(k), float)))
     print(f"run folder: {cfg.out} (curves: {curves})")
     return 0

@@ -155,6 +155,8 @@ class RunState:
     best_score: float = -math.inf  # the best validation `selection_score` so far (best.pt's)
     plateau_score: float = -math.inf  # the score of the last gain of more than PLATEAU_GAIN
     stale: int = 0  # validations since that gain
+    seconds: float = 0.0  # wall time of the training loop, summed over sittings
+    stopped: str = ""  # why the last sitting ended: "steps", "plateau" or "time"; "" while it trains
 
 
 class Trainer:
@@ -218,8 +220,11 @@ class Trainer:
             self.model.load_state_dict(checkpoint["model"])
             self.optimizer.load_state_dict(checkpoint["optimizer"])
             self.scheduler.load_state_dict(checkpoint["scheduler"])
-            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint.get("best_score", checkpoint.get("best_coverage", -math.inf)),
-                                  checkpoint.get("plateau_score", -math.inf), checkpoint.get("stale", 0))
+            # a checkpoint from before selection by score holds best_coverage, a number on another scale: its
+            # best.pt is bettered by the first validation of the resumed run
+            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint.get("best_score", -math.inf),
+                                  checkpoint.get("plateau_score", -math.inf), checkpoint.get("stale", 0),
+                                  checkpoint.get("seconds", 0.0), checkpoint.get("stopped", ""))
             set_rng_state(checkpoint["rng"])
         self.steps_per_epoch = len(epoch_order(self.train_set.lengths, config.seed, 0, config.batch_size, config.window))
         if self.steps_per_epoch < 1:
@@ -227,6 +232,7 @@ class Trainer:
                 f"--data {config.data}: {len(self.train_set)} training transitions, fewer than one batch of {config.batch_size} in runs of {config.window} pushes"
             )
         self.total_steps = config.epochs * self.steps_per_epoch if config.max_steps is None else config.max_steps
+        self._sitting_start = time.monotonic()
         self.dist.barrier()  # every process checked the run folder before process 0 writes into it
 
     # --- bookkeeping ------------------------------------------------------------------------------
@@ -267,6 +273,8 @@ class Trainer:
             best_score=self.state.best_score,
             plateau_score=self.state.plateau_score,
             stale=self.state.stale,
+            seconds=self.state.seconds + time.monotonic() - self._sitting_start,
+            stopped=self.state.stopped,
             config=self.config.to_json(),
             data_fingerprint=self.fingerprint,
         )
@@ -294,6 +302,8 @@ class Trainer:
         last_val: dict = {}
         loader_generator = torch.Generator()
         deadline = time.monotonic() + 60 * cfg.time_limit_min if cfg.time_limit_min else math.inf
+        self.state.stopped = ""
+        self._sitting_start = time.monotonic()
         progress = _Progress(self.total_steps, self.stream, deadline, enabled=self.dist.main)
         while self.state.step < self.total_steps:
             epoch = self.state.step // self.steps_per_epoch
@@ -315,7 +325,7 @@ class Trainer:
                 if self.state.step >= self.total_steps:
                     break
                 if self.dist.any(time.monotonic() > deadline):
-                    self.total_steps = self.state.step
+                    self.total_steps, self.state.stopped = self.state.step, "time"
                     break
             if self.state.step % self.steps_per_epoch == 0 or self.state.step >= self.total_steps:
                 last_val = self.validate() if self.dist.main else {}
@@ -328,7 +338,9 @@ class Trainer:
                     self.state.best_score = score
                     self.save(BEST)
                 if self._levelled_off(score):
-                    self.total_steps = self.state.step
+                    self.total_steps, self.state.stopped = self.state.step, "plateau"
+                if self.state.step >= self.total_steps:
+                    self.state.stopped = self.state.stopped or "steps"
                 self.save()
         progress.close()
         return last_val

@@ -94,7 +94,8 @@ def test_max_steps_trains_that_many_steps_past_the_epochs(data, tmp_path):
     trainer.run()
     rows = [json.loads(line) for line in (tmp_path / "long" / METRICS).read_text().splitlines()]
     assert [r["step"] for r in rows if r["split"] == "train"] == list(range(1, 14))
-    assert load_checkpoint(tmp_path / "long" / LAST)["step"] == 13
+    last = load_checkpoint(tmp_path / "long" / LAST)
+    assert last["step"] == 13 and last["stopped"] == "steps" and last["seconds"] > 0
 
 
 def test_the_learning_rate_warms_up_then_holds(data, tmp_path):
@@ -137,11 +138,33 @@ def test_plateau_stops_once_the_validation_loss_has_levelled_off_and_resumes_its
     assert [v["rec"] for v in val] == [1.0, 0.5, 0.498, 0.497]  # 0.498 and 0.497 are under 1% better than 0.5
     last = load_checkpoint(run / LAST)
     assert last["step"] == 4 * trainer.steps_per_epoch and (last["stale"], last["plateau_score"]) == (2, -0.5)
+    assert last["stopped"] == "plateau"
     assert load_checkpoint(run / "best.pt")["step"] == last["step"]  # best.pt still takes every gain
     resumed = Trainer(config(data, run, epochs=20, plateau=3), resume=True)
     resumed.run()  # 0.3 is a gain; then 0.2 is, and 0.199, 0.1985, 0.198 are not
     val = [json.loads(line) for line in (run / METRICS).read_text().splitlines() if '"val"' in line]
     assert [v["rec"] for v in val][4:] == [0.3, 0.2, 0.199, 0.1985, 0.198]
+
+
+@pytest.mark.slow
+def test_a_time_limit_ends_the_sitting_and_the_training_seconds_add_up_over_sittings(data, tmp_path, monkeypatch):
+    clock = [0.0]  # a scripted monotonic clock: every training step takes 10 s
+    monkeypatch.setattr(trainer_module.time, "monotonic", lambda: clock[0])
+    real_step = Trainer._train_step
+
+    def slow_step(self, batch):
+        clock[0] += 10.0
+        return real_step(self, batch)
+
+    monkeypatch.setattr(Trainer, "_train_step", slow_step)
+    run = tmp_path / "timed"
+    Trainer(config(data, run, epochs=100, time_limit_min=0.5)).run()  # 30 s: the step that passes it is the last
+    last = load_checkpoint(run / LAST)
+    assert (last["step"], last["stopped"], last["seconds"]) == (4, "time", 40.0)
+    Trainer(config(data, run, epochs=100, time_limit_min=0.25), resume=True).run()
+    last = load_checkpoint(run / LAST)
+    assert (last["step"], last["stopped"], last["seconds"]) == (6, "time", 60.0)
+    assert json.loads((run / METRICS).read_text().splitlines()[-1])["split"] == "val"  # validated at the stop
 
 
 def test_init_starts_from_a_trained_models_weights_and_refuses_another_architecture(data, tmp_path):
@@ -355,3 +378,34 @@ def test_batches_are_runs_of_consecutive_pushes_of_one_episode():
     plain = trainer_module.epoch_order(lengths, seed=3, epoch=1, batch_size=8, window=1)
     flat = [i for b in plain for i in b]
     assert len(plain) == sum(lengths) // 8 and len(set(flat)) == len(flat) and set(flat) <= set(range(sum(lengths)))
+
+
+@pytest.mark.slow
+def test_a_run_from_before_selection_by_score_moves_best_pt_on_its_first_validation(data, tmp_path):
+    run = tmp_path / "old"
+    Trainer(config(data, run, epochs=1)).run()
+    old = load_checkpoint(run / LAST)
+    del old["best_score"]
+    old["best_coverage"] = 0.9  # what such a run recorded: a coverage in [0, 1], which beats every -L_rec
+    torch.save(old, run / LAST)
+    steps = Trainer(config(data, run, epochs=2), resume=True)
+    assert steps.state.best_score == -math.inf
+    steps.run()
+    assert load_checkpoint(run / "best.pt")["step"] == 2 * steps.steps_per_epoch
+
+
+def test_kinet_trains_on_images_and_pushes_alone(data, tmp_path, monkeypatch):
+    seen: list[set] = []
+    real_batch = Trainer._batch
+
+    def batch(self, items):
+        out = real_batch(self, items)
+        seen.append(set(out))
+        return out
+
+    monkeypatch.setattr(Trainer, "_batch", batch)
+    Trainer(config(data, tmp_path / "kinet", max_steps=2)).run()
+    assert seen and all(keys == {"It", "It1", "u", "episode", "t"} for keys in seen)
+    seen.clear()
+    Trainer(config(data, tmp_path / "in", model=BaselineConfig(model="in"), max_steps=2)).run()
+    assert seen and all("state_t" in keys for keys in seen)  # the check can fail: a state model's batches hold states
