@@ -22,7 +22,7 @@ DECODERS = ("subpixel", "upsample")
 # model: the bottleneck drew consecutive frames, and no repulsion acted on the keypoints.
 RETIRED = {"pairs": "consecutive", "w_separation": 0.0}
 # Options added since, each with the value that a checkpoint recorded before it existed was trained with.
-ADDED = {"w_cover": 0.0, "decoder": "upsample"}
+ADDED = {"w_cover": 0.0, "decoder": "upsample", "feature_norm": False}
 
 
 @dataclass(frozen=True)
@@ -97,16 +97,14 @@ class KINetConfig(ModelConfig):
         a 32 x 32 map with 16 channels put fewer keypoints on the objects
     map_size: side of the feature map in cells: the image side over 2, 4 or 8
     decoder: how f_rec reaches full resolution: subpixel (its last conv runs at half resolution and
-        draws each pixel's 2 x 2 block, a pixel shuffle; a training step 1.4x faster, keypoints as good)
+        draws each pixel's 2 x 2 block, a pixel shuffle: a faster step, keypoints as good; docs/training.md)
         or upsample (a bilinear upsampling and a conv block at full resolution: the models before)
     w_spread: weight of the heatmap spread term (losses.spread), which charges a heatmap for its width
-        beyond sqrt(2) sigma. Without it, a keypoint that found no object to take keeps a flat heatmap
-        and sits on the table. On seeds 1 and 2 of blocks3k, 0.001 gave coverage 1.0 and 1.0, on object
-        0.99 and 0.98; 0 gave coverage 0.93 and 0.97, on object 0.99 and 0.85; 0.01 made the heatmaps
-        peak before the keypoints had found what moves (coverage below 0.1)
+        beyond sqrt(2) sigma, so a keypoint that found no object does not keep a flat heatmap on the table;
+        0.001 lets the keypoints find what moves before the heatmaps peak (docs/notes/keypoint-detector.md)
     w_cover: weight of the change-coverage term (losses.cover): each cell that changed between the two
-        frames pulls the keypoint nearest to it, so a moved object no keypoint explains draws one over.
-        On random tables and YCB (seed 0, 20 min), 0.1 lifted coverage from 0.19 and 0.49 to 0.97 and 0.96
+        frames pulls the keypoint nearest to it, so a moved object no keypoint explains draws one over;
+        0.1 is what random tables and YCB objects need (docs/notes/keypoint-detector.md)
     w_infer: weight of the edge KL; 0.01 keeps it from closing every edge
     w_ctr: weight of InfoNCE; 0.1 keeps it (about log B) from drowning the forward loss
     temperature: of the cosine graph similarity in InfoNCE; 0.1 is the usual contrastive choice
@@ -181,6 +179,9 @@ class BaselineConfig(ModelConfig):
     channels: encoder widths of forw, forwinv and visin at H, H/2 and H/4
     w_feature: forw / forwinv: weight of the feature-space forward loss (mean squared, features of order 1,
         so 1.0 sets it level with L_rec)
+    feature_norm: forw / forwinv: the encoder's feature map normalised to mean 0 and variance 1 over the
+        map (one-group GroupNorm, no affine), so its features stay of order 1; without it they can grow
+        until the decoder's sigmoid saturates and the run diverges (docs/notes/paper-experiments.md)
     w_inverse: forwinv: weight of the inverse model's push error (normalised units; 1.0 likewise)
     crop_px: visin: the side of the crop around each object, 16 px at 64 px: a block (about 9 px) and a
         margin where contacts happen
@@ -190,6 +191,7 @@ class BaselineConfig(ModelConfig):
     channels: tuple[int, int, int] = (16, 32, 64)
     w_feature: float = 1.0
     w_inverse: float = 1.0
+    feature_norm: bool = True
     crop_px: int = 16
 
     def __post_init__(self) -> None:

@@ -113,6 +113,24 @@ def test_the_position_probe_never_shapes_the_image_representation(name, batch):
     assert any(p.grad is not None and p.grad.any() for p in model.probe.parameters())
 
 
+@pytest.mark.parametrize("name", ["forw", "forwinv"])
+def test_forw_features_stay_of_order_one_however_large_the_encoder_weights(name, batch):
+    """Scaled-up encoder weights (what a diverging run grows) leave the normalised features at mean 0 and
+    variance 1, while a checkpoint recorded before the option existed loads without it."""
+    model = build_model(tiny(name))
+    with torch.no_grad():
+        for p in model.encoder.parameters():
+            p.mul_(30.0)
+        phi = model.encode(batch["It"])
+    assert abs(float(phi.mean())) < 1e-3 and abs(float(phi.var()) - 1.0) < 1e-2
+    recorded = {k: v for k, v in tiny(name).to_json().items() if k != "feature_norm"}
+    assert BaselineConfig.from_json(recorded).feature_norm is False
+    old = build_model(BaselineConfig.from_json(recorded))
+    old.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        assert float(old.encode(batch["It"]).abs().mean()) > 10 * float(phi.abs().mean())
+
+
 @pytest.mark.parametrize("name", ["in", "visin"])
 def test_interaction_baselines_are_equivariant_to_the_object_order(name, batch):
     model = build_model(tiny(name)).eval()

@@ -1,6 +1,6 @@
 """Forw: a conv encoder of the whole image and an action-conditioned forward model in its feature space.
 
-    phi_t = E(I_t)                                   (B, C, H/4, W/4)
+    phi_t = E(I_t)                                   (B, C, H/4, W/4), normalised over the map (feature_norm)
     phi^_t+1 = phi_t + F([phi_t, push maps])         the forward model, convolutional
     I^_t = D(phi_t), I^_t+1 = D(phi^_t+1)            a decoder keeps the features about the image
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import (
@@ -61,7 +62,8 @@ class Forw(BaselineModel):
         return [*self.encoder.parameters(), *self.decoder.parameters()]
 
     def encode(self, images: torch.Tensor) -> torch.Tensor:
-        return self.encoder(images - 0.5)
+        phi = self.encoder(images - 0.5)
+        return F.group_norm(phi, 1) if self.config.feature_norm else phi
 
     def predict_features(self, phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """phi^_t+1 for features (B or 1, C, h, w) and pushes (B, 4); one feature map serves every push."""
