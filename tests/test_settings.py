@@ -106,3 +106,18 @@ def test_train_refuses_a_setting_of_the_other_model_family(capsys):
 
     assert main(["--data", "d", "--out", "o", "--model", "forw", "--keypoints", "3"]) == 2
     assert capsys.readouterr().err.strip() == "python -m kinet_manip.train: error: --keypoints: keypoints is a setting of KINet, not of --model forw"
+
+
+def test_help_texts_say_what_a_field_means_and_name_every_arm():
+    import re
+
+    from kinet_manip import collect
+
+    configs = (CollectConfig, WorldConfig, TrainConfig, KINetConfig, BaselineConfig, PlanConfig)
+    results = re.compile(r"\d+% (closer|further)|seeds? \d|coverage \d|gave coverage", re.IGNORECASE)
+    for cls in configs:
+        for name, doc in field_docs(cls).items():
+            assert not results.search(doc), f"{cls.__name__}.{name}'s help reports a measurement: {doc!r}"
+    robots = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "robots").glob("*.toml"))
+    robot_help = " ".join(next(a for a in collect.parser()._actions if "--robot" in a.option_strings).help.split())
+    assert len(robots) >= 3 and all(r in robot_help for r in robots), robot_help

@@ -25,8 +25,8 @@ class PlanConfig:
     planners: comma-separated, from graphmpc, cem, random, oracle; each runs the same seeded scenes
         (episode i's scene depends on seed and i)
     candidates: pushes scored per decision
-    score: graph: the paper's graph similarity to the goal; keypoints: mean distance of matched keypoints
-        (87% closer over 40 steps on 3 blocks, where graph moved the objects away; docs/planning.md)
+    score: graph: the paper's graph similarity to the goal; keypoints: mean distance of matched keypoints,
+        the default, since the graph score moved the objects away from their goals (docs/planning.md)
     horizon: cem: pushes per sequence; a few pushes ahead stay cheap
     iterations: cem: refits per decision
     seed: the scenes of episode i derive from it and i

@@ -29,7 +29,7 @@ class WorldConfig:
     image_size: square image side in pixels, a multiple of 4 from 16 to 512; 64 is what KINet learns from
     ycb_root: YCB objects folder for --arena ycb
     ycb_objects: restrict the YCB draw to these ids
-    robot: the arm: the name of a file in robots/ (sawyer, panda) or the path of a robot .toml (docs/robots.md)
+    robot: the arm: the name of a file in robots/ (sawyer, panda, ur5e) or the path of a robot .toml (docs/robots.md)
     control_freq: IK and joint-target rate in Hz; 20 keeps mink under 10% of a push
     """
 

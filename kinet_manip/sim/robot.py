@@ -30,7 +30,7 @@ class RobotFileError(ConfigError):
 class RobotSpec:
     """One arm, as its robot file gives it.
 
-    name: the file's stem (sawyer, panda); what episodes record as their arm
+    name: the file's stem (sawyer, panda, ur5e); what episodes record as their arm
     robosuite: robosuite's robot class name (Sawyer, Panda, UR5e, ...)
     gripper: robosuite's gripper name, or "default" for the robot's own
     grip_site: the MuJoCo site the IK drives and the tracking is measured at
