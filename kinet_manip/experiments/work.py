@@ -6,9 +6,12 @@ last finished episode, a dataset from its last finished episode):
 
     out/data/<name>/                    collected datasets (dataset.json + episodes)
     out/runs/<model>-<data>-<view>-s<seed>/    train runs (last.pt, best.pt, metrics.jsonl, ...)
-    out/scores/<run>.json               a run's best.pt scored on the test episodes (learn/metrics.py)
-    out/mpc/<run>/<scene>/              plan runs (episodes, summary.json, distance.png)
-    out/ledger.jsonl                    seconds each unit took in the sitting that finished it
+    out/scores/<split>/<run>.json       a run's best.pt scored on the split's held-out episodes (learn/metrics.py)
+    out/mpc/<run>/<split>-<scene>[-oracle]/    plan runs (episodes, summary.json, distance.png)
+    out/ledger.jsonl                    seconds each unit took (one core's) in the sitting that finished it
+
+The training runs and datasets are shared by both splits; the dev split scores on blocks-dev and plans
+dev scenes, the test split on blocks-test and test scenes (SEEDS, MPC_SEEDS).
 
 Two evaluations may share a folder when they ask for disjoint units (e.g. `--only figure6` beside
 `--only table1`): every file is written atomically and the ledger is only ever appended to.
@@ -18,7 +21,11 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
+import signal
 import time
+from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
@@ -29,24 +36,111 @@ from kinet_manip.model.config import BASELINE_MODELS, model_config
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.runfolder import write_json_atomic
-from kinet_manip.errors import DatasetError
+from kinet_manip.errors import ConfigError, DatasetError
 from kinet_manip.experiments.scales import Scale
 
 IMAGE_SIZE = 64
 KEYPOINTS = {"blocks": 6, "ycb": 9}  # the paper's K (section 4.3)
-MPC_SEED = 100  # MPC scenes are drawn apart from every collected dataset's seeds
+SPLITS = ("dev", "test")
+# Seeds apart from every collection a choice looked at: the dev split's are those earlier small-scale
+# evaluations reported from (and settings were chosen beside); the test split's were never looked at
+# before its numbers were reported.
+SEEDS = {"blocks": 1, "blocks-dev": 2, "blocks-test": 9001, "blocks-random": 3, "ycb": 4}
+MPC_SEEDS = {"dev": 100, "test": 9100}  # MPC scenes apart from every collected dataset's
 LEDGER = "ledger.jsonl"
+
+
+CHECKPOINT_ID = "checkpoint.json"  # in an MPC unit's folder: which best.pt planned it
+
+
+def checkpoint_id(run: Path) -> str:
+    """Which best.pt a result came from: its step and the start of its bytes' SHA-256."""
+    import hashlib
+
+    from kinet_manip.learn.checkpoint import load_checkpoint
+    from kinet_manip.learn.trainer import BEST
+
+    path = run / BEST
+    return f"step {load_checkpoint(path)['step']}, sha256 {hashlib.sha256(path.read_bytes()).hexdigest()[:16]}"
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _unit(scale: Scale, out: Path, ycb_root: Path | None, split: str, method: str, kwargs: dict) -> None:
+    """One unit in a worker process of Workspace.run_all: one torch thread, its output quiet."""
+    import torch
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C saves a run in training (Workspace.trained)
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
+    with open(os.devnull, "w") as quiet:
+        getattr(Workspace(scale, out, ycb_root, log=lambda line: None, stream=quiet, split=split), method)(**kwargs)
 
 
 class Workspace:
     """One evaluation's output folder at one scale; each method returns its unit's result, computing it
-    only when it is not there yet."""
+    only when it is not there yet. split: which collections and MPC scenes score (dev: for choosing
+    settings; test: for reporting)."""
 
     def __init__(self, scale: Scale, out: Path, ycb_root: Path | None = None, log: Callable[[str], None] = print,
-                 stream: TextIO | None = None) -> None:
+                 stream: TextIO | None = None, split: str = "test") -> None:
+        if split not in SPLITS:
+            raise ConfigError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
         self.scale, self.out, self.ycb_root, self.log, self.stream = scale, Path(out), ycb_root, log, stream
+        self.split = split
         self.out.mkdir(parents=True, exist_ok=True)
         self.used: set[str] = set()  # ledger keys of the units asked for since the last reset
+
+    def result_name(self, experiment: str) -> str:
+        """The file stem of an experiment's results: its name on test, <name>-dev on dev."""
+        return experiment if self.split == "test" else f"{experiment}-{self.split}"
+
+    def run_all(self, method: str, calls: list[dict]) -> None:
+        """Compute the pending ones of `calls` to `method` ("trained" or "mpc"), `jobs` at a time in worker
+        processes; the caller then reads each result as usual. Datasets are collected here first, so no
+        two workers collect one."""
+        pending = [c for c in calls if self._pending(method, c)]
+        if method == "trained":
+            for data in dict.fromkeys(c.get("data", "blocks") for c in pending):
+                self.dataset(data)
+        if self.scale.jobs < 2 or len(pending) < 2:
+            for c in pending:
+                getattr(self, method)(**c)
+            return
+        for c in pending:
+            self.log(f"{'training' if method == 'trained' else 'MPC'} {self._describe(method, c)} (one of {len(pending)}, "
+                     f"{self.scale.jobs} at a time)")
+        context = multiprocessing.get_context("spawn")
+        pool = ProcessPoolExecutor(max_workers=self.scale.jobs, mp_context=context)
+        futures = [pool.submit(_unit, self.scale, self.out, self.ycb_root, self.split, method, c) for c in pending]
+        try:
+            for future in futures:
+                future.result()
+        except BaseException:  # Ctrl-C, or a unit that failed: start nothing more, and let the running units save
+            for future in futures:
+                future.cancel()
+            for process in list(getattr(pool, "_processes", {}).values()):
+                if process.is_alive():
+                    os.kill(process.pid, signal.SIGINT)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def _pending(self, method: str, call: dict) -> bool:
+        if method == "trained":
+            return not self._run_done(self.out / "runs" / self.run_name(call["model"], call.get("data", "blocks"),
+                                                                        call.get("view", "top"), call.get("seed", 0)))
+        return self._mpc_summary(*self._mpc_setup(**call)[:2]) is None
+
+    def _describe(self, method: str, call: dict) -> str:
+        if method == "trained":
+            return self.run_name(call["model"], call.get("data", "blocks"), call.get("view", "top"), call.get("seed", 0))
+        return str(self._mpc_setup(**call)[0].out.relative_to(self.out / "mpc"))
 
     # --- bookkeeping ---------------------------------------------------------------------------------
     def ledger(self) -> dict[str, float]:
@@ -74,17 +168,16 @@ class Workspace:
     def dataset_config(self, name: str) -> CollectConfig:
         s = self.scale
         train = dict(episodes=s.train_episodes, pushes=s.train_pushes)
-        configs = {
-            "blocks": CollectConfig(WorldConfig(cameras=s.views, image_size=IMAGE_SIZE), seed=1, **train),
-            "blocks-test": CollectConfig(WorldConfig(cameras=s.views, image_size=IMAGE_SIZE), seed=2, episodes=s.test_episodes,
-                                         pushes=s.test_pushes),
-            "blocks-random": CollectConfig(WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), seed=3, **train),
-            "ycb": CollectConfig(WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE), seed=4, **train),
-        }
-        return configs[name]
+        held_out = dict(episodes=s.test_episodes, pushes=s.test_pushes)
+        both = WorldConfig(cameras=s.views, image_size=IMAGE_SIZE)
+        worlds = {"blocks": (both, train), "blocks-dev": (both, held_out), "blocks-test": (both, held_out),
+                  "blocks-random": (WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), train),
+                  "ycb": (WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE), train)}
+        world, size = worlds[name]
+        return CollectConfig(world, seed=SEEDS[name], **size)
 
     def dataset(self, name: str) -> Path:
-        """The folder of dataset `name` ("blocks", "blocks-test", "blocks-random", "ycb"), collected if needed."""
+        """The folder of dataset `name` (SEEDS' keys), collected if needed."""
         from kinet_manip.collection.progress import Progress
         from kinet_manip.collection.run import collect
         from kinet_manip.data.dataset_index import load_index
@@ -109,9 +202,28 @@ class Workspace:
     def run_name(self, model: str, data: str, view: str, seed: int) -> str:
         return f"{model}-{data}-{view}-s{seed}"
 
+    def _run_done(self, run: Path) -> bool:
+        """A run is done once a sitting ended it by its steps, its plateau or its whole budget."""
+        from kinet_manip.learn.checkpoint import load_checkpoint
+        from kinet_manip.learn.trainer import LAST
+
+        return (run / LAST).is_file() and bool(load_checkpoint(run / LAST).get("stopped"))
+
+    def train_config(self, model: str, view: str, seed: int, data: str, folder: Path, run: Path,
+                     minutes: float | None = None) -> TrainConfig:
+        """The TrainConfig of a unit: the paper's K per arena, this scale's step cap, batch and plateau."""
+        arena = "ycb" if data == "ycb" else "blocks"
+        chosen = model_config(model, **({} if model in BASELINE_MODELS else {"keypoints": KEYPOINTS[arena]}))
+        cap = self.scale.baseline_steps if chosen.baseline else self.scale.kinet_steps
+        return TrainConfig(data=folder, out=run, model=chosen, epochs=10**6, max_steps=cap, batch_size=self.scale.batch_size,
+                           seed=seed, camera=view, checkpoint_every=min(200, max(25, cap // 4)), device="auto",
+                           time_limit_min=minutes, plateau=self.scale.plateau)
+
     def trained(self, model: str, view: str = "top", seed: int = 0, data: str = "blocks") -> Path:
-        """The run folder of `model` trained on dataset `data` seen from `view`, trained (or resumed) to
-        this scale's steps if it is not there yet."""
+        """The run folder of `model` trained on dataset `data` seen from `view`: trained (or resumed) until
+        its validation levels off (scale.plateau), its budget of minutes over every sitting is spent, or
+        its step cap is reached. best.pt is the checkpoint of its best validation selection score
+        (KINet: the reconstruction loss; images and pushes alone)."""
         from kinet_manip.learn.checkpoint import load_checkpoint
         from kinet_manip.learn.curves import plot_curves
         from kinet_manip.learn.trainer import CURVES, LAST, METRICS, Trainer
@@ -119,69 +231,113 @@ class Workspace:
         name = self.run_name(model, data, view, seed)
         run = self.out / "runs" / name
         self.used.update({f"runs/{name}", f"data/{data}"})  # the dataset counts even when the run is reused
-        arena = "ycb" if data == "ycb" else "blocks"
-        chosen = model_config(model, **({} if model in BASELINE_MODELS else {"keypoints": KEYPOINTS[arena]}))
-        steps = self.scale.baseline_steps if chosen.baseline else self.scale.kinet_steps
-        if (run / LAST).is_file() and load_checkpoint(run / LAST)["step"] >= steps:
+        if self._run_done(run):
             return run
-        folder = self.dataset(data)
-        config = TrainConfig(data=folder, out=run, model=chosen, epochs=10**6, max_steps=steps, batch_size=self.scale.batch_size,
-                             seed=seed, camera=view, checkpoint_every=max(25, steps // 4), device="auto")
-        self.log(f"training {name}: {steps} steps")
+        budget = self.scale.budget(model)
+        spent = load_checkpoint(run / LAST).get("seconds", 0.0) if (run / LAST).is_file() else 0.0
+        left = None if budget is None else max(budget - spent / 60, 0.01)  # a spent budget still validates and saves
+        config = self.train_config(model, view, seed, data, self.dataset(data), run, left)
+        cap = config.max_steps
+        self.log(f"training {name}: " + (f"{left:.1f} of {budget:g} minutes, at most {cap} steps" if budget else f"{cap} steps"))
         t0 = time.perf_counter()
-        Trainer(config, resume=(run / LAST).is_file(), stream=self.stream).run()
+        trainer = Trainer(config, resume=(run / LAST).is_file(), stream=self.stream)
+        try:
+            trainer.run()
+        except KeyboardInterrupt:
+            trainer.save()  # the next sitting resumes at this step, with what is left of the budget
+            raise
         plot_curves(run / METRICS, run / CURVES)
         self._record(f"runs/{name}", time.perf_counter() - t0)
         return run
 
     # --- test scores ---------------------------------------------------------------------------------
     def test_score(self, model: str, view: str, seed: int) -> dict:
-        """best.pt of a blocks run scored on the test episodes seen from the same view."""
+        """best.pt of a blocks run scored on the split's held-out episodes seen from the same view."""
         from kinet_manip.data.dataset import PushTransitions
         from kinet_manip.learn.evaluate import evaluate_model
         from kinet_manip.learn.inference import load_any
 
         name = self.run_name(model, "blocks", view, seed)
-        path = self.out / "scores" / f"{name}.json"
-        self.used.update({f"scores/{name}", f"runs/{name}", "data/blocks", "data/blocks-test"})
-        if path.is_file():
-            return json.loads(path.read_text())
+        held_out = f"blocks-{self.split}"
+        path = self.out / "scores" / self.split / f"{name}.json"
+        self.used.update({f"scores/{self.split}/{name}", f"runs/{name}", "data/blocks", f"data/{held_out}"})
         run = self.trained(model, view, seed)
+        if path.is_file():
+            row = json.loads(path.read_text())
+            if row.get("checkpoint") == checkpoint_id(run):
+                return row
+            self.log(f"{path} was scored with another best.pt of {name}; scoring again")
         t0 = time.perf_counter()
         loaded, _ = load_any(run)
-        row = evaluate_model(loaded, PushTransitions(self.dataset("blocks-test"), camera=view, with_states=True))
+        row = evaluate_model(loaded, PushTransitions(self.dataset(held_out), camera=view, with_states=True))
         row = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
-        row.update(model=model, view=view, seed=seed, run=str(run))
+        row.update(model=model, view=view, seed=seed, run=str(run), split=self.split, checkpoint=checkpoint_id(run))
+        row.update(self._run_facts(run))
         path.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(path, row)
-        self._record(f"scores/{name}", time.perf_counter() - t0)
+        self._record(f"scores/{self.split}/{name}", time.perf_counter() - t0)
         return row
 
-    # --- MPC -----------------------------------------------------------------------------------------
-    def mpc(self, run: Path, arena: str = "blocks", objects: int = 3, geometry: str = "train", background: str = "fixed",
-            view: str = "top", episodes: int | None = None, steps: int | None = None) -> dict:
-        """One-step MPC (GraphMPC for KINet, object-based for a baseline: planning.object_scoring) with
-        `run`'s best.pt on seeded scenes; returns the planner's summary (planning.report.summarise)."""
-        from kinet_manip.learn.inference import load_any
-        from kinet_manip.planning.run import SUMMARY, run_plan
+    def _run_facts(self, run: Path) -> dict:
+        """How far a finished run trained and why it stopped, and where its best.pt is (for the tables)."""
+        from kinet_manip.learn.checkpoint import load_checkpoint
+        from kinet_manip.learn.trainer import BEST, LAST
 
+        last, best = load_checkpoint(run / LAST), load_checkpoint(run / BEST)
+        return {"steps": last["step"], "stopped": last.get("stopped", ""), "train_minutes": round(last.get("seconds", 0.0) / 60, 2),
+                "best_step": best["step"]}
+
+    # --- MPC -----------------------------------------------------------------------------------------
+    def _mpc_setup(self, run: Path, arena: str = "blocks", objects: int = 3, geometry: str = "train", background: str = "fixed",
+                   view: str = "top", episodes: int | None = None, steps: int | None = None,
+                   planner: str = "graphmpc") -> tuple[PlanConfig, str]:
         episodes = episodes or self.scale.mpc_episodes
         steps = steps or self.scale.mpc_steps
-        scene = f"{arena}-{objects}-{geometry}-{background}-e{episodes}x{steps}"
-        out = self.out / "mpc" / run.name / scene
+        scene = f"{self.split}-{arena}-{objects}-{geometry}-{background}-e{episodes}x{steps}"
+        folder = f"{run.name}/{scene}" if planner == "graphmpc" else f"{run.name}/{scene}-{planner}"
         world = WorldConfig(arena=arena, objects=objects, geometry=geometry, background=background, cameras=(view,), image_size=IMAGE_SIZE,
                             ycb_root=self.ycb_root if arena == "ycb" else None)
-        config = PlanConfig(checkpoint=run, out=out, world=world, steps=steps, episodes=episodes, planners=("graphmpc",),
-                            candidates=self.scale.candidates, seed=MPC_SEED)
-        summary_path = out / SUMMARY
-        self.used.update({f"mpc/{run.name}/{scene}", f"runs/{run.name}"})
-        if summary_path.is_file():
-            summary = json.loads(summary_path.read_text())
+        candidates = self.scale.oracle_candidates if planner == "oracle" else self.scale.candidates
+        config = PlanConfig(checkpoint=run, out=self.out / "mpc" / folder, world=world, steps=steps, episodes=episodes,
+                            planners=(planner,), candidates=candidates, seed=MPC_SEEDS[self.split])
+        return config, planner
+
+    @staticmethod
+    def _mpc_summary(config: PlanConfig, planner: str) -> dict | None:
+        """The finished summary of an MPC unit, if it was planned with these settings and this best.pt."""
+        from kinet_manip.planning.run import SUMMARY
+
+        path = config.out / SUMMARY
+        if path.is_file() and _read_json(config.out / CHECKPOINT_ID).get("checkpoint") == checkpoint_id(config.checkpoint):
+            summary = json.loads(path.read_text())
             if summary.get("config") == config.to_json():
-                return summary["planners"]["graphmpc"]
-        self.log(f"MPC {run.name} on {scene}")
+                return summary["planners"][planner]
+        return None
+
+    def mpc(self, run: Path, arena: str = "blocks", objects: int = 3, geometry: str = "train", background: str = "fixed",
+            view: str = "top", episodes: int | None = None, steps: int | None = None, planner: str = "graphmpc") -> dict:
+        """MPC with `run`'s best.pt on the split's seeded scenes: GraphMPC for KINet, one-step MPC on its own
+        predictions for a baseline (planning.object_scoring), or the oracle (the ceiling; its candidates
+        drawn around `run`'s keypoints like GraphMPC's). Returns the planner's summary (planning.report.summarise)."""
+        from kinet_manip.learn.inference import load_any
+        from kinet_manip.planning.run import run_plan
+
+        config, planner = self._mpc_setup(run, arena, objects, geometry, background, view, episodes, steps, planner)
+        key = f"mpc/{config.out.relative_to(self.out / 'mpc')}"
+        self.used.update({key, f"runs/{run.name}"})
+        summary = self._mpc_summary(config, planner)
+        if summary is not None:
+            return summary
+        made_by = _read_json(config.out / CHECKPOINT_ID).get("checkpoint")
+        if made_by is not None and made_by != checkpoint_id(run):  # planned with an earlier best.pt: set aside, never mixed
+            aside = config.out.with_name(f"{config.out.name}.earlier-{time.strftime('%Y%m%d-%H%M%S')}")
+            config.out.rename(aside)
+            self.log(f"{config.out} was planned with another best.pt of {run.name}; kept as {aside.name}")
+        self.log(f"MPC {key}")
         t0 = time.perf_counter()
+        config.out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(config.out / CHECKPOINT_ID, {"checkpoint": checkpoint_id(run)})
         model, _ = load_any(run)
         summary = run_plan(config, model, report=lambda line: None)
-        self._record(f"mpc/{run.name}/{scene}", time.perf_counter() - t0)
-        return summary["planners"]["graphmpc"]
+        self._record(key, time.perf_counter() - t0)
+        return summary["planners"][planner]

@@ -1,0 +1,135 @@
+"""The paper scale on real hardware: the commands that collect its datasets on a Ray cluster and train
+each of its runs with torchrun on GPUs, into the folder layout `evaluate` reads (data/<name>,
+runs/<run>), and what they cost at the rates measured on this project's machine.
+
+    python -m kinet_manip.evaluate --scale paper --commands --out /data/kinet-paper   # writes commands.sh
+
+Once the datasets and runs are there, `evaluate --scale paper --out /data/kinet-paper --jobs N` finds
+them finished and scores and plans on N cores (the MPC runs simulate, so they need CPUs, not GPUs).
+"""
+
+from __future__ import annotations
+
+import shlex
+from dataclasses import dataclass
+from pathlib import Path
+
+from kinet_manip.experiments.scales import family
+from kinet_manip.experiments.work import Workspace
+
+# Rates of one core (one torch thread) of the development machine, from the small scale's own units
+# (docs/experiments.md says which command measured each): seconds of one core per collected push (3
+# blocks, both views at 64 px), training samples per second per model family, and seconds per MPC
+# step (a GraphMPC decision of 256 candidates with its push; the oracle per candidate it simulates).
+CORE_S_PER_PUSH = 0.126
+SAMPLES_PER_S = {"keypoints": 167.0, "video": 47.0, "state": 900.0}
+MPC_S_PER_STEP = 0.2
+ORACLE_S_PER_CANDIDATE = 0.0087
+
+
+@dataclass(frozen=True)
+class Cost:
+    """One kind of unit: how many, what each does, and core-hours at the measured rates."""
+
+    what: str
+    units: int
+    each: str
+    core_hours: float
+
+
+def training_runs(ws: Workspace) -> list[tuple[str, str, int, str]]:
+    """(model, view, seed, data) of every run the five experiments train."""
+    from kinet_manip.experiments.tables import FIGURE3A_MODELS, FIGURE6_MODELS, TABLE1_MODELS, TABLE2_MODELS
+
+    s = ws.scale
+    runs = [(m, v, seed, "blocks") for m in TABLE1_MODELS for v in s.views for seed in s.seeds]
+    runs += [(m, v, 0, "blocks") for m in TABLE2_MODELS for v in s.views] + [(m, "top", 0, "blocks") for m in FIGURE3A_MODELS]
+    runs += [("kinet", "top", 0, "blocks-random")] + [(m, "top", 0, "ycb") for m in FIGURE6_MODELS]
+    return list(dict.fromkeys(runs))
+
+
+DATASETS = ("blocks", "blocks-dev", "blocks-test", "blocks-random", "ycb")
+
+
+def collect_command(ws: Workspace, name: str, ray_address: str, workers: int) -> str:
+    c = ws.dataset_config(name)
+    w = c.world
+    argv = ["python", "-m", "kinet_manip.collect", "--backend", "ray", "--ray-address", ray_address, "--workers", str(workers),
+            "--arena", w.arena, "--background", w.background, "--cameras", ",".join(w.cameras), "--image-size", str(w.image_size),
+            "--episodes", str(c.episodes), "--pushes", str(c.pushes), "--seed", str(c.seed), "--out", str(ws.out / "data" / name)]
+    if w.arena == "ycb" and w.ycb_root is not None:  # else collect reads $KINET_YCB_ROOT
+        argv += ["--ycb-root", str(w.ycb_root)]
+    return shlex.join(argv)
+
+
+def train_command(ws: Workspace, run: tuple[str, str, int, str], gpus: int) -> str:
+    model, view, seed, data = run
+    c = ws.train_config(model, view, seed, data, ws.out / "data" / data, ws.out / "runs" / ws.run_name(model, data, view, seed))
+    argv = ["torchrun", "--nproc_per_node", str(gpus), "-m", "kinet_manip.train", "--data", str(c.data), "--out", str(c.out),
+            "--model", model, "--camera", view, "--seed", str(seed), "--max-steps", str(c.max_steps), "--epochs", str(c.epochs),
+            "--batch-size", str(c.batch_size), "--checkpoint-every", str(c.checkpoint_every), "--device", "cuda"]
+    if not c.model.baseline:
+        argv += ["--keypoints", str(c.model.keypoints)]
+    if c.plateau is not None:
+        argv += ["--plateau", str(c.plateau)]
+    return shlex.join(argv)
+
+
+def commands(ws: Workspace, ray_address: str = "auto", workers: int = 64, gpus: int = 8) -> list[str]:
+    """The collection commands (one Ray job each), then one torchrun command per training run; each
+    resumes where it stopped when given --resume, so a preempted job reruns with it."""
+    return ([collect_command(ws, name, ray_address, workers) for name in DATASETS]
+            + [train_command(ws, run, gpus) for run in training_runs(ws)])
+
+
+def cost(ws: Workspace) -> list[Cost]:
+    """Core-hours of each kind of unit at the measured rates. Training on a GPU runs faster by a factor
+    not measured here (the project's machines have no GPU); the CPU figure bounds it from above."""
+    s = ws.scale
+    pushes = sum(ws.dataset_config(n).episodes * ws.dataset_config(n).pushes for n in DATASETS)
+    rows = [Cost("collection", len(DATASETS), f"{pushes:,} pushes in all", pushes * CORE_S_PER_PUSH / 3600)]
+    for kind in ("keypoints", "video", "state"):
+        runs = [r for r in training_runs(ws) if family(r[0]) == kind]
+        if runs:
+            steps = s.baseline_steps if kind != "keypoints" else s.kinet_steps
+            seconds = steps * s.batch_size / SAMPLES_PER_S[kind]
+            budget = s.budget(runs[0][0])
+            each = f"{steps:,} steps of {s.batch_size}" if budget is None else f"at most {budget:g} minutes"
+            if budget is not None:
+                seconds = min(seconds, 60 * budget)
+            rows.append(Cost(f"training, {kind} models", len(runs), each, len(runs) * seconds / 3600))
+    cells = len(s.views) * len(s.mpc_geometries) * len(s.mpc_objects)
+    steps = sum(s.steps_for(n) for n in s.mpc_objects) * len(s.views) * len(s.mpc_geometries) // cells
+    table2 = 3 * cells * s.mpc_episodes * steps
+    oracle = cells * s.oracle_episodes * steps
+    figures = (4 + 3 + 2 * len(s.mpc_objects)) * s.figure_episodes * s.figure_steps
+    rows += [Cost("Table 2 MPC (kinet, kinet-deterministic, forw)", 3 * cells, f"{s.mpc_episodes} episodes of ~{steps} steps",
+                  table2 * MPC_S_PER_STEP / 3600),
+             Cost("Table 2 oracle", cells, f"{s.oracle_episodes} episodes, {s.oracle_candidates} candidates a step",
+                  oracle * (MPC_S_PER_STEP + s.oracle_candidates * ORACLE_S_PER_CANDIDATE) / 3600),
+             Cost("Figures 3 and 6 MPC", 4 + 3 + 2 * len(s.mpc_objects), f"{s.figure_episodes} episodes of {s.figure_steps} steps",
+                  figures * MPC_S_PER_STEP / 3600)]
+    return rows
+
+
+def cost_table(rows: list[Cost]) -> str:
+    lines = ["| units | how many | each | core-hours here |", "|---|---|---|---|"]
+    lines += [f"| {r.what} | {r.units} | {r.each} | {r.core_hours:,.1f} |" for r in rows]
+    lines.append(f"| all | | | {sum(r.core_hours for r in rows):,.1f} |")
+    return "\n".join(lines)
+
+
+def script(ws: Workspace, ray_address: str, workers: int, gpus: int) -> str:
+    """commands.sh: every command in order, the cost table as a comment, and the evaluation to run last."""
+    header = ["#!/bin/sh", f"# The {ws.scale.name} scale on a cluster (kinet_manip.experiments.cluster). Cost at the rates "
+              "measured on one core of the development machine:", *("# " + line for line in cost_table(cost(ws)).splitlines()),
+              "set -e"]
+    last = shlex.join(["python", "-m", "kinet_manip.evaluate", "--scale", ws.scale.name, "--out", str(ws.out), "--jobs", str(workers)])
+    return "\n".join(header + commands(ws, ray_address, workers, gpus) + [last]) + "\n"
+
+
+def write_script(ws: Workspace, path: Path, ray_address: str, workers: int, gpus: int) -> Path:
+    from kinet_manip.runfolder import atomic_write
+
+    atomic_write(path, script(ws, ray_address, workers, gpus))
+    return path
