@@ -11,7 +11,7 @@ ROBOSUITE ?= robosuite==1.5.2
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: demo model test test-fast bench install clean
+.PHONY: demo model test test-fast lint bench install clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -39,6 +39,11 @@ test: $(VENV)/.installed
 
 test-fast: $(VENV)/.installed
 	$(PYTEST) -m "not slow"
+
+# ruff's lint and format check, configured in pyproject.toml; `ruff format .` applies the format.
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 bench: $(VENV)/.installed
 	$(PY) bench/push_throughput.py

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import argparse
 
-import kinet_manip  # noqa: F401  (MUJOCO_GL=egl before mujoco loads)
 import numpy as np
 
+import kinet_manip  # noqa: F401  (MUJOCO_GL=egl before mujoco loads)
 from kinet_manip.control.pusher import Push, Pusher
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.render import ROBOT_LABEL
@@ -28,9 +28,13 @@ def main() -> None:
     with PushWorld(WorldConfig(objects=1, robot=args.robot), seed=11) as world:
         pusher = Pusher(world)
         pusher.reset()
-        pixels = {cam: int(np.count_nonzero(world.segmentation(cam, show_robot=True) == ROBOT_LABEL)) for cam in world.cameras}
+        pixels = {
+            cam: int(np.count_nonzero(world.segmentation(cam, show_robot=True) == ROBOT_LABEL)) for cam in world.cameras
+        }
         print(f"{args.robot}: robot pixels at home {pixels}")
-        print("| heading (deg) | line error median / max (mm) | block moved (cm) | angle to the push (deg) | warnings |")
+        print(
+            "| heading (deg) | line error median / max (mm) | block moved (cm) | angle to the push (deg) | warnings |"
+        )
         print("|---|---|---|---|---|")
         spec = world.objects[0]
         for heading_deg in (0.0, 135.0, -90.0):
@@ -44,8 +48,11 @@ def main() -> None:
             moved = result.objects_after[0, :2] - result.objects_before[0, :2]
             angle = np.degrees(np.arccos(moved @ d / np.linalg.norm(moved)))
             track = result.tracking_mm()
-            print(f"| {heading_deg:.0f} | {track['median']:.2f} / {track['max']:.2f} | {np.linalg.norm(moved) * 100:.1f} | {angle:.1f} | "
-                  f"{world.warnings() or 'none'} |")
+            print(
+                f"| {heading_deg:.0f} | {track['median']:.2f} / {track['max']:.2f} | "
+                f"{np.linalg.norm(moved) * 100:.1f} | {angle:.1f} | "
+                f"{world.warnings() or 'none'} |"
+            )
 
 
 if __name__ == "__main__":

@@ -8,9 +8,10 @@ Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds
 NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
 pushes/s of each is collection's rate on one core, each episode's world built as collect builds it.
 Interleaved with those, bench/push_throughput.py's push loop on each episode's own world and pushes
-(the same seeds, so the same physics), the rate collection with logging is held to (target: within 10%). Workers: whole collect commands (process start
-included) of --worker-episodes x --pushes pushes into fresh folders with 1 and 2 worker processes; the
-1-worker rate is the floor of the 2-worker ratio (target: at least 1.8x on two cores); beside them, two
+(the same seeds, so the same physics), the rate collection with logging is held to (target: within 10%).
+Workers: whole collect commands (process start included) of --worker-episodes x --pushes pushes into
+fresh folders with 1 and 2 worker processes; the 1-worker rate is the floor of the 2-worker ratio
+(target: at least 1.8x on two cores); beside them, two
 independent 1-worker commands of half the episodes each, started together: what two processes that
 share nothing reach on this machine.
 """
@@ -31,18 +32,18 @@ import numpy as np
 from push_throughput import measure as push_rate  # bench/ is this script's folder
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
-from kinet_manip.collection.episode import NullSink, episode_seed, record_episode, write_episode
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.sim.config import WorldConfig
+from kinet_manip.collection.episode import NullSink, episode_seed, record_episode, write_episode
 from kinet_manip.data import schema as S
 from kinet_manip.data.episodes import episode_files
 from kinet_manip.data.reader import read_raw
+from kinet_manip.sim.config import WorldConfig
 
 
 def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
     """Per episode, back to back: the push loop on the episode's own world and pushes (its seeds), the
-    episode into a NullSink and into MCAP (those two in alternating order). Ratios are taken within each triple and their median reported,
-    since this machine's speed drifts by more than the effects measured."""
+    episode into a NullSink and into MCAP (those two in alternating order). Ratios are taken within each
+    triple and their median reported, since this machine's speed drifts by more than the effects measured."""
     record_episode(config, 0, lambda meta: NullSink())  # first calls and imports out of the timings
     null, logged, pushed = [], [], []
     for r in range(repeats):
@@ -50,8 +51,11 @@ def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
         out.mkdir(exist_ok=True)
         for i in range(config.episodes):
             seed = episode_seed(config.seed, i)  # the episode's own world and pushes, with no episode around them
-            pushed.append(config.pushes / push_rate(config.pushes, seed=seed, policy_seed=[seed, 2], warm_up=False)["pushes_per_s"])
-            for which in ((0, 1) if (r + i) % 2 == 0 else (1, 0)):
+            pushed.append(
+                config.pushes
+                / push_rate(config.pushes, seed=seed, policy_seed=[seed, 2], warm_up=False)["pushes_per_s"]
+            )
+            for which in (0, 1) if (r + i) % 2 == 0 else (1, 0):
                 t0 = time.perf_counter()
                 if which == 0:
                     record_episode(config, i, lambda meta: NullSink())
@@ -61,9 +65,15 @@ def overhead(config: CollectConfig, repeats: int, tmp: Path) -> dict:
                     logged.append(time.perf_counter() - t0)
     null, logged, pushed = np.array(null), np.array(logged), np.array(pushed)
     per_push = config.pushes  # attempts; the random policy's are all executed here
-    return {"null_s": float(null.sum()), "logged_s": float(logged.sum()), "overhead": float(np.median(logged / null) - 1),
-            "null_rate": per_push / float(np.median(null)), "logged_rate": per_push / float(np.median(logged)),
-            "push_rate": per_push / float(np.median(pushed)), "logged_vs_push": float(np.median(pushed / logged) - 1)}
+    return {
+        "null_s": float(null.sum()),
+        "logged_s": float(logged.sum()),
+        "overhead": float(np.median(logged / null) - 1),
+        "null_rate": per_push / float(np.median(null)),
+        "logged_rate": per_push / float(np.median(logged)),
+        "push_rate": per_push / float(np.median(pushed)),
+        "logged_vs_push": float(np.median(pushed / logged) - 1),
+    }
 
 
 def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
@@ -77,7 +87,9 @@ def sizes(folder: Path, cameras: tuple[str, ...]) -> dict:
 
 
 def _collect_command(args: list[str], out: Path, err) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=err)
+    return subprocess.Popen(
+        [sys.executable, "-m", "kinet_manip.collect", *args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=err
+    )
 
 
 def timed_collect(args: list[str], out: Path) -> dict[str, float]:
@@ -99,10 +111,18 @@ def timed_collect(args: list[str], out: Path) -> dict[str, float]:
         _check(proc, err)
     starts = sorted(t for name, t in seen.items() if name.endswith(".partial"))
     ends = sorted(t for name, t in seen.items() if fnmatch(name, S.EPISODE_GLOB))
-    episodes = [seen[S.episode_name(i)] - seen[S.partial_name(i)] for i in range(len(ends))
-                if S.episode_name(i) in seen and S.partial_name(i) in seen]
-    return {"start": starts[0], "end": ends[-1], "total": total, "tail": ends[-1] - ends[-2] if len(ends) > 1 else 0.0,
-            "episodes": episodes}
+    episodes = [
+        seen[S.episode_name(i)] - seen[S.partial_name(i)]
+        for i in range(len(ends))
+        if S.episode_name(i) in seen and S.partial_name(i) in seen
+    ]
+    return {
+        "start": starts[0],
+        "end": ends[-1],
+        "total": total,
+        "tail": ends[-1] - ends[-2] if len(ends) > 1 else 0.0,
+        "episodes": episodes,
+    }
 
 
 def timed_pair(args: list[list[str]], outs: list[Path]) -> float:
@@ -141,15 +161,20 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
     base = ["--pushes", str(config.pushes), "--cameras", ",".join(config.world.cameras)]
     kinds: list[int | str] = [1, 2, "pair"]
     for r in range(repeats):
-        for n in kinds[r % 3:] + kinds[:r % 3]:
+        for n in kinds[r % 3 :] + kinds[: r % 3]:
             out = tmp / f"workers_{n}_{r}"
             if n == "pair":
                 halves = [out / "a", out / "b"]
-                args = [[*base, "--episodes", str(k), "--seed", str(config.seed + j)] for j, k in enumerate((episodes - episodes // 2, episodes // 2))]
+                args = [
+                    [*base, "--episodes", str(k), "--seed", str(config.seed + j)]
+                    for j, k in enumerate((episodes - episodes // 2, episodes // 2))
+                ]
                 total = timed_pair(args, halves)
                 rates[n].append(sum(e["executed"] for h in halves for e in _episodes(h)) / total)
                 continue
-            t = timed_collect([*base, "--episodes", str(episodes), "--seed", str(config.seed), "--workers", str(n)], out)
+            t = timed_collect(
+                [*base, "--episodes", str(episodes), "--seed", str(config.seed), "--workers", str(n)], out
+            )
             times[n].append(t)
             episodes_done = _episodes(out)
             rates[n].append(sum(e["executed"] for e in episodes_done) / t["total"])
@@ -157,11 +182,22 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
                 simulated += [e["sim_seconds"] for e in episodes_done]
     pairs = np.array(rates[2]) / np.array(rates[1])
     bound = np.array(rates["pair"]) / np.array(rates[1])
-    phases = {n: {k: float(np.median([t[k] for t in times[n]])) for k in ("start", "tail")} | {"exit": float(np.median([t["total"] - t["end"] for t in times[n]]))}
-              for n in (1, 2)}
-    return {1: float(np.median(rates[1])), 2: float(np.median(rates[2])), "ratio": float(np.median(pairs)), "pairs": pairs.tolist(),
-            "bound": float(np.median(bound)), "bounds": bound.tolist(), "phases": phases,
-            "episode_s": [e for t in times[1] for e in t["episodes"]], "simulated_s": simulated}
+    phases = {
+        n: {k: float(np.median([t[k] for t in times[n]])) for k in ("start", "tail")}
+        | {"exit": float(np.median([t["total"] - t["end"] for t in times[n]]))}
+        for n in (1, 2)
+    }
+    return {
+        1: float(np.median(rates[1])),
+        2: float(np.median(rates[2])),
+        "ratio": float(np.median(pairs)),
+        "pairs": pairs.tolist(),
+        "bound": float(np.median(bound)),
+        "bounds": bound.tolist(),
+        "phases": phases,
+        "episode_s": [e for t in times[1] for e in t["episodes"]],
+        "simulated_s": simulated,
+    }
 
 
 SAMPLE = "sample the push (policy)"
@@ -180,9 +216,14 @@ def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
     from kinet_manip.sim.world import PushWorld
 
     spent: dict[str, float] = {}
-    timed = [(PushWorld, "__init__", "build the world"), (Pusher, "plan", "plan (IK, contact checks)"),
-             (Pusher, "execute", "execute (physics)"), (PushWorld, "render", "render colour"),
-             (PushWorld, "segmentation", "render segmentation"), (RandomPushPolicy, "sample", SAMPLE)]
+    timed = [
+        (PushWorld, "__init__", "build the world"),
+        (Pusher, "plan", "plan (IK, contact checks)"),
+        (Pusher, "execute", "execute (physics)"),
+        (PushWorld, "render", "render colour"),
+        (PushWorld, "segmentation", "render segmentation"),
+        (RandomPushPolicy, "sample", SAMPLE),
+    ]
     # The writer queues each message and writes them together (EpisodeWriter.flush, at finish; a
     # 64 px episode's queue stays under FLUSH_BYTES, so no flush is timed inside a queueing call too).
     timed += [(EpisodeWriter, name, "queue messages") for name in ("control", "objects", "image", "push")]
@@ -197,6 +238,7 @@ def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
                 return f(*args, **kwargs)
             finally:
                 spent[label] = spent.get(label, 0.0) + time.perf_counter() - t0
+
         return wrapped
 
     one = CollectConfig(config.world, episodes=1, pushes=config.pushes, seed=config.seed)
@@ -211,7 +253,9 @@ def parts(config: CollectConfig, tmp: Path) -> dict[str, float]:
         for cls, name, f in originals:
             setattr(cls, name, f)
     spent["other"] = total - sum(spent.values())
-    return {label: 1e3 * v / one.pushes for label, v in sorted(spent.items(), key=lambda kv: -kv[1])} | {"total": 1e3 * total / one.pushes}
+    return {label: 1e3 * v / one.pushes for label, v in sorted(spent.items(), key=lambda kv: -kv[1])} | {
+        "total": 1e3 * total / one.pushes
+    }
 
 
 def main() -> None:
@@ -219,36 +263,52 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=2)
     p.add_argument("--pushes", type=int, default=90, help="pushes per episode (default 90, collect's)")
     p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--worker-episodes", type=int, default=8, help="episodes of --pushes pushes per worker comparison (default 8)")
+    p.add_argument(
+        "--worker-episodes", type=int, default=8, help="episodes of --pushes pushes per worker comparison (default 8)"
+    )
     p.add_argument("--parts", action="store_true", help="only: time each part of one logged episode")
     p.add_argument("--workers-only", action="store_true", help="only: whole collect commands with 1 and 2 workers")
     args = p.parse_args()
-    config = CollectConfig(WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11)
+    config = CollectConfig(
+        WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11
+    )
     if args.parts:
         with tempfile.TemporaryDirectory() as tmp_name:
             runs = [parts(config, Path(tmp_name)) for _ in range(args.repeats)]
         ms = {label: float(np.median([r[label] for r in runs])) for label in runs[0]}
-        print(f"logged episodes of {config.pushes} pushes, 3 blocks, both cameras at 64x64, {args.repeats} repeats (medians)\n\n"
-              "| part | ms / push | share |\n|---|---|---|")
+        print(
+            f"logged episodes of {config.pushes} pushes, 3 blocks, both cameras at 64x64, "
+            f"{args.repeats} repeats (medians)\n\n"
+            "| part | ms / push | share |\n|---|---|---|"
+        )
         for label, v in ms.items():
             print(f"| {label} | {v:.2f} | {100 * v / ms['total']:.0f}% |")
         # Both sides timed in the same episode, a push at a time, so the machine's drift cancels.
         own = [r["total"] - sum(r[k] for k in SHARED_PARTS) for r in runs]
         against = [r["total"] / (r["total"] - o) for r, o in zip(runs, own)]
-        print(f"\ncollection's own work (all but {', '.join(SHARED_PARTS)}): {', '.join(f'{o:.2f}' for o in own)} ms a push;"
-              f" collection against those pushes alone: {', '.join(f'{1 / a - 1:+.1%}' for a in against)}"
-              f" (median {float(np.median([1 / a - 1 for a in against])):+.1%}; target: within 10%)")
+        print(
+            f"\ncollection's own work (all but {', '.join(SHARED_PARTS)}): "
+            f"{', '.join(f'{o:.2f}' for o in own)} ms a push;"
+            f" collection against those pushes alone: {', '.join(f'{1 / a - 1:+.1%}' for a in against)}"
+            f" (median {float(np.median([1 / a - 1 for a in against])):+.1%}; target: within 10%)"
+        )
         return
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         if not args.workers_only:
             o = overhead(config, args.repeats, tmp)
             s2 = sizes(tmp / "overhead_0", config.world.cameras)
-            one_cam = CollectConfig(WorldConfig(cameras=("top",), image_size=64), episodes=1, pushes=args.pushes, seed=11)
+            one_cam = CollectConfig(
+                WorldConfig(cameras=("top",), image_size=64), episodes=1, pushes=args.pushes, seed=11
+            )
             write_episode(one_cam, 0, tmp)
             s = sizes(tmp, one_cam.world.cameras)
         w = workers(config, tmp, args.worker_episodes, args.repeats)
-    shown = f"{args.worker_episodes} x {config.pushes}-push collect commands" if args.workers_only else f"{config.episodes} episodes x {config.pushes} pushes"
+    shown = (
+        f"{args.worker_episodes} x {config.pushes}-push collect commands"
+        if args.workers_only
+        else f"{config.episodes} episodes x {config.pushes} pushes"
+    )
     print(f"{shown}, 3 blocks, both cameras at 64x64, {args.repeats} repeats\n")
     print("| measure | value |\n|---|---|")
     if not args.workers_only:
@@ -256,21 +316,42 @@ def main() -> None:
         print(f"| episode time with MCAP logging | {o['logged_s']:.1f} s (median {o['logged_rate']:.2f} pushes/s) |")
         print(f"| logging overhead, median of episode pairs | {o['overhead'] * 100:+.1f}% (target at most 5%) |")
         print(f"| pushes on one world, no episodes (push_throughput) | median {o['push_rate']:.2f} pushes/s |")
-        print(f"| collection with logging against those pushes, median of triples | {o['logged_vs_push'] * 100:+.1f}% (target: within 10%) |")
-        print(f"| PNG bytes per push per camera (top only / top + angled) | {s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |")
-        print(f"| file bytes per push, all topics (1 camera / 2 cameras) | {s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |")
+        print(
+            "| collection with logging against those pushes, median of triples | "
+            f"{o['logged_vs_push'] * 100:+.1f}% (target: within 10%) |"
+        )
+        print(
+            "| PNG bytes per push per camera (top only / top + angled) | "
+            f"{s['png_per_push_per_camera']:.0f} / {s2['png_per_push_per_camera']:.0f} |"
+        )
+        print(
+            "| file bytes per push, all topics (1 camera / 2 cameras) | "
+            f"{s['file_per_push']:.0f} / {s2['file_per_push']:.0f} |"
+        )
     print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 1 worker | {w[1]:.2f} pushes/s |")
-    print(f"| collect, {args.worker_episodes} x {config.pushes} pushes, 2 workers | {w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of the rounds) |")
+    print(
+        f"| collect, {args.worker_episodes} x {config.pushes} pushes, 2 workers | "
+        f"{w[2]:.2f} pushes/s ({w['ratio']:.2f}x 1 worker, median of the rounds) |"
+    )
     print(f"| the rounds, 2 workers against 1 | {', '.join(f'{r:.2f}x' for r in w['pairs'])} |")
-    print(f"| two independent 1-worker commands of {args.worker_episodes - args.worker_episodes // 2} + {args.worker_episodes // 2} episodes at once, against 1 worker | "
-          f"{w['bound']:.2f}x (median; rounds {', '.join(f'{r:.2f}x' for r in w['bounds'])}) |")
+    print(
+        "| two independent 1-worker commands of "
+        f"{args.worker_episodes - args.worker_episodes // 2} + {args.worker_episodes // 2} episodes at once, "
+        "against 1 worker | "
+        f"{w['bound']:.2f}x (median; rounds {', '.join(f'{r:.2f}x' for r in w['bounds'])}) |"
+    )
     ph = w["phases"]
     print(f"| to the first episode file, 1 / 2 workers (medians) | {ph[1]['start']:.2f} / {ph[2]['start']:.2f} s |")
     print(f"| 2 workers: one process left working alone at the end (median) | {ph[2]['tail']:.2f} s |")
-    print(f"| from the last episode's end to the command's end, 1 / 2 workers | {ph[1]['exit']:.2f} / {ph[2]['exit']:.2f} s |")
+    print(
+        "| from the last episode's end to the command's end, 1 / 2 workers | "
+        f"{ph[1]['exit']:.2f} / {ph[2]['exit']:.2f} s |"
+    )
     e, sim = np.array(w["episode_s"]), np.array(w["simulated_s"])
-    print(f"| an episode's wall time, 1 worker, min / median / max (simulated {sim.min():.0f}-{sim.max():.0f} s each) | "
-          f"{e.min():.2f} / {float(np.median(e)):.2f} / {e.max():.2f} s |")
+    print(
+        f"| an episode's wall time, 1 worker, min / median / max (simulated {sim.min():.0f}-{sim.max():.0f} s each) | "
+        f"{e.min():.2f} / {float(np.median(e)):.2f} / {e.max():.2f} s |"
+    )
 
 
 if __name__ == "__main__":

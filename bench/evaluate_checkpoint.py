@@ -17,14 +17,23 @@ from pathlib import Path
 
 import kinet_manip  # noqa: F401
 from kinet_manip.data.dataset import PushTransitions
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.learn.evaluate import evaluate_model, position_gain
 from kinet_manip.learn.inference import load_any
 from kinet_manip.learn.rollouts import rollout_errors
 from kinet_manip.model.kinet import KINet
-from kinet_manip.data.episodes import episode_files
 
-KEYS = ("on_object", "coverage", "position_error_mm", "nothing_moves_mm", "kp_forward_px", "rec", "render_mse", "copy_mse")  # nan for a baseline's keypoint ones
+KEYS = (
+    "on_object",
+    "coverage",
+    "position_error_mm",
+    "nothing_moves_mm",
+    "kp_forward_px",
+    "rec",
+    "render_mse",
+    "copy_mse",
+)  # nan for a baseline's keypoint ones
 
 
 def main() -> None:
@@ -52,11 +61,17 @@ def main() -> None:
         models[name] = load_any(path)[0]
         row = evaluate_model(models[name], ds)
         step = load_checkpoint(path)["step"]
-        print(f"| {name} | {step} | " + " | ".join(f"{row.get(k, float('nan')):.3g}" for k in KEYS)
-              + f" | {position_gain(row) * 100:.0f}% lower |")
+        print(
+            f"| {name} | {step} | "
+            + " | ".join(f"{row.get(k, float('nan')):.3g}" for k in KEYS)
+            + f" | {position_gain(row) * 100:.0f}% lower |"
+        )
     kinet = {name: m for name, m in models.items() if isinstance(m, KINet)}
     if kinet:
-        print("\n| checkpoint | pushes fed back | keypoint error (px) | nothing moves (px) | starts |\n|---|---|---|---|---|")
+        print(
+            "\n| checkpoint | pushes fed back | keypoint error (px) | nothing moves (px) | starts |\n"
+            "|---|---|---|---|---|"
+        )
     for name, model in kinet.items():
         for h, r in rollout_errors(model, ds).items():
             print(f"| {name} | {h} | {r['predicted_px']:.2f} | {r['nothing_moves_px']:.2f} | {r['starts']} |")

@@ -26,8 +26,8 @@ from scipy.stats import spearmanr
 
 import kinet_manip  # noqa: F401
 from kinet_manip.data.dataset import PushTransitions
-from kinet_manip.learn.inference import load_model
 from kinet_manip.data.episodes import episode_files
+from kinet_manip.learn.inference import load_model
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.losses import graph_similarity
 from kinet_manip.planning.candidates import PushSampler
@@ -63,7 +63,9 @@ def main() -> None:
                 rows[gap][0].append(s)
                 rows[gap][1].append(d)
     print(f"{args.checkpoint} on {args.test} ({len(ds.episodes)} episodes; negatives {model.config.negatives})\n")
-    print("| pushes apart | pairs | mean S | mean keypoint distance (px) | Spearman(S, distance) |\n|---|---|---|---|---|")
+    print(
+        "| pushes apart | pairs | mean S | mean keypoint distance (px) | Spearman(S, distance) |\n|---|---|---|---|---|"
+    )
     for gap, (s, d) in rows.items():
         if len(s) > 2:
             rho = spearmanr(s, d).statistic
@@ -85,9 +87,18 @@ def main() -> None:
             nodes = model.node_encoder(predicted.xy_next, here.visual.repeat(len(pushes), 1, 1)).nodes
             s = graph_similarity(nodes, by_graph.goal.nodes[:, cols], model.config.temperature)[:, 0].numpy()
             reencoded.append(spearmanr(s, keypoint_score).statistic)
-    print(f"\nSpearman with the keypoint score over 256 candidate pushes, goal 16 pushes ahead, {len(rank_agreement)} starts:")
-    for name, values in (("S of the predicted nodes", rank_agreement), ("S of the re-encoded predicted keypoints", reencoded)):
-        print(f"  {name}: median {np.median(values):.2f}, quartiles {np.quantile(values, 0.25):.2f} to {np.quantile(values, 0.75):.2f}")
+    print(
+        "\nSpearman with the keypoint score over 256 candidate pushes, goal 16 pushes ahead, "
+        f"{len(rank_agreement)} starts:"
+    )
+    for name, values in (
+        ("S of the predicted nodes", rank_agreement),
+        ("S of the re-encoded predicted keypoints", reencoded),
+    ):
+        print(
+            f"  {name}: median {np.median(values):.2f}, "
+            f"quartiles {np.quantile(values, 0.25):.2f} to {np.quantile(values, 0.75):.2f}"
+        )
     print()
     s_all = np.concatenate([rows[g][0] for g in GAPS])
     d_all = np.concatenate([rows[g][1] for g in GAPS])

@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 import time
 
-import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 import numpy as np
 
+import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.control.ik import ArmIK
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.scene import arm_model
@@ -29,10 +29,20 @@ def main() -> None:
     with PushWorld(WorldConfig(objects=3, cameras=("top",)), seed=0) as world:
         spec, full = world.robot_spec, world.model
         alone = arm_model(spec)
-        costs = dict(position_cost=spec.position_cost, orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
-        iks = {"full scene": ArmIK(full, spec.grip_site, world.arm_qpos_idx, world.arm_dof_idx, **costs),
-               "arm alone": ArmIK(alone.model, spec.grip_site, alone.arm_qpos_idx, alone.arm_dof_idx,
-                                  scene_qpos=alone.scene_qpos(full), **costs)}
+        costs = dict(
+            position_cost=spec.position_cost, orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost
+        )
+        iks = {
+            "full scene": ArmIK(full, spec.grip_site, world.arm_qpos_idx, world.arm_dof_idx, **costs),
+            "arm alone": ArmIK(
+                alone.model,
+                spec.grip_site,
+                alone.arm_qpos_idx,
+                alone.arm_dof_idx,
+                scene_qpos=alone.scene_qpos(full),
+                **costs,
+            ),
+        }
         q = world.data.qpos.copy()
         q[world.arm_qpos_idx] = world.init_qpos
         for ik in iks.values():
@@ -50,7 +60,10 @@ def main() -> None:
                 ik.step(target, 0.05)
             print(f"| {name} | {ik.model.nv} | {(time.perf_counter() - t0) / (len(targets) - 20) * 1e3:.3f} |")
             reached[name] = ik.arm_q
-        print(f"\nlargest joint difference at the end: {np.abs(reached['full scene'] - reached['arm alone']).max():.2e} rad")
+        print(
+            "\nlargest joint difference at the end: "
+            f"{np.abs(reached['full scene'] - reached['arm alone']).max():.2e} rad"
+        )
 
 
 if __name__ == "__main__":

@@ -21,9 +21,9 @@ import torch
 import kinet_manip  # noqa: F401
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.learn.inference import load_trained
 from kinet_manip.learn.metrics import TOL_PX, moved_since_reference, object_distances
-from kinet_manip.data.episodes import episode_files
 
 
 @torch.no_grad()
@@ -45,8 +45,12 @@ def placement(model, dataset: PushTransitions, batch_size: int = 64) -> dict[str
             moved = moved_since_reference(it["state_0"].numpy(), it["state_t"].numpy())
             bare[0] += int((moved & (near == 0)).sum())
             bare[1] += int(moved.sum())
-    return {"distance_px": np.stack(dist), "peak": np.concatenate(peak), "per_object": np.stack(per_object),
-            "moved_bare": np.array(bare)}
+    return {
+        "distance_px": np.stack(dist),
+        "peak": np.concatenate(peak),
+        "per_object": np.stack(per_object),
+        "moved_bare": np.array(bare),
+    }
 
 
 def main() -> None:
@@ -56,19 +60,27 @@ def main() -> None:
     args = p.parse_args()
     model, _ = load_trained(args.checkpoint)
     meta = json.loads((args.checkpoint.parent / "config.json").read_text())
-    data = PushTransitions(episode_files(args.test, require=True, what="--test"), camera=meta["train"]["camera"], with_states=True)
+    data = PushTransitions(
+        episode_files(args.test, require=True, what="--test"), camera=meta["train"]["camera"], with_states=True
+    )
     found = placement(model, data)
     d, peak = found["distance_px"], found["peak"]
     print(f"{args.checkpoint} on {len(data)} frames of {args.test}: on object {np.mean(d <= TOL_PX):.3f}\n")
     print("| keypoint | on object | median distance (px) | 90th percentile (px) | heatmap peak (mean) |")
     print("|---|---|---|---|---|")
     for k in np.argsort(-np.mean(d <= TOL_PX, axis=0)):
-        print(f"| {k} | {np.mean(d[:, k] <= TOL_PX):.2f} | {np.median(d[:, k]):.1f} | {np.percentile(d[:, k], 90):.1f} | {peak[:, k].mean():.3f} |")
+        print(
+            f"| {k} | {np.mean(d[:, k] <= TOL_PX):.2f} | {np.median(d[:, k]):.1f} | "
+            f"{np.percentile(d[:, k], 90):.1f} | {peak[:, k].mean():.3f} |"
+        )
     counts = found["per_object"].mean(axis=0)
     bare, moved = found["moved_bare"]
-    print(f"\nkeypoints within {TOL_PX:g} px of each object, most-held first (mean over frames): "
-          + ", ".join(f"{c:.2f}" for c in counts)
-          + f"\nobjects moved since the first frame that carry no keypoint: {bare} of {moved} ({bare / max(1, moved):.0%})")
+    print(
+        f"\nkeypoints within {TOL_PX:g} px of each object, most-held first (mean over frames): "
+        + ", ".join(f"{c:.2f}" for c in counts)
+        + "\nobjects moved since the first frame that carry no keypoint: "
+        f"{bare} of {moved} ({bare / max(1, moved):.0%})"
+    )
 
 
 if __name__ == "__main__":

@@ -39,8 +39,8 @@ TARGET_MULTIPLE = 20
 
 def collect(out: Path, episodes: int, pushes: int, seed: int) -> float:
     """Write `episodes` episodes of `pushes` pushes into `out`; returns the wall seconds it took."""
-    from kinet_manip.collection.episode import write_episode
     from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.collection.episode import write_episode
     from kinet_manip.sim.config import WorldConfig
 
     out.mkdir(parents=True, exist_ok=True)
@@ -61,7 +61,9 @@ def loader_epoch(ds: PushTransitions, workers: int, runs: bool = False) -> int:
     n = 0
     if runs:
         order = epoch_order(ds.lengths, seed=0, epoch=0, batch_size=32, window=4)
-        loader = torch.utils.data.DataLoader(ds, batch_sampler=order, num_workers=workers, collate_fn=collate_transitions)
+        loader = torch.utils.data.DataLoader(
+            ds, batch_sampler=order, num_workers=workers, collate_fn=collate_transitions
+        )
     else:
         loader = torch.utils.data.DataLoader(ds, batch_size=32, shuffle=False, num_workers=workers)
     for batch in loader:
@@ -114,28 +116,41 @@ def main() -> None:
     }
     for workers in (0, 2):
         assert loader_epoch(cached, workers) == n
-        rates[f"DataLoader b32, {workers} workers"] = n / median_seconds(lambda w=workers: loader_epoch(cached, w), args.repeats)
+        rates[f"DataLoader b32, {workers} workers"] = n / median_seconds(
+            lambda w=workers: loader_epoch(cached, w), args.repeats
+        )
     served = loader_epoch(cached, 0, runs=True)
     rates["DataLoader, the trainer's batches (runs of 4), 0 workers"] = served / median_seconds(
-        lambda: loader_epoch(cached, 0, runs=True), args.repeats)
+        lambda: loader_epoch(cached, 0, runs=True), args.repeats
+    )
 
     episodes = len(probe.episodes)
-    print(f"dataset: {root} ({episodes} episodes, {n} transitions, {probe.image_size[0]}x{probe.image_size[1]}, "
-          f"{sum(p.stat().st_size for p in probe.episodes) / 1e6:.2f} MB; reuse with --reuse {root})")
+    print(
+        f"dataset: {root} ({episodes} episodes, {n} transitions, {probe.image_size[0]}x{probe.image_size[1]}, "
+        f"{sum(p.stat().st_size for p in probe.episodes) / 1e6:.2f} MB; reuse with --reuse {root})"
+    )
     if collect_s is not None:
         print(f"collected in {collect_s:.1f} s")
-    print(f"construction: {construct_s * 1e3:.1f} ms ({construct_s / episodes * 1e3:.2f} ms/episode, "
-          f"{n / construct_s:.0f} transitions/s)")
-    print(f"reference: training at {args.train_rate:g} samples/s; "
-          f"target >= {TARGET_MULTIPLE}x = {TARGET_MULTIPLE * args.train_rate:g}/s\n")
+    print(
+        f"construction: {construct_s * 1e3:.1f} ms ({construct_s / episodes * 1e3:.2f} ms/episode, "
+        f"{n / construct_s:.0f} transitions/s)"
+    )
+    print(
+        f"reference: training at {args.train_rate:g} samples/s; "
+        f"target >= {TARGET_MULTIPLE}x = {TARGET_MULTIPLE * args.train_rate:g}/s\n"
+    )
     print(f"| case | transitions/s | x train rate | >= {TARGET_MULTIPLE}x |\n|---|---|---|---|")
     for case, rate in rates.items():
         ratio = rate / args.train_rate
         print(f"| {case} | {rate:.0f} | {ratio:.1f} | {'yes' if ratio >= TARGET_MULTIPLE else 'NO'} |")
     if args.json:
         out = {
-            "root": str(root), "episodes": episodes, "transitions": n, "construct_s": construct_s,
-            "train_rate": args.train_rate, "rates": rates,
+            "root": str(root),
+            "episodes": episodes,
+            "transitions": n,
+            "construct_s": construct_s,
+            "train_rate": args.train_rate,
+            "rates": rates,
         }
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)

@@ -125,8 +125,24 @@ def main() -> None:
 
         if args.reencode:
             score_reencoded()
-        plan.main(["--checkpoint", str(checkpoint), "--planner", "graphmpc", "--score", "graph", "--episodes", "6",
-                   "--steps", "40", "--threads", "1", "--out", str(args.out.with_suffix(""))])
+        plan.main(
+            [
+                "--checkpoint",
+                str(checkpoint),
+                "--planner",
+                "graphmpc",
+                "--score",
+                "graph",
+                "--episodes",
+                "6",
+                "--steps",
+                "40",
+                "--threads",
+                "1",
+                "--out",
+                str(args.out.with_suffix("")),
+            ]
+        )
 
 
 if __name__ == "__main__":

@@ -23,16 +23,16 @@ import torch
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.collection.episode import NullSink
-from kinet_manip.model.config import KINetConfig
-from kinet_manip.planning.config import PlanConfig
-from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
 from kinet_manip.learn.inference import load_model
+from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import run_episode
+from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 from kinet_manip.planning.scoring import image_tensor
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.workspace import PUSH_REGION
 from kinet_manip.sim.world import PushWorld
 
@@ -73,10 +73,14 @@ def main() -> None:
     rows = []
     for name, n in (("graphmpc", 256), ("graphmpc", 1024), ("cem", 256)):
         settings = PlannerSettings(candidates=n)
-        planner = make_planner(name, model, goal, settings, valid=settings.sampler.in_region(camera, PUSH_REGION), free_space=free_space)
-        rows.append((name, n, median_ms(lambda: planner.decide(image, rng), args.rounds)))
-    print(f"CPU, {torch.get_num_threads()} threads, K = {model.config.keypoints}, {model.config.image_size} px; "
-          f"median of {args.rounds} decisions\n")
+        planner = make_planner(
+            name, model, goal, settings, valid=settings.sampler.in_region(camera, PUSH_REGION), free_space=free_space
+        )
+        rows.append((name, n, median_ms(lambda planner=planner: planner.decide(image, rng), args.rounds)))
+    print(
+        f"CPU, {torch.get_num_threads()} threads, K = {model.config.keypoints}, {model.config.image_size} px; "
+        f"median of {args.rounds} decisions\n"
+    )
     print("| decision | candidates | ms | x floor |\n|---|---|---|---|")
     print(f"| encode one image (floor) | - | {floor:.1f} | 1.0x |")
     for name, n, ms in rows:
@@ -91,8 +95,12 @@ def main() -> None:
     executed = sum(p is not None for p in outcome.pushes)
     print(f"\nclosed loop: GraphMPC, 256 candidates, {args.steps} steps ({executed} executed), mean per step\n")
     print("| part | ms | share |\n|---|---|---|")
-    labels = {"plan": "plan (encode, sample, predict, score)", "ik": "push primitive: pixels -> table, mink IK plan and checks",
-              "sim": "simulation (MuJoCo, the arm's actuators)", "render": "render and log the boundary"}
+    labels = {
+        "plan": "plan (encode, sample, predict, score)",
+        "ik": "push primitive: pixels -> table, mink IK plan and checks",
+        "sim": "simulation (MuJoCo, the arm's actuators)",
+        "render": "render and log the boundary",
+    }
     for k, label in labels.items():
         print(f"| {label} | {1e3 * t[k].mean():.1f} | {100 * t[k].sum() / total.sum():.0f}% |")
     print(f"| whole step | {1e3 * total.mean():.1f} | 100% |")

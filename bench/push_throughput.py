@@ -18,14 +18,14 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import kinet_manip  # noqa: E402,F401  (MUJOCO_GL=egl before mujoco loads)
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from kinet_manip.sim.config import WorldConfig  # noqa: E402
+import kinet_manip  # noqa: E402,F401  (MUJOCO_GL=egl before mujoco loads)
 from kinet_manip.control.policy import RandomPushPolicy  # noqa: E402
 from kinet_manip.control.pusher import Pusher  # noqa: E402
 from kinet_manip.errors import PushRejected  # noqa: E402
+from kinet_manip.sim.config import WorldConfig  # noqa: E402
 from kinet_manip.sim.world import PushWorld  # noqa: E402
 
 

@@ -27,8 +27,8 @@ def frames(n: int) -> dict[str, float]:
     per mask drawn with the scenery."""
     import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
     from kinet_manip.control.pusher import Pusher
-    from kinet_manip.sim.render import SCENERY_GROUP, VISUAL_GROUP
     from kinet_manip.sim.config import WorldConfig
+    from kinet_manip.sim.render import SCENERY_GROUP, VISUAL_GROUP
     from kinet_manip.sim.world import PushWorld
 
     with PushWorld(WorldConfig(objects=3, cameras=("top", "angled"), image_size=64), seed=0) as world:
@@ -65,20 +65,32 @@ def main() -> None:
         return
     runs: dict[str, list[dict]] = {name: [] for name in SETTINGS}
     for r in range(args.repeats):
-        for name in (list(SETTINGS) if r % 2 == 0 else list(SETTINGS)[::-1]):
+        for name in list(SETTINGS) if r % 2 == 0 else list(SETTINGS)[::-1]:
             # Unset, Mesa starts one thread per CPU; the package would set 0, so each is set explicitly.
             env = dict(os.environ, LP_NUM_THREADS=SETTINGS[name] or str(os.cpu_count()))
-            out = subprocess.run([sys.executable, __file__, "--child", "--frames", str(args.frames)], env=env,
-                                 check=True, capture_output=True, text=True).stdout
+            out = subprocess.run(
+                [sys.executable, __file__, "--child", "--frames", str(args.frames)],
+                env=env,
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout
             runs[name].append(json.loads(out.strip().splitlines()[-1]))
     threaded, alone = (runs[name] for name in SETTINGS)
     print(f"64x64, both cameras, {args.frames} frames each, {args.repeats} processes per setting (medians)\n")
     print("| | colour frame | segmentation mask | mask drawing the scenery too |\n|---|---|---|---|")
     for name, rs in runs.items():
-        print(f"| {name} | " + " | ".join(f"{np.median([r[k] for r in rs]):.2f} ms" for k in ("rgb_ms", "seg_ms", "seg_scenery_ms")) + " |")
+        print(
+            f"| {name} | "
+            + " | ".join(f"{np.median([r[k] for r in rs]):.2f} ms" for k in ("rgb_ms", "seg_ms", "seg_scenery_ms"))
+            + " |"
+        )
     for key, label in (("rgb_ms", "colour"), ("seg_ms", "segmentation")):
         ratio = np.median([a[key] / t[key] for a, t in zip(alone, threaded)])
-        print(f"\n{label}: the calling thread alone takes {ratio:.2f}x the threaded time (median of adjacent pairs)", end="")
+        print(
+            f"\n{label}: the calling thread alone takes {ratio:.2f}x the threaded time (median of adjacent pairs)",
+            end="",
+        )
     print()
 
 

@@ -21,17 +21,22 @@ import time
 from pathlib import Path
 
 import kinet_manip  # noqa: F401
+from kinet_manip.collection.config import CollectConfig
 from kinet_manip.collection.progress import Progress
 from kinet_manip.collection.run import collect
-from kinet_manip.collection.config import CollectConfig
 from kinet_manip.sim.config import WorldConfig
 
 
 def collection_rate(backend: str, workers: int, config: CollectConfig) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        result = collect(config, Path(tmp) / "data", workers=workers, backend=backend,
-                         progress=Progress(config.episodes, 0, config.pushes, stream=open(os.devnull, "w")))
+        result = collect(
+            config,
+            Path(tmp) / "data",
+            workers=workers,
+            backend=backend,
+            progress=Progress(config.episodes, 0, config.pushes, stream=open(os.devnull, "w")),
+        )
         seconds = time.perf_counter() - t0
     assert not result.failed, result.failed
     return config.episodes * config.pushes / seconds
@@ -39,8 +44,20 @@ def collection_rate(backend: str, workers: int, config: CollectConfig) -> float:
 
 def training_rate(data: Path, processes: int, steps: int, batch: int) -> float:
     with tempfile.TemporaryDirectory() as tmp:
-        args = ["-m", "kinet_manip.train", "--data", str(data), "--out", str(Path(tmp) / "run"), "--max-steps", str(steps),
-                "--batch-size", str(batch), "--checkpoint-every", str(10 * steps)]
+        args = [
+            "-m",
+            "kinet_manip.train",
+            "--data",
+            str(data),
+            "--out",
+            str(Path(tmp) / "run"),
+            "--max-steps",
+            str(steps),
+            "--batch-size",
+            str(batch),
+            "--checkpoint-every",
+            str(10 * steps),
+        ]
         if processes > 1:
             args = ["-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(processes), *args]
         subprocess.run([sys.executable, *args], check=True, capture_output=True)

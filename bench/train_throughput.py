@@ -18,10 +18,10 @@ negatives, L_rollout and the frames two transitions share cost what they cost in
 FLOPs per step are torch's FlopCounterMode over one forward and backward (convolutions and matrix
 products; elementwise work is not counted). The peak is the best rate this process reaches on dense
 kernels of the model's shapes (a 3x3 convolution of 32 channels on 32 x 32 maps, channels-last, and a
-1024 x 1024 matrix product) in the version's precision, measured between the rounds on the same threads. The profile sorts the
-version's own step (torch.profiler, self time per operator) into what it is spent on; what the
-operators do not account for is Python and the autograd engine. Data loading is the trainer's
-DataLoader over the same batches, timed apart.
+1024 x 1024 matrix product) in the version's precision, measured between the rounds on the same threads.
+The profile sorts the version's own step (torch.profiler, self time per operator) into what it is spent
+on; what the operators do not account for is Python and the autograd engine. Data loading is the
+trainer's DataLoader over the same batches, timed apart.
 """
 
 from __future__ import annotations
@@ -79,7 +79,9 @@ def dense_peak(threads: int, dtype: torch.dtype) -> float:
 class Version:
     """A model, optimizer and fixed batches of the package that is first on sys.path."""
 
-    def __init__(self, data: str, batch_size: int, steps: int, keypoints: int, threads: int, model: str, precision: str) -> None:
+    def __init__(
+        self, data: str, batch_size: int, steps: int, keypoints: int, threads: int, model: str, precision: str
+    ) -> None:
         from kinet_manip.data.dataset import PushTransitions
         from kinet_manip.data.episodes import episode_files
         from kinet_manip.learn import trainer
@@ -160,8 +162,10 @@ class Version:
             name = event.key.lower()
             if "profilerstep" in name or name.startswith("autograd::engine"):
                 continue
-            category = next((c for c, parts in CATEGORIES if any(p in name for p in parts)),
-                            "other operators (Gaussian maps, transport, softmax, losses)")
+            category = next(
+                (c for c, parts in CATEGORIES if any(p in name for p in parts)),
+                "other operators (Gaussian maps, transport, softmax, losses)",
+            )
             spent[category] += event.self_cpu_time_total / 1e3 / len(batches)
         wall_ms = 1e3 * wall / len(batches)
         spent["Python and the autograd engine (wall minus operators)"] = max(0.0, wall_ms - sum(spent.values()))
@@ -184,9 +188,18 @@ def serve(args: argparse.Namespace) -> None:
     """Answer the parent's commands on stdin with one JSON line each."""
     version = Version(args.data, args.batch_size, args.steps, args.keypoints, args.threads, args.model, args.precision)
     size = version.dataset.image_size[0]
-    print(json.dumps({"flops_whole": version.flops(True), "flops_floor": version.flops(False), "image_size": size,
-                      "precision": version.precision,
-                      "parameters": sum(p.numel() for p in version.model.parameters())}), flush=True)
+    print(
+        json.dumps(
+            {
+                "flops_whole": version.flops(True),
+                "flops_floor": version.flops(False),
+                "image_size": size,
+                "precision": version.precision,
+                "parameters": sum(p.numel() for p in version.model.parameters()),
+            }
+        ),
+        flush=True,
+    )
     for line in sys.stdin:
         command = line.strip()
         if command == "round":
@@ -205,10 +218,28 @@ class Child:
     def __init__(self, label: str, tree: Path, args: argparse.Namespace, precision: str) -> None:
         self.label = label
         env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": str(args.threads)}
-        command = [sys.executable, str(HERE), "--serve", "--data", str(Path(args.data).resolve()), "--batch-size", str(args.batch_size),
-                   "--steps", str(args.steps), "--keypoints", str(args.keypoints), "--threads", str(args.threads), "--model", args.model,
-                   "--precision", precision]
-        self.process = subprocess.Popen(command, cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        command = [
+            sys.executable,
+            str(HERE),
+            "--serve",
+            "--data",
+            str(Path(args.data).resolve()),
+            "--batch-size",
+            str(args.batch_size),
+            "--steps",
+            str(args.steps),
+            "--keypoints",
+            str(args.keypoints),
+            "--threads",
+            str(args.threads),
+            "--model",
+            args.model,
+            "--precision",
+            precision,
+        ]
+        self.process = subprocess.Popen(
+            command, cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
         self.info = self._answer()
         self.rounds: list[dict] = []
 
@@ -230,7 +261,9 @@ class Child:
 
 def extract(revision: str, into: Path) -> Path:
     """The package (kinet_manip/) of `revision` in a folder of its own (git archive)."""
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", revision, "kinet_manip"], capture_output=True, check=False)
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", revision, "kinet_manip"], capture_output=True, check=False
+    )
     if archive.returncode != 0:
         raise SystemExit(f"--against {revision}: {archive.stderr.decode().strip()}")
     tree = Path(tempfile.mkdtemp(dir=into))
@@ -245,16 +278,25 @@ def extract(revision: str, into: Path) -> Path:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
-    p.add_argument("--against", nargs="*", default=[], metavar="REV[@PRECISION]",
-                   help="other versions measured in the same run: git revisions, or . for this tree")
+    p.add_argument(
+        "--against",
+        nargs="*",
+        default=[],
+        metavar="REV[@PRECISION]",
+        help="other versions measured in the same run: git revisions, or . for this tree",
+    )
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--keypoints", type=int, default=10, help="10, the shipped models'")
     p.add_argument("--model", default="kinet", choices=KINET_MODELS)
-    p.add_argument("--precision", default="auto", choices=PRECISIONS,
-                   help="the image part's arithmetic, as train --precision (versions without that option: float32)")
+    p.add_argument(
+        "--precision",
+        default="auto",
+        choices=PRECISIONS,
+        help="the image part's arithmetic, as train --precision (versions without that option: float32)",
+    )
     p.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.serve:
@@ -281,28 +323,47 @@ def main() -> None:
         for child in children:
             child.close()
     info = children[0].info
-    print(f"{args.model}, {info['image_size']} px, batch {args.batch_size}, {args.keypoints} keypoints, {info['parameters']:,} parameters, "
-          f"CPU, {args.threads} thread(s); median of {args.rounds} rounds of {args.steps} steps; dense peak "
-          + ", ".join(f"{v:.1f} GFLOP/s in {k}" for k, v in peak.items()) + "\n")
+    print(
+        f"{args.model}, {info['image_size']} px, batch {args.batch_size}, {args.keypoints} keypoints, "
+        f"{info['parameters']:,} parameters, "
+        f"CPU, {args.threads} thread(s); median of {args.rounds} rounds of {args.steps} steps; dense peak "
+        + ", ".join(f"{v:.1f} GFLOP/s in {k}" for k, v in peak.items())
+        + "\n"
+    )
     base = statistics.median(r["whole"] for r in children[-1].rounds)
-    print("| code | precision | step | samples/s | GFLOP per step | GFLOP/s | share of peak | cost vs autoencoder | vs " + children[-1].label + " |")
+    print(
+        "| code | precision | step | samples/s | GFLOP per step | GFLOP/s | share of peak | cost vs autoencoder | vs "
+        + children[-1].label
+        + " |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for child in children:
         whole, floor = (statistics.median(r[k] for r in child.rounds) for k in ("whole", "floor"))
-        for name, rate, flops in (("autoencoder (floor)", floor, child.info["flops_floor"]), ("whole KINet", whole, child.info["flops_whole"])):
+        for name, rate, flops in (
+            ("autoencoder (floor)", floor, child.info["flops_floor"]),
+            ("whole KINet", whole, child.info["flops_whole"]),
+        ):
             gflops = flops / args.batch_size * rate / 1e9
             ratio = f"{floor / whole:.2f}x (target at most 1.5x)" if name == "whole KINet" else "1.00x"
             speed = f"{whole / base:.2f}x" if name == "whole KINet" else ""
             precision = child.info["precision"]
-            print(f"| {child.label} | {precision} | {name} | {rate:.1f} | {flops / 1e9:.2f} | {gflops:.1f} | {gflops / peak[precision]:.0%} "
-                  f"| {ratio} | {speed} |")
-    print(f"\nWhere a whole step of this tree goes (torch.profiler, {profile['wall_ms']:.0f} ms per step under the profiler; "
-          f"data loading timed apart):\n")
+            print(
+                f"| {child.label} | {precision} | {name} | {rate:.1f} | {flops / 1e9:.2f} | {gflops:.1f} "
+                f"| {gflops / peak[precision]:.0%} "
+                f"| {ratio} | {speed} |"
+            )
+    print(
+        "\nWhere a whole step of this tree goes "
+        f"(torch.profiler, {profile['wall_ms']:.0f} ms per step under the profiler; "
+        f"data loading timed apart):\n"
+    )
     print("| part | ms per step | share |\n|---|---|---|")
     for name, ms in profile.items():
         if name != "wall_ms":
             print(f"| {name} | {ms:.1f} | {ms / profile['wall_ms']:.0%} |")
-    print(f"| data loading (the trainer's DataLoader, cache warm) | {loading:.1f} | {loading / profile['wall_ms']:.0%} |")
+    print(
+        f"| data loading (the trainer's DataLoader, cache warm) | {loading:.1f} | {loading / profile['wall_ms']:.0%} |"
+    )
 
 
 if __name__ == "__main__":

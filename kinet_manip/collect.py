@@ -38,22 +38,47 @@ RUN = ("objects", "episodes", "pushes", "seed")
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_options(p, WorldConfig, WORLD[:1], DEFAULTS.world)
     add_options(p, CollectConfig, RUN[:3], DEFAULTS)
     add_options(p, WorldConfig, WORLD[1:], DEFAULTS.world)
     add_options(p, CollectConfig, RUN[3:], DEFAULTS)
-    p.add_argument("--workers", type=int, default=1,
-                   help="episodes run at once: this process and N-1 more, or the CPUs of a local Ray (default 1)")
-    p.add_argument("--backend", default="local", choices=("local", "ray"),
-                   help="local: this machine's processes; ray: Ray tasks, retried if a worker dies (the ray extra) (default local)")
-    p.add_argument("--ray-address", default=None, metavar="ADDR",
-                   help="join the Ray cluster at ADDR (e.g. auto, or ray://head:10001) instead of starting a local one")
-    p.add_argument("--out", type=Path, default=None, help="dataset folder; must be new or empty unless --resume (default logs/collect/<arena>-<time>)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the dataset in --out with its recorded settings: finished episodes are kept, the rest "
-                        "written; an option given as well must agree with them (--episodes may grow the dataset)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="episodes run at once: this process and N-1 more, or the CPUs of a local Ray (default 1)",
+    )
+    p.add_argument(
+        "--backend",
+        default="local",
+        choices=("local", "ray"),
+        help="local: this machine's processes; ray: Ray tasks, retried if a worker dies (the ray extra) "
+        "(default local)",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="join the Ray cluster at ADDR (e.g. auto, or ray://head:10001) instead of starting a local one",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="dataset folder; must be new or empty unless --resume (default logs/collect/<arena>-<time>)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the dataset in --out with its recorded settings: finished episodes are kept, the rest "
+        "written; an option given as well must agree with them (--episodes may grow the dataset)",
+    )
     return p
 
 
@@ -110,23 +135,32 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     w = config.world
-    print(f"collecting {config.episodes} episodes x {config.pushes} pushes ({w.arena}, objects "
-          f"{config.objects[0]}-{config.objects[1]}, cameras {','.join(w.cameras)}, {w.image_size} px) into {out}",
-          flush=True)
+    print(
+        f"collecting {config.episodes} episodes x {config.pushes} pushes ({w.arena}, objects "
+        f"{config.objects[0]}-{config.objects[1]}, cameras {','.join(w.cameras)}, {w.image_size} px) into {out}",
+        flush=True,
+    )
     t0 = time.perf_counter()
     try:
-        result = collect(config, out, workers=args.workers, resume=args.resume, backend=args.backend, ray_address=args.ray_address)
+        result = collect(
+            config, out, workers=args.workers, resume=args.resume, backend=args.backend, ray_address=args.ray_address
+        )
     except KeyboardInterrupt:
-        print(f"\ninterrupted; finished episodes are kept in {out}. Continue with:\n  {PROG} --out {shlex.quote(str(out))} --resume",
-              file=sys.stderr)
+        print(
+            f"\ninterrupted; finished episodes are kept in {out}. Continue with:\n"
+            f"  {PROG} --out {shlex.quote(str(out))} --resume",
+            file=sys.stderr,
+        )
         return INTERRUPTED
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     elapsed = time.perf_counter() - t0
     index = result.index
     pushes = sum(e["executed"] for e in index.episodes.values())
-    print(f"wrote {len(result.written)} episodes ({len(result.adopted)} found finished, {len(index.episodes)} in all, "
-          f"{pushes} pushes) in {elapsed:.0f} s: {out}")
+    print(
+        f"wrote {len(result.written)} episodes ({len(result.adopted)} found finished, {len(index.episodes)} in all, "
+        f"{pushes} pushes) in {elapsed:.0f} s: {out}"
+    )
     for i, message in sorted(result.failed.items()):
         print(f"episode {i:06d} failed: {message}", file=sys.stderr)
     replay, rrd = python_command("kinet_manip.replay"), shlex.quote(str(out / "episodes.rrd"))

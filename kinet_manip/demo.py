@@ -25,8 +25,12 @@ PROG = "python -m kinet_manip.demo"
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--episodes", type=int, default=4, help="episodes to collect (default 4)")
     p.add_argument("--pushes", type=int, default=10, help="random pushes per episode (default 10)")
     p.add_argument("--steps", type=int, default=20, help="steps of the planned episode (default 20)")
@@ -50,12 +54,12 @@ def _sheet_of_first_episode(data: Path, out: Path) -> Path:
 
 
 def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
-    from kinet_manip.collection.run import collect
     from kinet_manip.collection.config import CollectConfig
-    from kinet_manip.planning.config import PlanConfig
+    from kinet_manip.collection.run import collect
     from kinet_manip.data.check import inspect
     from kinet_manip.export import SHIPPED
     from kinet_manip.learn.inference import load_model
+    from kinet_manip.planning.config import PlanConfig
     from kinet_manip.planning.run import PLOT, run_plan
     from kinet_manip.viz.rerun_episode import write_recording
 
@@ -66,13 +70,22 @@ def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
     t0 = time.perf_counter()
     data = out / "data"
     config = CollectConfig(episodes=episodes, pushes=pushes, seed=seed)
-    print(f"1/4 collecting {episodes} episodes x {pushes} random pushes (3 blocks, top camera, 64 px) into {data}", flush=True)
+    print(
+        f"1/4 collecting {episodes} episodes x {pushes} random pushes (3 blocks, top camera, 64 px) into {data}",
+        flush=True,
+    )
     collect(config, data, workers=min(2, os.cpu_count() or 1))
     report = inspect(data, check_index=True)
     if not report.ok:
-        raise KinetError(f"{data}: the check found {len(report.problems)} bad file(s); run {python_command('kinet_manip.replay')} {data} --check")
-    print(f"2/4 checked {len(report.episodes)} episodes: every file passes; episode 0 with its pushes: {_sheet_of_first_episode(data, out)}",
-          flush=True)
+        raise KinetError(
+            f"{data}: the check found {len(report.problems)} bad file(s); "
+            f"run {python_command('kinet_manip.replay')} {data} --check"
+        )
+    print(
+        f"2/4 checked {len(report.episodes)} episodes: every file passes; "
+        f"episode 0 with its pushes: {_sheet_of_first_episode(data, out)}",
+        flush=True,
+    )
     episodes_rrd = write_recording([e.path for e in report.episodes], out / "episodes.rrd")
     model = load_model(SHIPPED)
     plan = PlanConfig(checkpoint=SHIPPED, out=out / "plan", episodes=1, steps=steps, seed=seed)
@@ -81,9 +94,11 @@ def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
     files = [Path(f) for s in summary["planners"].values() for f in s["episode_files"]]
     plan_rrd = write_recording(files, out / "plan.rrd", application_id="kinet_manip_plan")
     rerun = python_command("rerun")
-    print(f"4/4 done in {time.perf_counter() - t0:.0f} s. Look at:\n"
-          f"    {out / 'pushes.png'}\n    {plan.out / PLOT}\n    {Path(files[0]).with_suffix('.png')}\n"
-          f"    {rerun} {shlex.quote(str(episodes_rrd))}\n    {rerun} {shlex.quote(str(plan_rrd))}")
+    print(
+        f"4/4 done in {time.perf_counter() - t0:.0f} s. Look at:\n"
+        f"    {out / 'pushes.png'}\n    {plan.out / PLOT}\n    {Path(files[0]).with_suffix('.png')}\n"
+        f"    {rerun} {shlex.quote(str(episodes_rrd))}\n    {rerun} {shlex.quote(str(plan_rrd))}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

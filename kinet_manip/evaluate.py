@@ -38,21 +38,44 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     from kinet_manip.experiments.scales import SCALES
     from kinet_manip.experiments.tables import EXPERIMENTS
 
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scale", default="tiny", choices=list(SCALES), help="how much data, training and MPC (default tiny)")
-    p.add_argument("--only", default=",".join(EXPERIMENTS), help=f"comma-separated, from {', '.join(EXPERIMENTS)} (default: all)")
-    p.add_argument("--split", default="test", choices=["dev", "test"],
-                   help="which held-out collection and MPC scenes score: dev, for choosing settings; test, for reporting "
-                        "(default test; both share the training runs)")
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--scale", default="tiny", choices=list(SCALES), help="how much data, training and MPC (default tiny)"
+    )
+    p.add_argument(
+        "--only", default=",".join(EXPERIMENTS), help=f"comma-separated, from {', '.join(EXPERIMENTS)} (default: all)"
+    )
+    p.add_argument(
+        "--split",
+        default="test",
+        choices=["dev", "test"],
+        help="which held-out collection and MPC scenes score: dev, for choosing settings; test, for reporting "
+        "(default test; both share the training runs)",
+    )
     p.add_argument("--out", type=Path, default=None, help="evaluation folder (default logs/evaluate/<scale>)")
-    p.add_argument("--ycb-root", type=Path, default=None,
-                   help="YCB objects for figure6 (default $KINET_YCB_ROOT, else ../shared/ycb beside this checkout)")
-    p.add_argument("--jobs", type=int, default=None,
-                   help="training runs and MPC units at a time, one torch thread each (default: the scale's, 2 at small)")
-    p.add_argument("--commands", action="store_true",
-                   help="write --out/commands.sh, the Ray collection and torchrun training commands of the scale with "
-                        "their cost at the rates measured here, and run nothing (for --scale paper on a cluster)")
+    p.add_argument(
+        "--ycb-root",
+        type=Path,
+        default=None,
+        help="YCB objects for figure6 (default $KINET_YCB_ROOT, else ../shared/ycb beside this checkout)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="training runs and MPC units at a time, one torch thread each (default: the scale's, 2 at small)",
+    )
+    p.add_argument(
+        "--commands",
+        action="store_true",
+        help="write --out/commands.sh, the Ray collection and torchrun training commands of the scale with "
+        "their cost at the rates measured here, and run nothing (for --scale paper on a cluster)",
+    )
     p.add_argument("--ray-address", default="auto", help="--commands: the Ray cluster to collect on (default auto)")
     p.add_argument("--gpus", type=int, default=8, help="--commands: GPUs per torchrun training run (default 8)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
@@ -87,9 +110,13 @@ def _check_folder(out: Path, settings: dict) -> None:
         try:
             previous = json.loads(path.read_text())
         except (OSError, ValueError):
-            raise ConfigError(f"--out {out} is not empty and holds no readable {CONFIG}: not an evaluation folder") from None
+            raise ConfigError(
+                f"--out {out} is not empty and holds no readable {CONFIG}: not an evaluation folder"
+            ) from None
         if any(previous.get(k) != v for k, v in settings.items()):
-            detail = ", ".join(f"{k}: {previous.get(k)!r} there, {v!r} now" for k, v in settings.items() if previous.get(k) != v)
+            detail = ", ".join(
+                f"{k}: {previous.get(k)!r} there, {v!r} now" for k, v in settings.items() if previous.get(k) != v
+            )
             raise ConfigError(f"--out {out} holds an evaluation at other settings ({detail}); choose another folder")
 
 
@@ -107,7 +134,10 @@ def _write_commands(args: argparse.Namespace, scale, out: Path, ycb_root: Path |
     except KinetError as exc:
         return fail(PROG, exc)
     print(cost_table(cost(ws)))
-    print(f"commands: {path} (collection on Ray at {args.ray_address}, training with torchrun on {args.gpus} GPUs, then the evaluation)")
+    print(
+        f"commands: {path} (collection on Ray at {args.ray_address}, "
+        f"training with torchrun on {args.gpus} GPUs, then the evaluation)"
+    )
     return 0
 
 
@@ -141,8 +171,8 @@ def main(argv: list[str] | None = None) -> int:
         np.finfo(dtype)
     torch.set_flush_denormal(True)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    from kinet_manip.runfolder import write_json_atomic
     from kinet_manip.experiments.work import Workspace
+    from kinet_manip.runfolder import write_json_atomic
 
     quiet = open(os.devnull, "w") if scale.name == "tiny" else None
     t0 = time.perf_counter()
@@ -150,12 +180,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with RunLock(out, PROG):  # a second evaluation on this folder stops here, before touching anything
             write_json_atomic(out / CONFIG, settings)
-            ws = Workspace(scale, out, ycb_root, log=lambda line: print(line, flush=True), stream=quiet, split=args.split)
+            ws = Workspace(
+                scale, out, ycb_root, log=lambda line: print(line, flush=True), stream=quiet, split=args.split
+            )
             for name in names:
                 print(f"== {name} ({scale.name} scale, {args.split} split)", flush=True)
                 EXPERIMENTS[name](ws)
                 print(f"{name}: {out / (ws.result_name(name) + '.md')}", flush=True)
-            parts = [(out / f"{ws.result_name(n)}.md").read_text() for n in EXPERIMENTS if (out / f"{ws.result_name(n)}.md").is_file()]
+            parts = [
+                (out / f"{ws.result_name(n)}.md").read_text()
+                for n in EXPERIMENTS
+                if (out / f"{ws.result_name(n)}.md").is_file()
+            ]
             atomic_write(out / results, f"# Results at {scale.name} scale, {args.split} split\n\n" + "\n".join(parts))
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished parts are kept in {out}. Run the same command to continue.", file=sys.stderr)

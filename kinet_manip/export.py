@@ -38,8 +38,10 @@ def shipped_for(arena: str, background: str, camera: str) -> tuple[Path, bool]:
         return MODELS / name, True
     if camera == "top" and SHIPPED.is_file():
         return SHIPPED, False
-    raise CheckpointError(f"no shipped model for {arena} on a {background} table seen by the {camera} camera; "
-                          f"train one (assets/models/README.md) and pass --checkpoint")
+    raise CheckpointError(
+        f"no shipped model for {arena} on a {background} table seen by the {camera} camera; "
+        f"train one (assets/models/README.md) and pass --checkpoint"
+    )
 
 
 def export_model(checkpoint: Path, out: Path) -> Path:
@@ -57,8 +59,12 @@ def export_model(checkpoint: Path, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("checkpoint", type=Path, help="a train run folder (best.pt, else last.pt) or a .pt file")
     p.add_argument("out", type=Path, help="the model file to write (.pt)")
     args = p.parse_args(argv)

@@ -1,10 +1,12 @@
 """Closed-loop rearrangement toward a goal image with a trained KINet.
 
-    python -m kinet_manip.plan                                                    # the shipped model, GraphMPC, 5 episodes x 40 steps
+    python -m kinet_manip.plan                                                    # the shipped model, GraphMPC,
+                                                                                  # 5 episodes x 40 steps
     python -m kinet_manip.plan --checkpoint logs/runs/first                       # your own model
     python -m kinet_manip.plan --checkpoint logs/runs/first --planner graphmpc,random,oracle --episodes 10
     python -m kinet_manip.plan --checkpoint logs/runs/first --out logs/plan/mine --resume   # continue a run
-    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite       # every scene kind, one table (planning/suite.py)
+    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite       # every scene kind, one table
+                                                                                  # (planning/suite.py)
 
 Each episode places the objects at a random goal, renders the goal image, resets them to a random
 start, then plans and pushes for --steps steps. Episode i's scenes depend only on --seed and i, so every
@@ -31,24 +33,46 @@ PROG = "python -m kinet_manip.plan"
 D = PlanConfig(checkpoint=Path("."), out=Path("."))
 RUN = ("planners", "episodes", "steps", "candidates", "score", "horizon", "iterations")
 WORLD = ("arena", "robot", "objects", "geometry", "background")
-OPTIONS = {"planner": "--planner", "image_size": "--image-size", **{k: "--" + k.replace("_", "-") for k in (*RUN, *WORLD, "seed")}}
+OPTIONS = {
+    "planner": "--planner",
+    "image_size": "--image-size",
+    **{k: "--" + k.replace("_", "-") for k in (*RUN, *WORLD, "seed")},
+}
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model that fits "
-                        "the arena, background and camera, assets/models/README.md)")
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="a train run folder (best.pt, else last.pt) or a .pt file (default: the shipped model that fits "
+        "the arena, background and camera, assets/models/README.md)",
+    )
     add_options(p, PlanConfig, RUN, D)
     add_options(p, WorldConfig, WORLD, D.world)
-    p.add_argument("--camera", default=None, help=f"the planning view, from {', '.join(CAMERAS)}; must be the model's (default: the model's)")
+    p.add_argument(
+        "--camera",
+        default=None,
+        help=f"the planning view, from {', '.join(CAMERAS)}; must be the model's (default: the model's)",
+    )
     p.add_argument("--image-size", type=int, default=None, help="must equal the model's (default: the model's)")
     add_options(p, WorldConfig, ("ycb_root",), D.world)
     add_options(p, PlanConfig, ("seed",), D)
-    p.add_argument("--out", type=Path, default=None, help="run folder; new or empty unless --resume (default logs/plan/<time>)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out: finished episodes are read back, not redone")
-    p.add_argument("--rerun", type=Path, default=None, metavar="OUT.rrd", help="also write a rerun recording of every episode")
+    p.add_argument(
+        "--out", type=Path, default=None, help="run folder; new or empty unless --resume (default logs/plan/<time>)"
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out: finished episodes are read back, not redone"
+    )
+    p.add_argument(
+        "--rerun", type=Path, default=None, metavar="OUT.rrd", help="also write a rerun recording of every episode"
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     return p.parse_args(argv)
 
@@ -56,15 +80,24 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanConfig:
     """The validated config; CheckpointError when the world asked for differs from what the model saw."""
     if args.image_size is not None and args.image_size != model_size:
-        raise CheckpointError(f"--image-size {args.image_size} differs from the model's {model_size} px frames ({args.checkpoint})")
+        raise CheckpointError(
+            f"--image-size {args.image_size} differs from the model's {model_size} px frames ({args.checkpoint})"
+        )
     camera = args.camera or model_camera
     if camera != model_camera:
-        raise CheckpointError(f"--camera {camera!r} differs from the camera the model was trained on ({model_camera!r}, {args.checkpoint})")
+        raise CheckpointError(
+            f"--camera {camera!r} differs from the camera the model was trained on "
+            f"({model_camera!r}, {args.checkpoint})"
+        )
     if args.resume and args.out is None:
         raise KinetError("--resume needs --out: the folder of the run to continue")
     out = args.out or Path("logs/plan") / time.strftime("%Y%m%d-%H%M%S")
-    world = WorldConfig(**chosen(args, WORLD), cameras=(camera,), image_size=model_size,
-                        ycb_root=ycb_root_option(args.arena, args.ycb_root))
+    world = WorldConfig(
+        **chosen(args, WORLD),
+        cameras=(camera,),
+        image_size=model_size,
+        ycb_root=ycb_root_option(args.arena, args.ycb_root),
+    )
     return PlanConfig(checkpoint=args.checkpoint, out=out, world=world, seed=args.seed, **chosen(args, RUN))
 
 
@@ -82,29 +115,38 @@ def main(argv: list[str] | None = None) -> int:
         np.finfo(dtype)
     torch.set_flush_denormal(True)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    from kinet_manip.export import shipped_for
     from kinet_manip.learn.inference import load_any
     from kinet_manip.planning.report import change_text
     from kinet_manip.planning.run import PLOT, SUMMARY, prepare_output, run_plan
-
-    from kinet_manip.export import shipped_for
 
     try:
         if args.checkpoint is None:
             args.checkpoint, fits = shipped_for(args.arena, args.background, args.camera or "top")
             kind = "trained on this kind of scene" if fits else "trained on blocks on the plain table: zero-shot here"
-            print(f"no --checkpoint: planning with the shipped model {args.checkpoint.relative_to(args.checkpoint.parents[2])} "
-                  f"({kind}; assets/models/README.md)", flush=True)
+            print(
+                "no --checkpoint: planning with the shipped model "
+                f"{args.checkpoint.relative_to(args.checkpoint.parents[2])} "
+                f"({kind}; assets/models/README.md)",
+                flush=True,
+            )
         model, trained = load_any(args.checkpoint)
         config = build(args, model.config.image_size, trained.get("camera", "top"))
         if model.config.baseline and "cem" in config.planners:
-            raise ConfigError(f"--planner cem: the {model.config.model!r} baseline plans one step at a time (use graphmpc or random)")
+            raise ConfigError(
+                f"--planner cem: the {model.config.model!r} baseline plans one step at a time (use graphmpc or random)"
+            )
         if args.rerun is not None and args.rerun.suffix != ".rrd":
             raise KinetError(f"--rerun {args.rerun} must end in .rrd")
         prepare_output(config, args.resume)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
-    print(f"planning with {', '.join(config.planners)}: {config.episodes} episodes x {config.steps} steps, {config.world.objects} "
-          f"{config.world.arena} ({config.world.geometry}, {config.world.background}), {config.camera} view, into {config.out}", flush=True)
+    print(
+        f"planning with {', '.join(config.planners)}: {config.episodes} episodes x {config.steps} steps, "
+        f"{config.world.objects} {config.world.arena} ({config.world.geometry}, {config.world.background}), "
+        f"{config.camera} view, into {config.out}",
+        flush=True,
+    )
     t0 = time.perf_counter()
     try:
         summary = run_plan(config, model, lambda line: print(line, flush=True))
@@ -112,14 +154,20 @@ def main(argv: list[str] | None = None) -> int:
         given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--resume"]
         if "--out" not in given:
             given += ["--out", str(config.out)]
-        print(f"\ninterrupted; finished episodes are kept in {config.out}. Continue with:\n"
-              f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume", file=sys.stderr)
+        print(
+            f"\ninterrupted; finished episodes are kept in {config.out}. Continue with:\n"
+            f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume",
+            file=sys.stderr,
+        )
         return 130
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     for name, s in summary["planners"].items():
-        print(f"{name}: mean distance to goal {s['start_mm']:.0f} -> {s['final_mm']:.0f} mm ({change_text(s['start_mm'], s['final_mm'])}), "
-              f"success {100 * s['success_rate']:.0f}%, {s['plan_ms_mean']:.1f} ms per decision")
+        print(
+            f"{name}: mean distance to goal {s['start_mm']:.0f} -> {s['final_mm']:.0f} mm "
+            f"({change_text(s['start_mm'], s['final_mm'])}), "
+            f"success {100 * s['success_rate']:.0f}%, {s['plan_ms_mean']:.1f} ms per decision"
+        )
     if args.rerun is not None:
         from kinet_manip.viz.rerun_episode import write_recording
 

@@ -37,8 +37,9 @@ class _Bar(tqdm):
 class ProgressDisplay:
     """Progress through `total` steps on `stream`; `enabled=False` shows nothing (e.g. ranks other than 0)."""
 
-    def __init__(self, total: int, stream: TextIO | None = None, *, every: int = 1, enabled: bool = True,
-                 bar_width: int = 24) -> None:
+    def __init__(
+        self, total: int, stream: TextIO | None = None, *, every: int = 1, enabled: bool = True, bar_width: int = 24
+    ) -> None:
         self.total = total
         self.stream = stream or sys.stderr
         self.every = max(1, every)
@@ -53,8 +54,17 @@ class ProgressDisplay:
         if not self.tty:
             return
         if self._bar is None:  # made on first use: a display that never draws writes nothing
-            self._bar = _Bar(total=self.total, initial=position, desc=text, file=self.stream, ascii="-#", leave=True,
-                             bar_format=f"[{{bar:{self.bar_width}}}] {{desc}}", dynamic_ncols=True, mininterval=0)
+            self._bar = _Bar(
+                total=self.total,
+                initial=position,
+                desc=text,
+                file=self.stream,
+                ascii="-#",
+                leave=True,
+                bar_format=f"[{{bar:{self.bar_width}}}] {{desc}}",
+                dynamic_ncols=True,
+                mininterval=0,
+            )
             return
         self._bar.n = position
         self._bar.set_description_str(text, refresh=True)

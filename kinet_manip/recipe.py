@@ -31,11 +31,20 @@ TRAIN = ("--keypoints", "10", "--seed", "0", "--epochs", "100000")
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     cores = os.cpu_count() or 1
     p.add_argument("--minutes", type=float, default=4.0, help="training time (default 4)")
-    p.add_argument("--episodes", type=int, default=EPISODES, help=f"episodes to collect (default {EPISODES}, the shipped model's; fewer for a quick look)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=EPISODES,
+        help=f"episodes to collect (default {EPISODES}, the shipped model's; fewer for a quick look)",
+    )
     p.add_argument("--workers", type=int, default=cores, help=f"collection processes (default {cores}, one per core)")
     p.add_argument("--threads", type=int, default=cores, help=f"training threads (default {cores}, one per core)")
     p.add_argument("--out", type=Path, default=None, help="a new folder (default logs/model-<date>-<time>)")
@@ -59,9 +68,26 @@ def main(argv: list[str] | None = None) -> int:
         return fail(PROG, exc)
     data, run, model = out / "data", out / "run", out / "kinet-blocks.pt"
     steps = (
-        ("collection", collect.main, ["--episodes", str(args.episodes), *COLLECT, "--workers", str(args.workers), "--out", str(data)]),
-        ("training", train.main, ["--data", str(data), "--out", str(run), *TRAIN, "--threads", str(args.threads),
-                                  "--time-limit", str(args.minutes)]),
+        (
+            "collection",
+            collect.main,
+            ["--episodes", str(args.episodes), *COLLECT, "--workers", str(args.workers), "--out", str(data)],
+        ),
+        (
+            "training",
+            train.main,
+            [
+                "--data",
+                str(data),
+                "--out",
+                str(run),
+                *TRAIN,
+                "--threads",
+                str(args.threads),
+                "--time-limit",
+                str(args.minutes),
+            ],
+        ),
         ("export", export.main, [str(run), str(model)]),
     )
     start, took = time.perf_counter(), []
@@ -72,8 +98,10 @@ def main(argv: list[str] | None = None) -> int:
         if code != 0:
             print(f"{PROG}: {name} failed (exit code {code}); what it finished is in {out}", file=sys.stderr)
             return code
-    print(f"model in {time.perf_counter() - start:.0f} s ({', '.join(took)}): {model}\n"
-          f"plan with it:  {python_command('kinet_manip.plan')} --checkpoint {shlex.quote(str(model))} --episodes 6")
+    print(
+        f"model in {time.perf_counter() - start:.0f} s ({', '.join(took)}): {model}\n"
+        f"plan with it:  {python_command('kinet_manip.plan')} --checkpoint {shlex.quote(str(model))} --episodes 6"
+    )
     return 0
 
 

@@ -24,14 +24,27 @@ PROG = "python -m kinet_manip.replay"
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("path", type=Path, help="an episode file or a dataset folder")
-    p.add_argument("--check", action="store_true", help="verify every file and dataset.json; exit 1 naming each bad file")
-    p.add_argument("--rerun", type=Path, metavar="OUT.rrd", default=None, help="write a rerun recording of the episodes")
+    p.add_argument(
+        "--check", action="store_true", help="verify every file and dataset.json; exit 1 naming each bad file"
+    )
+    p.add_argument(
+        "--rerun", type=Path, metavar="OUT.rrd", default=None, help="write a rerun recording of the episodes"
+    )
     p.add_argument("--spawn", action="store_true", help="open a live rerun viewer with the episodes")
-    p.add_argument("--checkpoint", type=Path, default=None, metavar="RUN",
-                   help="a training run folder (best.pt, else last.pt) or .pt file: overlay what the model sees")
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="a training run folder (best.pt, else last.pt) or .pt file: overlay what the model sees",
+    )
     p.add_argument("--episodes", type=int, default=None, metavar="N", help="show only the first N episodes in rerun")
     return p.parse_args(argv)
 
@@ -44,12 +57,17 @@ def print_summary(report) -> None:
     counts = sorted({len(e.objects) for e in eps})
     cameras = sorted({c for e in eps for c in e.cameras})
     per = f"{counts[0]}-{counts[-1]}" if len(counts) > 1 else (str(counts[0]) if counts else "0")
-    print(f"{report.root}: {len(eps)} episodes, {executed} pushes ({attempts - executed} rejected), "
-          f"{per} objects per episode ({', '.join(f'{k} x{n}' for k, n in kinds.most_common())}), "
-          f"cameras {','.join(cameras) or '-'}, {sum(e.duration for e in eps):.1f} simulated s")
+    print(
+        f"{report.root}: {len(eps)} episodes, {executed} pushes ({attempts - executed} rejected), "
+        f"{per} objects per episode ({', '.join(f'{k} x{n}' for k, n in kinds.most_common())}), "
+        f"cameras {','.join(cameras) or '-'}, {sum(e.duration for e in eps):.1f} simulated s"
+    )
     if 1 < len(eps) <= 20:
         for e in eps:
-            print(f"  {e.path.name}: {e.executed} pushes ({e.attempts - e.executed} rejected), {len(e.objects)} objects, {e.duration:.1f} s")
+            print(
+                f"  {e.path.name}: {e.executed} pushes ({e.attempts - e.executed} rejected), "
+                f"{len(e.objects)} objects, {e.duration:.1f} s"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,7 +103,10 @@ def main(argv: list[str] | None = None) -> int:
                 raise DatasetError(f"{args.path}: no readable episode to show ({len(files)} file(s) bad)")
             if args.rerun is not None:
                 path = write_recording(good, args.rerun, model=model)
-                print(f"rerun recording of {len(good)} episode(s): {path} (open it with: {python_command('rerun')} {args.rerun})")
+                print(
+                    f"rerun recording of {len(good)} episode(s): {path} "
+                    f"(open it with: {python_command('rerun')} {args.rerun})"
+                )
             if args.spawn:
                 spawn_viewer(good, model=model)
         except KinetError as exc:

@@ -17,8 +17,9 @@ import dataclasses
 import re
 import types
 import typing
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 
 from kinet_manip.errors import ConfigError, KinetError
 
@@ -30,13 +31,27 @@ def integer(name: str, value: Any, low: int, high: int | None = None, error: typ
         if high is not None:
             allowed = f"an integer from {low} to {high}"
         else:
-            allowed = "a non-negative integer" if low == 0 else "a positive integer" if low == 1 else f"an integer of at least {low}"
+            allowed = (
+                "a non-negative integer"
+                if low == 0
+                else "a positive integer"
+                if low == 1
+                else f"an integer of at least {low}"
+            )
         raise error(f"{name} must be {allowed}, got {value!r}")
     return value
 
 
-def number(name: str, value: Any, low: float | None = None, high: float | None = None, *, above: float | None = None,
-           below: float | None = None, error: type[Exception] = ConfigError) -> float:
+def number(
+    name: str,
+    value: Any,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    above: float | None = None,
+    below: float | None = None,
+    error: type[Exception] = ConfigError,
+) -> float:
     """`value` if it is a real number within the bounds (low <= value <= high, above < value < below)."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
     ok = ok and (low is None or value >= low) and (high is None or value <= high)
@@ -47,8 +62,12 @@ def number(name: str, value: Any, low: float | None = None, high: float | None =
         elif above == 0 and low is None and high is None and below is None:
             allowed = "positive"
         else:
-            parts = [f">= {low}" if low is not None else "", f"> {above}" if above is not None else "",
-                     f"<= {high}" if high is not None else "", f"< {below}" if below is not None else ""]
+            parts = [
+                f">= {low}" if low is not None else "",
+                f"> {above}" if above is not None else "",
+                f"<= {high}" if high is not None else "",
+                f"< {below}" if below is not None else "",
+            ]
             allowed = "a number " + " and ".join(p for p in parts if p)
         raise error(f"{name} must be {allowed}, got {value!r}")
     return value
@@ -78,6 +97,7 @@ def set_field(config: Any, name: str, value: Any) -> None:
 # --- JSON ------------------------------------------------------------------------------------------
 def to_json(config: Any) -> dict:
     """A config dataclass as JSON-ready values: Paths as strings, tuples as lists, nested configs as dicts."""
+
     def plain(v: Any) -> Any:
         if dataclasses.is_dataclass(v):
             return to_json(v)
@@ -86,6 +106,7 @@ def to_json(config: Any) -> dict:
         if isinstance(v, (tuple, list)):
             return [plain(x) for x in v]
         return v
+
     return {f.name: plain(getattr(config, f.name)) for f in dataclasses.fields(config)}
 
 
@@ -101,7 +122,7 @@ def from_json(cls: type, d: dict) -> Any:
     for name, value in d.items():
         kind = _strip_none(hints[name])
         if dataclasses.is_dataclass(kind) and isinstance(value, dict):
-            value = getattr(kind, "from_json", lambda v: from_json(kind, v))(value)
+            value = getattr(kind, "from_json", lambda v, kind=kind: from_json(kind, v))(value)
         elif typing.get_origin(kind) is tuple and isinstance(value, list):
             value = tuple(value)
         values[name] = value
@@ -112,8 +133,9 @@ ABSENT = object()
 """A key that one side of `differences` does not have."""
 
 
-def differences(old: Mapping, new: Mapping, ignore: Iterable[str] = (),
-                same: Callable[[Any, Any], bool] | None = None) -> dict[str, tuple[Any, Any]]:
+def differences(
+    old: Mapping, new: Mapping, ignore: Iterable[str] = (), same: Callable[[Any, Any], bool] | None = None
+) -> dict[str, tuple[Any, Any]]:
     """{dotted name: (old value, new value)} for every setting that differs between two `to_json` dicts
     (nested dicts field by field, "world.arena"); `ignore` holds names, or prefixes of dotted names,
     that may differ. Lists and tuples are equal when their items are; a missing key is ABSENT."""
@@ -156,12 +178,25 @@ def nest(d: dict, key: str, names: Iterable[str], **extra: Any) -> dict:
 
 
 # --- command-line options ----------------------------------------------------------------------------
-def option(*, choices: Iterable[Any] | None = None, parse: Callable[[str], Any] | None = None, show: str | None = None,
-           metavar: str | None = None, flag: str | None = None) -> dict:
+def option(
+    *,
+    choices: Iterable[Any] | None = None,
+    parse: Callable[[str], Any] | None = None,
+    show: str | None = None,
+    metavar: str | None = None,
+    flag: str | None = None,
+) -> dict:
     """Field metadata for `add_options`: allowed values, a parser of the option's text (its errors should be
     the package's), the default as the option would be written, a metavar, a flag other than --field-name."""
-    return {"cli": {"choices": None if choices is None else tuple(choices), "parse": parse, "show": show, "metavar": metavar,
-                    "flag": flag}}
+    return {
+        "cli": {
+            "choices": None if choices is None else tuple(choices),
+            "parse": parse,
+            "show": show,
+            "metavar": metavar,
+            "flag": flag,
+        }
+    }
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -192,8 +227,12 @@ def flags(cls: type, names: Iterable[str] | None = None) -> dict[str, str]:
     return {n: flag_of(by_name[n]) for n in (names if names is not None else by_name)}
 
 
-def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, names: Iterable[str],
-                defaults: Any | None = None) -> dict[str, str]:
+def add_options(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    cls: type,
+    names: Iterable[str],
+    defaults: Any | None = None,
+) -> dict[str, str]:
     """Add one option per named field of config class `cls`, typed by its annotation, with its docstring
     entry as help and its default (from `defaults`, an instance, or the class's own) shown. Returns {field: flag}."""
     hints = typing.get_type_hints(cls)
@@ -203,7 +242,9 @@ def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: 
     for name in names:
         field = by_name[name]
         meta = field.metadata.get("cli", {})
-        required = defaults is None and field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING
+        required = (
+            defaults is None and field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING
+        )
         default = getattr(defaults, name) if defaults is not None else _default(field)
         kind = _strip_none(hints[name])
         kwargs: dict[str, Any] = {"dest": name, "default": default}
@@ -263,11 +304,13 @@ def _strip_none(kind: Any) -> Any:
 
 def _argparse_type(parse: Callable[[str], Any]) -> Callable[[str], Any]:
     """`parse` with the package's errors turned into argparse's, so a bad value is one usage line."""
+
     def wrapped(text: str) -> Any:
         try:
             return parse(text)
         except KinetError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
+
     wrapped.__name__ = getattr(parse, "__name__", "value")
     return wrapped
 
@@ -275,5 +318,6 @@ def _argparse_type(parse: Callable[[str], Any]) -> Callable[[str], Any]:
 def _comma_list(item: type) -> Callable[[str], tuple]:
     def parse(text: str) -> tuple:
         return tuple(item(part.strip()) for part in text.split(",") if part.strip())
+
     parse.__name__ = f"comma-separated {item.__name__}"
     return parse

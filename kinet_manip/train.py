@@ -1,4 +1,5 @@
-"""Train KINet (images and pushes only) or a baseline of the paper (--model forw|forwinv|in|visin) from a collect dataset.
+"""Train KINet (images and pushes only) or a baseline of the paper (--model forw|forwinv|in|visin)
+from a collect dataset.
 
     python -m kinet_manip.train --data logs/collect/blocks-... --out logs/runs/first
     python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
@@ -19,31 +20,88 @@ import warnings
 from kinet_manip.cli import Parser, fail, given_options, python_command
 from kinet_manip.errors import ConfigError, KinetError
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.config import BASELINE_MODELS, KINET_MODELS, BaselineConfig, KINetConfig, ModelConfig, config_class
+from kinet_manip.model.config import (
+    BASELINE_MODELS,
+    KINET_MODELS,
+    BaselineConfig,
+    KINetConfig,
+    ModelConfig,
+    config_class,
+)
 from kinet_manip.settings import add_options, chosen, flags
 
 PROG = "python -m kinet_manip.train"
-RUN = ("epochs", "max_steps", "batch_size", "window", "lr", "device", "seed", "camera", "val_fraction", "checkpoint_every",
-       "time_limit_min", "plateau", "clip_image", "clip_graph", "precision", "init")
+RUN = (
+    "epochs",
+    "max_steps",
+    "batch_size",
+    "window",
+    "lr",
+    "device",
+    "seed",
+    "camera",
+    "val_fraction",
+    "checkpoint_every",
+    "time_limit_min",
+    "plateau",
+    "clip_image",
+    "clip_graph",
+    "precision",
+    "init",
+)
 SHARED = ("model", "sigma", "w_rec", "w_fwd")
-OWN = {KINetConfig: ("keypoints", "feature_channels", "map_size", "decoder", "negatives", "w_spread", "w_cover", "w_rollout", "w_infer", "w_ctr",
-                     "temperature"),
-       BaselineConfig: ("w_feature", "w_inverse", "feature_norm", "crop_px")}
-OPTIONS = flags(TrainConfig, ("data", "out", *RUN)) | flags(ModelConfig, SHARED) | flags(KINetConfig, OWN[KINetConfig]) \
+OWN = {
+    KINetConfig: (
+        "keypoints",
+        "feature_channels",
+        "map_size",
+        "decoder",
+        "negatives",
+        "w_spread",
+        "w_cover",
+        "w_rollout",
+        "w_infer",
+        "w_ctr",
+        "temperature",
+    ),
+    BaselineConfig: ("w_feature", "w_inverse", "feature_norm", "crop_px"),
+}
+OPTIONS = (
+    flags(TrainConfig, ("data", "out", *RUN))
+    | flags(ModelConfig, SHARED)
+    | flags(KINetConfig, OWN[KINetConfig])
     | flags(BaselineConfig, OWN[BaselineConfig])
+)
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_options(p, TrainConfig, ("data", "out"))
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt, bit for bit on CPU")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its last.pt, bit for bit on CPU"
+    )
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: all cores)")
     add_options(p.add_argument_group("training"), TrainConfig, RUN)
-    add_options(p.add_argument_group("every model (each default with the reason it has that value)"), ModelConfig, SHARED, ModelConfig())
-    add_options(p.add_argument_group(f"KINet (--model {', '.join(KINET_MODELS)})"), KINetConfig, OWN[KINetConfig], KINetConfig())
-    add_options(p.add_argument_group(f"the baselines (--model {', '.join(BASELINE_MODELS)})"), BaselineConfig, OWN[BaselineConfig],
-                BaselineConfig())
+    add_options(
+        p.add_argument_group("every model (each default with the reason it has that value)"),
+        ModelConfig,
+        SHARED,
+        ModelConfig(),
+    )
+    add_options(
+        p.add_argument_group(f"KINet (--model {', '.join(KINET_MODELS)})"), KINetConfig, OWN[KINetConfig], KINetConfig()
+    )
+    add_options(
+        p.add_argument_group(f"the baselines (--model {', '.join(BASELINE_MODELS)})"),
+        BaselineConfig,
+        OWN[BaselineConfig],
+        BaselineConfig(),
+    )
     return p
 
 
@@ -67,7 +125,10 @@ def build(args: argparse.Namespace) -> TrainConfig:
     other = next(k for k in OWN if k is not kind)
     stray = [n for n in OWN[other] if n in given]
     if stray:
-        raise ConfigError(f"{stray[0]} is a setting of {'KINet' if other is KINetConfig else 'the baselines'}, not of --model {args.model}")
+        raise ConfigError(
+            f"{stray[0]} is a setting of {'KINet' if other is KINetConfig else 'the baselines'}, "
+            f"not of --model {args.model}"
+        )
     fields = {f.name for f in dataclasses.fields(kind)} - {"image_size"}  # the image size comes from the data
     model = kind(**{**chosen(args, (*SHARED, *OWN[kind])), **{k: v for k, v in adopted.items() if k in fields}})
     return TrainConfig(data=args.data, out=args.out, model=model, **chosen(args, RUN))
@@ -95,19 +156,28 @@ def main(argv: list[str] | None = None) -> int:
     if not trainer.dist.main:  # torchrun: process 0 reports for all
         sys.stdout = open(os.devnull, "w")
     keypoints = "" if cfg.model.baseline else f"K = {cfg.model.keypoints}, "
-    parallel = (f", {trainer.dist.world} processes x {cfg.batch_size // trainer.dist.world} samples"
-                if trainer.dist.active else "")
-    print(f"training {cfg.model.model} ({keypoints}{sum(p.numel() for p in trainer.model.parameters()):,} parameters) "
-          f"on {len(trainer.train_set)} transitions, validating on {len(trainer.val_set) if trainer.val_set else 0}, "
-          f"{trainer.device}, effective batch {cfg.batch_size}{parallel}, from step {trainer.state.step} to {trainer.total_steps}",
-          flush=True)
+    parallel = (
+        f", {trainer.dist.world} processes x {cfg.batch_size // trainer.dist.world} samples"
+        if trainer.dist.active
+        else ""
+    )
+    print(
+        f"training {cfg.model.model} ({keypoints}{sum(p.numel() for p in trainer.model.parameters()):,} parameters) "
+        f"on {len(trainer.train_set)} transitions, validating on {len(trainer.val_set) if trainer.val_set else 0}, "
+        f"{trainer.device}, effective batch {cfg.batch_size}{parallel}, "
+        f"from step {trainer.state.step} to {trainer.total_steps}",
+        flush=True,
+    )
     try:
         result = trainer.run()
     except KeyboardInterrupt:
         trainer.save()
         given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--resume"]
-        print(f"\ninterrupted at step {trainer.state.step}; saved {cfg.out / 'last.pt'}. Continue with:\n"
-              f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume", file=sys.stderr)
+        print(
+            f"\ninterrupted at step {trainer.state.step}; saved {cfg.out / 'last.pt'}. Continue with:\n"
+            f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume",
+            file=sys.stderr,
+        )
         return 130
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
@@ -119,12 +189,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from kinet_manip.viz.rerun_metrics import write_metrics_recording
 
-        print(f"metrics in rerun: {python_command('rerun')} {write_metrics_recording(cfg.out / METRICS, cfg.out / 'metrics.rrd')}")
+        print(
+            f"metrics in rerun: {python_command('rerun')} "
+            f"{write_metrics_recording(cfg.out / METRICS, cfg.out / 'metrics.rrd')}"
+        )
     except KinetError:  # rerun-sdk is an optional extra
         pass
     keys = ("coverage", "on_object", "position_error_mm", "nothing_moves_mm", "kp_forward_px")
-    why = {"steps": "its steps are done", "plateau": f"validation levelled off (--plateau {cfg.plateau})",
-           "time": f"--time-limit {cfg.time_limit_min:g} min reached" if cfg.time_limit_min else ""}.get(trainer.state.stopped, "")
+    why = {
+        "steps": "its steps are done",
+        "plateau": f"validation levelled off (--plateau {cfg.plateau})",
+        "time": f"--time-limit {cfg.time_limit_min:g} min reached" if cfg.time_limit_min else "",
+    }.get(trainer.state.stopped, "")
     if why:
         print(f"stopped at step {trainer.state.step}: {why}")
     print("final validation: " + ", ".join(f"{k} {result[k]:.4g}" for k in keys if isinstance(result.get(k), float)))

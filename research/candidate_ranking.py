@@ -53,7 +53,9 @@ def main() -> None:
     model = load_model(args.checkpoint)
     scores = [s for s in args.scores.split(",") if s in PLAN_SCORES]
     rows: dict[str, list[tuple[float, float]]] = {s: [] for s in scores}
-    config = WorldConfig(arena=args.arena, objects=args.objects, geometry=args.geometry, cameras=("top",), ycb_root=args.ycb_root)
+    config = WorldConfig(
+        arena=args.arena, objects=args.objects, geometry=args.geometry, cameras=("top",), ycb_root=args.ycb_root
+    )
     for index in range(args.episodes):
         with PushWorld(config, seed=episode_seed(args.seed, index)) as world:
             pusher = Pusher(world, knows_objects=False)
@@ -64,11 +66,21 @@ def main() -> None:
             world.place_objects()
             world.settle(pusher.home_q, 0.3)
             settings = PlannerSettings(candidates=256)
-            planner = make_planner("graphmpc", model, goal, settings, valid=settings.sampler.in_region(camera, PUSH_REGION),
-                                   free_space=free_space)
+            planner = make_planner(
+                "graphmpc",
+                model,
+                goal,
+                settings,
+                valid=settings.sampler.in_region(camera, PUSH_REGION),
+                free_space=free_space,
+            )
             scorers = {s: GraphScorer(model, goal, s) for s in scores}
-            finger = FingerWorld(world, pusher.push_height, pusher.spec.push_speed,
-                                 OBJECT_HEIGHT_BOUND[config.arena] - pusher.push_height)
+            finger = FingerWorld(
+                world,
+                pusher.push_height,
+                pusher.spec.push_speed,
+                OBJECT_HEIGHT_BOUND[config.arena] - pusher.push_height,
+            )
             rng = np.random.default_rng(index)
             for _ in range(args.steps):
                 image = world.render("top")
@@ -93,12 +105,17 @@ def main() -> None:
                 if plan is not None:
                     pusher.execute(plan)
             finger.close()
-            print(f"episode {index}: {1e3 * goal_distances(world.object_poses(), goal_poses).mean():.0f} mm at the end", flush=True)
+            print(
+                f"episode {index}: {1e3 * goal_distances(world.object_poses(), goal_poses).mean():.0f} mm at the end",
+                flush=True,
+            )
     print("| score | decisions | Spearman (median) | share of the best gain its pick gets (median, mean) |")
     print("|---|---|---|---|")
     for s, r in rows.items():
         a = np.array(r)
-        print(f"| {s} | {len(a)} | {np.nanmedian(a[:, 0]):.2f} | {np.nanmedian(a[:, 1]):.2f}, {np.nanmean(a[:, 1]):.2f} |")
+        print(
+            f"| {s} | {len(a)} | {np.nanmedian(a[:, 0]):.2f} | {np.nanmedian(a[:, 1]):.2f}, {np.nanmean(a[:, 1]):.2f} |"
+        )
 
 
 if __name__ == "__main__":

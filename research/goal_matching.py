@@ -46,30 +46,57 @@ def main() -> None:
     parser.add_argument("--geometry", default="train")
     parser.add_argument("--planner", default="graphmpc")
     parser.add_argument("--free-starts", default="on", help="on, off or on,off")
-    parser.add_argument("--explore", default="objects", help="objects (through pixels the image shows occupied), image, or both")
+    parser.add_argument(
+        "--explore", default="objects", help="objects (through pixels the image shows occupied), image, or both"
+    )
     parser.add_argument("--background", default="fixed")
     parser.add_argument("--arena", default="blocks")
     parser.add_argument("--ycb-root", default=None)
     parser.add_argument("--camera", default="top")
-    parser.add_argument("--presence", default="on", help="on, off or on,off: whether only keypoints on something the image shows count")
-    parser.add_argument("--scores", default="keypoints", help="the scores to compare (config.PLAN_SCORES), comma-separated")
-    parser.add_argument("--remember", default="on", help="on, off or on,off: whether touched spots are refused as starts")
+    parser.add_argument(
+        "--presence", default="on", help="on, off or on,off: whether only keypoints on something the image shows count"
+    )
+    parser.add_argument(
+        "--scores", default="keypoints", help="the scores to compare (config.PLAN_SCORES), comma-separated"
+    )
+    parser.add_argument(
+        "--remember", default="on", help="on, off or on,off: whether touched spots are refused as starts"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = load_model(args.checkpoint)
-    world = WorldConfig(arena=args.arena, objects=args.objects, geometry=args.geometry, background=args.background,
-                        cameras=(args.camera,), ycb_root=args.ycb_root)
-    print("| remember | presence | score | position weight | free starts | explore | start mm | final mm | closer | within 2 cm | per episode (% closer) | touched steps | s |")
+    world = WorldConfig(
+        arena=args.arena,
+        objects=args.objects,
+        geometry=args.geometry,
+        background=args.background,
+        cameras=(args.camera,),
+        ycb_root=args.ycb_root,
+    )
+    print(
+        "| remember | presence | score | position weight | free starts | explore | start mm | final mm | closer "
+        "| within 2 cm | per episode (% closer) | touched steps | s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     check, object_pixels, on_objects = FreeSpace.check, FreeSpace.object_pixels, FreeSpace.on_objects
     remember_touch = FreeSpace.remember_touch
-    variants = [(sc, float(w), f, e, pr, rm) for rm in args.remember.split(",") for pr in args.presence.split(",")
-                for sc in args.scores.split(",") for e in args.explore.split(",") for f in args.free_starts.split(",")
-                for w in args.weights.split(",")]
+    variants = [
+        (sc, float(w), f, e, pr, rm)
+        for rm in args.remember.split(",")
+        for pr in args.presence.split(",")
+        for sc in args.scores.split(",")
+        for e in args.explore.split(",")
+        for f in args.free_starts.split(",")
+        for w in args.weights.split(",")
+    ]
     for score, weight, free, explore, presence, remember in variants:
         FreeSpace.remember_touch = remember_touch if remember == "on" else (lambda self, image, push: None)
-        FreeSpace.on_objects = on_objects if presence == "on" else (lambda self, image, points, within=0: np.ones(len(points), bool))
-        config = PlanConfig(checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed, score=score)
+        FreeSpace.on_objects = (
+            on_objects if presence == "on" else (lambda self, image, points, within=0: np.ones(len(points), bool))
+        )
+        config = PlanConfig(
+            checkpoint=args.checkpoint, out="/tmp", world=world, steps=args.steps, seed=args.seed, score=score
+        )
         scoring.POSITION_WEIGHT = weight
         FreeSpace.check = check if free == "on" else (lambda self, image, valid=None: valid)
         FreeSpace.object_pixels = object_pixels if explore == "objects" else (lambda self, image: None)
@@ -78,8 +105,12 @@ def main() -> None:
         start = np.mean([o.distances[0].mean() for o in outcomes]) * 1e3
         final = np.mean([o.distances[-1].mean() for o in outcomes]) * 1e3
         per = ", ".join(f"{100 * (1 - o.distances[-1].mean() / o.distances[0].mean()):.0f}" for o in outcomes)
-        print(f"| {remember} | {presence} | {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} | {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
-              f"| {per} | {sum(len(o.touched) for o in outcomes)} | {time.perf_counter() - t0:.0f} |", flush=True)
+        print(
+            f"| {remember} | {presence} | {score} | {weight} | {free} | {explore} | {start:.0f} | {final:.0f} "
+            f"| {100 * (1 - final / start):.0f}% | {sum(o.success for o in outcomes)} / {len(outcomes)} "
+            f"| {per} | {sum(len(o.touched) for o in outcomes)} | {time.perf_counter() - t0:.0f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

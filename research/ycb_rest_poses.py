@@ -143,8 +143,19 @@ def _pct(k: int, n: int) -> str:
     return f"{100 * k / n:.0f}" if n else "-"
 
 
-COLUMNS = ("object", "rest pose", "height cm", "palm - top cm", "footprint cm", "pushes", "refused %", "moved %", "tipped %",
-           "rolled %", "left %")
+COLUMNS = (
+    "object",
+    "rest pose",
+    "height cm",
+    "palm - top cm",
+    "footprint cm",
+    "pushes",
+    "refused %",
+    "moved %",
+    "tipped %",
+    "rolled %",
+    "left %",
+)
 
 
 def table(root: Path, rows: list[tuple[str, str, Tally]]) -> str:
@@ -155,8 +166,13 @@ def table(root: Path, rows: list[tuple[str, str, Tally]]) -> str:
         reasons = ", ".join(f"{r} {k}" for r, k in t.refused.most_common())
         default = " (default)" if ycb.load_object(root, object_id, "object_0") == t.spec else ""
         cells = [
-            object_id, rest + default, f"{size[2]:.1f}", f"{(t.palm - t.spec.height) * 100:+.1f}", f"{size[0]:.1f} x {size[1]:.1f}",
-            str(t.executed), _pct(sum(t.refused.values()), t.attempts) + (f" ({reasons})" if reasons else ""),
+            object_id,
+            rest + default,
+            f"{size[2]:.1f}",
+            f"{(t.palm - t.spec.height) * 100:+.1f}",
+            f"{size[0]:.1f} x {size[1]:.1f}",
+            str(t.executed),
+            _pct(sum(t.refused.values()), t.attempts) + (f" ({reasons})" if reasons else ""),
             *(_pct(k, t.executed) for k in (t.moved, t.tipped, t.rolled, t.left)),
         ]
         out.append("| " + " | ".join(cells) + " |")
@@ -184,8 +200,12 @@ def fit(root: Path, seeds: int, tries: int, image_size: int) -> str:
     specs = {o: ycb.load_object(root, o, o) for o in ycb.list_objects(root)}
     low = {o: s.footprint_radius for o, s in specs.items() if s.height <= ycb.DEFAULT_MAX_HEIGHT}
     radii = ", ".join(f"{o} (r {r:.3f})" for o, r in sorted(low.items(), key=lambda x: x[1]))
-    out = [f"objects at most {ycb.DEFAULT_MAX_HEIGHT} m tall: {radii}", "",
-           "| objects | widest radius cap, all placed | first set not always placed |", "|---|---|---|"]
+    out = [
+        f"objects at most {ycb.DEFAULT_MAX_HEIGHT} m tall: {radii}",
+        "",
+        "| objects | widest radius cap, all placed | first set not always placed |",
+        "|---|---|---|",
+    ]
     for n in range(1, 6):
         cap, failure = None, "-"
         for r in sorted(set(low.values())):
@@ -208,15 +228,26 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--root", type=Path, default=Path(os.environ.get(ycb.YCB_ROOT_ENV, DEFAULT_ROOT)))
     parser.add_argument("--objects", nargs="*", default=None, help="object ids (default: all under the root)")
-    parser.add_argument("--poses", type=lambda s: s.split(","), default=None,
-                        help=f"comma-separated rest poses to try, of {', '.join(ycb.REST_POSES)} and default "
-                        "(load_object's), e.g. --poses=-x,lowest (default: each distinct one of the object's shape)")
+    parser.add_argument(
+        "--poses",
+        type=lambda s: s.split(","),
+        default=None,
+        help=f"comma-separated rest poses to try, of {', '.join(ycb.REST_POSES)} and default "
+        "(load_object's), e.g. --poses=-x,lowest (default: each distinct one of the object's shape)",
+    )
     parser.add_argument("--pushes", type=int, default=20, help="executed pushes per pose and seed")
     parser.add_argument("--seeds", type=int, default=3, help="worlds per pose (seeds 0..SEEDS-1)")
     parser.add_argument("--robot", default="sawyer", help="the arm that pushes (a file in robots/)")
-    parser.add_argument("--fit", type=int, default=0, metavar="TRIES",
-                        help="instead: place every set of low objects TRIES times in each of SEEDS worlds")
-    parser.add_argument("--image-size", type=int, default=32, help="--fit: image side (placement keeps objects in both views)")
+    parser.add_argument(
+        "--fit",
+        type=int,
+        default=0,
+        metavar="TRIES",
+        help="instead: place every set of low objects TRIES times in each of SEEDS worlds",
+    )
+    parser.add_argument(
+        "--image-size", type=int, default=32, help="--fit: image side (placement keeps objects in both views)"
+    )
     args = parser.parse_args()
     root = ycb.resolve_root(args.root)
     if args.fit:

@@ -17,7 +17,9 @@ LONGEST_FIRST = ("test_evaluate.py", "test_train.py", "test_readme_tour.py")
 
 
 def pytest_collection_modifyitems(config, items):
-    items.sort(key=lambda item: LONGEST_FIRST.index(item.path.name) if item.path.name in LONGEST_FIRST else len(LONGEST_FIRST))
+    items.sort(
+        key=lambda item: LONGEST_FIRST.index(item.path.name) if item.path.name in LONGEST_FIRST else len(LONGEST_FIRST)
+    )
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -41,8 +43,8 @@ def ycb_root() -> Path:
 def blocks32(tmp_path_factory) -> Path:
     """Three 32 px episodes of 5 pushes on 3 blocks (top camera, seed 2): 15 transitions, shared by
     every module that trains on a tiny dataset. Read-only: copy it before changing anything."""
-    from kinet_manip.collection.episode import write_episode
     from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.collection.episode import write_episode
     from kinet_manip.sim.config import WorldConfig
 
     folder = tmp_path_factory.mktemp("blocks32")
@@ -60,8 +62,8 @@ ARM_PARAMS = [ARMS[0], *(pytest.param(arm, marks=pytest.mark.slow) for arm in AR
 @pytest.fixture(scope="module", params=ARM_PARAMS)
 def one_block(request):
     """A world with one training block, arm (each of ARMS) at home, block at rest."""
-    from kinet_manip.sim.config import WorldConfig
     from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.config import WorldConfig
     from kinet_manip.sim.world import PushWorld
 
     world = PushWorld(WorldConfig(objects=1, robot=request.param), seed=11)
@@ -74,8 +76,8 @@ def one_block(request):
 @pytest.fixture(scope="module", params=ARM_PARAMS)
 def three_blocks(request):
     """Three blocks, both cameras at 64 px, each of ARMS at home."""
-    from kinet_manip.sim.config import WorldConfig
     from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.config import WorldConfig
     from kinet_manip.sim.world import PushWorld
 
     world = PushWorld(WorldConfig(objects=3, image_size=64, robot=request.param), seed=5)

@@ -13,7 +13,9 @@ pytestmark = pytest.mark.slow
 
 
 def _run(*args: str, cwd=REPO):
-    return subprocess.run([sys.executable, "-m", "kinet_manip.demo", *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "kinet_manip.demo", *args], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
 
 
 def test_the_demo_runs_the_whole_loop_and_names_what_it_wrote(tmp_path):

@@ -55,7 +55,9 @@ def test_tiny_scale_writes_every_table_and_figure_with_finite_numbers(evaluation
     table2 = json.loads((evaluation / "table2.json").read_text())
     assert set(table2["cells"]["angled"]["ood"]) == {"1", "2"}
     assert set(table2["cells"]["angled"]["ood"]["2"]) == {*TABLE2_MODELS, "oracle"}
-    assert "| objects | geometry | steps | start | " + " | ".join(TABLE2_MODELS) in (evaluation / "table2.md").read_text()
+    assert (
+        "| objects | geometry | steps | start | " + " | ".join(TABLE2_MODELS) in (evaluation / "table2.md").read_text()
+    )
     figure6 = json.loads((evaluation / "figure6.json").read_text())["lines"]
     assert set(figure6) == {f"{m}, {n}" for m in ("kinet", "vcdn") for n in ("1 object", "2 objects")}
     results = (evaluation / "results.md").read_text()
@@ -65,7 +67,10 @@ def test_tiny_scale_writes_every_table_and_figure_with_finite_numbers(evaluation
 def test_a_rerun_reuses_every_part(evaluation, ycb_root, capsys):
     before = {p: p.stat().st_mtime_ns for p in evaluation.rglob("*.pt")}
     seconds = {n: json.loads((evaluation / f"{n}.json").read_text())["seconds"] for n in ("table1", "figure3b")}
-    assert _code(["--scale", "tiny", "--out", str(evaluation), "--ycb-root", str(ycb_root), "--only", "table1,figure3b"]) == 0
+    assert (
+        _code(["--scale", "tiny", "--out", str(evaluation), "--ycb-root", str(ycb_root), "--only", "table1,figure3b"])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "training" not in out and "collecting" not in out and "MPC" not in out
     assert {p: p.stat().st_mtime_ns for p in evaluation.rglob("*.pt")} == before
@@ -79,11 +84,14 @@ def test_mean_and_sample_std_skip_missing_values():
     assert all(math.isnan(v) for v in mean_std([]))
 
 
-@pytest.mark.parametrize(("argv", "needle"), [
-    (["--only", "table9"], "--only must name experiments"),
-    (["--scale", "huge"], "--scale"),
-    (["--threads", "0"], "--threads"),
-])
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--only", "table9"], "--only must name experiments"),
+        (["--scale", "huge"], "--scale"),
+        (["--threads", "0"], "--threads"),
+    ],
+)
 def test_bad_input_exits_2_with_one_line(argv, needle, tmp_path, capsys):
     out = tmp_path / "eval"
     assert _code([*argv, "--out", str(out)]) == 2
@@ -98,8 +106,11 @@ def test_a_folder_of_another_scale_or_a_file_is_refused(evaluation, tmp_path, ca
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
-    for out, needle in ((evaluation, "at other settings (name: 'tiny' there, 'small' now"), (file, "is a file"),
-                        (foreign, "not an evaluation folder")):
+    for out, needle in (
+        (evaluation, "at other settings (name: 'tiny' there, 'small' now"),
+        (file, "is a file"),
+        (foreign, "not an evaluation folder"),
+    ):
         assert _code(["--scale", "small", "--out", str(out), "--only", "table1"]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and needle in err, err
@@ -180,25 +191,58 @@ def test_the_paper_scale_commands_build_the_configs_the_evaluation_reuses(tmp_pa
     from kinet_manip.experiments.work import Workspace
 
     out = tmp_path / "paper"
-    assert _code(["--scale", "paper", "--commands", "--out", str(out), "--gpus", "4", "--jobs", "32", "--ycb-root", str(ycb_root)]) == 0
+    assert (
+        _code(
+            [
+                "--scale",
+                "paper",
+                "--commands",
+                "--out",
+                str(out),
+                "--gpus",
+                "4",
+                "--jobs",
+                "32",
+                "--ycb-root",
+                str(ycb_root),
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "| all |" in printed and "commands.sh" in printed
-    lines = [line for line in (out / "commands.sh").read_text().splitlines() if line and not line.startswith(("#", "set"))]
+    lines = [
+        line for line in (out / "commands.sh").read_text().splitlines() if line and not line.startswith(("#", "set"))
+    ]
     ws = Workspace(SCALES["paper"], out, ycb_root)
     runs = training_runs(ws)
-    assert len(lines) == len(DATASETS) + len(runs) + 1 and len(runs) == len(set(runs)) == 42 + 3  # Table 1, the random-table and two YCB runs
+    assert (
+        len(lines) == len(DATASETS) + len(runs) + 1 and len(runs) == len(set(runs)) == 42 + 3
+    )  # Table 1, the random-table and two YCB runs
     for name, line in zip(DATASETS, lines):
         argv = shlex.split(line)
         assert argv[:3] == ["python", "-m", "kinet_manip.collect"] and "--backend" in argv and "ray" in argv
         config, folder = collect.build(collect.parse(argv[3:]))
         assert config == ws.dataset_config(name) and folder == out / "data" / name
-    for (model, view, seed, data), line in zip(runs, lines[len(DATASETS):]):
+    for (model, view, seed, data), line in zip(runs, lines[len(DATASETS) :]):
         argv = shlex.split(line)
         assert argv[:5] == ["torchrun", "--nproc_per_node", "4", "-m", "kinet_manip.train"]
         config = train.build(train.parse(argv[5:]))
-        expected = ws.train_config(model, view, seed, data, out / "data" / data, out / "runs" / ws.run_name(model, data, view, seed))
+        expected = ws.train_config(
+            model, view, seed, data, out / "data" / data, out / "runs" / ws.run_name(model, data, view, seed)
+        )
         assert config == replace(expected, device="cuda")
-    assert shlex.split(lines[-1]) == ["python", "-m", "kinet_manip.evaluate", "--scale", "paper", "--out", str(out), "--jobs", "32"]
+    assert shlex.split(lines[-1]) == [
+        "python",
+        "-m",
+        "kinet_manip.evaluate",
+        "--scale",
+        "paper",
+        "--out",
+        str(out),
+        "--jobs",
+        "32",
+    ]
 
 
 def test_scores_and_plans_made_with_another_best_pt_are_made_again_and_the_old_plans_kept(tmp_path):
@@ -211,7 +255,11 @@ def test_scores_and_plans_made_with_another_best_pt_are_made_again_and_the_old_p
     ws.log = lines.append
     run = ws.trained("in")
     score, plan = ws.test_score("in", "top", 0), ws.mpc(run, objects=1)
-    assert ws.test_score("in", "top", 0) == score and ws.mpc(run, objects=1) == plan and not any("again" in x or "kept" in x for x in lines)
+    assert (
+        ws.test_score("in", "top", 0) == score
+        and ws.mpc(run, objects=1) == plan
+        and not any("again" in x or "kept" in x for x in lines)
+    )
     best = load_checkpoint(run / "best.pt")
     best["model"] = {k: v + 0.5 if v.is_floating_point() else v for k, v in best["model"].items()}  # as if retrained
     torch.save(best, run / "best.pt")
@@ -231,8 +279,12 @@ from kinet_manip.experiments.scales import SCALES
 from kinet_manip.experiments.work import Workspace
 
 if __name__ == "__main__":
-    scale = replace(SCALES["tiny"], jobs=2, minutes={"keypoints": 5.0, "video": 5.0, "state": 5.0}, baseline_steps=10**6)
-    Workspace(scale, Path(sys.argv[1]), log=lambda line: None).run_all("trained", [{"model": "forw"}, {"model": "forwinv"}])
+    scale = replace(
+        SCALES["tiny"], jobs=2, minutes={"keypoints": 5.0, "video": 5.0, "state": 5.0}, baseline_steps=10**6
+    )
+    Workspace(scale, Path(sys.argv[1]), log=lambda line: None).run_all(
+        "trained", [{"model": "forw"}, {"model": "forwinv"}]
+    )
 """
 
 

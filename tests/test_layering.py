@@ -35,22 +35,29 @@ def test_every_model_and_baseline_knows_nothing_of_robosuite():
 @pytest.mark.slow
 def test_every_module_imports_in_a_fresh_interpreter():
     """Each module on its own (no import cycle leaves one half-initialised), and the lightweight ones
-    (every config beside its module, errors, run folders, the sim package itself) pull in neither torch nor robosuite."""
+    (every config beside its module, errors, run folders, the sim package itself) pull in neither torch nor
+    robosuite."""
     import pkgutil
 
     import kinet_manip
 
-    names = sorted(m.name for m in pkgutil.walk_packages(kinet_manip.__path__, "kinet_manip.") if not m.name.endswith("__main__"))
+    names = sorted(
+        m.name for m in pkgutil.walk_packages(kinet_manip.__path__, "kinet_manip.") if not m.name.endswith("__main__")
+    )
     assert len(names) > 50
-    code = ("import importlib, sys\n"
-            f"for name in {names!r}:\n"
-            "    importlib.import_module(name)\n"
-            "    for other in [m for m in sys.modules if m.startswith('kinet_manip')]:\n"
-            "        del sys.modules[other]\n"
-            "print('ok')")
+    code = (
+        "import importlib, sys\n"
+        f"for name in {names!r}:\n"
+        "    importlib.import_module(name)\n"
+        "    for other in [m for m in sys.modules if m.startswith('kinet_manip')]:\n"
+        "        del sys.modules[other]\n"
+        "print('ok')"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr[-2000:]
-    light = _loaded_after("import kinet_manip.errors, kinet_manip.cli, kinet_manip.runfolder, kinet_manip.settings, "
-                          "kinet_manip.sim, kinet_manip.sim.config, kinet_manip.collection.config, kinet_manip.model.config, "
-                          "kinet_manip.learn.config, kinet_manip.planning.config, kinet_manip.sim.workspace, kinet_manip.sim.objects")
+    light = _loaded_after(
+        "import kinet_manip.errors, kinet_manip.cli, kinet_manip.runfolder, kinet_manip.settings, "
+        "kinet_manip.sim, kinet_manip.sim.config, kinet_manip.collection.config, kinet_manip.model.config, "
+        "kinet_manip.learn.config, kinet_manip.planning.config, kinet_manip.sim.workspace, kinet_manip.sim.objects"
+    )
     assert "torch" not in light and "robosuite" not in light and "mujoco" not in light

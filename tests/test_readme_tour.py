@@ -11,8 +11,12 @@ from conftest import REPO
 
 pytestmark = pytest.mark.slow
 
-TINY = [("--episodes 20", "--episodes 2"), ("--pushes 30", "--pushes 4"), ("--time-limit 5", "--max-steps 2 --batch-size 4"),
-        ("--episodes 2 --out", "--episodes 1 --steps 2 --out")]
+TINY = [
+    ("--episodes 20", "--episodes 2"),
+    ("--pushes 30", "--pushes 4"),
+    ("--time-limit 5", "--max-steps 2 --batch-size 4"),
+    ("--episodes 2 --out", "--episodes 1 --steps 2 --out"),
+]
 
 
 def tour_commands() -> list[str]:
@@ -34,4 +38,6 @@ def test_every_tour_command_runs_as_written(tmp_path):
         done = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, (command, done.stderr[-1500:])
     assert (tmp_path / "tour" / "episodes.rrd").is_file() and (tmp_path / "runs" / "tour" / "model.rrd").is_file()
-    assert (tmp_path / "plan" / "tour" / "summary.json").is_file() and (tmp_path / "plan" / "mine" / "summary.json").is_file()
+    assert (tmp_path / "plan" / "tour" / "summary.json").is_file() and (
+        tmp_path / "plan" / "mine" / "summary.json"
+    ).is_file()

@@ -13,7 +13,9 @@ from kinet_manip.learn.inference import load_model
 
 
 def _run(*args: str):
-    return subprocess.run([sys.executable, "-m", "kinet_manip.recipe", *args], cwd=REPO, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "kinet_manip.recipe", *args], cwd=REPO, capture_output=True, text=True, timeout=300
+    )
 
 
 @pytest.mark.slow
@@ -27,13 +29,20 @@ def test_the_recipe_collects_trains_for_its_minutes_and_exports_a_model_that_loa
     model = load_model(out / "kinet-blocks.pt")
     assert model.config.keypoints == 10
     last = proc.stdout.strip().splitlines()
-    assert "collection" in last[-2] and "training" in last[-2] and "export" in last[-2] and str(out / "kinet-blocks.pt") in last[-2]
+    assert (
+        "collection" in last[-2]
+        and "training" in last[-2]
+        and "export" in last[-2]
+        and str(out / "kinet-blocks.pt") in last[-2]
+    )
     assert f"--checkpoint {out / 'kinet-blocks.pt'}" in last[-1]
 
 
 def test_recipe_bad_input_is_one_line_and_exit_2(tmp_path):
-    for args, message in ((("--minutes", "0"), "--minutes must be above 0, got 0.0"),
-                          (("--episodes", "0"), "--episodes must be at least 1, got 0")):
+    for args, message in (
+        (("--minutes", "0"), "--minutes must be above 0, got 0.0"),
+        (("--episodes", "0"), "--episodes must be at least 1, got 0"),
+    ):
         proc = _run(*args, "--out", str(tmp_path / "x"))
         assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and message in proc.stderr, proc.stderr
         assert not (tmp_path / "x").exists()

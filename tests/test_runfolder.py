@@ -14,7 +14,10 @@ import pytest
 from kinet_manip.errors import KinetError, RunFolderBusy
 from kinet_manip.runfolder import LOCK_NAME, RunLock, atomic_write, is_empty, write_json_atomic
 
-HOLD = "import sys, time; from kinet_manip.runfolder import RunLock; RunLock(sys.argv[1], 'the holder').acquire(); print('held', flush=True); time.sleep(120)"
+HOLD = (
+    "import sys, time; from kinet_manip.runfolder import RunLock; "
+    "RunLock(sys.argv[1], 'the holder').acquire(); print('held', flush=True); time.sleep(120)"
+)
 
 
 def hold(folder: Path) -> subprocess.Popen:
@@ -62,7 +65,10 @@ def test_a_second_collect_on_a_folder_in_use_exits_2_and_touches_nothing(tmp_pat
         proc.wait()
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and f"is in use by process {proc.pid}" in err, err
-    assert sorted(p.name for p in out.iterdir()) == [".episode_000000.mcap.partial", LOCK_NAME] and partial.read_bytes().startswith(b"being")
+    assert sorted(p.name for p in out.iterdir()) == [
+        ".episode_000000.mcap.partial",
+        LOCK_NAME,
+    ] and partial.read_bytes().startswith(b"being")
 
 
 @pytest.mark.slow
@@ -74,13 +80,29 @@ def test_a_second_trainer_on_a_run_in_use_exits_2(blocks32, tmp_path, capsys):
     run = tmp_path / "run"
     proc = hold(run)
     try:
-        code = train_main(["--data", str(data), "--out", str(run), "--max-steps", "1", "--batch-size", "4", "--keypoints", "4",
-                           "--val-fraction", "0"])
+        code = train_main(
+            [
+                "--data",
+                str(data),
+                "--out",
+                str(run),
+                "--max-steps",
+                "1",
+                "--batch-size",
+                "4",
+                "--keypoints",
+                "4",
+                "--val-fraction",
+                "0",
+            ]
+        )
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     err = capsys.readouterr().err
-    assert code == 2 and err.strip().endswith(f"is in use by process {proc.pid} (the holder); wait for it to finish or stop it"), err
+    assert code == 2 and err.strip().endswith(
+        f"is in use by process {proc.pid} (the holder); wait for it to finish or stop it"
+    ), err
     assert sorted(p.name for p in run.iterdir()) == [LOCK_NAME]
 
 
@@ -107,15 +129,25 @@ def _wait_for_lock(folder: Path, proc: subprocess.Popen, timeout: float = 120.0)
 
 
 def _python_m(command: list[str]) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", *command], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "MUJOCO_GL": "egl"})
+    return subprocess.run(
+        [sys.executable, "-m", *command],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
 
 
 def _second_is_refused_while_first_runs(args: list[str], folder: Path) -> None:
     """Start `python -m args`, wait until it holds `folder`, run the same with --resume beside it: the
     second must exit 2 with one line naming the first, and the first must then finish cleanly."""
-    first = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env={**os.environ, "MUJOCO_GL": "egl"})
+    first = subprocess.Popen(
+        [sys.executable, "-m", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
     try:
         _wait_for_lock(folder, first)
         second = _python_m([*args, "--resume"])
@@ -132,8 +164,22 @@ def test_two_real_collects_on_one_folder_the_second_exits_2_and_the_first_finish
     """Two `collect --resume` processes on one dataset: the one that comes second is refused in one line
     while the first writes; the first finishes every episode and the dataset checks clean."""
     out = tmp_path / "data"
-    _second_is_refused_while_first_runs(["kinet_manip.collect", "--episodes", "3", "--pushes", "3", "--image-size", "32", "--seed", "4",
-                                         "--out", str(out)], out)
+    _second_is_refused_while_first_runs(
+        [
+            "kinet_manip.collect",
+            "--episodes",
+            "3",
+            "--pushes",
+            "3",
+            "--image-size",
+            "32",
+            "--seed",
+            "4",
+            "--out",
+            str(out),
+        ],
+        out,
+    )
     assert sorted(p.name for p in out.glob("episode_*.mcap")) == [f"episode_{i:06d}.mcap" for i in range(3)]
     check = _python_m(["kinet_manip.replay", str(out), "--check"])
     assert check.returncode == 0, check.stdout + check.stderr
@@ -146,7 +192,26 @@ def test_two_real_trainings_on_one_run_the_second_exits_2_and_the_first_finishes
     from kinet_manip.learn.checkpoint import load_checkpoint
 
     run = tmp_path / "run"
-    _second_is_refused_while_first_runs(["kinet_manip.train", "--data", str(blocks32), "--out", str(run), "--max-steps", "400",
-                                         "--batch-size", "4", "--keypoints", "4", "--val-fraction", "0", "--threads", "1",
-                                         "--window", "2"], run)
+    _second_is_refused_while_first_runs(
+        [
+            "kinet_manip.train",
+            "--data",
+            str(blocks32),
+            "--out",
+            str(run),
+            "--max-steps",
+            "400",
+            "--batch-size",
+            "4",
+            "--keypoints",
+            "4",
+            "--val-fraction",
+            "0",
+            "--threads",
+            "1",
+            "--window",
+            "2",
+        ],
+        run,
+    )
     assert load_checkpoint(run / "last.pt")["step"] == 400

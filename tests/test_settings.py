@@ -30,9 +30,20 @@ def test_the_rules_name_the_field_the_value_and_what_is_allowed():
 def test_every_option_of_a_config_gets_its_type_choices_default_and_docstring_help():
     p = Parser(prog="x")
     added = add_options(p, WorldConfig, ("arena", "objects", "cameras", "ycb_root", "control_freq"))
-    assert added == {"arena": "--arena", "objects": "--objects", "cameras": "--cameras", "ycb_root": "--ycb-root", "control_freq": "--control-freq"}
+    assert added == {
+        "arena": "--arena",
+        "objects": "--objects",
+        "cameras": "--cameras",
+        "ycb_root": "--ycb-root",
+        "control_freq": "--control-freq",
+    }
     args = p.parse_args(["--cameras", "top, angled", "--objects", "4", "--ycb-root", "/tmp/y"])
-    assert args.cameras == ("top", "angled") and args.objects == 4 and args.ycb_root == Path("/tmp/y") and args.control_freq == 20
+    assert (
+        args.cameras == ("top", "angled")
+        and args.objects == 4
+        and args.ycb_root == Path("/tmp/y")
+        and args.control_freq == 20
+    )
     helps = {a.dest: a.help for a in p._actions}
     assert helps["arena"].startswith("blocks (sampled blocks) or ycb") and helps["arena"].endswith("(default blocks)")
     assert helps["ycb_root"].endswith("(default $KINET_YCB_ROOT)")
@@ -60,29 +71,55 @@ def test_docstring_entries_cover_every_option_the_commands_generate():
 
 
 def test_configs_round_trip_through_json_and_nest_one_world():
-    collect = CollectConfig(WorldConfig(arena="blocks", cameras=("top", "angled"), image_size=32), objects=(2, 4), pushes=3)
+    collect = CollectConfig(
+        WorldConfig(arena="blocks", cameras=("top", "angled"), image_size=32), objects=(2, 4), pushes=3
+    )
     assert collect.world.objects == 4 and collect.episode_world(2).objects == 2
     assert CollectConfig.from_json(collect.to_json()) == collect
-    plan = PlanConfig(checkpoint=Path("c"), out=Path("o"), world=WorldConfig(objects=5, cameras=("angled",)), planners=("cem", "random"))
+    plan = PlanConfig(
+        checkpoint=Path("c"),
+        out=Path("o"),
+        world=WorldConfig(objects=5, cameras=("angled",)),
+        planners=("cem", "random"),
+    )
     assert plan.camera == "angled" and PlanConfig.from_json(plan.to_json()) == plan
     with pytest.raises(CameraError, match="one view"):
         PlanConfig(checkpoint=Path("c"), out=Path("o"), world=WorldConfig(cameras=("top", "angled")))
 
 
 def test_the_flat_layouts_of_earlier_versions_still_load():
-    flat = {"arena": "blocks", "objects": [3, 3], "episodes": 100, "pushes": 30, "geometry": "train", "background": "random",
-            "cameras": ["top"], "image_size": 64, "ycb_root": None, "seed": 1}
+    flat = {
+        "arena": "blocks",
+        "objects": [3, 3],
+        "episodes": 100,
+        "pushes": 30,
+        "geometry": "train",
+        "background": "random",
+        "cameras": ["top"],
+        "image_size": 64,
+        "ycb_root": None,
+        "seed": 1,
+    }
     old = CollectConfig.from_json(flat)
     assert old.world.background == "random" and old.world.cameras == ("top",) and old.episodes == 100
     assert nest({"world": {"a": 1}, "b": 2}, "world", ("b",)) == {"world": {"a": 1}, "b": 2}
 
 
 def test_each_model_family_has_its_own_config_and_old_checkpoints_load_as_theirs():
-    assert isinstance(model_config("visin", crop_px=12), BaselineConfig) and isinstance(model_config("kinet-no-ctr"), KINetConfig)
+    assert isinstance(model_config("visin", crop_px=12), BaselineConfig) and isinstance(
+        model_config("kinet-no-ctr"), KINetConfig
+    )
     with pytest.raises(ConfigError, match="model must be one of kinet, kinet-deterministic, kinet-no-ctr"):
         KINetConfig(model="forw")
     # an earlier checkpoint recorded every field for every model
-    recorded = {**KINetConfig().to_json(), "channels": [16, 32, 64], "w_feature": 1.0, "w_inverse": 1.0, "crop_px": 16, "pairs": "consecutive"}
+    recorded = {
+        **KINetConfig().to_json(),
+        "channels": [16, 32, 64],
+        "w_feature": 1.0,
+        "w_inverse": 1.0,
+        "crop_px": 16,
+        "pairs": "consecutive",
+    }
     assert ModelConfig.from_json(recorded) == KINetConfig()
     del recorded["w_cover"]  # recorded before the cover term existed: trained without it
     assert ModelConfig.from_json(recorded) == KINetConfig(w_cover=0.0)
@@ -105,7 +142,10 @@ def test_train_refuses_a_setting_of_the_other_model_family(capsys):
     from kinet_manip.train import main
 
     assert main(["--data", "d", "--out", "o", "--model", "forw", "--keypoints", "3"]) == 2
-    assert capsys.readouterr().err.strip() == "python -m kinet_manip.train: error: --keypoints: keypoints is a setting of KINet, not of --model forw"
+    assert (
+        capsys.readouterr().err.strip()
+        == "python -m kinet_manip.train: error: --keypoints: keypoints is a setting of KINet, not of --model forw"
+    )
 
 
 def test_help_texts_say_what_a_field_means_and_name_every_arm():

@@ -11,7 +11,7 @@ from kinet_manip.sim.config import MAX_OBJECTS, WorldConfig
 
 
 def object_range(text: str) -> tuple[int, int]:
-    """"3" or "2-4" to (min, max) objects per episode."""
+    """ "3" or "2-4" to (min, max) objects per episode."""
     try:
         lo, _, hi = text.partition("-")
         return (int(lo), int(hi or lo))

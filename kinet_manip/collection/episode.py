@@ -27,9 +27,18 @@ class EpisodeSink(Protocol):
     def image(self, t_ns: int, camera: str, rgb: np.ndarray, segmentation: np.ndarray) -> None: ...
     def static_frames(self, t_ns: int, cameras: dict, robot_base: tuple) -> None: ...
     def objects(self, t_ns: int, poses: np.ndarray) -> None: ...
-    def control(self, t_ns: Sequence[int], ee_pos: np.ndarray, ee_quat_wxyz: np.ndarray, ee_target: np.ndarray,
-                joint_names: Sequence[str], joint_position: np.ndarray, joint_velocity: np.ndarray, joint_target: np.ndarray,
-                object_poses: np.ndarray) -> None: ...
+    def control(
+        self,
+        t_ns: Sequence[int],
+        ee_pos: np.ndarray,
+        ee_quat_wxyz: np.ndarray,
+        ee_target: np.ndarray,
+        joint_names: Sequence[str],
+        joint_position: np.ndarray,
+        joint_velocity: np.ndarray,
+        joint_target: np.ndarray,
+        object_poses: np.ndarray,
+    ) -> None: ...
     def push(self, t_ns: int, record: dict) -> None: ...
     def __enter__(self): ...
     def __exit__(self, exc_type, exc, tb) -> None: ...
@@ -65,7 +74,9 @@ class EpisodeStats:
 
 def episode_seed(run_seed: int, index: int) -> int:
     """A 63-bit seed for episode `index` of run `run_seed` (independent streams per index)."""
-    return int(np.random.SeedSequence([run_seed, index]).generate_state(2, dtype=np.uint32).view(np.uint64)[0] >> np.uint64(1))
+    return int(
+        np.random.SeedSequence([run_seed, index]).generate_state(2, dtype=np.uint32).view(np.uint64)[0] >> np.uint64(1)
+    )
 
 
 def episode_object_count(config: CollectConfig, seed: int) -> int:
@@ -81,7 +92,12 @@ def _versions() -> dict:
 
     import kinet_manip
 
-    return {"kinet_manip": kinet_manip.__version__, "robosuite": robosuite.__version__, "mujoco": mujoco.__version__, "mink": version("mink")}
+    return {
+        "kinet_manip": kinet_manip.__version__,
+        "robosuite": robosuite.__version__,
+        "mujoco": mujoco.__version__,
+        "mink": version("mink"),
+    }
 
 
 def _mat_to_wxyz(mats: np.ndarray) -> np.ndarray:
@@ -200,7 +216,9 @@ def log_start(sink: EpisodeSink, world) -> dict[str, np.ndarray]:
     return log_boundary(sink, world, 0)
 
 
-def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequence[str], push: tuple[int, dict] | None = None):
+def execute_logged(
+    sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequence[str], push: tuple[int, dict] | None = None
+):
     """Execute a checked push plan and log it at control rate; returns the PushResult and the log time
     (ns since t0, the episode's start in simulation seconds) for the boundary that follows.
 
@@ -214,8 +232,17 @@ def execute_logged(sink: EpisodeSink, pusher, plan, t0: float, joint_names: Sequ
     t_ns = [seconds_to_ns(t_start + t - t0) for t in result.times]
     executed = result.plan  # what ran: a touch replaces the plan's rest with a lift and a return home
     # the last step's object poses are the boundary's, logged with its images
-    sink.control(t_ns, result.ee_pos, _mat_to_wxyz(result.ee_mat), executed.ee_targets, joint_names, result.joint_q,
-                 result.joint_qd, executed.arm_targets, result.object_poses[: len(t_ns) - 1])
+    sink.control(
+        t_ns,
+        result.ee_pos,
+        _mat_to_wxyz(result.ee_mat),
+        executed.ee_targets,
+        joint_names,
+        result.joint_q,
+        result.joint_qd,
+        executed.arm_targets,
+        result.object_poses[: len(t_ns) - 1],
+    )
     return result, (t_ns[-1] if t_ns else 0)
 
 

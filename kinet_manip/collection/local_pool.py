@@ -34,7 +34,7 @@ PARENT_POLL_S = 0.5
 
 
 def start_method() -> str:
-    """"fork" on Linux from a process whose only thread is this one, otherwise "spawn"."""
+    """ "fork" on Linux from a process whose only thread is this one, otherwise "spawn"."""
     if sys.platform.startswith("linux") and threading.active_count() == 1:
         return "fork"
     return "spawn"
@@ -80,8 +80,14 @@ def _ready() -> None:
     """A first task for each worker, so that all of them start here, inside _children_ignore_ctrl_c."""
 
 
-def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Callable[[T], None],
-              failed: Callable[[int, KinetError], None], prepare: Callable[[], None] | None = None) -> None:
+def run_local(
+    todo: list[int],
+    workers: int,
+    task: Callable[[int], T],
+    done: Callable[[T], None],
+    failed: Callable[[int, KinetError], None],
+    prepare: Callable[[], None] | None = None,
+) -> None:
     """task(i) for every i of `todo` on `workers` processes at once (this one included), in order of
     `todo` as processes free up. `task` (and `prepare`) must pickle: module-level functions or
     partials of them. `prepare()`, if given, runs in each other process before its first task: here,
@@ -128,8 +134,12 @@ def run_local(todo: list[int], workers: int, task: Callable[[int], T], done: Cal
             prepare()
         sys.stdout.flush()  # a forked worker flushes what it inherits as it ends
         sys.stderr.flush()
-        pool = ProcessPoolExecutor(max_workers=others, mp_context=multiprocessing.get_context(method), initializer=_init_worker,
-                                   initargs=(os.getpid(), prepare if method == "spawn" else None))
+        pool = ProcessPoolExecutor(
+            max_workers=others,
+            mp_context=multiprocessing.get_context(method),
+            initializer=_init_worker,
+            initargs=(os.getpid(), prepare if method == "spawn" else None),
+        )
     feeders = [threading.Thread(target=feed, args=(pool,), name=f"feed-worker-{k}", daemon=True) for k in range(others)]
     try:
         if pool is not None:

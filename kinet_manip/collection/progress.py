@@ -19,7 +19,9 @@ def _clock(seconds: float) -> str:
 class Progress:
     """Counts finished episodes and pushes; the rate and ETA come from this run's episodes only."""
 
-    def __init__(self, total: int, already_done: int, pushes_per_episode: int, stream: TextIO | None = None, bar_width: int = 24) -> None:
+    def __init__(
+        self, total: int, already_done: int, pushes_per_episode: int, stream: TextIO | None = None, bar_width: int = 24
+    ) -> None:
         self.total = total
         self.done = already_done
         self.pushes_per_episode = pushes_per_episode
@@ -57,7 +59,9 @@ class Progress:
         self.pushes += stats.executed
         self.rejected += stats.attempts - stats.executed
         line = self.line()
-        self.display.update(self.done, line, f"episode {stats.index:06d}: {stats.executed} pushes, {stats.objects} objects; {line}")
+        self.display.update(
+            self.done, line, f"episode {stats.index:06d}: {stats.executed} pushes, {stats.objects} objects; {line}"
+        )
 
     def close(self) -> None:
         self.display.close()

@@ -19,11 +19,11 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from kinet_manip.collection.episode import EpisodeStats, write_episode
 from kinet_manip.collection.config import CollectConfig
+from kinet_manip.collection.episode import EpisodeStats, write_episode
 from kinet_manip.data import schema as S
-from kinet_manip.runfolder import fsync_dir
 from kinet_manip.errors import ConfigError, KinetError
+from kinet_manip.runfolder import fsync_dir
 
 MAX_RETRIES = 3
 TASK_NAME = "kinet_manip_collect_episode"  # what `ray list tasks` (and the worker's process title) shows
@@ -86,8 +86,13 @@ def session(workers: int, address: str | None = None) -> Iterator[None]:
     started = not ray.is_initialized()
     if started:
         try:
-            ray.init(address=address, num_cpus=workers if address is None else None, include_dashboard=False,
-                     log_to_driver=False, logging_level="ERROR")
+            ray.init(
+                address=address,
+                num_cpus=workers if address is None else None,
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level="ERROR",
+            )
         except (ConnectionError, ValueError, RuntimeError) as exc:
             raise ConfigError(f"--ray-address {address}: cannot join a Ray cluster there ({exc})") from None
     try:
@@ -97,12 +102,20 @@ def session(workers: int, address: str | None = None) -> Iterator[None]:
             ray.shutdown()
 
 
-def run_ray(config: CollectConfig, out: Path, todo: list[int], workers: int, finished: Callable[[EpisodeStats], None],
-            failed: dict[int, str]) -> None:
+def run_ray(
+    config: CollectConfig,
+    out: Path,
+    todo: list[int],
+    workers: int,
+    finished: Callable[[EpisodeStats], None],
+    failed: dict[int, str],
+) -> None:
     """Run episodes `todo` as Ray tasks inside a `session`, at most 2 x workers in flight, calling
     `finished` in this process as each file lands."""
     ray = require_ray()
-    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(record_in_temp).options(name=TASK_NAME)
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(record_in_temp).options(
+        name=TASK_NAME
+    )
     queue, pending = list(todo), {}
     try:
         while queue or pending:

@@ -10,16 +10,16 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
+from kinet_manip.collection.config import CollectConfig
 from kinet_manip.collection.episode import EpisodeStats, episode_seed, import_episode_code, write_episode
 from kinet_manip.collection.local_pool import run_local
 from kinet_manip.collection.progress import Progress
-from kinet_manip.collection.config import CollectConfig
-from kinet_manip.settings import differences
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset_index import DatasetIndex, load_index, write_index
 from kinet_manip.data.episodes import episode_files
 from kinet_manip.errors import DatasetError, EpisodeError, KinetError
 from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy
+from kinet_manip.settings import differences
 
 COMMAND = "python -m kinet_manip.collect"
 
@@ -47,7 +47,9 @@ def prepare_output(config: CollectConfig, out: Path, resume: bool) -> DatasetInd
         return DatasetIndex(config=config, episodes={})
     index_path = out / S.DATASET_INDEX
     if not resume:
-        raise DatasetError(f"--out {out} is not empty; pass --resume to continue that dataset, or choose another folder")
+        raise DatasetError(
+            f"--out {out} is not empty; pass --resume to continue that dataset, or choose another folder"
+        )
     if not index_path.is_file():
         raise DatasetError(f"--resume: {out} holds no {S.DATASET_INDEX}, so it is not a dataset this command wrote")
     previous = load_index(index_path)
@@ -75,7 +77,9 @@ def _adopt_finished(out: Path, index: DatasetIndex) -> list[int]:
             continue
         try:
             raw = read_raw(path)
-            ok = int(raw.metadata.get("index", -1)) == i and int(raw.metadata.get("seed", -1)) == episode_seed(index.config.seed, i)
+            ok = int(raw.metadata.get("index", -1)) == i and int(raw.metadata.get("seed", -1)) == episode_seed(
+                index.config.seed, i
+            )
         except EpisodeError:
             ok = False
         if ok and i < index.config.episodes:
@@ -94,8 +98,15 @@ def _run_one(config_json: dict, out: str, index: int) -> EpisodeStats:
 BACKENDS = ("local", "ray")
 
 
-def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = False, progress: Progress | None = None,
-            backend: str = "local", ray_address: str | None = None) -> CollectionResult:
+def collect(
+    config: CollectConfig,
+    out: Path,
+    workers: int = 1,
+    resume: bool = False,
+    progress: Progress | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+) -> CollectionResult:
     """Write episodes 0..config.episodes-1 that `out` does not hold yet; returns what was done.
     backend "local": this process and workers - 1 more (collection.local_pool); "ray": Ray
     tasks (collection.ray_backend), on a local Ray with `workers` CPUs or on the cluster at `ray_address`."""
@@ -115,8 +126,9 @@ def collect(config: CollectConfig, out: Path, workers: int = 1, resume: bool = F
         return _collect(config, out, workers, index, progress, backend)
 
 
-def _collect(config: CollectConfig, out: Path, workers: int, index: DatasetIndex, progress: Progress | None,
-             backend: str) -> CollectionResult:
+def _collect(
+    config: CollectConfig, out: Path, workers: int, index: DatasetIndex, progress: Progress | None, backend: str
+) -> CollectionResult:
     out.mkdir(parents=True, exist_ok=True)
     result = CollectionResult(out=out, index=index)
     result.adopted = _adopt_finished(out, index)
@@ -142,7 +154,14 @@ def _collect(config: CollectConfig, out: Path, workers: int, index: DatasetIndex
             if todo:
                 run_ray(config, out, todo, workers, finished, result.failed)
         else:
-            run_local(todo, workers, partial(_run_one, config.to_json(), str(out)), finished, failed, prepare=import_episode_code)
+            run_local(
+                todo,
+                workers,
+                partial(_run_one, config.to_json(), str(out)),
+                finished,
+                failed,
+                prepare=import_episode_code,
+            )
     finally:
         progress.close()
     return result

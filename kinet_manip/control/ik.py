@@ -19,14 +19,26 @@ class ArmIK:
     of its joint positions in the scene's qpos, which is what `reset` takes.
     """
 
-    def __init__(self, model, site: str, arm_qpos_idx: np.ndarray, arm_dof_idx: np.ndarray, scene_qpos: np.ndarray | None = None,
-                 damping: float = 1e-3, position_cost: float = 1.0, orientation_cost: float = 0.5, posture_cost: float = 1e-3) -> None:
+    def __init__(
+        self,
+        model,
+        site: str,
+        arm_qpos_idx: np.ndarray,
+        arm_dof_idx: np.ndarray,
+        scene_qpos: np.ndarray | None = None,
+        damping: float = 1e-3,
+        position_cost: float = 1.0,
+        orientation_cost: float = 0.5,
+        posture_cost: float = 1e-3,
+    ) -> None:
         self.model = model
         self.site = site
         self.arm_qpos_idx = np.asarray(arm_qpos_idx)
         self._scene_qpos = None if scene_qpos is None else np.asarray(scene_qpos)
         self.configuration = mink.Configuration(model)
-        self.frame_task = mink.FrameTask(site, "site", position_cost=position_cost, orientation_cost=orientation_cost, lm_damping=1e-6)
+        self.frame_task = mink.FrameTask(
+            site, "site", position_cost=position_cost, orientation_cost=orientation_cost, lm_damping=1e-6
+        )
         self.posture_task = mink.PostureTask(model, cost=posture_cost)
         self.limits = [mink.ConfigurationLimit(model)]
         self.damping = damping
@@ -68,7 +80,12 @@ class ArmIK:
         return self.arm_q
 
     def solve(
-        self, position: np.ndarray, rotation: np.ndarray = DOWN, iterations: int = 200, tol: float = 1e-4, dt: float = 0.05
+        self,
+        position: np.ndarray,
+        rotation: np.ndarray = DOWN,
+        iterations: int = 200,
+        tol: float = 1e-4,
+        dt: float = 0.05,
     ) -> float:
         """Iterate (at most `iterations` times) until the grip site is within `tol` (m) of
         `position`; returns that distance."""

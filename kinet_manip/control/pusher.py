@@ -27,8 +27,8 @@ import numpy as np
 from kinet_manip.control.ik import ArmIK
 from kinet_manip.control.trajectory import Segment, Trajectory, min_jerk
 from kinet_manip.errors import CameraError, PushRejected
-from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION, TABLE_REGION, TABLE_TOP_Z
 from kinet_manip.sim.scene import parked_poses
+from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION, TABLE_REGION, TABLE_TOP_Z
 from kinet_manip.sim.world import PushWorld
 
 MIN_PUSH = 0.005  # m
@@ -38,7 +38,17 @@ MAX_IK_RESIDUAL = 0.01  # m: a plan whose IK stays further than this from its ta
 IK_CONVERGED = 0.002  # m: below this one IK iteration per control step is enough
 EXTRA_IK_ITERATIONS = 4
 TOUCH_FORCE = 0.5  # N: a contact force on the arm above this, on its way down, is an object met
-REJECT_REASONS = ("invalid", "too_short", "too_long", "off_table", "outside_region", "unreachable", "hits_table", "self_collision", "lands_on_object")
+REJECT_REASONS = (
+    "invalid",
+    "too_short",
+    "too_long",
+    "off_table",
+    "outside_region",
+    "unreachable",
+    "hits_table",
+    "self_collision",
+    "lands_on_object",
+)
 
 
 @dataclass(frozen=True)
@@ -58,7 +68,11 @@ class Push:
     def describe(self) -> dict:
         out = {"start_world": np.round(self.start, 5).tolist(), "end_world": np.round(self.end, 5).tolist()}
         if self.camera is not None:
-            out.update(camera=self.camera, start_px=np.round(self.start_px, 3).tolist(), end_px=np.round(self.end_px, 3).tolist())
+            out.update(
+                camera=self.camera,
+                start_px=np.round(self.start_px, 3).tolist(),
+                end_px=np.round(self.end_px, 3).tolist(),
+            )
         return out
 
 
@@ -118,14 +132,24 @@ class Pusher:
         self.push_height = spec.push_height
         self.home_ee = np.array([spec.home[0], spec.home[1], TABLE_TOP_Z + spec.home[2]])
         arm = world.scene.arm
-        self.ik = ArmIK(arm.model, spec.grip_site, arm.arm_qpos_idx, arm.arm_dof_idx, scene_qpos=arm.scene_qpos(world.model),
-                        position_cost=spec.position_cost, orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
+        self.ik = ArmIK(
+            arm.model,
+            spec.grip_site,
+            arm.arm_qpos_idx,
+            arm.arm_dof_idx,
+            scene_qpos=arm.scene_qpos(world.model),
+            position_cost=spec.position_cost,
+            orientation_cost=spec.orientation_cost,
+            posture_cost=spec.posture_cost,
+        )
         start = world.data.qpos.copy()
         start[world.arm_qpos_idx] = world.init_qpos
         self.ik.reset(start)
         residual = self.ik.solve(self.home_ee)
         if residual > 1e-3:
-            raise PushRejected("unreachable", f"{spec.name}'s home pose {self.home_ee.tolist()} is {residual * 1e3:.1f} mm off")
+            raise PushRejected(
+                "unreachable", f"{spec.name}'s home pose {self.home_ee.tolist()} is {residual * 1e3:.1f} mm off"
+            )
         self.home_q = self.ik.arm_q
         self._scratch = mujoco.MjData(world.model)
         self._robot_geom = np.zeros(world.model.ngeom, dtype=bool)
@@ -188,13 +212,18 @@ class Pusher:
         length within bounds; returns its start and end, or raises PushRejected."""
         start, end = np.asarray(push.start, dtype=float), np.asarray(push.end, dtype=float)
         if start.shape != (2,) or end.shape != (2,) or not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))):
-            raise PushRejected("invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}")
+            raise PushRejected(
+                "invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}"
+            )
         for label, p in (("start", start), ("end", end)):
             if not TABLE_REGION.contains(p):
-                raise PushRejected("off_table", f"{label} {np.round(p, 3).tolist()} is off the table ({TABLE_REGION.describe()})")
+                raise PushRejected(
+                    "off_table", f"{label} {np.round(p, 3).tolist()} is off the table ({TABLE_REGION.describe()})"
+                )
             if not PUSH_REGION.contains(p):
                 raise PushRejected(
-                    "outside_region", f"{label} {np.round(p, 3).tolist()} is outside the push region {PUSH_REGION.describe()}"
+                    "outside_region",
+                    f"{label} {np.round(p, 3).tolist()} is outside the push region {PUSH_REGION.describe()}",
                 )
         length = float(np.linalg.norm(end - start))
         if length < MIN_PUSH:
@@ -310,7 +339,9 @@ class Pusher:
         hit = world.object_of_geom[other[~(r1 & r2)]]
         if segment in ("transfer_in", "descend") and (hit >= 0).any():
             obj = int(hit[hit >= 0][0])
-            raise PushRejected("lands_on_object", f"the gripper would hit {world.objects[obj].name} on its way down {where}")
+            raise PushRejected(
+                "lands_on_object", f"the gripper would hit {world.objects[obj].name} on its way down {where}"
+            )
         return scratch.site_xpos[world.ee_site].copy()
 
     # --- execution -----------------------------------------------------------------------------------
@@ -325,7 +356,9 @@ class Pusher:
         world = self.world
         substeps = world.control_substeps
         t0_wall, t0_sim = time.perf_counter(), world.time
-        rows: dict[str, list[np.ndarray]] = {k: [] for k in ("times", "ee_pos", "ee_mat", "joint_q", "joint_qd", "objects")}
+        rows: dict[str, list[np.ndarray]] = {
+            k: [] for k in ("times", "ee_pos", "ee_mat", "joint_q", "joint_qd", "objects")
+        }
         traced: list[np.ndarray] = []
         before = world.object_poses()
         data, site = world.data, world.ee_site
@@ -356,8 +389,13 @@ class Pusher:
                 retreat = self._retreat(plan)
                 for q_back in retreat.arm_targets:
                     run(q_back, False)
-                plan = PushPlan(plan.push, plan.trajectory, plan.push_z, np.concatenate([plan.arm_targets[: k + 1], retreat.arm_targets]),
-                                np.concatenate([plan.ee_targets[: k + 1], retreat.ee_targets]))
+                plan = PushPlan(
+                    plan.push,
+                    plan.trajectory,
+                    plan.push_z,
+                    np.concatenate([plan.arm_targets[: k + 1], retreat.arm_targets]),
+                    np.concatenate([plan.ee_targets[: k + 1], retreat.ee_targets]),
+                )
                 break
         wall = time.perf_counter() - t0_wall
         times, ee_pos = np.array(rows["times"]), np.array(rows["ee_pos"])
@@ -424,11 +462,13 @@ class Pusher:
         ee_now, _ = world.ee_pose()
         above = np.r_[ee_now[:2], self.clear_z(plan.push_z)]
         home = self.home_ee.copy()
-        trajectory = Trajectory([
-            Segment("ascend", ee_now, above, max(0.3, float(above[2] - ee_now[2]) / spec.vertical_speed)),
-            Segment("transfer_out", above, home, spec.transfer_time),
-            Segment("hold", home, home, HOLD_TIME),
-        ])
+        trajectory = Trajectory(
+            [
+                Segment("ascend", ee_now, above, max(0.3, float(above[2] - ee_now[2]) / spec.vertical_speed)),
+                Segment("transfer_out", above, home, spec.transfer_time),
+                Segment("hold", home, home, HOLD_TIME),
+            ]
+        )
         try:
             return self._rollout(plan.push, trajectory, plan.push_z)
         except PushRejected:

@@ -102,6 +102,8 @@ def _check_index(root: Path, report: Report) -> None:
                 f"{summary.executed} of {summary.attempts}",
             )
         if sorted(summary.cameras) != sorted(index.config.world.cameras):
-            report.problem(root / name, f"cameras {summary.cameras} differ from dataset.json's {list(index.config.world.cameras)}")
+            report.problem(
+                root / name, f"cameras {summary.cameras} differ from dataset.json's {list(index.config.world.cameras)}"
+            )
     for name in sorted(set(found) - set(listed)):
         report.problem(root / name, "not listed in dataset.json")

@@ -81,8 +81,11 @@ def _scan(path: Path, camera: str, with_states: bool) -> _Episode:
         calib = decode(topics[S.calibration_topic(camera)][0])
         pushes = [p for p in (json.loads(m.data) for m in topics[S.PUSH_TOPIC]) if p["executed"]]
         px = np.array([p["start_px"] + p["end_px"] for p in pushes], dtype=float).reshape(-1, 4)
-        world = (np.array([p["start_world"] + p["end_world"] for p in pushes], dtype=float).reshape(-1, 3)
-                 if any(p["camera"] != camera for p in pushes) else None)
+        world = (
+            np.array([p["start_world"] + p["end_world"] for p in pushes], dtype=float).reshape(-1, 3)
+            if any(p["camera"] != camera for p in pushes)
+            else None
+        )
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise NotAnEpisode(path, f"unreadable push or camera record ({type(exc).__name__}: {exc})") from None
     model, problem = None, ""
@@ -114,7 +117,11 @@ def _describe(root: str | Path | Sequence[str | Path]) -> str:
         return str(root)
     paths = [Path(r) for r in root]
     folders = sorted({str(p.parent) for p in paths})
-    return f"{len(paths)} episode files in {folders[0]}" if len(folders) == 1 else f"{len(paths)} episode files in {len(folders)} folders"
+    return (
+        f"{len(paths)} episode files in {folders[0]}"
+        if len(folders) == 1
+        else f"{len(paths)} episode files in {len(folders)} folders"
+    )
 
 
 class PushTransitions(Dataset):
@@ -173,7 +180,8 @@ class PushTransitions(Dataset):
                 first = self._entries[0] if self._entries else entry
                 if (entry.width, entry.height) != (first.width, first.height):
                     raise DatasetError(
-                        f"{path} has {entry.width}x{entry.height} frames but {first.path} has {first.width}x{first.height}; "
+                        f"{path} has {entry.width}x{entry.height} frames but "
+                        f"{first.path} has {first.width}x{first.height}; "
                         "one dataset holds one image size"
                     )
                 self._entries.append(entry)
@@ -215,7 +223,8 @@ class PushTransitions(Dataset):
         return sorted({e.objects for e in self._entries if e.objects is not None})
 
     def camera(self, episode: int) -> PinholeCamera:
-        """The model of the dataset's camera in episode `episode` (an index of `self.episodes`; kept since construction).
+        """The model of the dataset's camera in episode `episode` (an index of `self.episodes`; kept since
+        construction).
 
         Raises IndexError for an unknown index, NotAnEpisode if the episode's /tf lacks the camera's frame.
         """

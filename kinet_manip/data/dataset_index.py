@@ -11,8 +11,8 @@ from pathlib import Path
 
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data import schema as S
-from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.errors import ConfigError, DatasetError
+from kinet_manip.runfolder import write_json_atomic
 
 INDEX_FORMAT = "kinet_manip.dataset"
 
@@ -78,7 +78,10 @@ def load_index(path: Path) -> DatasetIndex:
         if payload.get("format") != INDEX_FORMAT:
             raise DatasetError(f"{path}: not a kinet_manip dataset index (format {payload.get('format')!r})")
         if int(payload.get("format_version", 0)) > S.FORMAT_VERSION:
-            raise DatasetError(f"{path}: dataset format {payload['format_version']} is newer than this kinet_manip ({S.FORMAT_VERSION})")
+            raise DatasetError(
+                f"{path}: dataset format {payload['format_version']} is newer than this kinet_manip "
+                f"({S.FORMAT_VERSION})"
+            )
         config = CollectConfig.from_json(payload["config"])
         episodes = {int(e["index"]): e for e in payload["episodes"]}
     except (OSError, ValueError, KeyError, TypeError) as exc:

@@ -18,8 +18,9 @@ __all__ = ["episode_files"]
 COLLECT_HINT = "collect some with python -m kinet_manip.collect"
 
 
-def episode_files(root: str | Path | Sequence[str | Path], *, folder: bool = False, require: bool = False,
-                  what: str = "") -> list[Path]:
+def episode_files(
+    root: str | Path | Sequence[str | Path], *, folder: bool = False, require: bool = False, what: str = ""
+) -> list[Path]:
     """The episode files of `root`: a folder's episode_*.mcap (sorted), an episode file as itself, or
     for a sequence of folders and files, theirs in the order given.
 

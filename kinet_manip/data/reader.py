@@ -76,7 +76,9 @@ def _check_container(path: Path, data: bytes) -> None:
     footer = at >= len(magic) and data[at] == Opcode.FOOTER and struct.unpack_from("<Q", data, at + 1)[0] == 20
     closed = len(data) >= 2 * len(magic) + _FOOTER_RECORD and data.endswith(magic)
     if not (footer or closed):
-        raise TruncatedEpisode(path, f"ends after {len(data)} bytes without an MCAP footer (cut short while writing or copying)")
+        raise TruncatedEpisode(
+            path, f"ends after {len(data)} bytes without an MCAP footer (cut short while writing or copying)"
+        )
     if not (footer and closed):
         raise CorruptEpisode(path, "the MCAP footer or closing magic is damaged")
     summary_start, _, crc = struct.unpack_from("<QQI", data, at + 9)
@@ -121,19 +123,25 @@ def read_raw(path: str | Path) -> RawEpisode:
             raise CorruptEpisode(path, f"a compressed chunk does not decompress ({exc})") from None
         raise
     if metadata is None or metadata.get("format") != S.FORMAT:
-        raise NotAnEpisode(path, f"an MCAP file but not a kinet_manip episode (no {S.METADATA_NAME!r} metadata of format {S.FORMAT!r})")
+        raise NotAnEpisode(
+            path, f"an MCAP file but not a kinet_manip episode (no {S.METADATA_NAME!r} metadata of format {S.FORMAT!r})"
+        )
     try:
         version = int(metadata.get("format_version", ""))
     except ValueError:
         raise NotAnEpisode(path, f"format_version {metadata.get('format_version')!r} is not an integer") from None
     if version > S.FORMAT_VERSION:
-        raise NewerFormat(path, f"format version {version} is newer than this kinet_manip reads ({S.FORMAT_VERSION}); upgrade kinet_manip")
+        raise NewerFormat(
+            path,
+            f"format version {version} is newer than this kinet_manip reads ({S.FORMAT_VERSION}); upgrade kinet_manip",
+        )
     return RawEpisode(path, metadata, messages)
 
 
 # --- contract ---------------------------------------------------------------------------------------
 def contract_problems(raw: RawEpisode) -> list[str]:
-    """What in `raw` breaks the episode contract of data/schema.py: missing topics, wrong schemas, inconsistent counts."""
+    """What in `raw` breaks the episode contract of data/schema.py: missing topics, wrong schemas, inconsistent
+    counts."""
     problems: list[str] = []
     try:
         cameras = json.loads(raw.metadata["cameras"])
@@ -152,13 +160,20 @@ def contract_problems(raw: RawEpisode) -> list[str]:
         schemas = {m.schema for m in msgs}
         encodings = {m.encoding for m in msgs}
         if schemas != {topic.schema} or encodings != {topic.encoding}:
-            problems.append(f"topic {name} has schema {sorted(schemas)} / {sorted(encodings)}, expected {topic.schema} / {topic.encoding}")
+            problems.append(
+                f"topic {name} has schema {sorted(schemas)} / {sorted(encodings)}, "
+                f"expected {topic.schema} / {topic.encoding}"
+            )
     for name in sorted(set(topics) - set(expected)):
         problems.append(f"topic {name} is not in the contract")
     pushes = [json.loads(m.data) for m in topics.get(S.PUSH_TOPIC, [])]
     executed = sum(1 for p in pushes if p.get("executed"))
     for camera in cameras:
-        for name, want in ((S.image_topic(camera), executed + 1), (S.segmentation_topic(camera), executed + 1), (S.calibration_topic(camera), 1)):
+        for name, want in (
+            (S.image_topic(camera), executed + 1),
+            (S.segmentation_topic(camera), executed + 1),
+            (S.calibration_topic(camera), 1),
+        ):
             have = len(topics.get(name, []))
             if have != want:
                 problems.append(f"topic {name} has {have} messages, expected {want} ({executed} executed pushes)")
@@ -189,7 +204,9 @@ def iter_decoded(path: str | Path, seeking: bool = True) -> Iterator[tuple[str, 
         reader = make_reader(f, validate_crcs=True) if seeking else NonSeekingReader(f, validate_crcs=True)
         kwargs = {} if seeking else {"log_time_order": False}
         for schema, channel, message in reader.iter_messages(**kwargs):
-            raw = RawMessage(channel.topic, schema.name if schema else "", channel.message_encoding, message.log_time, message.data)
+            raw = RawMessage(
+                channel.topic, schema.name if schema else "", channel.message_encoding, message.log_time, message.data
+            )
             yield raw.topic, raw.log_time, decode(raw)
 
 
@@ -205,7 +222,9 @@ def _transforms_to_poses(msgs: list, n: int) -> np.ndarray:
 
 def _pose_array(msgs: list) -> tuple[np.ndarray, np.ndarray]:
     pos = np.array([(m.pose.position.x, m.pose.position.y, m.pose.position.z) for m in msgs]).reshape(-1, 3)
-    quat = np.array([(m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w) for m in msgs]).reshape(-1, 4)
+    quat = np.array(
+        [(m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w) for m in msgs]
+    ).reshape(-1, 4)
     return pos, quat
 
 
@@ -301,12 +320,17 @@ def open_episode(path: str | Path, images: bool = True) -> Episode:
     for cam in cameras:
         c = msgs(S.calibration_topic(cam))[0]
         calibration[cam] = {
-            "width": c.width, "height": c.height, "K": np.array(c.K).reshape(3, 3), "P": np.array(c.P).reshape(3, 4),
+            "width": c.width,
+            "height": c.height,
+            "K": np.array(c.K).reshape(3, 3),
+            "P": np.array(c.P).reshape(3, 4),
             "distortion_model": c.distortion_model,
         }
         if images:
             imgs[cam] = np.stack([decode_png(m.data) for m in msgs(S.image_topic(cam))])
-        segs[cam] = np.stack([np.frombuffer(m.data, np.uint8).reshape(m.height, m.width) for m in msgs(S.segmentation_topic(cam))])
+        segs[cam] = np.stack(
+            [np.frombuffer(m.data, np.uint8).reshape(m.height, m.width) for m in msgs(S.segmentation_topic(cam))]
+        )
     push_records = msgs(S.PUSH_TOPIC)
     pushes = Pushes(
         times=times(S.PUSH_TOPIC),
@@ -337,7 +361,9 @@ def open_episode(path: str | Path, images: bool = True) -> Episode:
     if goal:
         goal_tf = msgs(S.GOAL_OBJECTS_TOPIC)
         goal_poses = _transforms_to_poses(goal_tf, n_obj)[0] if goal_tf else np.full((n_obj, 7), np.nan)
-        planning = PlanningLog(decode_png(decode(goal[0]).data), goal_poses, msgs(S.PLAN_STEP_TOPIC), times(S.PLAN_STEP_TOPIC))
+        planning = PlanningLog(
+            decode_png(decode(goal[0]).data), goal_poses, msgs(S.PLAN_STEP_TOPIC), times(S.PLAN_STEP_TOPIC)
+        )
     return Episode(
         path=raw.path,
         metadata=meta,

@@ -69,6 +69,7 @@ PLAN_STEP_TOPIC = "/planning/step"
 def goal_object_frame(index: int) -> str:
     return f"goal_object_{index}"
 
+
 _POINT2 = {"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2}
 _POINT3 = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
 _NUMBERS = {"type": "array", "items": {"type": "number"}}
@@ -88,8 +89,12 @@ PUSH_SCHEMA = {
         "start_world": _POINT3,
         "end_world": _POINT3,
         "executed": {"type": "boolean"},
-        "reason": {"type": ["string", "null"], "description": "why the push was rejected; for an executed one, null if it ran "
-                   "to its end, or touched_object if the gripper met an object on its way down and the arm lifted and went home"},
+        "reason": {
+            "type": ["string", "null"],
+            "description": "why the push was rejected; for an executed one, null if it ran "
+            "to its end, or touched_object if the gripper met an object on its way down and the arm lifted "
+            "and went home",
+        },
     },
     "required": ["index", "camera", "start_px", "end_px", "start_world", "end_world", "executed", "reason"],
 }
@@ -124,8 +129,14 @@ PLAN_STEP_SCHEMA = {
         "camera": {"type": "string"},
         "candidates": _PUSHES,
         "scores": {**_NUMBERS, "description": "one per candidate; UNSCORED (-1e9) for one that got no score"},
-        "chosen": {"type": ["integer", "null"], "description": "index into candidates of the executed push; null if none could be executed"},
-        "tried": {"type": "integer", "description": "candidates tried (best first) until one passed the push primitive's checks"},
+        "chosen": {
+            "type": ["integer", "null"],
+            "description": "index into candidates of the executed push; null if none could be executed",
+        },
+        "tried": {
+            "type": "integer",
+            "description": "candidates tried (best first) until one passed the push primitive's checks",
+        },
         "keypoints": _PIXELS,
         "goal_keypoints": _PIXELS,
         "predicted_keypoints": _PIXELS,
@@ -133,11 +144,28 @@ PLAN_STEP_SCHEMA = {
         "distances_before": _NUMBERS,
         "history": _NUMBERS,
     },
-    "required": ["step", "planner", "camera", "candidates", "scores", "chosen", "tried", "keypoints", "goal_keypoints",
-                 "predicted_keypoints", "plan_seconds", "distances_before", "history"],
+    "required": [
+        "step",
+        "planner",
+        "camera",
+        "candidates",
+        "scores",
+        "chosen",
+        "tried",
+        "keypoints",
+        "goal_keypoints",
+        "predicted_keypoints",
+        "plan_seconds",
+        "distances_before",
+        "history",
+    ],
 }
 
-JSON_SCHEMAS = {PUSH_SCHEMA_NAME: PUSH_SCHEMA, JOINT_STATES_SCHEMA_NAME: JOINT_STATES_SCHEMA, PLAN_STEP_SCHEMA_NAME: PLAN_STEP_SCHEMA}
+JSON_SCHEMAS = {
+    PUSH_SCHEMA_NAME: PUSH_SCHEMA,
+    JOINT_STATES_SCHEMA_NAME: JOINT_STATES_SCHEMA,
+    PLAN_STEP_SCHEMA_NAME: PLAN_STEP_SCHEMA,
+}
 PROTOBUF_TYPES = {
     t.DESCRIPTOR.full_name: t for t in (CompressedImage, CameraCalibration, RawImage, FrameTransforms, PoseInFrame)
 }

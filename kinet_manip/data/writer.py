@@ -54,8 +54,16 @@ from kinet_manip.runfolder import fsync_dir
 FLUSH_BYTES = 8 << 20  # queued array bytes before a batch is written: about 150 pushes at 64 px, 15 at 256
 # zstd chunks with CRCs (the SDK's defaults), compressed on the writing thread: a worker is one core.
 WRITE_OPTIONS = dict(compression=MCAPCompression.Zstd, profile="", compression_threads=0)
-_TYPED_CHANNELS = {cls.__name__.removesuffix("Channel"): cls for cls in
-                   (CameraCalibrationChannel, CompressedImageChannel, FrameTransformsChannel, PoseInFrameChannel, RawImageChannel)}
+_TYPED_CHANNELS = {
+    cls.__name__.removesuffix("Channel"): cls
+    for cls in (
+        CameraCalibrationChannel,
+        CompressedImageChannel,
+        FrameTransformsChannel,
+        PoseInFrameChannel,
+        RawImageChannel,
+    )
+}
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -81,19 +89,31 @@ def _xyzw_rows(poses: np.ndarray) -> list:
     return np.concatenate([poses[..., :3], wxyz_to_xyzw(poses[..., 3:7])], axis=-1).tolist()
 
 
-def _world_transforms(stamp: Timestamp, rows: Sequence[Sequence[float]], child: Callable[[int], str]) -> FrameTransforms:
+def _world_transforms(
+    stamp: Timestamp, rows: Sequence[Sequence[float]], child: Callable[[int], str]
+) -> FrameTransforms:
     """world -> child(i) for each row i of _xyzw_rows."""
-    return FrameTransforms(transforms=[
-        FrameTransform(timestamp=stamp, parent_frame_id=S.WORLD_FRAME, child_frame_id=child(i),
-                       translation=Vector3(x=r[0], y=r[1], z=r[2]), rotation=Quaternion(x=r[3], y=r[4], z=r[5], w=r[6]))
-        for i, r in enumerate(rows)])
+    return FrameTransforms(
+        transforms=[
+            FrameTransform(
+                timestamp=stamp,
+                parent_frame_id=S.WORLD_FRAME,
+                child_frame_id=child(i),
+                translation=Vector3(x=r[0], y=r[1], z=r[2]),
+                rotation=Quaternion(x=r[3], y=r[4], z=r[5], w=r[6]),
+            )
+            for i, r in enumerate(rows)
+        ]
+    )
 
 
 def _queued(write: Callable[..., None]) -> Callable[..., None]:
     """The decorated writing method runs later, in call order with the others (EpisodeWriter._later)."""
+
     @functools.wraps(write)
     def later(self: EpisodeWriter, *args, **kwargs) -> None:
         self._later(functools.partial(write, self), *args, **kwargs)
+
     return later
 
 
@@ -123,8 +143,12 @@ class EpisodeWriter:
         self._writer = None
         try:  # a Ctrl-C here comes before __enter__, so __exit__ would never remove the file
             record = self._metadata_record(metadata)
-            self._writer = foxglove.open_mcap(self.partial_path, allow_overwrite=True, context=self._context,
-                                              writer_options=MCAPWriteOptions(**WRITE_OPTIONS))
+            self._writer = foxglove.open_mcap(
+                self.partial_path,
+                allow_overwrite=True,
+                context=self._context,
+                writer_options=MCAPWriteOptions(**WRITE_OPTIONS),
+            )
             self._writer.write_metadata(S.METADATA_NAME, record)
         except BaseException:
             self.discard()
@@ -164,8 +188,14 @@ class EpisodeWriter:
     def _json(self, topic: str, schema_name: str, t_ns: int, data: bytes) -> None:
         channel = self._channels.get(topic)
         if channel is None:
-            schema = Schema(name=schema_name, encoding="jsonschema", data=json.dumps(S.JSON_SCHEMAS[schema_name], sort_keys=True).encode())
-            channel = self._channels[topic] = Channel(topic, message_encoding="json", schema=schema, context=self._context)
+            schema = Schema(
+                name=schema_name,
+                encoding="jsonschema",
+                data=json.dumps(S.JSON_SCHEMAS[schema_name], sort_keys=True).encode(),
+            )
+            channel = self._channels[topic] = Channel(
+                topic, message_encoding="json", schema=schema, context=self._context
+            )
         channel.log(data, log_time=t_ns)
 
     # --- topics --------------------------------------------------------------------------------
@@ -188,13 +218,30 @@ class EpisodeWriter:
     def image(self, t_ns: int, camera: str, rgb: np.ndarray, segmentation: np.ndarray) -> None:
         """The RGB frame (png) and its segmentation (mono8) at one push boundary."""
         frame, stamp = S.camera_frame(camera), _stamp(t_ns)
-        self._log(S.image_topic(camera), t_ns, CompressedImage(timestamp=stamp, frame_id=frame, data=encode_png(rgb), format="png"))
+        self._log(
+            S.image_topic(camera),
+            t_ns,
+            CompressedImage(timestamp=stamp, frame_id=frame, data=encode_png(rgb), format="png"),
+        )
         seg = np.ascontiguousarray(segmentation, dtype=np.uint8)
-        self._log(S.segmentation_topic(camera), t_ns, RawImage(timestamp=stamp, frame_id=frame, width=seg.shape[1], height=seg.shape[0],
-                                                        encoding="mono8", step=seg.shape[1], data=seg.tobytes()))
+        self._log(
+            S.segmentation_topic(camera),
+            t_ns,
+            RawImage(
+                timestamp=stamp,
+                frame_id=frame,
+                width=seg.shape[1],
+                height=seg.shape[0],
+                encoding="mono8",
+                step=seg.shape[1],
+                data=seg.tobytes(),
+            ),
+        )
 
     @_queued
-    def static_frames(self, t_ns: int, cameras: dict[str, tuple[np.ndarray, np.ndarray]], robot_base: tuple[np.ndarray, np.ndarray]) -> None:
+    def static_frames(
+        self, t_ns: int, cameras: dict[str, tuple[np.ndarray, np.ndarray]], robot_base: tuple[np.ndarray, np.ndarray]
+    ) -> None:
         """/tf: world -> each camera's optical frame (position, xyzw) and world -> robot base (position, wxyz)."""
         names = [S.camera_frame(name) for name in cameras] + [S.ROBOT_BASE_FRAME]
         rows = [np.r_[np.asarray(pos, float), np.asarray(q, float)].tolist() for pos, q in cameras.values()]
@@ -207,9 +254,18 @@ class EpisodeWriter:
         self._log(S.OBJECTS_TOPIC, t_ns, _world_transforms(_stamp(t_ns), _xyzw_rows(poses), S.object_frame))
 
     @_queued
-    def control(self, t_ns: Sequence[int], ee_pos: np.ndarray, ee_quat_wxyz: np.ndarray, ee_target: np.ndarray,
-                joint_names: Sequence[str], joint_position: np.ndarray, joint_velocity: np.ndarray, joint_target: np.ndarray,
-                object_poses: np.ndarray) -> None:
+    def control(
+        self,
+        t_ns: Sequence[int],
+        ee_pos: np.ndarray,
+        ee_quat_wxyz: np.ndarray,
+        ee_target: np.ndarray,
+        joint_names: Sequence[str],
+        joint_position: np.ndarray,
+        joint_velocity: np.ndarray,
+        joint_target: np.ndarray,
+        object_poses: np.ndarray,
+    ) -> None:
         """One push's control-rate topics, step k (row k of each array) at t_ns[k]: /robot/ee_pose (grip
         site), /robot/ee_target (where the IK aimed it; orientation as the pose's), /robot/joint_states
         and, for the steps that `object_poses` (M, N, 7) has rows for, /objects; in that order per step.
@@ -243,7 +299,11 @@ class EpisodeWriter:
     def goal(self, t_ns: int, camera: str, rgb: np.ndarray, poses: np.ndarray) -> None:
         """A planning episode's goal: the image the planner sees, and the object poses (N, 7, wxyz) behind it."""
         stamp = _stamp(t_ns)
-        self._log(S.GOAL_IMAGE_TOPIC, t_ns, CompressedImage(timestamp=stamp, frame_id=S.camera_frame(camera), data=encode_png(rgb), format="png"))
+        self._log(
+            S.GOAL_IMAGE_TOPIC,
+            t_ns,
+            CompressedImage(timestamp=stamp, frame_id=S.camera_frame(camera), data=encode_png(rgb), format="png"),
+        )
         self._log(S.GOAL_OBJECTS_TOPIC, t_ns, _world_transforms(stamp, _xyzw_rows(poses), S.goal_object_frame))
 
     def plan_step(self, t_ns: int, record: dict) -> None:

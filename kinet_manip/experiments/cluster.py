@@ -43,7 +43,9 @@ def training_runs(ws: Workspace) -> list[tuple[str, str, int, str]]:
 
     s = ws.scale
     runs = [(m, v, seed, "blocks") for m in TABLE1_MODELS for v in s.views for seed in s.seeds]
-    runs += [(m, v, 0, "blocks") for m in TABLE2_MODELS for v in s.views] + [(m, "top", 0, "blocks") for m in FIGURE3A_MODELS]
+    runs += [(m, v, 0, "blocks") for m in TABLE2_MODELS for v in s.views] + [
+        (m, "top", 0, "blocks") for m in FIGURE3A_MODELS
+    ]
     runs += [("kinet", "top", 0, "blocks-random")] + [(m, "top", 0, "ycb") for m in FIGURE6_MODELS]
     return list(dict.fromkeys(runs))
 
@@ -54,9 +56,33 @@ DATASETS = ("blocks", "blocks-dev", "blocks-test", "blocks-random", "ycb")
 def collect_command(ws: Workspace, name: str, ray_address: str, workers: int) -> str:
     c = ws.dataset_config(name)
     w = c.world
-    argv = ["python", "-m", "kinet_manip.collect", "--backend", "ray", "--ray-address", ray_address, "--workers", str(workers),
-            "--arena", w.arena, "--background", w.background, "--cameras", ",".join(w.cameras), "--image-size", str(w.image_size),
-            "--episodes", str(c.episodes), "--pushes", str(c.pushes), "--seed", str(c.seed), "--out", str(ws.out / "data" / name)]
+    argv = [
+        "python",
+        "-m",
+        "kinet_manip.collect",
+        "--backend",
+        "ray",
+        "--ray-address",
+        ray_address,
+        "--workers",
+        str(workers),
+        "--arena",
+        w.arena,
+        "--background",
+        w.background,
+        "--cameras",
+        ",".join(w.cameras),
+        "--image-size",
+        str(w.image_size),
+        "--episodes",
+        str(c.episodes),
+        "--pushes",
+        str(c.pushes),
+        "--seed",
+        str(c.seed),
+        "--out",
+        str(ws.out / "data" / name),
+    ]
     if w.arena == "ycb" and w.ycb_root is not None:  # else collect reads $KINET_YCB_ROOT
         argv += ["--ycb-root", str(w.ycb_root)]
     return shlex.join(argv)
@@ -64,10 +90,36 @@ def collect_command(ws: Workspace, name: str, ray_address: str, workers: int) ->
 
 def train_command(ws: Workspace, run: tuple[str, str, int, str], gpus: int) -> str:
     model, view, seed, data = run
-    c = ws.train_config(model, view, seed, data, ws.out / "data" / data, ws.out / "runs" / ws.run_name(model, data, view, seed))
-    argv = ["torchrun", "--nproc_per_node", str(gpus), "-m", "kinet_manip.train", "--data", str(c.data), "--out", str(c.out),
-            "--model", model, "--camera", view, "--seed", str(seed), "--max-steps", str(c.max_steps), "--epochs", str(c.epochs),
-            "--batch-size", str(c.batch_size), "--checkpoint-every", str(c.checkpoint_every), "--device", "cuda"]
+    c = ws.train_config(
+        model, view, seed, data, ws.out / "data" / data, ws.out / "runs" / ws.run_name(model, data, view, seed)
+    )
+    argv = [
+        "torchrun",
+        "--nproc_per_node",
+        str(gpus),
+        "-m",
+        "kinet_manip.train",
+        "--data",
+        str(c.data),
+        "--out",
+        str(c.out),
+        "--model",
+        model,
+        "--camera",
+        view,
+        "--seed",
+        str(seed),
+        "--max-steps",
+        str(c.max_steps),
+        "--epochs",
+        str(c.epochs),
+        "--batch-size",
+        str(c.batch_size),
+        "--checkpoint-every",
+        str(c.checkpoint_every),
+        "--device",
+        "cuda",
+    ]
     if not c.model.baseline:
         argv += ["--keypoints", str(c.model.keypoints)]
     if c.plateau is not None:
@@ -78,8 +130,9 @@ def train_command(ws: Workspace, run: tuple[str, str, int, str], gpus: int) -> s
 def commands(ws: Workspace, ray_address: str = "auto", workers: int = 64, gpus: int = 8) -> list[str]:
     """The collection commands (one Ray job each), then one torchrun command per training run; each
     resumes where it stopped when given --resume, so a preempted job reruns with it."""
-    return ([collect_command(ws, name, ray_address, workers) for name in DATASETS]
-            + [train_command(ws, run, gpus) for run in training_runs(ws)])
+    return [collect_command(ws, name, ray_address, workers) for name in DATASETS] + [
+        train_command(ws, run, gpus) for run in training_runs(ws)
+    ]
 
 
 def cost(ws: Workspace) -> list[Cost]:
@@ -103,12 +156,26 @@ def cost(ws: Workspace) -> list[Cost]:
     table2 = 3 * cells * s.mpc_episodes * steps
     oracle = cells * s.oracle_episodes * steps
     figures = (4 + 3 + 2 * len(s.mpc_objects)) * s.figure_episodes * s.figure_steps
-    rows += [Cost("Table 2 MPC (kinet, kinet-deterministic, forw)", 3 * cells, f"{s.mpc_episodes} episodes of ~{steps} steps",
-                  table2 * MPC_S_PER_STEP / 3600),
-             Cost("Table 2 oracle", cells, f"{s.oracle_episodes} episodes, {s.oracle_candidates} candidates a step",
-                  oracle * (MPC_S_PER_STEP + s.oracle_candidates * ORACLE_S_PER_CANDIDATE) / 3600),
-             Cost("Figures 3 and 6 MPC", 4 + 3 + 2 * len(s.mpc_objects), f"{s.figure_episodes} episodes of {s.figure_steps} steps",
-                  figures * MPC_S_PER_STEP / 3600)]
+    rows += [
+        Cost(
+            "Table 2 MPC (kinet, kinet-deterministic, forw)",
+            3 * cells,
+            f"{s.mpc_episodes} episodes of ~{steps} steps",
+            table2 * MPC_S_PER_STEP / 3600,
+        ),
+        Cost(
+            "Table 2 oracle",
+            cells,
+            f"{s.oracle_episodes} episodes, {s.oracle_candidates} candidates a step",
+            oracle * (MPC_S_PER_STEP + s.oracle_candidates * ORACLE_S_PER_CANDIDATE) / 3600,
+        ),
+        Cost(
+            "Figures 3 and 6 MPC",
+            4 + 3 + 2 * len(s.mpc_objects),
+            f"{s.figure_episodes} episodes of {s.figure_steps} steps",
+            figures * MPC_S_PER_STEP / 3600,
+        ),
+    ]
     return rows
 
 
@@ -121,10 +188,16 @@ def cost_table(rows: list[Cost]) -> str:
 
 def script(ws: Workspace, ray_address: str, workers: int, gpus: int) -> str:
     """commands.sh: every command in order, the cost table as a comment, and the evaluation to run last."""
-    header = ["#!/bin/sh", f"# The {ws.scale.name} scale on a cluster (kinet_manip.experiments.cluster). Cost at the rates "
-              "measured on one core of the development machine:", *("# " + line for line in cost_table(cost(ws)).splitlines()),
-              "set -e"]
-    last = shlex.join(["python", "-m", "kinet_manip.evaluate", "--scale", ws.scale.name, "--out", str(ws.out), "--jobs", str(workers)])
+    header = [
+        "#!/bin/sh",
+        f"# The {ws.scale.name} scale on a cluster (kinet_manip.experiments.cluster). Cost at the rates "
+        "measured on one core of the development machine:",
+        *("# " + line for line in cost_table(cost(ws)).splitlines()),
+        "set -e",
+    ]
+    last = shlex.join(
+        ["python", "-m", "kinet_manip.evaluate", "--scale", ws.scale.name, "--out", str(ws.out), "--jobs", str(workers)]
+    )
     return "\n".join(header + commands(ws, ray_address, workers, gpus) + [last]) + "\n"
 
 

@@ -15,13 +15,20 @@ from collections.abc import Callable
 
 import numpy as np
 
-from kinet_manip.runfolder import atomic_write, write_json_atomic
 from kinet_manip.experiments import paper
 from kinet_manip.experiments.work import Workspace
+from kinet_manip.runfolder import atomic_write, write_json_atomic
 
 TABLE1_MODELS = ("forw", "forwinv", "in", "visin", "kinet", "kinet-deterministic", "kinet-no-ctr")
-SUPERVISION = {"forw": "Img", "forwinv": "Img", "in": "GT state", "visin": "GT state + Img", "kinet": "Img",
-               "kinet-deterministic": "Img", "kinet-no-ctr": "Img"}
+SUPERVISION = {
+    "forw": "Img",
+    "forwinv": "Img",
+    "in": "GT state",
+    "visin": "GT state + Img",
+    "kinet": "Img",
+    "kinet-deterministic": "Img",
+    "kinet-no-ctr": "Img",
+}
 TABLE2_MODELS = ("kinet", "kinet-deterministic", "forw")
 FIGURE3A_MODELS = ("kinet", "visin", "forwinv", "forw")
 FIGURE6_MODELS = ("kinet", "vcdn")
@@ -62,8 +69,13 @@ def _write(ws: Workspace, name: str, result: dict, markdown: str) -> str:
     result = _json_safe(result)
     result.update(experiment=name, scale=ws.scale.name, split=ws.split, seconds=ws.seconds_used())
     stem = ws.result_name(name)
-    markdown += (f"\nSplit: {ws.split} ({'held-out collections and scenes no setting was chosen on' if ws.split == 'test' else 'for choosing settings'}). "
-                 f"Compute here: {result['seconds']:.0f} s of one core (its datasets, training and runs, over every sitting).\n")
+    split_use = (
+        "held-out collections and scenes no setting was chosen on" if ws.split == "test" else "for choosing settings"
+    )
+    markdown += (
+        f"\nSplit: {ws.split} ({split_use}). "
+        f"Compute here: {result['seconds']:.0f} s of one core (its datasets, training and runs, over every sitting).\n"
+    )
     write_json_atomic(ws.out / f"{stem}.json", result)
     atomic_write(ws.out / f"{stem}.md", markdown.replace(f"]({name}.png)", f"]({stem}.png)"))
     return markdown
@@ -76,44 +88,74 @@ def _ratio(a: float, b: float) -> str:
 def table1(ws: Workspace) -> str:
     ws.used.clear()
     s = ws.scale
-    ws.run_all("trained", [dict(model=m, view=v, seed=seed) for m in TABLE1_MODELS for v in s.views for seed in s.seeds])
+    ws.run_all(
+        "trained", [dict(model=m, view=v, seed=seed) for m in TABLE1_MODELS for v in s.views for seed in s.seeds]
+    )
     rows: dict = {}
     for model in TABLE1_MODELS:
         rows[model] = {}
         for view in s.views:
             scores = [ws.test_score(model, view, seed) for seed in s.seeds]
             mean, std = mean_std([r["position_error_mm"] for r in scores])
-            rows[model][view] = {"mean_mm": mean, "std_mm": std, "per_seed_mm": [r["position_error_mm"] for r in scores],
-                                 "nothing_moves_mm": mean_std([r["nothing_moves_mm"] for r in scores])[0],
-                                 "on_object": mean_std([r.get("on_object") for r in scores])[0],
-                                 "coverage": mean_std([r.get("coverage") for r in scores])[0],
-                                 "pushed_objects": scores[0]["pushed_objects"],
-                                 "steps": [r.get("steps") for r in scores], "stopped": [r.get("stopped") for r in scores],
-                                 "train_minutes": [r.get("train_minutes") for r in scores], "best_step": [r.get("best_step") for r in scores]}
+            rows[model][view] = {
+                "mean_mm": mean,
+                "std_mm": std,
+                "per_seed_mm": [r["position_error_mm"] for r in scores],
+                "nothing_moves_mm": mean_std([r["nothing_moves_mm"] for r in scores])[0],
+                "on_object": mean_std([r.get("on_object") for r in scores])[0],
+                "coverage": mean_std([r.get("coverage") for r in scores])[0],
+                "pushed_objects": scores[0]["pushed_objects"],
+                "steps": [r.get("steps") for r in scores],
+                "stopped": [r.get("stopped") for r in scores],
+                "train_minutes": [r.get("train_minutes") for r in scores],
+                "best_step": [r.get("best_step") for r in scores],
+            }
     views = s.views
     held_out = f"blocks-{ws.split}"
-    lines = [f"Table 1: single-step object position error on pushed objects (mm, learn/metrics.py), best.pt of each run "
-             f"on {_plural(s.test_episodes, 'held-out episode')} ({held_out}), mean ± std over seeds {', '.join(map(str, s.seeds))}. "
-             "Paper: Table 1 as printed (x1e-3, its own units).", "",
-             "| model | supervision | " + " | ".join(f"{v} (mm)" for v in views) + " | " + " | ".join(f"paper {v}" for v in views)
-             + " | steps trained (stopped by) |",
-             "|---|---|" + "---|" * (2 * len(views) + 1)]
+    lines = [
+        f"Table 1: single-step object position error on pushed objects (mm, learn/metrics.py), best.pt of each run "
+        f"on {_plural(s.test_episodes, 'held-out episode')} ({held_out}), "
+        f"mean ± std over seeds {', '.join(map(str, s.seeds))}. "
+        "Paper: Table 1 as printed (x1e-3, its own units).",
+        "",
+        "| model | supervision | "
+        + " | ".join(f"{v} (mm)" for v in views)
+        + " | "
+        + " | ".join(f"paper {v}" for v in views)
+        + " | steps trained (stopped by) |",
+        "|---|---|" + "---|" * (2 * len(views) + 1),
+    ]
     for model in TABLE1_MODELS:
         ours = " | ".join(_pm(rows[model][v]["mean_mm"], rows[model][v]["std_mm"]) for v in views)
         theirs = " | ".join(_paper(paper.TABLE1[model].get(v)) for v in views)
-        runs = [(st, why) for v in views for st, why in zip(rows[model][v]["steps"], rows[model][v]["stopped"]) if st is not None]
-        trained = (f"{min(st for st, _ in runs):,}-{max(st for st, _ in runs):,} ({', '.join(sorted({w or '?' for _, w in runs}))})"
-                   if runs else "—")
+        runs = [
+            (st, why)
+            for v in views
+            for st, why in zip(rows[model][v]["steps"], rows[model][v]["stopped"])
+            if st is not None
+        ]
+        trained = (
+            f"{min(st for st, _ in runs):,}-{max(st for st, _ in runs):,} "
+            f"({', '.join(sorted({w or '?' for _, w in runs}))})"
+            if runs
+            else "—"
+        )
         lines.append(f"| {model} | {SUPERVISION[model]} | {ours} | {theirs} | {trained} |")
     nothing = " | ".join(f"{rows['kinet'][v]['nothing_moves_mm']:.1f}" for v in views)
     lines.append(f"| nothing moves | — | {nothing} | " + " | ".join("—" for _ in views) + " | — |")
-    kinet = "; ".join(f"{v}: on object {rows['kinet'][v]['on_object']:.2f}, coverage {rows['kinet'][v]['coverage']:.2f}"
-                      for v in views if rows["kinet"][v]["on_object"] is not None and math.isfinite(rows["kinet"][v]["on_object"]))
+    kinet = "; ".join(
+        f"{v}: on object {rows['kinet'][v]['on_object']:.2f}, coverage {rows['kinet'][v]['coverage']:.2f}"
+        for v in views
+        if rows["kinet"][v]["on_object"] is not None and math.isfinite(rows["kinet"][v]["on_object"])
+    )
     if kinet:
         lines += ["", f"KINet's keypoints on the held-out episodes: {kinet}."]
-    ratios = "; ".join(f"{v}: kinet / forw {_ratio(rows['kinet'][v]['mean_mm'], rows['forw'][v]['mean_mm'])}, "
-                       f"kinet / forwinv {_ratio(rows['kinet'][v]['mean_mm'], rows['forwinv'][v]['mean_mm'])}, "
-                       f"kinet / visin {_ratio(rows['kinet'][v]['mean_mm'], rows['visin'][v]['mean_mm'])}" for v in views)
+    ratios = "; ".join(
+        f"{v}: kinet / forw {_ratio(rows['kinet'][v]['mean_mm'], rows['forw'][v]['mean_mm'])}, "
+        f"kinet / forwinv {_ratio(rows['kinet'][v]['mean_mm'], rows['forwinv'][v]['mean_mm'])}, "
+        f"kinet / visin {_ratio(rows['kinet'][v]['mean_mm'], rows['visin'][v]['mean_mm'])}"
+        for v in views
+    )
     lines += ["", f"Ratios of mean errors: {ratios}."]
     return _write(ws, "table1", {"rows": rows, "views": list(views), "seeds": list(s.seeds)}, "\n".join(lines) + "\n")
 
@@ -132,43 +174,89 @@ def table2(ws: Workspace) -> str:
     runs = {(m, v): ws.trained(m, v, 0) for v in s.views for m in TABLE2_MODELS}
 
     def call(model: str, view: str, geometry: str, objects: int, planner: str = "graphmpc") -> dict:
-        return dict(run=runs[(model, view)], objects=objects, geometry=geometry, view=view, steps=s.steps_for(objects),
-                    planner=planner, episodes=s.oracle_episodes if planner == "oracle" else s.mpc_episodes)
+        return dict(
+            run=runs[(model, view)],
+            objects=objects,
+            geometry=geometry,
+            view=view,
+            steps=s.steps_for(objects),
+            planner=planner,
+            episodes=s.oracle_episodes if planner == "oracle" else s.mpc_episodes,
+        )
 
-    calls = [call(m, *cell) for cell in grid for m in TABLE2_MODELS] + [call("kinet", *cell, planner="oracle") for cell in grid]
+    calls = [call(m, *cell) for cell in grid for m in TABLE2_MODELS] + [
+        call("kinet", *cell, planner="oracle") for cell in grid
+    ]
     ws.run_all("mpc", sorted(calls, key=lambda c: -c["steps"] * c["episodes"] * (4 if c["planner"] == "oracle" else 1)))
     cells: dict = {}
     k = s.oracle_episodes
-    lines = [f"Table 2: mean distance to goal (mm) after MPC, {_plural(s.mpc_episodes, 'scene')} per cell (± over scenes), "
-             f"{s.mpc_steps} steps ({s.long_steps} from {s.long_from} objects on); every model trained on 3 blocks (train "
-             f"geometry), seed 0, in the view it plans in. The oracle (the ceiling: it simulates each of {s.oracle_candidates} "
-             f"candidates) plans the first {_plural(k, 'scene')} of each cell, beside kinet on the same ones. "
-             "Paper: Table 2 as printed (x1e-3, its own units)."]
+    lines = [
+        f"Table 2: mean distance to goal (mm) after MPC, {_plural(s.mpc_episodes, 'scene')} per cell (± over scenes), "
+        f"{s.mpc_steps} steps ({s.long_steps} from {s.long_from} objects on); every model trained on 3 blocks (train "
+        "geometry), seed 0, in the view it plans in. The oracle (the ceiling: it simulates each of "
+        f"{s.oracle_candidates} candidates) plans the first {_plural(k, 'scene')} of each cell, beside kinet on the "
+        "same ones. Paper: Table 2 as printed (x1e-3, its own units)."
+    ]
     wins: dict = {}
     for view in s.views:
         cells[view] = {}
-        lines += ["", f"**{view} view**", "",
-                  "| objects | geometry | steps | start | " + " | ".join(TABLE2_MODELS) + f" | oracle, first {k} | kinet, first {k} "
-                  "| paper kinet | paper forw |", "|---|---|---|---|" + "---|" * (len(TABLE2_MODELS) + 4)]
+        lines += [
+            "",
+            f"**{view} view**",
+            "",
+            "| objects | geometry | steps | start | "
+            + " | ".join(TABLE2_MODELS)
+            + f" | oracle, first {k} | kinet, first {k} "
+            "| paper kinet | paper forw |",
+            "|---|---|---|---|" + "---|" * (len(TABLE2_MODELS) + 4),
+        ]
         for g in s.mpc_geometries:
             for n in s.mpc_objects:
                 row = {m: ws.mpc(**call(m, view, g, n)) for m in TABLE2_MODELS}
                 oracle = ws.mpc(**call("kinet", view, g, n, "oracle"))
                 kinet_first = _first(row["kinet"], k)
-                cell = {m: {"final_mm": r["final_mm"], "std_mm": r["std_distance_mm"][-1], "start_mm": r["start_mm"],
-                            "success_rate": r["success_rate"], "mean_distance_mm": r["mean_distance_mm"]} for m, r in row.items()}
-                cell["oracle"] = {"final_mm": oracle["final_mm"], "start_mm": oracle["start_mm"], "success_rate": oracle["success_rate"],
-                                  "episodes": oracle["episodes"], "kinet_final_mm_same_scenes": kinet_first[1]}
+                cell = {
+                    m: {
+                        "final_mm": r["final_mm"],
+                        "std_mm": r["std_distance_mm"][-1],
+                        "start_mm": r["start_mm"],
+                        "success_rate": r["success_rate"],
+                        "mean_distance_mm": r["mean_distance_mm"],
+                    }
+                    for m, r in row.items()
+                }
+                cell["oracle"] = {
+                    "final_mm": oracle["final_mm"],
+                    "start_mm": oracle["start_mm"],
+                    "success_rate": oracle["success_rate"],
+                    "episodes": oracle["episodes"],
+                    "kinet_final_mm_same_scenes": kinet_first[1],
+                }
                 cells[view].setdefault(g, {})[n] = cell
                 for m in TABLE2_MODELS[1:]:
                     wins.setdefault((view, m), []).append(row["kinet"]["final_mm"] < row[m]["final_mm"])
-                ours = " | ".join(f"{_pm(r['final_mm'], r['std_distance_mm'][-1], 0)} ({100 * r['success_rate']:.0f}%)" for r in row.values())
+                ours = " | ".join(
+                    f"{_pm(r['final_mm'], r['std_distance_mm'][-1], 0)} ({100 * r['success_rate']:.0f}%)"
+                    for r in row.values()
+                )
                 refs = " | ".join(_paper(paper.table2(view, m, g, n)) for m in ("kinet", "forw"))
-                lines.append(f"| {n} | {g} | {s.steps_for(n)} | {row['kinet']['start_mm']:.0f} | {ours} | {oracle['final_mm']:.0f} "
-                             f"({100 * oracle['success_rate']:.0f}%) | {kinet_first[1]:.0f} | {refs} |")
-    lines += ["", "In parentheses: scenes ending with every object within 2 cm of its goal. kinet ends closer to the goal than "
-              + "; ".join(f"{m} in {sum(w)} of {len(w)} {v}-view cells" for (v, m), w in wins.items()) + "."]
-    return _write(ws, "table2", {"cells": cells, "wins": {f"{v}/{m}": sum(w) for (v, m), w in wins.items()}}, "\n".join(lines) + "\n")
+                lines.append(
+                    f"| {n} | {g} | {s.steps_for(n)} | {row['kinet']['start_mm']:.0f} | {ours} | "
+                    f"{oracle['final_mm']:.0f} "
+                    f"({100 * oracle['success_rate']:.0f}%) | {kinet_first[1]:.0f} | {refs} |"
+                )
+    lines += [
+        "",
+        "In parentheses: scenes ending with every object within 2 cm of its goal. kinet ends closer to the goal than "
+        + "; ".join(f"{m} in {sum(w)} of {len(w)} {v}-view cells" for (v, m), w in wins.items())
+        + ".",
+    ]
+    return _write(
+        ws,
+        "table2",
+        {"cells": cells, "wins": {f"{v}/{m}": sum(w) for (v, m), w in wins.items()}},
+        "\n".join(lines) + "\n",
+    )
 
 
 def _curves(ws: Workspace, name: str, title: str, lines: dict[str, dict], caption: str) -> str:
@@ -178,10 +266,18 @@ def _curves(ws: Workspace, name: str, title: str, lines: dict[str, dict], captio
     md = [caption, "", "| line | episodes | start (mm) | final (mm) | change | success |", "|---|---|---|---|---|---|"]
     for label, r in lines.items():
         change = 1.0 - r["final_mm"] / r["start_mm"] if r["start_mm"] else 0.0
-        md.append(f"| {label} | {r['episodes']} | {r['start_mm']:.0f} | {r['final_mm']:.0f} ± {r['std_distance_mm'][-1]:.0f} | "
-                  f"{100 * abs(change):.0f}% {'closer' if change >= 0 else 'further'} | {100 * r['success_rate']:.0f}% |")
+        md.append(
+            f"| {label} | {r['episodes']} | {r['start_mm']:.0f} | "
+            f"{r['final_mm']:.0f} ± {r['std_distance_mm'][-1]:.0f} | "
+            f"{100 * abs(change):.0f}% {'closer' if change >= 0 else 'further'} | {100 * r['success_rate']:.0f}% |"
+        )
     keep = ("episodes", "mean_distance_mm", "std_distance_mm", "start_mm", "final_mm", "success_rate")
-    return _write(ws, name, {"lines": {k: {f: v[f] for f in keep} for k, v in lines.items()}}, "\n".join(md) + f"\n\n![{name}]({name}.png)\n")
+    return _write(
+        ws,
+        name,
+        {"lines": {k: {f: v[f] for f in keep} for k, v in lines.items()}},
+        "\n".join(md) + f"\n\n![{name}]({name}.png)\n",
+    )
 
 
 def _lines(ws: Workspace, lines: dict[str, tuple[tuple[str, str, int, str], dict]]) -> dict[str, dict]:
@@ -189,8 +285,10 @@ def _lines(ws: Workspace, lines: dict[str, tuple[tuple[str, str, int, str], dict
     then the MPC units planned, `jobs` at a time."""
     s = ws.scale
     ws.run_all("trained", [dict(model=m, view=v, seed=seed, data=d) for (m, v, seed, d), _ in lines.values()])
-    calls = {label: dict(run=ws.trained(m, v, seed, d), view=v, episodes=s.figure_episodes, steps=s.figure_steps, **mpc)
-             for label, ((m, v, seed, d), mpc) in lines.items()}
+    calls = {
+        label: dict(run=ws.trained(m, v, seed, d), view=v, episodes=s.figure_episodes, steps=s.figure_steps, **mpc)
+        for label, ((m, v, seed, d), mpc) in lines.items()
+    }
     ws.run_all("mpc", list(calls.values()))
     return {label: ws.mpc(**c) for label, c in calls.items()}
 
@@ -198,32 +296,64 @@ def _lines(ws: Workspace, lines: dict[str, tuple[tuple[str, str, int, str], dict
 def figure3a(ws: Workspace) -> str:
     ws.used.clear()
     lines = _lines(ws, {m: ((m, "top", 0, "blocks"), {}) for m in FIGURE3A_MODELS})
-    return _curves(ws, "figure3a", "3 blocks, top view", lines,
-                   "Figure 3(a): mean distance to goal against MPC step, 3 blocks, top view. kinet plans with GraphMPC; "
-                   "the baselines with one-step MPC on their own predictions, from candidates anchored at the true object "
-                   "positions (planning.object_scoring).")
+    return _curves(
+        ws,
+        "figure3a",
+        "3 blocks, top view",
+        lines,
+        "Figure 3(a): mean distance to goal against MPC step, 3 blocks, top view. kinet plans with GraphMPC; "
+        "the baselines with one-step MPC on their own predictions, from candidates anchored at the true object "
+        "positions (planning.object_scoring).",
+    )
 
 
 def figure3b(ws: Workspace) -> str:
     ws.used.clear()
     fixed, random_trained = ("kinet", "top", 0, "blocks"), ("kinet", "top", 0, "blocks-random")
-    lines = _lines(ws, {"fixed_train": (fixed, {}), "rand_test": (fixed, {"background": "random"}),
-                        "rand_train": (random_trained, {"background": "random"})})
-    return _curves(ws, "figure3b", "kinet, 3 blocks, top view: table backgrounds", lines,
-                   "Figure 3(b): kinet trained on the fixed white table and planning on it (fixed_train), the same model "
-                   "on random table textures (rand_test), and kinet trained and planning on random textures (rand_train).")
+    lines = _lines(
+        ws,
+        {
+            "fixed_train": (fixed, {}),
+            "rand_test": (fixed, {"background": "random"}),
+            "rand_train": (random_trained, {"background": "random"}),
+        },
+    )
+    return _curves(
+        ws,
+        "figure3b",
+        "kinet, 3 blocks, top view: table backgrounds",
+        lines,
+        "Figure 3(b): kinet trained on the fixed white table and planning on it (fixed_train), the same model "
+        "on random table textures (rand_test), and kinet trained and planning on random textures (rand_train).",
+    )
 
 
 def figure6(ws: Workspace) -> str:
     ws.used.clear()
     s = ws.scale
-    lines = _lines(ws, {f"{m}, {_plural(n, 'object')}": ((m, "top", 0, "ycb"), {"arena": "ycb", "objects": n})
-                        for m in FIGURE6_MODELS for n in s.mpc_objects})
-    return _curves(ws, "figure6", "kinet and vcdn on YCB objects, trained on 3", lines,
-                   "Figure 6: kinet and vcdn (the paper's V-CDN adaptation: the same keypoint detector, a graph of "
-                   "keypoint positions alone, the push's encoding added to every node), trained on 3 YCB objects, "
-                   "GraphMPC on 1-5 objects, top view (mean distance per object).")
+    lines = _lines(
+        ws,
+        {
+            f"{m}, {_plural(n, 'object')}": ((m, "top", 0, "ycb"), {"arena": "ycb", "objects": n})
+            for m in FIGURE6_MODELS
+            for n in s.mpc_objects
+        },
+    )
+    return _curves(
+        ws,
+        "figure6",
+        "kinet and vcdn on YCB objects, trained on 3",
+        lines,
+        "Figure 6: kinet and vcdn (the paper's V-CDN adaptation: the same keypoint detector, a graph of "
+        "keypoint positions alone, the push's encoding added to every node), trained on 3 YCB objects, "
+        "GraphMPC on 1-5 objects, top view (mean distance per object).",
+    )
 
 
 EXPERIMENTS: dict[str, Callable[[Workspace], str]] = {
-    "table1": table1, "table2": table2, "figure3a": figure3a, "figure3b": figure3b, "figure6": figure6}
+    "table1": table1,
+    "table2": table2,
+    "figure3a": figure3a,
+    "figure3b": figure3b,
+    "figure6": figure6,
+}

@@ -25,19 +25,19 @@ import multiprocessing
 import os
 import signal
 import time
-from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TextIO
 
 from kinet_manip.collection.config import CollectConfig
+from kinet_manip.errors import ConfigError, DatasetError
+from kinet_manip.experiments.scales import Scale
 from kinet_manip.learn.config import TrainConfig
 from kinet_manip.model.config import BASELINE_MODELS, model_config
 from kinet_manip.planning.config import PlanConfig
-from kinet_manip.sim.config import WorldConfig
 from kinet_manip.runfolder import write_json_atomic
-from kinet_manip.errors import ConfigError, DatasetError
-from kinet_manip.experiments.scales import Scale
+from kinet_manip.sim.config import WorldConfig
 
 IMAGE_SIZE = 64
 KEYPOINTS = {"blocks": 6, "ycb": 9}  # the paper's K (section 4.3)
@@ -87,8 +87,15 @@ class Workspace:
     only when it is not there yet. split: which collections and MPC scenes score (dev: for choosing
     settings; test: for reporting)."""
 
-    def __init__(self, scale: Scale, out: Path, ycb_root: Path | None = None, log: Callable[[str], None] = print,
-                 stream: TextIO | None = None, split: str = "test") -> None:
+    def __init__(
+        self,
+        scale: Scale,
+        out: Path,
+        ycb_root: Path | None = None,
+        log: Callable[[str], None] = print,
+        stream: TextIO | None = None,
+        split: str = "test",
+    ) -> None:
         if split not in SPLITS:
             raise ConfigError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
         self.scale, self.out, self.ycb_root, self.log, self.stream = scale, Path(out), ycb_root, log, stream
@@ -113,8 +120,10 @@ class Workspace:
                 getattr(self, method)(**c)
             return
         for c in pending:
-            self.log(f"{'training' if method == 'trained' else 'MPC'} {self._describe(method, c)} (one of {len(pending)}, "
-                     f"{self.scale.jobs} at a time)")
+            self.log(
+                f"{'training' if method == 'trained' else 'MPC'} {self._describe(method, c)} (one of {len(pending)}, "
+                f"{self.scale.jobs} at a time)"
+            )
         context = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=self.scale.jobs, mp_context=context)
         futures = [pool.submit(_unit, self.scale, self.out, self.ycb_root, self.split, method, c) for c in pending]
@@ -133,13 +142,18 @@ class Workspace:
 
     def _pending(self, method: str, call: dict) -> bool:
         if method == "trained":
-            return not self._run_done(self.out / "runs" / self.run_name(call["model"], call.get("data", "blocks"),
-                                                                        call.get("view", "top"), call.get("seed", 0)))
+            return not self._run_done(
+                self.out
+                / "runs"
+                / self.run_name(call["model"], call.get("data", "blocks"), call.get("view", "top"), call.get("seed", 0))
+            )
         return self._mpc_summary(*self._mpc_setup(**call)[:2]) is None
 
     def _describe(self, method: str, call: dict) -> str:
         if method == "trained":
-            return self.run_name(call["model"], call.get("data", "blocks"), call.get("view", "top"), call.get("seed", 0))
+            return self.run_name(
+                call["model"], call.get("data", "blocks"), call.get("view", "top"), call.get("seed", 0)
+            )
         return str(self._mpc_setup(**call)[0].out.relative_to(self.out / "mpc"))
 
     # --- bookkeeping ---------------------------------------------------------------------------------
@@ -170,9 +184,13 @@ class Workspace:
         train = dict(episodes=s.train_episodes, pushes=s.train_pushes)
         held_out = dict(episodes=s.test_episodes, pushes=s.test_pushes)
         both = WorldConfig(cameras=s.views, image_size=IMAGE_SIZE)
-        worlds = {"blocks": (both, train), "blocks-dev": (both, held_out), "blocks-test": (both, held_out),
-                  "blocks-random": (WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), train),
-                  "ycb": (WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE), train)}
+        worlds = {
+            "blocks": (both, train),
+            "blocks-dev": (both, held_out),
+            "blocks-test": (both, held_out),
+            "blocks-random": (WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), train),
+            "ycb": (WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE), train),
+        }
         world, size = worlds[name]
         return CollectConfig(world, seed=SEEDS[name], **size)
 
@@ -180,8 +198,8 @@ class Workspace:
         """The folder of dataset `name` (SEEDS' keys), collected if needed."""
         from kinet_manip.collection.progress import Progress
         from kinet_manip.collection.run import collect
-        from kinet_manip.data.dataset_index import load_index
         from kinet_manip.data import schema as S
+        from kinet_manip.data.dataset_index import load_index
 
         config = self.dataset_config(name)
         folder = self.out / "data" / name
@@ -191,10 +209,17 @@ class Workspace:
             return folder
         self.log(f"collecting {name}: {config.episodes} episodes x {config.pushes} pushes")
         t0 = time.perf_counter()
-        result = collect(config, folder, workers=min(self.scale.workers, config.episodes), resume=True,
-                         progress=Progress(config.episodes, 0, config.pushes, stream=self.stream))
+        result = collect(
+            config,
+            folder,
+            workers=min(self.scale.workers, config.episodes),
+            resume=True,
+            progress=Progress(config.episodes, 0, config.pushes, stream=self.stream),
+        )
         if result.failed:
-            raise DatasetError(f"collecting {folder} failed for episodes {sorted(result.failed)}: {next(iter(result.failed.values()))}")
+            raise DatasetError(
+                f"collecting {folder} failed for episodes {sorted(result.failed)}: {next(iter(result.failed.values()))}"
+            )
         self._record(f"data/{name}", time.perf_counter() - t0)
         return folder
 
@@ -209,15 +234,27 @@ class Workspace:
 
         return (run / LAST).is_file() and bool(load_checkpoint(run / LAST).get("stopped"))
 
-    def train_config(self, model: str, view: str, seed: int, data: str, folder: Path, run: Path,
-                     minutes: float | None = None) -> TrainConfig:
+    def train_config(
+        self, model: str, view: str, seed: int, data: str, folder: Path, run: Path, minutes: float | None = None
+    ) -> TrainConfig:
         """The TrainConfig of a unit: the paper's K per arena, this scale's step cap, batch and plateau."""
         arena = "ycb" if data == "ycb" else "blocks"
         chosen = model_config(model, **({} if model in BASELINE_MODELS else {"keypoints": KEYPOINTS[arena]}))
         cap = self.scale.baseline_steps if chosen.baseline else self.scale.kinet_steps
-        return TrainConfig(data=folder, out=run, model=chosen, epochs=10**6, max_steps=cap, batch_size=self.scale.batch_size,
-                           seed=seed, camera=view, checkpoint_every=min(200, max(25, cap // 4)), device="auto",
-                           time_limit_min=minutes, plateau=self.scale.plateau)
+        return TrainConfig(
+            data=folder,
+            out=run,
+            model=chosen,
+            epochs=10**6,
+            max_steps=cap,
+            batch_size=self.scale.batch_size,
+            seed=seed,
+            camera=view,
+            checkpoint_every=min(200, max(25, cap // 4)),
+            device="auto",
+            time_limit_min=minutes,
+            plateau=self.scale.plateau,
+        )
 
     def trained(self, model: str, view: str = "top", seed: int = 0, data: str = "blocks") -> Path:
         """The run folder of `model` trained on dataset `data` seen from `view`: trained (or resumed) until
@@ -238,7 +275,10 @@ class Workspace:
         left = None if budget is None else max(budget - spent / 60, 0.01)  # a spent budget still validates and saves
         config = self.train_config(model, view, seed, data, self.dataset(data), run, left)
         cap = config.max_steps
-        self.log(f"training {name}: " + (f"{left:.1f} of {budget:g} minutes, at most {cap} steps" if budget else f"{cap} steps"))
+        self.log(
+            f"training {name}: "
+            + (f"{left:.1f} of {budget:g} minutes, at most {cap} steps" if budget else f"{cap} steps")
+        )
         t0 = time.perf_counter()
         trainer = Trainer(config, resume=(run / LAST).is_file(), stream=self.stream)
         try:
@@ -284,22 +324,50 @@ class Workspace:
         from kinet_manip.learn.trainer import BEST, LAST
 
         last, best = load_checkpoint(run / LAST), load_checkpoint(run / BEST)
-        return {"steps": last["step"], "stopped": last.get("stopped", ""), "train_minutes": round(last.get("seconds", 0.0) / 60, 2),
-                "best_step": best["step"]}
+        return {
+            "steps": last["step"],
+            "stopped": last.get("stopped", ""),
+            "train_minutes": round(last.get("seconds", 0.0) / 60, 2),
+            "best_step": best["step"],
+        }
 
     # --- MPC -----------------------------------------------------------------------------------------
-    def _mpc_setup(self, run: Path, arena: str = "blocks", objects: int = 3, geometry: str = "train", background: str = "fixed",
-                   view: str = "top", episodes: int | None = None, steps: int | None = None,
-                   planner: str = "graphmpc") -> tuple[PlanConfig, str]:
+    def _mpc_setup(
+        self,
+        run: Path,
+        arena: str = "blocks",
+        objects: int = 3,
+        geometry: str = "train",
+        background: str = "fixed",
+        view: str = "top",
+        episodes: int | None = None,
+        steps: int | None = None,
+        planner: str = "graphmpc",
+    ) -> tuple[PlanConfig, str]:
         episodes = episodes or self.scale.mpc_episodes
         steps = steps or self.scale.mpc_steps
         scene = f"{self.split}-{arena}-{objects}-{geometry}-{background}-e{episodes}x{steps}"
         folder = f"{run.name}/{scene}" if planner == "graphmpc" else f"{run.name}/{scene}-{planner}"
-        world = WorldConfig(arena=arena, objects=objects, geometry=geometry, background=background, cameras=(view,), image_size=IMAGE_SIZE,
-                            ycb_root=self.ycb_root if arena == "ycb" else None)
+        world = WorldConfig(
+            arena=arena,
+            objects=objects,
+            geometry=geometry,
+            background=background,
+            cameras=(view,),
+            image_size=IMAGE_SIZE,
+            ycb_root=self.ycb_root if arena == "ycb" else None,
+        )
         candidates = self.scale.oracle_candidates if planner == "oracle" else self.scale.candidates
-        config = PlanConfig(checkpoint=run, out=self.out / "mpc" / folder, world=world, steps=steps, episodes=episodes,
-                            planners=(planner,), candidates=candidates, seed=MPC_SEEDS[self.split])
+        config = PlanConfig(
+            checkpoint=run,
+            out=self.out / "mpc" / folder,
+            world=world,
+            steps=steps,
+            episodes=episodes,
+            planners=(planner,),
+            candidates=candidates,
+            seed=MPC_SEEDS[self.split],
+        )
         return config, planner
 
     @staticmethod
@@ -308,14 +376,26 @@ class Workspace:
         from kinet_manip.planning.run import SUMMARY
 
         path = config.out / SUMMARY
-        if path.is_file() and _read_json(config.out / CHECKPOINT_ID).get("checkpoint") == checkpoint_id(config.checkpoint):
+        if path.is_file() and _read_json(config.out / CHECKPOINT_ID).get("checkpoint") == checkpoint_id(
+            config.checkpoint
+        ):
             summary = json.loads(path.read_text())
             if summary.get("config") == config.to_json():
                 return summary["planners"][planner]
         return None
 
-    def mpc(self, run: Path, arena: str = "blocks", objects: int = 3, geometry: str = "train", background: str = "fixed",
-            view: str = "top", episodes: int | None = None, steps: int | None = None, planner: str = "graphmpc") -> dict:
+    def mpc(
+        self,
+        run: Path,
+        arena: str = "blocks",
+        objects: int = 3,
+        geometry: str = "train",
+        background: str = "fixed",
+        view: str = "top",
+        episodes: int | None = None,
+        steps: int | None = None,
+        planner: str = "graphmpc",
+    ) -> dict:
         """MPC with `run`'s best.pt on the split's seeded scenes: GraphMPC for KINet, one-step MPC on its own
         predictions for a baseline (planning.object_scoring), or the oracle (the ceiling; its candidates
         drawn around `run`'s keypoints like GraphMPC's). Returns the planner's summary (planning.report.summarise)."""
@@ -329,7 +409,9 @@ class Workspace:
         if summary is not None:
             return summary
         made_by = _read_json(config.out / CHECKPOINT_ID).get("checkpoint")
-        if made_by is not None and made_by != checkpoint_id(run):  # planned with an earlier best.pt: set aside, never mixed
+        if made_by is not None and made_by != checkpoint_id(
+            run
+        ):  # planned with an earlier best.pt: set aside, never mixed
             aside = config.out.with_name(f"{config.out.name}.earlier-{time.strftime('%Y%m%d-%H%M%S')}")
             config.out.rename(aside)
             self.log(f"{config.out} was planned with another best.pt of {run.name}; kept as {aside.name}")

@@ -29,9 +29,9 @@ import numpy as np
 import torch
 
 from kinet_manip.data import schema as S
+from kinet_manip.errors import CheckpointError, DatasetError
 from kinet_manip.runfolder import fsync_dir
 from kinet_manip.settings import ABSENT, differences
-from kinet_manip.errors import CheckpointError, DatasetError
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -55,6 +55,7 @@ FINGERPRINT_TAIL = 64  # bytes: an MCAP file ends with its footer (summary offse
 
 
 ZIP_MAGIC = b"PK\x03\x04"
+
 
 def make_state(**parts: Any) -> dict:
     """The dict to save: ``parts`` (model, optimizer, scheduler, rng, step, epoch, config, ...) plus the format tag."""
@@ -116,9 +117,13 @@ def load_checkpoint(path: Path, map_location: Any = "cpu", check_crc: bool = Tru
     except OSError as e:
         raise CheckpointError(f"{path}: cannot read the checkpoint ({e})") from e
     if head == S.MCAP_MAGIC:
-        raise CheckpointError(f"{path} is an episode file (MCAP), not a checkpoint; pass a training run folder or its best.pt")
+        raise CheckpointError(
+            f"{path} is an episode file (MCAP), not a checkpoint; pass a training run folder or its best.pt"
+        )
     if len(head) >= 4 and not head.startswith(ZIP_MAGIC):
-        raise CheckpointError(f"{path}: not a checkpoint (checkpoints are torch zip archives; this file starts with {head[:4]!r})")
+        raise CheckpointError(
+            f"{path}: not a checkpoint (checkpoints are torch zip archives; this file starts with {head[:4]!r})"
+        )
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
@@ -131,13 +136,16 @@ def load_checkpoint(path: Path, map_location: Any = "cpu", check_crc: bool = Tru
         _check_crc(path)
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise CheckpointError(f"{path}: not a kinet_manip checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})")
+        raise CheckpointError(
+            f"{path}: not a kinet_manip checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT!r})"
+        )
     version = state.get("format_version")
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
         raise CheckpointError(f"{path}: format_version must be an int >= 1, got {version!r}")
     if version > CHECKPOINT_VERSION:
         raise CheckpointError(
-            f"{path}: written by a newer kinet_manip (format_version {version}, this one reads <= {CHECKPOINT_VERSION});"
+            f"{path}: written by a newer kinet_manip "
+            f"(format_version {version}, this one reads <= {CHECKPOINT_VERSION});"
             " upgrade to resume from it"
         )
     return state
@@ -206,7 +214,13 @@ def set_rng_state(d: dict) -> None:
         n_state = d["numpy"]
         key = np.asarray(n_state["key"].cpu().numpy(), dtype=np.uint32)
         np.random.set_state(
-            (n_state["bit_generator"], key, int(n_state["pos"]), int(n_state["has_gauss"]), float(n_state["cached_gaussian"]))
+            (
+                n_state["bit_generator"],
+                key,
+                int(n_state["pos"]),
+                int(n_state["has_gauss"]),
+                float(n_state["cached_gaussian"]),
+            )
         )
         p_state = d["python"]
         internal = tuple(int(v) for v in p_state["state"].tolist())
@@ -225,8 +239,10 @@ def config_differences(saved: Mapping, current: Mapping, ignore: Iterable[str] =
     (or prefixes of dotted names) that may change on a resume, e.g. "epochs". Lists and tuples compare equal
     when their items do (a config that went through JSON). An empty list means the run can resume.
     """
-    return [f"{name}: {_show(a)} in the checkpoint, {_show(b)} now"
-            for name, (a, b) in differences(saved, current, ignore, same=_same).items()]
+    return [
+        f"{name}: {_show(a)} in the checkpoint, {_show(b)} now"
+        for name, (a, b) in differences(saved, current, ignore, same=_same).items()
+    ]
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -239,7 +255,12 @@ def _same(a: Any, b: Any) -> bool:
     if isinstance(a, bool) != isinstance(b, bool):  # True == 1 in Python, not in a config
         return False
     if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
-        return isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.shape == b.shape and bool(torch.equal(a, b))
+        return (
+            isinstance(a, torch.Tensor)
+            and isinstance(b, torch.Tensor)
+            and a.shape == b.shape
+            and bool(torch.equal(a, b))
+        )
     try:
         return bool(a == b)
     except (TypeError, ValueError, RuntimeError):  # an array-like whose == is elementwise or ambiguous

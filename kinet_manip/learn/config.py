@@ -68,7 +68,9 @@ class TrainConfig:
     val_fraction: float = 0.1
     checkpoint_every: int = 200
     camera: str = field(default="top", metadata=option(choices=CAMERAS))
-    time_limit_min: float | None = field(default=None, metadata=option(flag="--time-limit", metavar="MIN", show="no limit"))
+    time_limit_min: float | None = field(
+        default=None, metadata=option(flag="--time-limit", metavar="MIN", show="no limit")
+    )
     plateau: int | None = field(default=None, metadata=option(metavar="N", show="train the whole budget"))
     clip_image: float | None = field(default=None, metadata=option(show="unclipped"))
     clip_graph: float | None = 100.0
@@ -83,7 +85,13 @@ class TrainConfig:
         for name in ("clip_image", "clip_graph", "time_limit_min"):
             if getattr(self, name) is not None:
                 number(name, getattr(self, name), above=0)
-        for name, low in (("epochs", 1), ("batch_size", 2), ("window", 1), ("checkpoint_every", 1), ("warmup_steps", 0)):
+        for name, low in (
+            ("epochs", 1),
+            ("batch_size", 2),
+            ("window", 1),
+            ("checkpoint_every", 1),
+            ("warmup_steps", 0),
+        ):
             integer(name, getattr(self, name), low)
         if self.batch_size % self.window:
             raise ConfigError(f"batch_size must be a multiple of window {self.window}, got {self.batch_size!r}")

@@ -19,10 +19,25 @@ from kinet_manip.errors import KinetError
 __all__ = ["NOT_PLOTTED", "plot_curves", "read_metrics"]
 
 # Fields that are bookkeeping, not curves.
-NOT_PLOTTED = frozenset({"split", "step", "epoch", "time", "timestamp", "wall_s", "elapsed_s",
-                         # sample counts of the validation metrics (learn/metrics.py), constant over a run
-                         "frames", "coverage_frames", "samples", "objects", "pushed_objects", "forward_keypoints",
-                         "effective_batch"})
+NOT_PLOTTED = frozenset(
+    {
+        "split",
+        "step",
+        "epoch",
+        "time",
+        "timestamp",
+        "wall_s",
+        "elapsed_s",
+        # sample counts of the validation metrics (learn/metrics.py), constant over a run
+        "frames",
+        "coverage_frames",
+        "samples",
+        "objects",
+        "pushed_objects",
+        "forward_keypoints",
+        "effective_batch",
+    }
+)
 
 Series = dict[str, dict[str, dict[int, float]]]  # field -> split -> step -> value
 
@@ -84,7 +99,9 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
     metrics_jsonl, out_png = Path(metrics_jsonl), Path(out_png)
     series = read_metrics(metrics_jsonl)
     if not series:
-        raise KinetError(f"{metrics_jsonl}: no numeric metrics rows to plot (need lines like {{\"split\", \"step\", \"loss\"}})")
+        raise KinetError(
+            f'{metrics_jsonl}: no numeric metrics rows to plot (need lines like {{"split", "step", "loss"}})'
+        )
 
     fields = list(series)
     splits = sorted({s for f in series.values() for s in f}, key=lambda s: (s != "train", s != "val", s))
@@ -111,10 +128,16 @@ def plot_curves(metrics_jsonl: Path, out_png: Path) -> Path:
         ax.set_xlabel("step")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)
-    for ax in axes[len(fields):]:
+    for ax in axes[len(fields) :]:
         ax.set_visible(False)
     fig.suptitle(metrics_jsonl.parent.name or str(metrics_jsonl), x=0.02, y=1 - 0.1 / height, ha="left", va="top")
     handles = {line.get_label(): line for ax in axes for line in ax.get_lines()}
-    fig.legend(list(handles.values()), list(handles), loc="upper right", bbox_to_anchor=(0.98, 1 - 0.05 / height), ncols=len(handles))
+    fig.legend(
+        list(handles.values()),
+        list(handles),
+        loc="upper right",
+        bbox_to_anchor=(0.98, 1 - 0.05 / height),
+        ncols=len(handles),
+    )
 
     return save_png(fig, out_png)

@@ -84,7 +84,9 @@ def from_environment(device: str, batch_size: int) -> Context:
         return Context()
     ctx = Context(int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0")))
     if batch_size % world:
-        raise ConfigError(f"batch_size {batch_size} must divide evenly among the {world} processes (torchrun --nproc_per_node)")
+        raise ConfigError(
+            f"batch_size {batch_size} must divide evenly among the {world} processes (torchrun --nproc_per_node)"
+        )
     cuda = device in ("cuda", "auto") and torch.cuda.is_available()
     if not torch.distributed.is_initialized():
         torch.distributed.init_process_group(backend="nccl" if cuda else "gloo")

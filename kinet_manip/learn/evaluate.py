@@ -11,11 +11,11 @@ import math
 import torch
 from torch import nn
 
-from kinet_manip.model.config import ModelConfig
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.learn.metrics import MetricAccumulator, positions_from_pixels
 from kinet_manip.model.baselines import BaselineModel
+from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.kinet import LOSS_NAMES, KINet
 from kinet_manip.model.losses import reconstruction
 
@@ -52,18 +52,29 @@ def evaluate(model: KINet, dataset: PushTransitions, batch_size: int = 32, max_s
         sums["render_mse"] += float(reconstruction(It1, model.render(It, out.kpt1.xy, out.kpt))) * len(items)
         sums["copy_mse"] += float(reconstruction(It1, It)) * len(items)
         n += len(items)
-        kp_t, kp_pred, kp_t1 = (normalised_to_pixels(x.cpu().numpy(), size, size)
-                                for x in (out.kpt.xy, out.prediction.xy_next, out.kpt1.xy))
+        kp_t, kp_pred, kp_t1 = (
+            normalised_to_pixels(x.cpu().numpy(), size, size) for x in (out.kpt.xy, out.prediction.xy_next, out.kpt1.xy)
+        )
         for j, it in enumerate(items):
-            acc.add(kp_t[j], kp_pred[j], it["seg_t"].numpy(), it["state_0"].numpy(), it["state_t"].numpy(),
-                    it["state_t1"].numpy(), dataset.camera(int(it["episode"])), kp_t1[j])
+            acc.add(
+                kp_t[j],
+                kp_pred[j],
+                it["seg_t"].numpy(),
+                it["state_0"].numpy(),
+                it["state_t"].numpy(),
+                it["state_t1"].numpy(),
+                dataset.camera(int(it["episode"])),
+                kp_t1[j],
+            )
     row = {k: v / max(1, n) for k, v in sums.items()}
     row.update(acc.report())
     return row
 
 
 @torch.no_grad()
-def evaluate_objects(model: BaselineModel, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None) -> dict:
+def evaluate_objects(
+    model: BaselineModel, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None
+) -> dict:
     """A baseline's mean losses and object forward error (px), plus MetricAccumulator's position report
     (on_object and coverage are nan: a baseline has no keypoints)."""
     model.eval()
@@ -78,17 +89,23 @@ def evaluate_objects(model: BaselineModel, dataset: PushTransitions, batch_size:
         for k, v in [*((k, float(v)) for k, v in losses.items()), *extras.items()]:
             sums[k] = sums.get(k, 0.0) + v * len(items)
         n += len(items)
-        uv_t, uv_pred = (normalised_to_pixels(x.cpu().numpy(), size, size) for x in (batch["uv_t"], model.predict_objects(batch)))
+        uv_t, uv_pred = (
+            normalised_to_pixels(x.cpu().numpy(), size, size) for x in (batch["uv_t"], model.predict_objects(batch))
+        )
         for j, it in enumerate(items):
             count = len(it["state_t"])
-            predicted = positions_from_pixels(uv_t[j, :count], uv_pred[j, :count], it["state_t"].numpy(), dataset.camera(int(it["episode"])))
+            predicted = positions_from_pixels(
+                uv_t[j, :count], uv_pred[j, :count], it["state_t"].numpy(), dataset.camera(int(it["episode"]))
+            )
             acc.add_positions(predicted, it["state_t"].numpy(), it["state_t1"].numpy())
     row = {k: v / max(1, n) for k, v in sums.items()}
     row.update(acc.report())
     return row
 
 
-def evaluate_model(model: nn.Module, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None) -> dict:
+def evaluate_model(
+    model: nn.Module, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None
+) -> dict:
     """`evaluate` for KINet, `evaluate_objects` for a baseline."""
     if isinstance(model, BaselineModel):
         return evaluate_objects(model, dataset, batch_size, max_samples)

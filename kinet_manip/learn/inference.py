@@ -1,7 +1,7 @@
 """A trained KINet applied to a recorded episode: keypoints, predictions, edges and rendered frames.
 
-    model = load_model("logs/runs/first")          # a run folder (best.pt, else last.pt) or a .pt file
-    pred = predict_episode(model, open_episode(path), camera="top")
+model = load_model("logs/runs/first")          # a run folder (best.pt, else last.pt) or a .pt file
+pred = predict_episode(model, open_episode(path), camera="top")
 """
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinet_manip.model.config import ModelConfig
-from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.data import schema as S
+from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.data.episodes import episode_files
 from kinet_manip.data.reader import Episode
 from kinet_manip.errors import CameraError, CheckpointError, ConfigError
 from kinet_manip.learn.checkpoint import load_checkpoint
+from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.registry import build_model
 
@@ -31,8 +31,10 @@ def checkpoint_path(path: str | Path) -> Path:
             if (path / name).is_file():
                 return path / name
         if (path / S.DATASET_INDEX).is_file() or episode_files(path):
-            raise CheckpointError(f"{path} is a dataset folder, not a training run; train one with "
-                                  f"python -m kinet_manip.train --data {path} --out RUN")
+            raise CheckpointError(
+                f"{path} is a dataset folder, not a training run; train one with "
+                f"python -m kinet_manip.train --data {path} --out RUN"
+            )
         raise CheckpointError(f"no checkpoint at {path} (neither best.pt nor last.pt)")
     return path
 
@@ -54,7 +56,9 @@ def load_any(path: str | Path, device: str | torch.device = "cpu") -> tuple[torc
     except ConfigError as exc:
         raise CheckpointError(f"{file}: {exc}") from None
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:
-        raise CheckpointError(f"{file}: not a kinet_manip checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+        raise CheckpointError(
+            f"{file}: not a kinet_manip checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})"
+        ) from None
     config = state["config"] if isinstance(state.get("config"), dict) else {}
     return model.to(device).eval(), config
 
@@ -111,7 +115,9 @@ def predict_episode(model: KINet, ep: Episode, camera: str | None = None) -> Epi
         camera=camera,
         keypoints=normalised_to_pixels(kp.xy.cpu().numpy(), size, size),
         predicted=normalised_to_pixels(predicted_xy.cpu().numpy(), size, size),
-        edge_prob=prediction.edge_prob.cpu().numpy() if prediction is not None else np.zeros((0, kp.xy.shape[1], kp.xy.shape[1])),
+        edge_prob=prediction.edge_prob.cpu().numpy()
+        if prediction is not None
+        else np.zeros((0, kp.xy.shape[1], kp.xy.shape[1])),
         reconstructed=_uint8(reconstructed),
         predicted_frames=_uint8(predicted_frames),
     )

@@ -124,7 +124,9 @@ def _xy_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a[..., :2] - b[..., :2], axis=-1)
 
 
-def moved_since_reference(state_0: np.ndarray, state_t: np.ndarray, threshold_m: float = MOVED_THRESHOLD_M) -> np.ndarray:
+def moved_since_reference(
+    state_0: np.ndarray, state_t: np.ndarray, threshold_m: float = MOVED_THRESHOLD_M
+) -> np.ndarray:
     """(N,) bool: objects whose xy position at t is more than `threshold_m` from that at I_0."""
     return _xy_distance(state_0, state_t) > threshold_m
 
@@ -184,7 +186,9 @@ def object_position_error(
     return _xy_distance(pred, state_t1)
 
 
-def positions_from_pixels(uv_t: np.ndarray, uv_pred: np.ndarray, state_t: np.ndarray, camera: PlaneCamera) -> np.ndarray:
+def positions_from_pixels(
+    uv_t: np.ndarray, uv_pred: np.ndarray, state_t: np.ndarray, camera: PlaneCamera
+) -> np.ndarray:
     """(N, 2) xy positions at t + 1 of a model that predicts object positions in the image directly
     (the baselines): each object's true position at t plus the displacement uv_t -> uv_pred (pixels,
     (N, 2) each) mapped to the plane at its height, as `predicted_object_positions` does for keypoints."""
@@ -235,8 +239,12 @@ class MetricAccumulator:
         frames, coverage_frames, samples, objects, pushed_objects, forward_keypoints: counts.
     """
 
-    def __init__(self, tol_px: float = TOL_PX, moved_threshold_m: float = MOVED_THRESHOLD_M,
-                 pushed_threshold_m: float = PUSHED_THRESHOLD_M) -> None:
+    def __init__(
+        self,
+        tol_px: float = TOL_PX,
+        moved_threshold_m: float = MOVED_THRESHOLD_M,
+        pushed_threshold_m: float = PUSHED_THRESHOLD_M,
+    ) -> None:
         self.tol_px = tol_px
         self.moved_threshold_m = moved_threshold_m
         self.pushed_threshold_m = pushed_threshold_m
@@ -256,10 +264,20 @@ class MetricAccumulator:
         if covered is not None:
             self.covered.append(covered)
 
-    def add_transition(self, kp_t_uv: np.ndarray, kp_pred_uv: np.ndarray, seg_t: np.ndarray, state_t: np.ndarray,
-                       state_t1: np.ndarray, camera: PlaneCamera, kp_t1_uv: np.ndarray | None = None) -> None:
+    def add_transition(
+        self,
+        kp_t_uv: np.ndarray,
+        kp_pred_uv: np.ndarray,
+        seg_t: np.ndarray,
+        state_t: np.ndarray,
+        state_t1: np.ndarray,
+        camera: PlaneCamera,
+        kp_t1_uv: np.ndarray | None = None,
+    ) -> None:
         """One predicted transition: object position errors, the nothing-moves baseline, the forward error."""
-        self.add_positions(predicted_object_positions(kp_t_uv, kp_pred_uv, seg_t, state_t, camera, self.tol_px), state_t, state_t1)
+        self.add_positions(
+            predicted_object_positions(kp_t_uv, kp_pred_uv, seg_t, state_t, camera, self.tol_px), state_t, state_t1
+        )
         if kp_t1_uv is not None:
             self.forward.append(keypoint_forward_error(kp_pred_uv, kp_t1_uv))
 
@@ -270,8 +288,17 @@ class MetricAccumulator:
         self.baseline.append(nothing_moves_error(state_t, state_t1))
         self.pushed.append(self.baseline[-1] > self.pushed_threshold_m)
 
-    def add(self, kp_t_uv: np.ndarray, kp_pred_uv: np.ndarray, seg_t: np.ndarray, state_0: np.ndarray, state_t: np.ndarray,
-            state_t1: np.ndarray, camera: PlaneCamera, kp_t1_uv: np.ndarray | None = None) -> None:
+    def add(
+        self,
+        kp_t_uv: np.ndarray,
+        kp_pred_uv: np.ndarray,
+        seg_t: np.ndarray,
+        state_0: np.ndarray,
+        state_t: np.ndarray,
+        state_t1: np.ndarray,
+        camera: PlaneCamera,
+        kp_t1_uv: np.ndarray | None = None,
+    ) -> None:
         """`add_frame` on frame t and `add_transition` t -> t + 1 for one sample."""
         self.add_frame(kp_t_uv, seg_t, state_0, state_t)
         self.add_transition(kp_t_uv, kp_pred_uv, seg_t, state_t, state_t1, camera, kp_t1_uv)

@@ -20,7 +20,9 @@ from kinet_manip.model.kinet import KINet
 
 
 @torch.no_grad()
-def rollout_errors(model: KINet, dataset: PushTransitions, horizons: Sequence[int] = (1, 2, 3, 5)) -> dict[int, dict[str, float]]:
+def rollout_errors(
+    model: KINet, dataset: PushTransitions, horizons: Sequence[int] = (1, 2, 3, 5)
+) -> dict[int, dict[str, float]]:
     """Mean keypoint error in pixels after each horizon h, fed back, and nothing-moves' on the same starts."""
     if not horizons or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in horizons):
         raise ValueError(f"horizons must be positive integers, got {list(horizons)!r}")
@@ -43,5 +45,11 @@ def rollout_errors(model: KINet, dataset: PushTransitions, horizons: Sequence[in
                 sums[h][0] += float((model.to_pixels(xy) - target).norm(dim=-1).mean(dim=-1).sum())
                 sums[h][1] += float((pixels[:starts] - target).norm(dim=-1).mean(dim=-1).sum())
                 sums[h][2] += starts
-    return {h: {"predicted_px": s[0] / s[2] if s[2] else float("nan"), "nothing_moves_px": s[1] / s[2] if s[2] else float("nan"),
-                "starts": s[2]} for h, s in sums.items()}
+    return {
+        h: {
+            "predicted_px": s[0] / s[2] if s[2] else float("nan"),
+            "nothing_moves_px": s[1] / s[2] if s[2] else float("nan"),
+            "starts": s[2],
+        }
+        for h, s in sums.items()
+    }

@@ -19,12 +19,10 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from kinet_manip.learn.config import TrainConfig
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.data.episodes import episode_files
-from kinet_manip.progress import ProgressDisplay
-from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy, write_json_atomic
 from kinet_manip.errors import CheckpointError, ConfigError, DatasetError
+from kinet_manip.learn import distributed
 from kinet_manip.learn.checkpoint import (
     config_differences,
     data_fingerprint,
@@ -34,12 +32,14 @@ from kinet_manip.learn.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from kinet_manip.learn import distributed
+from kinet_manip.learn.config import TrainConfig
 from kinet_manip.learn.evaluate import evaluate_model, selection_score
 from kinet_manip.learn.inference import load_any
 from kinet_manip.model.baselines import BASELINES
 from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.registry import build_model
+from kinet_manip.progress import ProgressDisplay
+from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy, write_json_atomic
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -101,12 +101,24 @@ def epoch_order(lengths: list[int], seed: int, epoch: int, batch_size: int, wind
         start += n
     order = torch.randperm(len(runs), generator=g).tolist()
     per_batch = batch_size // window
-    return [[i for r in order[b : b + per_batch] for i in runs[r]] for b in range(0, len(order) - per_batch + 1, per_batch)]
+    return [
+        [i for r in order[b : b + per_batch] for i in runs[r]] for b in range(0, len(order) - per_batch + 1, per_batch)
+    ]
 
 
 # The model settings that shape its parameters: an --init checkpoint must agree on these.
-ARCHITECTURE = ("model", "image_size", "keypoints", "feature_channels", "map_size", "decoder", "node_dim", "hidden", "channels",
-                "crop_px")
+ARCHITECTURE = (
+    "model",
+    "image_size",
+    "keypoints",
+    "feature_channels",
+    "map_size",
+    "decoder",
+    "node_dim",
+    "hidden",
+    "channels",
+    "crop_px",
+)
 
 
 def _architecture_of(model: ModelConfig) -> dict:
@@ -123,8 +135,11 @@ def initial_weights(path: Path, model: ModelConfig) -> dict[str, torch.Tensor]:
     is `model`; CheckpointError names each architecture setting on which the two differ."""
     trained, _ = load_any(path)
     wanted, found = _architecture_of(model), _architecture_of(trained.config)
-    diffs = [f"{k} {found.get(k)!r} there, {v!r} in this run" for k, v in wanted.items()
-             if config_differences({k: found.get(k)}, {k: v})]
+    diffs = [
+        f"{k} {found.get(k)!r} there, {v!r} in this run"
+        for k, v in wanted.items()
+        if config_differences({k: found.get(k)}, {k: v})
+    ]
     if diffs:
         raise CheckpointError(f"--init {path}: a model of another architecture: {'; '.join(diffs)}")
     return trained.state_dict()
@@ -171,7 +186,9 @@ class Trainer:
             raise ConfigError(f"--out {out} is a file, not a run folder")
         refuse_if_busy(out)
         if not resume and out.exists() and not is_empty(out):
-            raise ConfigError(f"--out {out} already holds a run; pass --resume to continue it, or choose another folder")
+            raise ConfigError(
+                f"--out {out} already holds a run; pass --resume to continue it, or choose another folder"
+            )
         self.files = files
         self.fingerprint = data_fingerprint(files)
         train_files, val_files = split_episodes(files, config.val_fraction, config.seed)
@@ -182,8 +199,10 @@ class Trainer:
         if baseline and BASELINES[config.model.model].fixed_objects:
             counts = sorted({*self.train_set.object_counts, *(self.val_set.object_counts if self.val_set else [])})
             if len(counts) > 1:
-                raise DatasetError(f"--model {config.model.model} is built for one object count; --data {config.data} has episodes "
-                                   f"with {', '.join(map(str, counts))} objects (train it on a fixed-count dataset)")
+                raise DatasetError(
+                    f"--model {config.model.model} is built for one object count; --data {config.data} has episodes "
+                    f"with {', '.join(map(str, counts))} objects (train it on a fixed-count dataset)"
+                )
         if width != height:
             raise DatasetError(f"--data {config.data}: frames are {width}x{height}; KINet needs square frames")
         checkpoint = None
@@ -194,14 +213,17 @@ class Trainer:
                 config = replace(config, precision=saved["precision"])
             if saved["model"]["image_size"] != width:
                 raise CheckpointError(
-                    f"{out / LAST}: trained on {saved['model']['image_size']} px frames, --data {config.data} has {width} px"
+                    f"{out / LAST}: trained on {saved['model']['image_size']} px frames, "
+                    f"--data {config.data} has {width} px"
                 )
             config = replace(config, model=replace(config.model, image_size=width))
             diffs = config_differences(saved, config.to_json(), ignore=RESUMABLE)
             if diffs:
                 raise CheckpointError(f"--resume: {out / LAST} was trained with other settings: {'; '.join(diffs)}")
             if checkpoint["data_fingerprint"] != self.fingerprint:
-                raise CheckpointError(f"--resume: the episodes in {config.data} are not the ones {out / LAST} was trained on")
+                raise CheckpointError(
+                    f"--resume: the episodes in {config.data} are not the ones {out / LAST} was trained on"
+                )
         else:
             config = replace(config, model=replace(config.model, image_size=width))
         self.device = resolve_device(config.device, self.dist.local_rank)
@@ -222,14 +244,23 @@ class Trainer:
             self.scheduler.load_state_dict(checkpoint["scheduler"])
             # a checkpoint from before selection by score holds best_coverage, a number on another scale: its
             # best.pt is bettered by the first validation of the resumed run
-            self.state = RunState(checkpoint["step"], checkpoint["epoch"], checkpoint.get("best_score", -math.inf),
-                                  checkpoint.get("plateau_score", -math.inf), checkpoint.get("stale", 0),
-                                  checkpoint.get("seconds", 0.0), checkpoint.get("stopped", ""))
+            self.state = RunState(
+                checkpoint["step"],
+                checkpoint["epoch"],
+                checkpoint.get("best_score", -math.inf),
+                checkpoint.get("plateau_score", -math.inf),
+                checkpoint.get("stale", 0),
+                checkpoint.get("seconds", 0.0),
+                checkpoint.get("stopped", ""),
+            )
             set_rng_state(checkpoint["rng"])
-        self.steps_per_epoch = len(epoch_order(self.train_set.lengths, config.seed, 0, config.batch_size, config.window))
+        self.steps_per_epoch = len(
+            epoch_order(self.train_set.lengths, config.seed, 0, config.batch_size, config.window)
+        )
         if self.steps_per_epoch < 1:
             raise DatasetError(
-                f"--data {config.data}: {len(self.train_set)} training transitions, fewer than one batch of {config.batch_size} in runs of {config.window} pushes"
+                f"--data {config.data}: {len(self.train_set)} training transitions, "
+                f"fewer than one batch of {config.batch_size} in runs of {config.window} pushes"
             )
         self.total_steps = config.epochs * self.steps_per_epoch if config.max_steps is None else config.max_steps
         self._sitting_start = time.monotonic()
@@ -240,9 +271,15 @@ class Trainer:
         if not self.dist.main:
             return
         self.out.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(self.out / RUN_CONFIG, {"train": self.config.to_json(), "data_fingerprint": self.fingerprint,
-                                                  "train_episodes": [p.name for p in self.train_set.episodes],
-                                                  "val_episodes": [p.name for p in self.val_set.episodes] if self.val_set else []})
+        write_json_atomic(
+            self.out / RUN_CONFIG,
+            {
+                "train": self.config.to_json(),
+                "data_fingerprint": self.fingerprint,
+                "train_episodes": [p.name for p in self.train_set.episodes],
+                "val_episodes": [p.name for p in self.val_set.episodes] if self.val_set else [],
+            },
+        )
         metrics = self.out / METRICS
         if metrics.exists():  # drop rows written after the checkpoint we resume from
             keep = [line for line in metrics.read_text().splitlines() if _step_of(line) <= self.state.step]
@@ -308,15 +345,24 @@ class Trainer:
         while self.state.step < self.total_steps:
             epoch = self.state.step // self.steps_per_epoch
             self.state.epoch = epoch
-            batches = epoch_order(self.train_set.lengths, cfg.seed, epoch, cfg.batch_size, cfg.window)[self.state.step % self.steps_per_epoch :]
+            batches = epoch_order(self.train_set.lengths, cfg.seed, epoch, cfg.batch_size, cfg.window)[
+                self.state.step % self.steps_per_epoch :
+            ]
             batches = [self.dist.shard(b) for b in batches]
-            loader = DataLoader(self.train_set, batch_sampler=batches, generator=loader_generator, collate_fn=collate_transitions)
+            loader = DataLoader(
+                self.train_set, batch_sampler=batches, generator=loader_generator, collate_fn=collate_transitions
+            )
             t0 = time.perf_counter()
             for items in loader:
                 row = self._train_step(self._batch(items))
                 self.state.step += 1
-                row.update(split="train", step=self.state.step, epoch=epoch, samples_per_s=cfg.batch_size / (time.perf_counter() - t0),
-                           effective_batch=cfg.batch_size)
+                row.update(
+                    split="train",
+                    step=self.state.step,
+                    epoch=epoch,
+                    samples_per_s=cfg.batch_size / (time.perf_counter() - t0),
+                    effective_batch=cfg.batch_size,
+                )
                 self._log(row)
                 progress.update(self.state.step, row)
                 t0 = time.perf_counter()
@@ -348,7 +394,9 @@ class Trainer:
     def _levelled_off(self, score: float) -> bool:
         """Counts this validation for --plateau; True once `plateau` in a row brought no gain."""
         reference = self.state.plateau_score
-        threshold = reference if reference == -math.inf else reference + PLATEAU_GAIN * abs(reference)  # -inf + inf is nan
+        threshold = (
+            reference if reference == -math.inf else reference + PLATEAU_GAIN * abs(reference)
+        )  # -inf + inf is nan
         if score > threshold:
             self.state.plateau_score, self.state.stale = score, 0
         else:
@@ -401,14 +449,31 @@ class _Progress:
         done = step - self.first_step
         rate = done / max(1e-9, time.perf_counter() - self.start)
         eta = min((self.total - step) / rate if rate > 0 else math.inf, self.deadline - time.monotonic())
-        losses = " ".join(f"{k} {row[k]:.4g}" for k in ("rec", "spread", "fwd", "ctr", "feature", "inverse", "position") if k in row)
-        px = " ".join(f"{name} {row[k]:.2f}px" for k, name in (("kp_forward_px", "kp"), ("object_forward_px", "objects")) if k in row)
-        text = (f"step {step}/{self.total} loss {row['total']:.4f} {losses} {px} {row['samples_per_s']:.0f} samples/s "
-                f"ETA {eta / 60:.1f} min")
+        losses = " ".join(
+            f"{k} {row[k]:.4g}" for k in ("rec", "spread", "fwd", "ctr", "feature", "inverse", "position") if k in row
+        )
+        px = " ".join(
+            f"{name} {row[k]:.2f}px"
+            for k, name in (("kp_forward_px", "kp"), ("object_forward_px", "objects"))
+            if k in row
+        )
+        text = (
+            f"step {step}/{self.total} loss {row['total']:.4f} {losses} {px} {row['samples_per_s']:.0f} samples/s "
+            f"ETA {eta / 60:.1f} min"
+        )
         self.display.update(step, text)
 
     def note(self, row: dict) -> None:
-        keys = ("total", "rec", "kp_forward_px", "object_forward_px", "on_object", "coverage", "position_error_mm", "nothing_moves_mm")
+        keys = (
+            "total",
+            "rec",
+            "kp_forward_px",
+            "object_forward_px",
+            "on_object",
+            "coverage",
+            "position_error_mm",
+            "nothing_moves_mm",
+        )
         text = "val " + " ".join(f"{k} {row[k]:.4g}" for k in keys if isinstance(row.get(k), float))
         self.display.note(f"step {row['step']}: {text}")
 

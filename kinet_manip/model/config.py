@@ -55,7 +55,12 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         one_of("model", self.model, MODELS)
-        if isinstance(self.image_size, bool) or not isinstance(self.image_size, int) or self.image_size < 16 or self.image_size % 4:
+        if (
+            isinstance(self.image_size, bool)
+            or not isinstance(self.image_size, int)
+            or self.image_size < 16
+            or self.image_size % 4
+        ):
             raise ConfigError(f"image_size must be a multiple of 4 from 16, got {self.image_size!r}")
         number("sigma", self.sigma, above=0)
         integer("node_dim", self.node_dim, 1, 4096)
@@ -83,8 +88,10 @@ class ModelConfig:
         d = {**{k: v for k, v in ADDED.items() if k in {f.name for f in fields(kind)}}, **d}
         unknown = sorted(set(d) - {f.name for f in fields(kind)})
         if unknown:
-            raise ConfigError(f"model settings {', '.join(unknown)} belong to an earlier keypoint detector that this version "
-                              "no longer builds; train the model again")
+            raise ConfigError(
+                f"model settings {', '.join(unknown)} belong to an earlier keypoint detector that this version "
+                "no longer builds; train the model again"
+            )
         return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
@@ -138,8 +145,10 @@ class KINetConfig(ModelConfig):
         integer("keypoints", self.keypoints, 1, 64)
         sides = [self.image_size // 2**n for n in (1, 2, 3) if self.image_size % 2**n == 0]
         if self.map_size is not None and (isinstance(self.map_size, bool) or self.map_size not in sides):
-            raise ConfigError(f"map_size must be the image side over 2, 4 or 8 (for {self.image_size} px: "
-                              f"{', '.join(map(str, sides))}), got {self.map_size!r}")
+            raise ConfigError(
+                f"map_size must be the image side over 2, 4 or 8 (for {self.image_size} px: "
+                f"{', '.join(map(str, sides))}), got {self.map_size!r}"
+            )
         integer("feature_channels", self.feature_channels, 2, 512)
         if self.feature_channels % 2:
             raise ConfigError(f"feature_channels must be an even integer from 2 to 512, got {self.feature_channels!r}")

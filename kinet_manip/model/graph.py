@@ -30,9 +30,9 @@ def pairwise(net: nn.Sequential, nodes: torch.Tensor, edges: torch.Tensor | None
     as net on the concatenation."""
     first, d = net[0], nodes.shape[-1]
     w = first.weight
-    pre = F.linear(nodes, w[:, :d], first.bias)[:, :, None] + F.linear(nodes, w[:, d:2 * d])[:, None]
+    pre = F.linear(nodes, w[:, :d], first.bias)[:, :, None] + F.linear(nodes, w[:, d : 2 * d])[:, None]
     if edges is not None:
-        pre = pre + F.linear(edges, w[:, 2 * d:])
+        pre = pre + F.linear(edges, w[:, 2 * d :])
     return net[1:](pre)
 
 

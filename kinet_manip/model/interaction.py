@@ -82,7 +82,12 @@ class InteractionNetwork(nn.Module):
         aggregate = (z[..., None] * messages).sum(dim=2)
         if b == 1 and push.shape[0] > 1:
             b = push.shape[0]
-            nodes, xy, aggregate, z = nodes.expand(b, k, d), xy.expand(b, k, 2), aggregate.expand(b, k, d), z.expand(b, k, k)
+            nodes, xy, aggregate, z = (
+                nodes.expand(b, k, d),
+                xy.expand(b, k, 2),
+                aggregate.expand(b, k, d),
+                z.expand(b, k, k),
+            )
         u = push[:, None, :].expand(b, k, 4)
         u_rel = u - xy.repeat(1, 1, 2)
         nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))

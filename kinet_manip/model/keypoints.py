@@ -26,8 +26,11 @@ def conv_block(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
     """3x3 conv, instance norm, ReLU; replicate padding, so the border looks like the table next to it.
     The instance norm is GroupNorm with one group per channel: the same function and parameters as
     InstanceNorm2d(affine=True), on a CPU kernel that takes a third of its time in a training step."""
-    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, padding_mode="replicate"),
-                         nn.GroupNorm(c_out, c_out), nn.ReLU())
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, padding_mode="replicate"),
+        nn.GroupNorm(c_out, c_out),
+        nn.ReLU(),
+    )
 
 
 def downsampling(image_size: int, map_size: int) -> int:
@@ -92,8 +95,12 @@ class Keypoints:
 
     def expand(self, n: int) -> Keypoints:
         """A batch of one repeated n times (a view, no copy)."""
-        return Keypoints(self.xy.expand(n, -1, -1), self.heatmaps.expand(n, -1, -1, -1), self.features.expand(n, -1, -1, -1),
-                         self.spread.expand(n, -1))
+        return Keypoints(
+            self.xy.expand(n, -1, -1),
+            self.heatmaps.expand(n, -1, -1, -1),
+            self.features.expand(n, -1, -1, -1),
+            self.spread.expand(n, -1),
+        )
 
 
 class KeypointDetector(nn.Module):

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from kinet_manip.model.config import KINetConfig
 from kinet_manip.model import losses
+from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.graph import Graph, NodeEncoder
 from kinet_manip.model.interaction import InteractionNetwork, Prediction
 from kinet_manip.model.keypoints import KeypointDetector, Keypoints, gaussian_maps
@@ -41,8 +41,9 @@ def distinct_frames(It: torch.Tensor, It1: torch.Tensor, successor: torch.Tensor
     return torch.cat([It, It1])[kept], index
 
 
-def _transition_ids(b: int, device: torch.device, episode: torch.Tensor | None,
-                    t: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+def _transition_ids(
+    b: int, device: torch.device, episode: torch.Tensor | None, t: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Each sample's episode and push index as long tensors on `device`; None: every sample its own
     episode at t = 0 (no successors, no shared frames)."""
     episode = torch.arange(b, device=device) if episode is None else episode.to(device).long()
@@ -68,7 +69,9 @@ class KINet(nn.Module):
         self.detector = KeypointDetector(c.keypoints, c.feature_channels, c.image_size, c.map_cells)
         self.reconstructor = Decoder(c.feature_channels, c.image_size, c.map_cells, c.decoder)
         self.node_encoder = NodeEncoder(c.feature_channels, c.hidden, c.node_dim, use_visual=c.visual_nodes)
-        self.dynamics = InteractionNetwork(c.node_dim, c.hidden, probabilistic=c.probabilistic, push_embedding=c.push_embedding)
+        self.dynamics = InteractionNetwork(
+            c.node_dim, c.hidden, probabilistic=c.probabilistic, push_embedding=c.push_embedding
+        )
 
     def image_parameters(self) -> list[nn.Parameter]:
         """f_kp and f_rec: what L_rec trains."""
@@ -117,14 +120,22 @@ class KINet(nn.Module):
 
     def draw(self, source: Keypoints, target: Keypoints) -> torch.Tensor:
         """The training bottleneck's drawing of the target frame (reconstruction.transport)."""
-        return self.reconstructor(transport(source.features, target.features, self.maps(source.xy), self.maps(target.xy)))
+        return self.reconstructor(
+            transport(source.features, target.features, self.maps(source.xy), self.maps(target.xy))
+        )
 
     def to_pixels(self, normalised: torch.Tensor) -> torch.Tensor:
         return (normalised + 1.0) * (self.config.image_size - 1) / 2.0
 
     # --- training --------------------------------------------------------------------------------
-    def forward(self, It: torch.Tensor, It1: torch.Tensor, u: torch.Tensor, episode: torch.Tensor | None = None,
-                t: torch.Tensor | None = None) -> Output:
+    def forward(
+        self,
+        It: torch.Tensor,
+        It1: torch.Tensor,
+        u: torch.Tensor,
+        episode: torch.Tensor | None = None,
+        t: torch.Tensor | None = None,
+    ) -> Output:
         """Images (B, 3, H, W) in [0, 1], pushes u (B, 4) normalised, and which episode and push index
         each sample is (B,) (None: every sample its own episode at t = 0); returns losses and outputs.
         L_rec draws I_t+1 from I_t (Transporter's pairs: only what the push moved differs). L_ctr takes
@@ -141,8 +152,11 @@ class KINet(nn.Module):
         parts = {
             "rec": losses.reconstruction(It1, rendered),
             "spread": losses.spread(both.spread, c.sigma),
-            "cover": (losses.cover(losses.change_map(It, It1, c.map_cells), torch.cat([kpt.xy, kpt1.xy], dim=1), c.image_size)
-                      if c.w_cover else zero),
+            "cover": (
+                losses.cover(losses.change_map(It, It1, c.map_cells), torch.cat([kpt.xy, kpt1.xy], dim=1), c.image_size)
+                if c.w_cover
+                else zero
+            ),
         }
         # The graph in float32 whatever precision the image part ran in (the trainer's --precision):
         # keypoint moves of a tenth of a pixel are what L_fwd and the planner's scores are made of.
@@ -151,20 +165,33 @@ class KINet(nn.Module):
             prediction = self.dynamics(graph, u)
             if c.contrastive:
                 positive, allowed = losses.candidates(episode, t, c.negatives)
-                ctr = losses.contrastive(prediction.nodes_next, self.graph(both).nodes, positive, allowed, c.temperature)
-            parts.update({
-                "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
-                "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), successor),
-                "infer": prediction.kl,
-                "ctr": ctr if c.contrastive else zero,
-            })
-        weights = {"rec": c.w_rec, "spread": c.w_spread, "cover": c.w_cover, "fwd": c.w_fwd, "rollout": c.w_rollout, "infer": c.w_infer, "ctr": c.w_ctr}
+                ctr = losses.contrastive(
+                    prediction.nodes_next, self.graph(both).nodes, positive, allowed, c.temperature
+                )
+            parts.update(
+                {
+                    "fwd": losses.forward_error(prediction.xy_next, kpt1.xy),
+                    "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), successor),
+                    "infer": prediction.kl,
+                    "ctr": ctr if c.contrastive else zero,
+                }
+            )
+        weights = {
+            "rec": c.w_rec,
+            "spread": c.w_spread,
+            "cover": c.w_cover,
+            "fwd": c.w_fwd,
+            "rollout": c.w_rollout,
+            "infer": c.w_infer,
+            "ctr": c.w_ctr,
+        }
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()
         return Output(parts, kpt, kpt1, rendered, prediction, error)
 
-    def rollout_error(self, graph: Graph, prediction: Prediction, u: torch.Tensor, target_xy: torch.Tensor,
-                      successor: torch.Tensor) -> torch.Tensor:
+    def rollout_error(
+        self, graph: Graph, prediction: Prediction, u: torch.Tensor, target_xy: torch.Tensor, successor: torch.Tensor
+    ) -> torch.Tensor:
         """L_rollout: from each sample, its prediction fed back (node_encoder on the predicted positions
         and the start frame's features, as the planner rolls a sequence) through the pushes of the
         transitions that follow it in the batch; the mean over steps 2, 3, ... of each step's
@@ -186,8 +213,13 @@ class KINet(nn.Module):
         out = self(batch["It"], batch["It1"], batch["u"], batch.get("episode"), batch.get("t"))
         return out.losses, {"kp_forward_px": float(out.kp_error_px)}
 
-    def autoencoder_step(self, source: torch.Tensor, target: torch.Tensor, episode: torch.Tensor | None = None,
-                         t: torch.Tensor | None = None) -> torch.Tensor:
+    def autoencoder_step(
+        self,
+        source: torch.Tensor,
+        target: torch.Tensor,
+        episode: torch.Tensor | None = None,
+        t: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """The keypoint autoencoder alone (f_kp on each distinct frame, the bottleneck, the decoder): the
         cost reference of bench/train_throughput.py. episode and t as in forward."""
         b = source.shape[0]

@@ -78,8 +78,13 @@ def candidates(episode: torch.Tensor, t: torch.Tensor, negatives: str) -> tuple[
     return positive, allowed
 
 
-def contrastive(predicted_nodes: torch.Tensor, graph_nodes: torch.Tensor, positive: torch.Tensor, allowed: torch.Tensor,
-                temperature: float) -> torch.Tensor:
+def contrastive(
+    predicted_nodes: torch.Tensor,
+    graph_nodes: torch.Tensor,
+    positive: torch.Tensor,
+    allowed: torch.Tensor,
+    temperature: float,
+) -> torch.Tensor:
     """InfoNCE: the predicted G^_t+1 of sample i (B, K, D) should match its encoded G_t+1, column
     positive[i] of graph_nodes (N, K, D), against the columns allowed[i] (`candidates`)."""
     logits = graph_similarity(predicted_nodes, graph_nodes, temperature).masked_fill(~allowed, float("-inf"))

@@ -27,14 +27,18 @@ from torch.nn import functional as F
 from kinet_manip.model.keypoints import conv_block, downsampling, gaussian_maps
 
 
-def transport(source: torch.Tensor, target: torch.Tensor, maps_source: torch.Tensor, maps_target: torch.Tensor) -> torch.Tensor:
+def transport(
+    source: torch.Tensor, target: torch.Tensor, maps_source: torch.Tensor, maps_target: torch.Tensor
+) -> torch.Tensor:
     """Phi^ of the training bottleneck (module docstring)."""
     h_s = maps_source.amax(dim=1, keepdim=True)
     h_t = maps_target.amax(dim=1, keepdim=True)
     return (1 - h_s) * (1 - h_t) * source + h_t * target
 
 
-def carry(source: torch.Tensor, xy_source: torch.Tensor, xy: torch.Tensor, sigma: float, image_size: int) -> torch.Tensor:
+def carry(
+    source: torch.Tensor, xy_source: torch.Tensor, xy: torch.Tensor, sigma: float, image_size: int
+) -> torch.Tensor:
     """Phi^ drawn from the source features and keypoints alone (module docstring)."""
     b, c, h, w = source.shape
     k = xy.shape[1]
@@ -76,7 +80,10 @@ class Decoder(nn.Module):
             if i < halvings - 1:
                 layers.append(conv_block(channels, channels // 2 if i == halvings - 2 else channels))
         out = 3 * 4 if subpixel else 3
-        layers += [conv_block(channels // 2, channels // 2), nn.Conv2d(channels // 2, out, 3, padding=1, padding_mode="replicate")]
+        layers += [
+            conv_block(channels // 2, channels // 2),
+            nn.Conv2d(channels // 2, out, 3, padding=1, padding_mode="replicate"),
+        ]
         if subpixel:
             layers.append(nn.PixelShuffle(2))
         self.net = nn.Sequential(*layers)

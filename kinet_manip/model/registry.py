@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from torch import nn
 
-from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.baselines import BASELINES
+from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.kinet import KINet
 
 

@@ -35,7 +35,9 @@ class PushSampler:
 
     def __post_init__(self) -> None:
         if not 0 < self.min_length <= self.max_length:
-            raise ConfigError(f"min_length and max_length must satisfy 0 < min <= max, got {self.min_length}, {self.max_length}")
+            raise ConfigError(
+                f"min_length and max_length must satisfy 0 < min <= max, got {self.min_length}, {self.max_length}"
+            )
         if not 0.0 <= self.explore <= 1.0:
             raise ConfigError(f"explore must be a share in [0, 1], got {self.explore}")
         if not 0 <= self.min_gap <= self.max_gap:
@@ -45,8 +47,14 @@ class PushSampler:
     def scale(self) -> float:
         return self.image_size / 64.0
 
-    def sample(self, rng: np.random.Generator, anchors: np.ndarray, n: int,
-               valid: Callable[[np.ndarray], np.ndarray] | None = None, explore_points: np.ndarray | None = None) -> np.ndarray:
+    def sample(
+        self,
+        rng: np.random.Generator,
+        anchors: np.ndarray,
+        n: int,
+        valid: Callable[[np.ndarray], np.ndarray] | None = None,
+        explore_points: np.ndarray | None = None,
+    ) -> np.ndarray:
         """(n, 4) pushes through anchors (A, 2) pixels, each anchor equally likely; inside the image.
         explore_points: (P, 2) pixels the exploring share passes through, e.g. where the image shows
         something other than the table (FreeSpace.object_pixels); None or empty: anywhere in the image.
@@ -67,7 +75,9 @@ class PushSampler:
             return self._draw(rng, anchors, n, explore_points)
         return kept[np.arange(n) % len(kept)]
 
-    def _draw(self, rng: np.random.Generator, anchors: np.ndarray, n: int, explore_points: np.ndarray | None = None) -> np.ndarray:
+    def _draw(
+        self, rng: np.random.Generator, anchors: np.ndarray, n: int, explore_points: np.ndarray | None = None
+    ) -> np.ndarray:
         anchors = np.asarray(anchors, dtype=float).reshape(-1, 2)
         if len(anchors) == 0:
             anchors = rng.uniform(0, self.image_size - 1, size=(1, 2))
@@ -89,10 +99,13 @@ class PushSampler:
 
     def in_region(self, camera, region) -> Callable[[np.ndarray], np.ndarray]:
         """A `valid` check: both ends of a push, mapped through `camera` (data.camera.PinholeCamera) onto
-        the table plane (z = TABLE_TOP_Z), lie inside `region` (sim.workspace.Region); a ray that misses the plane fails."""
+        the table plane (z = TABLE_TOP_Z), lie inside `region` (sim.workspace.Region); a ray that misses the
+        plane fails."""
+
         def valid(pushes: np.ndarray) -> np.ndarray:
             points = camera.pixel_to_plane(np.asarray(pushes, dtype=float).reshape(-1, 2, 2), TABLE_TOP_Z)
             return region.inside(points[..., :2]).all(axis=-1)
+
         return valid
 
     def clip(self, pushes: np.ndarray) -> np.ndarray:

@@ -25,11 +25,11 @@ from kinet_manip.collection.episode import (
     push_record,
     world_metadata,
 )
-from kinet_manip.planning.config import PlanConfig
 from kinet_manip.data.schema import UNSCORED, seconds_to_ns
 from kinet_manip.errors import PushRejected
 from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
 from kinet_manip.model.kinet import KINet
+from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectView
 from kinet_manip.planning.planners import PlannerSettings, make_planner
@@ -49,7 +49,9 @@ class EpisodeOutcome:
     touched: list[int] = field(default_factory=list)  # steps whose push met an object on the way down (cut short)
     timing: dict[str, list[float]] = field(default_factory=dict)  # seconds per step: plan, ik, sim, render
     path: str | None = None
-    images: dict[str, np.ndarray] = field(default_factory=dict)  # "goal", "start", "final" frames of the camera (not read back)
+    images: dict[str, np.ndarray] = field(
+        default_factory=dict
+    )  # "goal", "start", "final" frames of the camera (not read back)
 
     @property
     def success(self) -> bool:
@@ -58,10 +60,15 @@ class EpisodeOutcome:
 
     def to_json(self) -> dict:
         return {
-            "planner": self.planner, "index": self.index, "seed": self.seed, "path": self.path,
+            "planner": self.planner,
+            "index": self.index,
+            "seed": self.seed,
+            "path": self.path,
             "mean_distance_mm": (self.distances.mean(axis=1) * 1e3).round(3).tolist(),
             "distances_mm": (self.distances * 1e3).round(3).tolist(),
-            "pushes": self.pushes, "touched": self.touched, "success": self.success,
+            "pushes": self.pushes,
+            "touched": self.touched,
+            "success": self.success,
             "timing": {k: [round(v, 5) for v in vs] for k, vs in self.timing.items()},
         }
 
@@ -83,8 +90,14 @@ def first_feasible(pusher, camera: str, candidates: np.ndarray):
     return None, None, min(len(candidates), MAX_TRIES), rejected
 
 
-def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
-                open_sink: Callable[[dict], EpisodeSink], withhold: bool = True) -> EpisodeOutcome:
+def run_episode(
+    config: PlanConfig,
+    model: KINet,
+    planner_name: str,
+    index: int,
+    open_sink: Callable[[dict], EpisodeSink],
+    withhold: bool = True,
+) -> EpisodeOutcome:
     """Run episode `index` with one planner; every message goes to the sink `open_sink(metadata)` returns.
 
     withhold: the planner's decisions and push checks run inside `PushWorld.withheld()`, where reading the
@@ -102,20 +115,48 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
         free_space = FreeSpace(world.table_image(camera), world.cameras[camera], pusher.footprint())
         world.place_objects()  # the start scene; the planner sees only the goal image
         world.settle(pusher.home_q, 0.3)
-        settings = PlannerSettings(candidates=config.candidates_for(planner_name), score=config.score, horizon=config.horizon,
-                                   iterations=config.iterations)
+        settings = PlannerSettings(
+            candidates=config.candidates_for(planner_name),
+            score=config.score,
+            horizon=config.horizon,
+            iterations=config.iterations,
+        )
         valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION)
-        planner = make_planner(planner_name, model, goal_image, settings, pusher=pusher, camera=camera, goal_poses=goal_poses,
-                               valid=valid, objects=ObjectView(world, camera, goal_poses), free_space=free_space)
+        planner = make_planner(
+            planner_name,
+            model,
+            goal_image,
+            settings,
+            pusher=pusher,
+            camera=camera,
+            goal_poses=goal_poses,
+            valid=valid,
+            objects=ObjectView(world, camera, goal_poses),
+            free_space=free_space,
+        )
         # What the planner decides from: images, its arm, the table. Ground truth is the oracle's (the
         # ceiling) and the baselines' (they take object positions as input, as the paper gives them).
         sensing = world.withheld if withhold and not planner.reads_ground_truth else contextlib.nullcontext
         rng = np.random.default_rng([seed, 3])
         metadata = {
-            "index": index, "seed": seed, "run_seed": config.seed, "arena": config.world.arena, "geometry": config.world.geometry,
-            "background": config.world.background, "cameras": [camera], "push_camera": camera, "image_size": config.world.image_size,
-            "planning": {"planner": planner_name, "checkpoint": str(config.checkpoint), "steps": config.steps,
-                         "candidates": settings.candidates, "score": settings.score, "horizon": settings.horizon, "iterations": settings.iterations},
+            "index": index,
+            "seed": seed,
+            "run_seed": config.seed,
+            "arena": config.world.arena,
+            "geometry": config.world.geometry,
+            "background": config.world.background,
+            "cameras": [camera],
+            "push_camera": camera,
+            "image_size": config.world.image_size,
+            "planning": {
+                "planner": planner_name,
+                "checkpoint": str(config.checkpoint),
+                "steps": config.steps,
+                "candidates": settings.candidates,
+                "score": settings.score,
+                "horizon": settings.horizon,
+                "iterations": settings.iterations,
+            },
         } | world_metadata(world)
         joint_names = list(world.arm_joints)
         cam_model = world.cameras[camera]
@@ -135,17 +176,28 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                     t_ik = time.perf_counter()
                     chosen, plan, tried, rejected = first_feasible(pusher, camera, decision.candidates)
                     ik_seconds = time.perf_counter() - t_ik
-                sink.plan_step(t_ns, {
-                    "step": step, "planner": planner_name, "camera": camera,
-                    "candidates": decision.candidates.round(3).tolist(),
-                    "scores": [float(s) if np.isfinite(s) else UNSCORED for s in decision.scores],
-                    "chosen": chosen, "tried": tried,
-                    "keypoints": decision.keypoints.round(3).tolist(), "goal_keypoints": decision.goal_keypoints.round(3).tolist(),
-                    "predicted_keypoints": decision.predicted.round(3).tolist(), "plan_seconds": decision.seconds,
-                    "distances_before": distances[-1].tolist(), "history": decision.history,
-                })
+                sink.plan_step(
+                    t_ns,
+                    {
+                        "step": step,
+                        "planner": planner_name,
+                        "camera": camera,
+                        "candidates": decision.candidates.round(3).tolist(),
+                        "scores": [float(s) if np.isfinite(s) else UNSCORED for s in decision.scores],
+                        "chosen": chosen,
+                        "tried": tried,
+                        "keypoints": decision.keypoints.round(3).tolist(),
+                        "goal_keypoints": decision.goal_keypoints.round(3).tolist(),
+                        "predicted_keypoints": decision.predicted.round(3).tolist(),
+                        "plan_seconds": decision.seconds,
+                        "distances_before": distances[-1].tolist(),
+                        "history": decision.history,
+                    },
+                )
                 for push, reason in rejected:
-                    sink.push(t_ns, push_record(attempts, camera, cam_model, push) | {"executed": False, "reason": reason})
+                    sink.push(
+                        t_ns, push_record(attempts, camera, cam_model, push) | {"executed": False, "reason": reason}
+                    )
                     attempts += 1
                 timing["plan"].append(decision.seconds)
                 timing["ik"].append(ik_seconds)
@@ -155,8 +207,9 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                     timing["render"].append(0.0)
                     distances.append(distances[-1])
                     continue
-                result, t_end = execute_logged(sink, pusher, plan, t0, joint_names,
-                                               (t_ns, push_record(attempts, camera, cam_model, plan.push)))
+                result, t_end = execute_logged(
+                    sink, pusher, plan, t0, joint_names, (t_ns, push_record(attempts, camera, cam_model, plan.push))
+                )
                 attempts += 1
                 if result.touched is not None:
                     touched.append(step)
@@ -167,8 +220,16 @@ def run_episode(config: PlanConfig, model: KINet, planner_name: str, index: int,
                 timing["sim"].append(result.wall_time)
                 pushes.append([round(float(v), 3) for v in decision.candidates[chosen]])
                 distances.append(goal_distances(world.object_poses(), goal_poses))
-    return EpisodeOutcome(planner_name, index, seed, np.array(distances), pushes, touched, timing,
-                          images={"goal": goal_image, "start": start_image, "final": image})
+    return EpisodeOutcome(
+        planner_name,
+        index,
+        seed,
+        np.array(distances),
+        pushes,
+        touched,
+        timing,
+        images={"goal": goal_image, "start": start_image, "final": image},
+    )
 
 
 def write_episode(config: PlanConfig, model: KINet, planner_name: str, index: int, out_dir: Path) -> EpisodeOutcome:

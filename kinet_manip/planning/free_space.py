@@ -34,8 +34,14 @@ class FreeSpace:
     table_image: (H, W, 3) uint8, the bare table through `camera`; footprint: (2,) half extents (x, y) in
     metres of the gripper's low parts, axis-aligned in the world as the arm holds it while pushing."""
 
-    def __init__(self, table_image: np.ndarray, camera: PinholeCamera, footprint: np.ndarray,
-                 threshold: int = THRESHOLD, margin: float = MARGIN_M) -> None:
+    def __init__(
+        self,
+        table_image: np.ndarray,
+        camera: PinholeCamera,
+        footprint: np.ndarray,
+        threshold: int = THRESHOLD,
+        margin: float = MARGIN_M,
+    ) -> None:
         table = np.asarray(table_image)
         if table.ndim != 3 or table.shape[2] != 3:
             raise ConfigError(f"the table image must be (H, W, 3), got shape {table.shape}")
@@ -46,7 +52,9 @@ class FreeSpace:
         self.camera = camera
         self.threshold = int(threshold)
         self.half = half
-        self._touched: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (xy on the table, window pixels, occupied there)
+        self._touched: list[
+            tuple[np.ndarray, np.ndarray, np.ndarray]
+        ] = []  # (xy on the table, window pixels, occupied there)
         gx, gy = np.meshgrid(np.linspace(-half[0], half[0], GRID[0]), np.linspace(-half[1], half[1], GRID[1]))
         self._offsets = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)  # (P, 3) m
 
@@ -67,7 +75,9 @@ class FreeSpace:
         occupied = self.occupied(image)
         if not occupied.any():
             return np.zeros(len(points_px), dtype=bool)
-        return _at(ndimage.distance_transform_edt(~occupied), np.asarray(points_px, dtype=float).reshape(-1, 2)) <= within
+        return (
+            _at(ndimage.distance_transform_edt(~occupied), np.asarray(points_px, dtype=float).reshape(-1, 2)) <= within
+        )
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied
@@ -95,15 +105,19 @@ class FreeSpace:
         u1, v1 = np.clip(window.max(axis=0), 0, [w - 1, h - 1])
         box = np.array([v0, v1 + 1, u0, u1 + 1])
         occupied = self.occupied(image)
-        self._touched.append((start[:2], box, occupied[box[0]:box[1], box[2]:box[3]].copy()))
+        self._touched.append((start[:2], box, occupied[box[0] : box[1], box[2] : box[3]].copy()))
 
     def touched(self, occupied: np.ndarray) -> np.ndarray:
         """(T, 2) m: the remembered touch spots whose surroundings in `occupied` (H, W) have not changed;
         the others are forgotten (something moved there)."""
-        self._touched = [(xy, b, seen) for xy, b, seen in self._touched if np.array_equal(occupied[b[0]:b[1], b[2]:b[3]], seen)]
+        self._touched = [
+            (xy, b, seen) for xy, b, seen in self._touched if np.array_equal(occupied[b[0] : b[1], b[2] : b[3]], seen)
+        ]
         return np.array([xy for xy, _, _ in self._touched]).reshape(-1, 2)
 
-    def check(self, image: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None) -> Callable[[np.ndarray], np.ndarray]:
+    def check(
+        self, image: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None
+    ) -> Callable[[np.ndarray], np.ndarray]:
         """A sampler `valid` check for pushes (M, 4) pixels in `image`: the start is free, away from the
         spots the arm touched (`remember_touch`), and `valid` holds."""
         occupied = self.occupied(image)

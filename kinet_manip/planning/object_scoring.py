@@ -48,12 +48,20 @@ class ObjectScorer:
         self.goal = self._state(goal_image, objects.goal_px, objects.goal_px)
 
     def _norm(self, px: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(pixels_to_normalised(np.asarray(px, dtype=float), self.size, self.size)).float().to(self.device)
+        return (
+            torch.from_numpy(pixels_to_normalised(np.asarray(px, dtype=float), self.size, self.size))
+            .float()
+            .to(self.device)
+        )
 
     @torch.no_grad()
     def _state(self, image: np.ndarray, px: np.ndarray, previous_px: np.ndarray) -> dict:
-        state = {"It": image_tensor(image, self.device), "uv_t": self._norm(px)[None], "uv_prev": self._norm(previous_px)[None],
-                 "px": np.asarray(px, dtype=float)}
+        state = {
+            "It": image_tensor(image, self.device),
+            "uv_t": self._norm(px)[None],
+            "uv_prev": self._norm(previous_px)[None],
+            "px": np.asarray(px, dtype=float),
+        }
         if isinstance(self.model, Forw):
             state["features"] = self.model.encode(state["It"])
         return state
@@ -74,9 +82,17 @@ class ObjectScorer:
 
     def _batch(self, state: dict, pushes_px: np.ndarray) -> dict:
         m = len(pushes_px)
-        u = torch.from_numpy(pixels_to_normalised(np.asarray(pushes_px, dtype=float), self.size, self.size)).float().to(self.device)
-        return {"It": state["It"].expand(m, -1, -1, -1), "uv_t": state["uv_t"].expand(m, -1, -1),
-                "uv_prev": state["uv_prev"].expand(m, -1, -1), "u": u}
+        u = (
+            torch.from_numpy(pixels_to_normalised(np.asarray(pushes_px, dtype=float), self.size, self.size))
+            .float()
+            .to(self.device)
+        )
+        return {
+            "It": state["It"].expand(m, -1, -1, -1),
+            "uv_t": state["uv_t"].expand(m, -1, -1),
+            "uv_prev": state["uv_prev"].expand(m, -1, -1),
+            "u": u,
+        }
 
     @torch.no_grad()
     def score(self, state: dict, pushes_px: np.ndarray) -> np.ndarray:
@@ -90,7 +106,9 @@ class ObjectScorer:
 
     def score_sequences(self, state: dict, sequences_px: np.ndarray) -> np.ndarray:
         if sequences_px.shape[1] != 1:
-            raise ConfigError(f"the {self.model.config.model!r} baseline plans one step at a time; use planner graphmpc (or random)")
+            raise ConfigError(
+                f"the {self.model.config.model!r} baseline plans one step at a time; use planner graphmpc (or random)"
+            )
         return self.score(state, sequences_px[:, 0])[:, None]
 
     @torch.no_grad()
@@ -107,6 +125,8 @@ def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | 
 
     if isinstance(model, BaselineModel):
         if objects is None:
-            raise ConfigError(f"the {model.config.model!r} baseline plans from the objects' true positions: pass an ObjectView")
+            raise ConfigError(
+                f"the {model.config.model!r} baseline plans from the objects' true positions: pass an ObjectView"
+            )
         return ObjectScorer(model, goal_image, objects)
     return GraphScorer(model, goal_image, score, free_space)

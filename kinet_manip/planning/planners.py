@@ -17,14 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kinet_manip.planning.config import PLANNER_NAMES
 from kinet_manip.errors import ConfigError, PushRejected
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.candidates import PushSampler
+from kinet_manip.planning.config import PLANNER_NAMES
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView, scorer_for
-
 
 DISTINCT_PX = 2.0  # CEM's first pushes start at least this far apart (px at 64 px; the closed gripper is about 2):
 # the closed loop falls to the next candidate when the arm refuses one, and a copy would be refused alike
@@ -97,9 +96,15 @@ class Planner:
 
     name = "base"
 
-    def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings,
-                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None,
-                 free_space: FreeSpace | None = None) -> None:
+    def __init__(
+        self,
+        model: KINet,
+        goal_image: np.ndarray,
+        settings: PlannerSettings,
+        valid: Callable[[np.ndarray], np.ndarray] | None = None,
+        objects: ObjectView | None = None,
+        free_space: FreeSpace | None = None,
+    ) -> None:
         self.settings = settings
         self.valid = valid
         self.free_space = free_space
@@ -116,8 +121,16 @@ class Planner:
         candidates = self.settings.sampler.sample(rng, self.anchors(graph), self.settings.candidates, valid, explore)
         ranking = self._rank(graph, candidates, rng, valid)
         predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
-        return Decision(ranking.candidates, ranking.scores, keypoints, self.goal_keypoints, predicted, time.perf_counter() - t0,
-                        ranking.history, ranking.sequences)
+        return Decision(
+            ranking.candidates,
+            ranking.scores,
+            keypoints,
+            self.goal_keypoints,
+            predicted,
+            time.perf_counter() - t0,
+            ranking.history,
+            ranking.sequences,
+        )
 
     def anchors(self, graph) -> np.ndarray:
         """(A, 2) pixels the candidates run through: the keypoints that lie on something the image shows
@@ -126,8 +139,9 @@ class Planner:
         present = keypoints[self.scorer.present(graph)]
         return present if len(present) else keypoints
 
-    def _rank(self, graph, candidates: np.ndarray, rng: np.random.Generator,
-              valid: Callable[[np.ndarray], np.ndarray] | None) -> Ranking:
+    def _rank(
+        self, graph, candidates: np.ndarray, rng: np.random.Generator, valid: Callable[[np.ndarray], np.ndarray] | None
+    ) -> Ranking:
         """Candidates best first; `valid` is this decision's check of a push (region and free start)."""
         raise NotImplementedError
 
@@ -172,7 +186,9 @@ class CEMPlanner(Planner):
         elites = max(1, int(round(s.elite_fraction * n)))
         anchors = self.anchors(graph)
         population = np.concatenate(
-            [candidates[:, None]] + [s.sampler.sample(rng, anchors, n, self.valid)[:, None] for _ in range(horizon - 1)], axis=1
+            [candidates[:, None]]
+            + [s.sampler.sample(rng, anchors, n, self.valid)[:, None] for _ in range(horizon - 1)],
+            axis=1,
         )
         values = self.value(self.scorer.score_sequences(graph, population))
         first_population, first_values = population, values
@@ -218,9 +234,18 @@ class OraclePlanner(Planner):
 
     name = "oracle"
 
-    def __init__(self, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, pusher, camera: str,
-                 goal_poses: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None,
-                 objects: ObjectView | None = None, free_space: FreeSpace | None = None) -> None:
+    def __init__(
+        self,
+        model: KINet,
+        goal_image: np.ndarray,
+        settings: PlannerSettings,
+        pusher,
+        camera: str,
+        goal_poses: np.ndarray,
+        valid: Callable[[np.ndarray], np.ndarray] | None = None,
+        objects: ObjectView | None = None,
+        free_space: FreeSpace | None = None,
+    ) -> None:
         from kinet_manip.sim.finger_world import FingerWorld
         from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND
 
@@ -229,8 +254,12 @@ class OraclePlanner(Planner):
         self.pusher, self.camera = pusher, camera
         self.goal_poses = np.asarray(goal_poses)
         world = pusher.world
-        self.finger = FingerWorld(world, pusher.push_height, pusher.spec.push_speed,
-                                  OBJECT_HEIGHT_BOUND[world.config.arena] - pusher.push_height)
+        self.finger = FingerWorld(
+            world,
+            pusher.push_height,
+            pusher.spec.push_speed,
+            OBJECT_HEIGHT_BOUND[world.config.arena] - pusher.push_height,
+        )
 
     def _rank(self, graph, candidates, rng, valid):
         poses = self.pusher.world.object_poses()
@@ -248,10 +277,19 @@ class OraclePlanner(Planner):
         self.finger.close()
 
 
-def make_planner(name: str, model: KINet, goal_image: np.ndarray, settings: PlannerSettings, *, pusher=None,
-                 camera: str | None = None, goal_poses: np.ndarray | None = None,
-                 valid: Callable[[np.ndarray], np.ndarray] | None = None, objects: ObjectView | None = None,
-                 free_space: FreeSpace | None = None) -> Planner:
+def make_planner(
+    name: str,
+    model: KINet,
+    goal_image: np.ndarray,
+    settings: PlannerSettings,
+    *,
+    pusher=None,
+    camera: str | None = None,
+    goal_poses: np.ndarray | None = None,
+    valid: Callable[[np.ndarray], np.ndarray] | None = None,
+    objects: ObjectView | None = None,
+    free_space: FreeSpace | None = None,
+) -> Planner:
     """A planner by name; the oracle also needs the pusher (its world), the camera and the goal poses.
     valid and free_space filter the candidates of every planner alike (PushSampler.sample). objects: the
     true object positions, which a baseline model plans from (planning.object_scoring)."""

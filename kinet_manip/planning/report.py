@@ -1,7 +1,7 @@
 """Closed-loop results: per-planner distance-to-goal curves, a JSON summary and the Figure 3 style plot.
 
-    summary = summarise({"graphmpc": outcomes, "random": others})
-    plot_distance(summary, out / "distance.png")
+summary = summarise({"graphmpc": outcomes, "random": others})
+plot_distance(summary, out / "distance.png")
 """
 
 from __future__ import annotations
@@ -84,11 +84,23 @@ def outcome_from_episode(ep) -> EpisodeOutcome:
     log = ep.planning
     before = [np.asarray(s["distances_before"], dtype=float) for s in log.steps]
     final = goal_distances(ep.boundary_poses[-1], log.goal_poses)
-    pushes = [None if s["chosen"] is None else [round(float(v), 3) for v in s["candidates"][s["chosen"]]] for s in log.steps]
+    pushes = [
+        None if s["chosen"] is None else [round(float(v), 3) for v in s["candidates"][s["chosen"]]] for s in log.steps
+    ]
     timing = {"plan": [float(s["plan_seconds"]) for s in log.steps]}
-    executed_steps = [k for k, s in enumerate(log.steps) if s["chosen"] is not None]  # the executed pushes' steps, in order
+    executed_steps = [
+        k for k, s in enumerate(log.steps) if s["chosen"] is not None
+    ]  # the executed pushes' steps, in order
     reasons = [r for r, done in zip(ep.pushes.reasons, ep.pushes.executed) if done]
     touched = [k for k, r in zip(executed_steps, reasons) if r == TOUCHED]
     meta = ep.metadata
-    return EpisodeOutcome(meta["planning"]["planner"], int(meta["index"]), int(meta["seed"]), np.array([*before, final]),
-                          pushes, touched, timing, str(ep.path))
+    return EpisodeOutcome(
+        meta["planning"]["planner"],
+        int(meta["index"]),
+        int(meta["seed"]),
+        np.array([*before, final]),
+        pushes,
+        touched,
+        timing,
+        str(ep.path),
+    )

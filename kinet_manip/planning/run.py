@@ -18,15 +18,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.settings import differences
-from kinet_manip.planning.config import PlanConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.dataset_index import DatasetIndex, write_index
-from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy, write_json_atomic
 from kinet_manip.errors import DatasetError, EpisodeError
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import EpisodeOutcome, write_episode
+from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.report import change_text, outcome_from_episode, plot_distance, summarise
+from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy, write_json_atomic
+from kinet_manip.settings import differences
 from kinet_manip.viz.sheets import save_sheet, sheet
 
 CONFIG = "config.json"
@@ -47,7 +47,9 @@ def prepare_output(config: PlanConfig, resume: bool) -> None:
     try:
         previous = PlanConfig.from_json(json.loads((out / CONFIG).read_text())).to_json()
     except (OSError, ValueError, TypeError):
-        raise DatasetError(f"--resume: {out} holds no readable {CONFIG}, so it is not a run this command wrote") from None
+        raise DatasetError(
+            f"--resume: {out} holds no readable {CONFIG}, so it is not a run this command wrote"
+        ) from None
     differ = differences(previous, config.to_json(), ignore=("episodes", "planners", "out"))
     if differ:
         detail = ", ".join(f"{k}: {a!r} there, {b!r} now" for k, (a, b) in differ.items())
@@ -57,7 +59,9 @@ def prepare_output(config: PlanConfig, resume: bool) -> None:
 def _dataset_config(config: PlanConfig) -> CollectConfig:
     """The dataset.json view of a planner's folder, so `replay --check` verifies it like a collected one."""
     w = config.world
-    return CollectConfig(world=w, objects=(w.objects, w.objects), episodes=config.episodes, pushes=config.steps, seed=config.seed)
+    return CollectConfig(
+        world=w, objects=(w.objects, w.objects), episodes=config.episodes, pushes=config.steps, seed=config.seed
+    )
 
 
 def _finished(folder: Path, index: int) -> EpisodeOutcome | None:
@@ -96,8 +100,10 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
                     outcome = write_episode(config, model, planner, i, folder)
                     mean = outcome.distances.mean(axis=1) * 1e3
                     labels = ["goal", f"start {mean[0]:.0f} mm", f"after {len(outcome.pushes)} steps {mean[-1]:.0f} mm"]
-                    save_sheet(sheet([outcome.images[k] for k in ("goal", "start", "final")], labels),
-                               folder / f"{Path(outcome.path).stem}.png")
+                    save_sheet(
+                        sheet([outcome.images[k] for k in ("goal", "start", "final")], labels),
+                        folder / f"{Path(outcome.path).stem}.png",
+                    )
                     done = "done"
                 else:
                     done = "found finished"
@@ -105,10 +111,16 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
                 write_index(folder, index)
                 outcomes[planner].append(outcome)
                 mean = outcome.distances.mean(axis=1) * 1e3
-                report(f"{planner} episode {i + 1}/{config.episodes} {done}: {mean[0]:.0f} -> {mean[-1]:.0f} mm "
-                       f"({change_text(mean[0], mean[-1])}), {len(outcome.pushes)} steps")
+                report(
+                    f"{planner} episode {i + 1}/{config.episodes} {done}: {mean[0]:.0f} -> {mean[-1]:.0f} mm "
+                    f"({change_text(mean[0], mean[-1])}), {len(outcome.pushes)} steps"
+                )
         summary = summarise(outcomes)
         summary["config"] = config.to_json()
         write_json_atomic(out / SUMMARY, summary)
-        plot_distance(summary, out / PLOT, f"{config.world.objects} {config.world.arena}, {config.world.geometry} geometry, {config.camera} view")
+        plot_distance(
+            summary,
+            out / PLOT,
+            f"{config.world.objects} {config.world.arena}, {config.world.geometry} geometry, {config.camera} view",
+        )
         return summary

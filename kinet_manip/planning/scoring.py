@@ -17,13 +17,12 @@ from scipy.optimize import linear_sum_assignment
 from torch.nn import functional as F
 
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
-from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.errors import ConfigError
-from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
-
+from kinet_manip.planning.config import PLAN_SCORES
+from kinet_manip.planning.free_space import FreeSpace
 
 # The matching's cost per unit of normalised distance, beside a cosine distance in [0, 2]: appearance
 # decides, position breaks ties (research/goal_matching.py).
@@ -73,8 +72,9 @@ class GraphScorer:
     free_space: the bare table (planning/free_space.py); with it, `encode` also records which keypoints
     of the image lie on something it shows, and the keypoint score pairs only those (`pairs`)."""
 
-    def __init__(self, model: KINet, goal_image: np.ndarray, score: str = "keypoints",
-                 free_space: FreeSpace | None = None) -> None:
+    def __init__(
+        self, model: KINet, goal_image: np.ndarray, score: str = "keypoints", free_space: FreeSpace | None = None
+    ) -> None:
         if score not in PLAN_SCORES:
             raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {score!r}")
         self.score_kind = score

@@ -2,7 +2,8 @@
 the same scenes with the shipped model that fits each, into one table and one figure.
 
     python -m kinet_manip.plan --suite generalisation --out logs/plan/suite
-    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite --planner graphmpc,oracle   # continues the folder
+    python -m kinet_manip.plan --suite generalisation --out logs/plan/suite --planner graphmpc,oracle
+        # continues the folder
     python -m kinet_manip.plan --suite generalisation --out logs/plan/suite --table   # the table of what it holds
 
     out/<condition>/seed<s>/       one `plan` run folder per condition and plan seed (resumable)
@@ -71,8 +72,12 @@ CONDITIONS = (
     Condition("blocks-5", "5 blocks, 80 steps", {"objects": 5}, steps=80, closer=0.70, solved=4),
     Condition("shapes-3", "held-out shapes, 3 objects", {"objects": 3, "geometry": "ood"}, closer=0.70),
     Condition("random-3", "random tables, 3 blocks", {"objects": 3, "background": "random"}, closer=0.70),
-    Condition("random-3-plain-model", "random tables, 3 blocks, plain-table model", {"objects": 3, "background": "random"},
-              model=("blocks", "fixed", "top")),
+    Condition(
+        "random-3-plain-model",
+        "random tables, 3 blocks, plain-table model",
+        {"objects": 3, "background": "random"},
+        model=("blocks", "fixed", "top"),
+    ),
     Condition("ycb-1", "1 YCB object", {"arena": "ycb", "objects": 1}),
     Condition("ycb-2", "2 YCB objects", {"arena": "ycb", "objects": 2}),
     Condition("ycb-3", "3 YCB objects", {"arena": "ycb", "objects": 3}, closer=0.60),
@@ -92,8 +97,11 @@ def condition_row(name: str, label: str, runs: list[dict], model: str, fits: boo
         curves = np.stack([e["mean_distance_mm"] for e in episodes])  # (E, T + 1)
         start, final = float(curves[:, 0].mean()), float(curves[:, -1].mean())
         row["planners"][planner] = {
-            "episodes": len(episodes), "start_mm": round(start, 2), "final_mm": round(final, 2),
-            "closer": round(reduction(start, final), 4), "solved": int(sum(e["success"] for e in episodes)),
+            "episodes": len(episodes),
+            "start_mm": round(start, 2),
+            "final_mm": round(final, 2),
+            "closer": round(reduction(start, final), 4),
+            "solved": int(sum(e["success"] for e in episodes)),
             "mean_distance_mm": curves.mean(axis=0).round(3).tolist(),
             "touched_steps": int(sum(len(e.get("touched", [])) for e in episodes)),
         }
@@ -106,19 +114,29 @@ def condition_row(name: str, label: str, runs: list[dict], model: str, fits: boo
 def markdown(rows: list[dict], skipped: dict[str, str]) -> str:
     """The table: one line per condition, GraphMPC beside its target and (when run) the oracle."""
     by_name = {c.name: c for c in CONDITIONS}
-    lines = ["| condition | model | GraphMPC closer | target | within 2 cm | oracle closer | GraphMPC / oracle | touched steps |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        (
+            "| condition | model | GraphMPC closer | target | within 2 cm | oracle closer | "
+            "GraphMPC / oracle | touched steps |"
+        ),
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for row in rows:
         c = by_name[row["condition"]]
         g = row["planners"].get("graphmpc")
         o = row["planners"].get("oracle")
-        target = (f">= {100 * c.closer:.0f}%" if c.closer is not None else "reported") + (f", >= {c.solved} solved" if c.solved else "")
+        target = (f">= {100 * c.closer:.0f}%" if c.closer is not None else "reported") + (
+            f", >= {c.solved} solved" if c.solved else ""
+        )
         closer = change_text(g["start_mm"], g["final_mm"]) if g else "not run"
         solved = f"{g['solved']} / {g['episodes']}" if g else ""
         oracle = change_text(o["start_mm"], o["final_mm"]) if o else "not run"
         cut = f"{row['oracle_cut']:.2f} (target >= {ORACLE_CUT})" if row.get("oracle_cut") is not None else ""
         model = row["model"] + ("" if row["fits"] else " (zero-shot)")
-        lines.append(f"| {row['label']} | {model} | {closer} | {target} | {solved} | {oracle} | {cut} | {g['touched_steps'] if g else ''} |")
+        lines.append(
+            f"| {row['label']} | {model} | {closer} | {target} | {solved} | {oracle} | {cut} | "
+            f"{g['touched_steps'] if g else ''} |"
+        )
     for name, why in skipped.items():
         lines.append(f"| {by_name[name].label} | none | not run: {why} | | | | | |")
     return "\n".join(lines) + "\n"
@@ -166,9 +184,18 @@ def finished_row(out: Path, c: Condition, seeds: tuple[int, ...]) -> dict | None
     return condition_row(c.name, c.label, runs, used, fits and path.name == used)
 
 
-def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_root: Path | None, seeds: tuple[int, ...] = SEEDS,
-              episodes: int = EPISODES, candidates: int | None = None, steps: int | None = None, report=print,
-              plan: bool = True) -> dict:
+def run_suite(
+    out: Path,
+    planners: tuple[str, ...],
+    names: tuple[str, ...],
+    ycb_root: Path | None,
+    seeds: tuple[int, ...] = SEEDS,
+    episodes: int = EPISODES,
+    candidates: int | None = None,
+    steps: int | None = None,
+    report=print,
+    plan: bool = True,
+) -> dict:
     """Plan every named condition (resuming finished episodes) and write the table, the figure and the JSON.
     steps: every condition's steps instead of its own (a quick look; the table's targets assume their own).
     plan False: plan nothing; the table holds each condition whose every seed has a finished run in `out`
@@ -199,8 +226,16 @@ def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_
             models[path] = load_any(path)[0]
         runs = []
         for seed in seeds:
-            config = PlanConfig(checkpoint=path, out=out / c.name / f"seed{seed}", world=c.world_config(ycb_root), steps=steps or c.steps,
-                                episodes=episodes, planners=planners, candidates=candidates, seed=seed)
+            config = PlanConfig(
+                checkpoint=path,
+                out=out / c.name / f"seed{seed}",
+                world=c.world_config(ycb_root),
+                steps=steps or c.steps,
+                episodes=episodes,
+                planners=planners,
+                candidates=candidates,
+                seed=seed,
+            )
             prepare_output(config, resume=True)
             report(f"{c.name}, plan seed {seed}: {episodes} episodes x {c.steps} steps with {path.name}")
             runs.append(run_plan(config, models[path], report))
@@ -208,7 +243,9 @@ def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_
         rows.append(row)
         g = row["planners"]["graphmpc"] if "graphmpc" in row["planners"] else None
         if g:
-            report(f"{c.label}: {change_text(g['start_mm'], g['final_mm'])}, {g['solved']} / {g['episodes']} within 2 cm")
+            report(
+                f"{c.label}: {change_text(g['start_mm'], g['final_mm'])}, {g['solved']} / {g['episodes']} within 2 cm"
+            )
     result = {"seeds": list(seeds), "episodes_per_seed": episodes, "conditions": rows, "not_run": skipped}
     write_json_atomic(out / "generalisation.json", result)
     atomic_write(out / "generalisation.md", markdown(rows, skipped).encode())
@@ -220,21 +257,42 @@ def run_suite(out: Path, planners: tuple[str, ...], names: tuple[str, ...], ycb_
 def main(argv: list[str]) -> int:
     from kinet_manip.cli import Parser, fail, ycb_root_option
 
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-               formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(
+        prog=PROG,
+        description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--suite", choices=SUITES, required=True)
     p.add_argument("--out", type=Path, required=True, help="the suite's folder; a used one is continued")
-    p.add_argument("--planner", default="graphmpc", help=f"comma-separated, from {', '.join(PLANNER_NAMES)} (default graphmpc)")
-    p.add_argument("--conditions", default=",".join(c.name for c in CONDITIONS),
-                   help="comma-separated, from " + ", ".join(c.name for c in CONDITIONS) + " (default all)")
+    p.add_argument(
+        "--planner", default="graphmpc", help=f"comma-separated, from {', '.join(PLANNER_NAMES)} (default graphmpc)"
+    )
+    p.add_argument(
+        "--conditions",
+        default=",".join(c.name for c in CONDITIONS),
+        help="comma-separated, from " + ", ".join(c.name for c in CONDITIONS) + " (default all)",
+    )
     p.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="plan seeds, comma-separated (default 0,1)")
     p.add_argument("--episodes", type=int, default=EPISODES, help=f"episodes per plan seed (default {EPISODES})")
-    p.add_argument("--candidates", type=int, default=None, help="pushes per decision (default 256; the oracle's default: its own)")
-    p.add_argument("--steps", type=int, default=None, help="steps of every condition, for a quick look (default: each its own, 40 or 80)")
-    p.add_argument("--ycb-root", type=Path, default=None, help="YCB objects for the ycb conditions (default $KINET_YCB_ROOT)")
+    p.add_argument(
+        "--candidates", type=int, default=None, help="pushes per decision (default 256; the oracle's default: its own)"
+    )
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="steps of every condition, for a quick look (default: each its own, 40 or 80)",
+    )
+    p.add_argument(
+        "--ycb-root", type=Path, default=None, help="YCB objects for the ycb conditions (default $KINET_YCB_ROOT)"
+    )
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    p.add_argument("--table", action="store_true",
-                   help="plan nothing: write the table and figure of the runs --out already holds, each planner where it ran")
+    p.add_argument(
+        "--table",
+        action="store_true",
+        help="plan nothing: write the table and figure of the runs --out already holds, each planner where it ran",
+    )
     args = p.parse_args(argv)
     import torch
 
@@ -256,10 +314,22 @@ def main(argv: list[str]) -> int:
             ycb_root = ycb_root_option("ycb", Path(root))
         if args.table and not args.out.is_dir():
             raise ConfigError(f"--table: {args.out} is not a suite folder")
-        result = run_suite(args.out, planners, names, ycb_root, seeds, args.episodes, args.candidates, args.steps,
-                           lambda line: print(line, flush=True), plan=not args.table)
+        result = run_suite(
+            args.out,
+            planners,
+            names,
+            ycb_root,
+            seeds,
+            args.episodes,
+            args.candidates,
+            args.steps,
+            lambda line: print(line, flush=True),
+            plan=not args.table,
+        )
     except KeyboardInterrupt:
-        print(f"\ninterrupted; finished episodes are kept in {args.out}. Continue with the same command.", file=sys.stderr)
+        print(
+            f"\ninterrupted; finished episodes are kept in {args.out}. Continue with the same command.", file=sys.stderr
+        )
         return 130
     except KinetError as exc:
         return fail(PROG, exc)

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 import robosuite
 from robosuite.models.arenas import TableArena
 
-from kinet_manip.sim.config import BACKGROUNDS
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from kinet_manip.errors import ArenaError
+from kinet_manip.sim.config import BACKGROUNDS
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_FULL_SIZE, TABLE_TOP_Z
 
 TEXTURE_DIR = Path(robosuite.__file__).parent / "models" / "assets" / "textures"

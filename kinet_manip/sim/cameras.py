@@ -1,4 +1,5 @@
-"""A simulated camera as the package's one pinhole model (data.camera.PinholeCamera), read with robosuite's camera utilities.
+"""A simulated camera as the package's one pinhole model (data.camera.PinholeCamera), read with robosuite's camera
+utilities.
 
 Intrinsics and extrinsics come from robosuite.utils.camera_utils (OpenCV optical frame, images top
 row first); the model itself (projection, pixel <-> table plane, calibration) lives in data.camera, so
@@ -12,9 +13,9 @@ from types import SimpleNamespace
 
 import mujoco
 import numpy as np
-import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from robosuite.utils import camera_utils
 
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from kinet_manip.data.camera import PinholeCamera
 
 __all__ = ["camera_from_sim"]
@@ -23,7 +24,9 @@ __all__ = ["camera_from_sim"]
 def camera_from_sim(model: mujoco.MjModel, data: mujoco.MjData, name: str, width: int, height: int) -> PinholeCamera:
     """The fixed camera `name` of a MuJoCo scene (data after mj_forward), rendering `width` x `height` pixels."""
     # camera_utils reads a robosuite MjSim: model.camera_name2id, model.cam_fovy, data.cam_xpos, data.cam_xmat.
-    sim = SimpleNamespace(model=SimpleNamespace(camera_name2id=lambda n: model.camera(n).id, cam_fovy=model.cam_fovy), data=data)
+    sim = SimpleNamespace(
+        model=SimpleNamespace(camera_name2id=lambda n: model.camera(n).id, cam_fovy=model.cam_fovy), data=data
+    )
     # camera_utils puts the principal point at (W/2, H/2): pixel i then spans [i, i + 1] and its
     # centre is i + 0.5 (measured: object masks centred 0.5 px before their projections). Shift by
     # half a pixel so that (u, v) = (column, row) of a pixel's centre, as OpenCV and images index.

@@ -49,13 +49,21 @@ class WorldConfig:
         integer("objects", self.objects, 1, MAX_OBJECTS, ArenaError)
         one_of("geometry", self.geometry, GEOMETRIES, ArenaError)
         if self.arena != "blocks" and self.geometry != "train":
-            raise ArenaError(f"geometry {self.geometry!r} shapes blocks only; arena {self.arena!r} takes its shapes from its objects")
+            raise ArenaError(
+                f"geometry {self.geometry!r} shapes blocks only; arena {self.arena!r} takes its shapes from its objects"
+            )
         one_of("background", self.background, BACKGROUNDS, ArenaError)
         set_field(self, "cameras", distinct("cameras", self.cameras, CAMERAS, CameraError))
-        if isinstance(self.image_size, bool) or not isinstance(self.image_size, int) or not 16 <= self.image_size <= 512 \
-                or self.image_size % 4:
-            raise ConfigError(f"image_size must be a multiple of 4 from 16 to 512 (KINet's maps are a quarter of the "
-                              f"side), got {self.image_size!r}")
+        if (
+            isinstance(self.image_size, bool)
+            or not isinstance(self.image_size, int)
+            or not 16 <= self.image_size <= 512
+            or self.image_size % 4
+        ):
+            raise ConfigError(
+                f"image_size must be a multiple of 4 from 16 to 512 (KINet's maps are a quarter of the "
+                f"side), got {self.image_size!r}"
+            )
         load_robot(self.robot)  # a robot file with a missing or mistyped field is refused here, before anything runs
         one_of("control_freq", self.control_freq, CONTROL_RATES)
         if self.ycb_root is not None:

@@ -6,7 +6,9 @@ copies of the arm's colliding gripper geoms on one kinematic body whose origin i
 along the push primitive's descend, push and ascend segments with its minimum-jerk time law
 (control/pusher.py), then held up while the objects come to rest.
 
-    fingers = FingerWorld(world, spec.push_height, spec.push_speed, reach=OBJECT_HEIGHT_BOUND["blocks"] - spec.push_height)
+    fingers = FingerWorld(
+        world, spec.push_height, spec.push_speed, reach=OBJECT_HEIGHT_BOUND["blocks"] - spec.push_height
+    )
     after = fingers.simulate(world.object_poses(), start, end)   # (N, 7); `world` itself is not touched
 
 The objects are built from the PushWorld's own specs (same shapes, masses, friction) and the physics
@@ -36,18 +38,20 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from robosuite.models.tasks import ManipulationTask
 
-from kinet_manip.control.ik import DOWN  # the grip site's orientation while pushing: z down at the table, x along world +x
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
+from kinet_manip.control.ik import (
+    DOWN,
+)  # the grip site's orientation while pushing: z down at the table, x along world +x
 from kinet_manip.control.trajectory import min_jerk
 from kinet_manip.errors import ConfigError
 from kinet_manip.sim.arena import build_arena
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.render import VISUAL_GROUP
 from kinet_manip.sim.scene import parked_poses
-from kinet_manip.sim.world import GRIPPER_CLOSING_TIME, PushWorld
 from kinet_manip.sim.workspace import TABLE_TOP_Z
+from kinet_manip.sim.world import GRIPPER_CLOSING_TIME, PushWorld
 
 FINGER_BODY = "kinet_finger"
 LIFT = 0.05  # m: the finger comes down from this far above push height and goes back up as far
@@ -59,10 +63,23 @@ TOUCH_FORCE = 0.5  # N: pressing on an object this hard on the way down stops th
 CLOSING_TIME = 2.5 * GRIPPER_CLOSING_TIME  # s: the fingers close from robosuite's open start and stop moving
 GAP = 0.002  # m: the finger's box and an object's boxes this far apart do not touch (a step moves the finger < 1 mm)
 TOUCH_DEPTH = 0.0005  # m: boxes overlapping less than this only touch (contacts at rest sink about 0.1 mm)
-WAKE_GAP = 0.01  # m: a frozen object comes back once another's bounding circle is this close (< 3 mm a chunk at push speed)
+WAKE_GAP = (
+    0.01  # m: a frozen object comes back once another's bounding circle is this close (< 3 mm a chunk at push speed)
+)
 FASTEST = 1.0  # m/s: no point of an object moves faster (pushes peak at 0.32 m/s); paces the waking checks
 REST_SPEED = 1e-3  # m/s and rad/s: every object slower than this is at rest
-COPIED_GEOM_FIELDS = ("friction", "condim", "solref", "solimp", "margin", "gap", "priority", "contype", "conaffinity", "group")
+COPIED_GEOM_FIELDS = (
+    "friction",
+    "condim",
+    "solref",
+    "solimp",
+    "margin",
+    "gap",
+    "priority",
+    "contype",
+    "conaffinity",
+    "group",
+)
 _CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
 
 
@@ -77,21 +94,34 @@ class FingerWorld:
     """
 
     def __init__(self, world: PushWorld, push_height: float, push_speed: float, reach: float) -> None:
-        for name, value, low in (("push_height", push_height, 0.0), ("push_speed", push_speed, 1e-3), ("reach", reach, 0.0)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= low or not np.isfinite(value):
+        for name, value, low in (
+            ("push_height", push_height, 0.0),
+            ("push_speed", push_speed, 1e-3),
+            ("reach", reach, 0.0),
+        ):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not value >= low
+                or not np.isfinite(value)
+            ):
                 raise ConfigError(f"FingerWorld {name} must be a finite number of at least {low}, got {value!r}")
         self.push_z = TABLE_TOP_Z + float(push_height)
         self.push_speed = float(push_speed)
         self.vertical_speed = float(world.robot_spec.vertical_speed)
         self.vertical_time = max(0.3, LIFT / self.vertical_speed)
         self.touched, self.steps = False, 0
-        self.shortcuts = True  # False: every step of the path simulated (the reference the shortcuts are checked against)
+        self.shortcuts = (
+            True  # False: every step of the path simulated (the reference the shortcuts are checked against)
+        )
         self._workdir = Path(tempfile.mkdtemp(prefix="kinet_fingers_"))
         try:
             self.finger_geoms = low_gripper_geoms(world, float(reach))
             if not self.finger_geoms:
-                raise ConfigError(f"no colliding gripper geom of {world.robot_spec.name} comes lower than "
-                                  f"reach {reach!r} m above its grip site")
+                raise ConfigError(
+                    f"no colliding gripper geom of {world.robot_spec.name} comes lower than "
+                    f"reach {reach!r} m above its grip site"
+                )
             self.model = self._build(world)
             self.data = mujoco.MjData(self.model)
         except BaseException:
@@ -103,7 +133,9 @@ class FingerWorld:
         self.object_qpos_adr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.object_bodies])
         self.object_dof_adr = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.object_bodies])
         finger = m.body(FINGER_BODY).id
-        self._finger_qpos = int(m.jnt_qposadr[m.body_jntadr[finger]])  # three slide joints: world x, y, z of the grip site
+        self._finger_qpos = int(
+            m.jnt_qposadr[m.body_jntadr[finger]]
+        )  # three slide joints: world x, y, z of the grip site
         self._finger_dof = int(m.jnt_dofadr[m.body_jntadr[finger]])
         self._object_dofs = (self.object_dof_adr[:, None] + np.arange(6)).ravel()
         self._finger_geom = m.geom_bodyid == finger
@@ -112,16 +144,22 @@ class FingerWorld:
         self._object_geom = object_root & colliding & ~self._finger_geom
         self._object_geoms = np.flatnonzero(self._object_geom)
         roots = m.body_rootid[m.geom_bodyid[self._object_geoms]]
-        self._geom_object = (roots[:, None] == m.body_rootid[self.object_bodies][None]).astype(np.int32)  # (G, N) one-hot
+        self._geom_object = (roots[:, None] == m.body_rootid[self.object_bodies][None]).astype(
+            np.int32
+        )  # (G, N) one-hot
         self._contype = m.geom_contype[self._object_geoms].copy()
         self._conaffinity = m.geom_conaffinity[self._object_geoms].copy()
-        self._finger_boxes = _finger_boxes(m, np.flatnonzero(self._finger_geom))  # (F, 2, 3) each geom's lo, hi about the site
+        self._finger_boxes = _finger_boxes(
+            m, np.flatnonzero(self._finger_geom)
+        )  # (F, 2, 3) each geom's lo, hi about the site
         self._finger_box = self._finger_boxes[:, 0].min(axis=0), self._finger_boxes[:, 1].max(axis=0)
         # (6N, N): |qvel| @ it bounds each object's fastest point (speed plus spin times radius)
         self._rest_weights = np.zeros((len(self._object_dofs), len(self.object_bodies)))
         self._object_radius = _object_radius(m, self.object_bodies, self._object_geom)
         self._frozen = np.zeros(len(self.object_bodies), dtype=bool)
-        self._reach_apart = self._object_radius[:, None] + self._object_radius[None] + WAKE_GAP  # (N, N) centres closer may touch
+        self._reach_apart = (
+            self._object_radius[:, None] + self._object_radius[None] + WAKE_GAP
+        )  # (N, N) centres closer may touch
         for i, radius in enumerate(self._object_radius):
             self._rest_weights[6 * i : 6 * i + 3, i] = 1.0
             self._rest_weights[6 * i + 3 : 6 * i + 6, i] = radius
@@ -132,7 +170,9 @@ class FingerWorld:
     # --- construction -------------------------------------------------------------------------------
     def _build(self, world: PushWorld) -> mujoco.MjModel:
         """The arena and the objects from the PushWorld's specs, the finger on its slide joints, its options."""
-        objects = [build_object(spec, self._workdir) for spec in world._objects]  # not .objects: it raises inside withheld()
+        objects = [
+            build_object(spec, self._workdir) for spec in world._objects
+        ]  # not .objects: it raises inside withheld()
         task = ManipulationTask(mujoco_arena=build_arena(world.table_texture), mujoco_robots=[], mujoco_objects=objects)
         root = task.root
         _drop_drawing(root)
@@ -140,11 +180,26 @@ class FingerWorld:
         body = ET.SubElement(worldbody, "body", name=FINGER_BODY, pos="0 0 0", gravcomp="1")
         ET.SubElement(body, "inertial", pos="0 0 0", mass=_fmt(FINGER_MASS), diaginertia="1 1 1")
         for axis, name in zip(np.eye(3), "xyz"):
-            ET.SubElement(body, "joint", name=f"{FINGER_BODY}_{name}", type="slide", axis=_fmt(axis), limited="false",
-                          damping="0", armature="0", frictionloss="0", stiffness="0")
+            ET.SubElement(
+                body,
+                "joint",
+                name=f"{FINGER_BODY}_{name}",
+                type="slide",
+                axis=_fmt(axis),
+                limited="false",
+                damping="0",
+                armature="0",
+                frictionloss="0",
+                stiffness="0",
+            )
         src = world.model
         for k, (g, pos, rot) in enumerate(self.finger_geoms):
-            attrs = {"name": f"{FINGER_BODY}_{k}", "pos": _fmt(DOWN @ pos), "quat": _fmt(_quat(DOWN @ rot)), "rgba": "0.2 0.2 0.2 1"}
+            attrs = {
+                "name": f"{FINGER_BODY}_{k}",
+                "pos": _fmt(DOWN @ pos),
+                "quat": _fmt(_quat(DOWN @ rot)),
+                "rgba": "0.2 0.2 0.2 1",
+            }
             attrs.update({field: _fmt(getattr(src, f"geom_{field}")[g]) for field in COPIED_GEOM_FIELDS})
             kind = mujoco.mjtGeom(int(src.geom_type[g]))
             attrs["type"] = kind.name.removeprefix("mjGEOM_").lower()
@@ -167,7 +222,9 @@ class FingerWorld:
         along the line, up, then SETTLE_TIME s held up. The PushWorld is not used."""
         poses = np.asarray(object_poses, dtype=float)
         if poses.shape != (len(self.object_bodies), 7) or not np.all(np.isfinite(poses)):
-            raise ConfigError(f"object_poses must be finite ({len(self.object_bodies)}, 7) poses, got shape {poses.shape}")
+            raise ConfigError(
+                f"object_poses must be finite ({len(self.object_bodies)}, 7) poses, got shape {poses.shape}"
+            )
         a, b = (np.asarray(p, dtype=float) for p in (start, end))
         if a.shape != (2,) or b.shape != (2,) or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
             raise ConfigError(f"start and end must be finite (x, y) points, got {a.tolist()} -> {b.tolist()}")
@@ -229,7 +286,9 @@ class FingerWorld:
                 self.touched = True
                 here = d.qpos[q].copy()
                 up = np.r_[here[:2], self.push_z + LIFT]
-                path = np.concatenate([path[: k - 1], _path(here, up, max(0.3, float(up[2] - here[2]) / self.vertical_speed), dt)])
+                path = np.concatenate(
+                    [path[: k - 1], _path(here, up, max(0.3, float(up[2] - here[2]) / self.vertical_speed), dt)]
+                )
                 near, rising = None, k - 1
         d.qpos[q], d.qvel[v] = path[-1], 0.0
         left = int(round(SETTLE_TIME / dt))
@@ -331,7 +390,9 @@ class FingerWorld:
         """Whether an object presses on the finger with more than TOUCH_FORCE newtons."""
         d = self.data
         g1, g2 = d.contact.geom1, d.contact.geom2
-        hits = np.flatnonzero((self._finger_geom[g1] & self._object_geom[g2]) | (self._finger_geom[g2] & self._object_geom[g1]))
+        hits = np.flatnonzero(
+            (self._finger_geom[g1] & self._object_geom[g2]) | (self._finger_geom[g2] & self._object_geom[g1])
+        )
         for i in hits:
             mujoco.mj_contactForce(self.model, d, int(i), self._force)
             if self._force[0] > TOUCH_FORCE:
@@ -402,7 +463,8 @@ def _object_radius(m: mujoco.MjModel, bodies: np.ndarray, object_geom: np.ndarra
 
 
 def _rising_from(path: np.ndarray) -> int:
-    """The index of the point from which `path` only goes straight up (len(path) - 1 when its last step moves sideways)."""
+    """The index of the point from which `path` only goes straight up (len(path) - 1 when its last step moves
+    sideways)."""
     sideways = np.flatnonzero(np.any(np.diff(path[:, :2], axis=0) != 0.0, axis=1))
     return int(sideways[-1]) + 1 if len(sideways) else 0
 
@@ -468,7 +530,9 @@ def _drop_drawing(root: ET.Element) -> None:
     used_meshes = {geom.get("mesh") for geom in root.iter("geom")}
     for asset in root.iter("asset"):
         for element in list(asset):
-            if element.tag in ("material", "texture") or (element.tag == "mesh" and element.get("name") not in used_meshes):
+            if element.tag in ("material", "texture") or (
+                element.tag == "mesh" and element.get("name") not in used_meshes
+            ):
                 asset.remove(element)
 
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from kinet_manip.sim.config import GEOMETRIES, MAX_OBJECTS
 from kinet_manip.errors import ArenaError
+from kinet_manip.sim.config import GEOMETRIES, MAX_OBJECTS
 
 OOD_SHAPES = ("bar", "L", "T", "prism")
 BLOCK_DENSITY = 500.0  # kg/m^3: a 5 cm wooden cube weighs about 60 g

@@ -3,8 +3,9 @@
 One GL context per process, and one MuJoCo render context (meshes and textures on the GPU, or in
 software GL here) per set of assets: making one for a block scene (3.8 MB of textures) takes about
 0.12 s, and every world of a block collection on one table has the same meshes and textures, so a
-new world reuses the context of one with the same assets (`render_assets`, compared array by array). robosuite's own offscreen renderer is never created: with a second renderer in the
-process, images came back wrong without an error.
+new world reuses the context of one with the same assets (`render_assets`, compared array by array).
+robosuite's own offscreen renderer is never created: with a second renderer in the process, images came
+back wrong without an error.
 
 Scenes hold no visual meshes of the arm (sim/scene.py); its collision geoms are moved to a geom
 group that only renders asked to show the arm draw: out of view at home, the arm would still cost
@@ -33,19 +34,47 @@ FONT_SCALE = mujoco.mjtFontScale.mjFONTSCALE_50
 SPARE_CONTEXTS = 1  # render contexts kept for reuse after their worlds closed
 
 # What a render context holds of a model: its offscreen buffer and every uploaded asset.
-_ASSET_FIELDS = ("mesh_vert", "mesh_normal", "mesh_texcoord", "mesh_face", "mesh_facenormal", "mesh_facetexcoord",
-                 "mesh_vertadr", "mesh_vertnum", "mesh_faceadr", "mesh_facenum", "mesh_normaladr", "mesh_normalnum",
-                 "mesh_texcoordadr", "mesh_texcoordnum", "tex_data", "tex_type", "tex_width", "tex_height",
-                 "tex_nchannel", "tex_adr", "tex_colorspace", "hfield_data", "hfield_size", "hfield_nrow", "hfield_ncol",
-                 "skin_vert", "skin_face")
+_ASSET_FIELDS = (
+    "mesh_vert",
+    "mesh_normal",
+    "mesh_texcoord",
+    "mesh_face",
+    "mesh_facenormal",
+    "mesh_facetexcoord",
+    "mesh_vertadr",
+    "mesh_vertnum",
+    "mesh_faceadr",
+    "mesh_facenum",
+    "mesh_normaladr",
+    "mesh_normalnum",
+    "mesh_texcoordadr",
+    "mesh_texcoordnum",
+    "tex_data",
+    "tex_type",
+    "tex_width",
+    "tex_height",
+    "tex_nchannel",
+    "tex_adr",
+    "tex_colorspace",
+    "hfield_data",
+    "hfield_size",
+    "hfield_nrow",
+    "hfield_ncol",
+    "skin_vert",
+    "skin_face",
+)
 
 
 def render_assets(model: mujoco.MjModel) -> dict[str, np.ndarray]:
     """What a render context uploads from `model` (its own arrays, not copies) and the buffer settings."""
-    assets = {name: np.asarray(getattr(model, name)) for name in _ASSET_FIELDS if getattr(model, name, None) is not None}
+    assets = {
+        name: np.asarray(getattr(model, name)) for name in _ASSET_FIELDS if getattr(model, name, None) is not None
+    }
     g = model.vis.global_
-    assets["buffer"] = np.array([g.offwidth, g.offheight, model.vis.quality.offsamples, model.vis.quality.shadowsize,
-                                 FONT_SCALE.value], dtype=np.int64)
+    assets["buffer"] = np.array(
+        [g.offwidth, g.offheight, model.vis.quality.offsamples, model.vis.quality.shadowsize, FONT_SCALE.value],
+        dtype=np.int64,
+    )
     return assets
 
 
@@ -108,8 +137,15 @@ _SHARED = _Shared()
 class SceneRenderer:
     """Renders named cameras at one size; colour without the arm, segmentation with or without."""
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, robot_geoms: np.ndarray, object_of_geom: np.ndarray,
-                 scenery_geoms: np.ndarray) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int,
+        height: int,
+        robot_geoms: np.ndarray,
+        object_of_geom: np.ndarray,
+        scenery_geoms: np.ndarray,
+    ) -> None:
         model.geom_group[robot_geoms] = HIDDEN_ROBOT_GROUP
         model.geom_group[scenery_geoms] = SCENERY_GROUP
         # The context's buffers only as large as what is drawn: no multisampling, no shadow map (renders
@@ -121,13 +157,21 @@ class SceneRenderer:
         self._entry = _SHARED.acquire(model)
         self._context = self._entry.context
         self._scene = mujoco.MjvScene(model, maxgeom=MAX_GEOM)
-        for flag in (mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_SHADOW):
+        for flag in (
+            mujoco.mjtRndFlag.mjRND_REFLECTION,
+            mujoco.mjtRndFlag.mjRND_SKYBOX,
+            mujoco.mjtRndFlag.mjRND_SHADOW,
+        ):
             self._scene.flags[flag] = False
         self._rect = mujoco.MjrRect(0, 0, width, height)
         self._rgb = np.empty((height, width, 3), dtype=np.uint8)
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self._options = {(robot, segment): self._option(robot, scenery=not segment) for robot in (False, True) for segment in (False, True)}
+        self._options = {
+            (robot, segment): self._option(robot, scenery=not segment)
+            for robot in (False, True)
+            for segment in (False, True)
+        }
         labels = np.zeros(model.ngeom + 1, dtype=np.uint8)  # last slot: "no geom" (-1)
         labels[:-1] = object_of_geom + 1
         labels[robot_geoms] = ROBOT_LABEL

@@ -65,23 +65,43 @@ class RobotSpec:
     transfer_time: float
 
     def __post_init__(self) -> None:
-        for name, low, high in (("kp", 50.0, 5000.0), ("lead", 0.0, 10.0), ("position_cost", 0.0, None),
-                                ("orientation_cost", 0.0, None), ("posture_cost", 0.0, None), ("push_height", 0.0, 0.2),
-                                ("clearance", 0.0, 0.5), ("push_speed", 0.01, 1.0), ("vertical_speed", 0.01, 1.0),
-                                ("transfer_time", 0.1, 10.0)):
+        for name, low, high in (
+            ("kp", 50.0, 5000.0),
+            ("lead", 0.0, 10.0),
+            ("position_cost", 0.0, None),
+            ("orientation_cost", 0.0, None),
+            ("posture_cost", 0.0, None),
+            ("push_height", 0.0, 0.2),
+            ("clearance", 0.0, 0.5),
+            ("push_speed", 0.01, 1.0),
+            ("vertical_speed", 0.01, 1.0),
+            ("transfer_time", 0.1, 10.0),
+        ):
             number(f"{self.name}.toml: {name}", getattr(self, name), low, high, error=RobotFileError)
 
 
 # The file's layout: [table] -> {field: (type, what is allowed)}; top-level fields under "".
 LAYOUT: dict[str, dict[str, tuple[type, str]]] = {
-    "": {"robosuite": (str, "a robosuite robot name such as \"Sawyer\""),
-         "gripper": (str, "a robosuite gripper name or \"default\""),
-         "grip_site": (str, "a MuJoCo site name such as \"gripper0_right_grip_site\""),
-         "contact_excludes": (list, "a list of [body, body] pairs")},
+    "": {
+        "robosuite": (str, 'a robosuite robot name such as "Sawyer"'),
+        "gripper": (str, 'a robosuite gripper name or "default"'),
+        "grip_site": (str, 'a MuJoCo site name such as "gripper0_right_grip_site"'),
+        "contact_excludes": (list, "a list of [body, body] pairs"),
+    },
     "control": {"kp": (float, "a number"), "lead": (float, "a number")},
-    "ik": {"position_cost": (float, "a number"), "orientation_cost": (float, "a number"), "posture_cost": (float, "a number")},
-    "motion": {"home": (list, "[x, y, z] in metres"), "push_height": (float, "a number"), "clearance": (float, "a number"),
-               "push_speed": (float, "a number"), "vertical_speed": (float, "a number"), "transfer_time": (float, "a number")},
+    "ik": {
+        "position_cost": (float, "a number"),
+        "orientation_cost": (float, "a number"),
+        "posture_cost": (float, "a number"),
+    },
+    "motion": {
+        "home": (list, "[x, y, z] in metres"),
+        "push_height": (float, "a number"),
+        "clearance": (float, "a number"),
+        "push_speed": (float, "a number"),
+        "vertical_speed": (float, "a number"),
+        "transfer_time": (float, "a number"),
+    },
 }
 
 
@@ -99,7 +119,9 @@ def robot_file(robot: str) -> Path:
         return path
     path = ROBOTS_DIR / f"{robot}.toml"
     if not path.is_file():
-        raise RobotFileError(f"robot must be one of {', '.join(robot_names())} (files in {ROBOTS_DIR}) or a .toml file, got {robot!r}")
+        raise RobotFileError(
+            f"robot must be one of {', '.join(robot_names())} (files in {ROBOTS_DIR}) or a .toml file, got {robot!r}"
+        )
     return path
 
 
@@ -124,7 +146,11 @@ def load_robot(robot: str) -> RobotSpec:
             if name not in section:
                 raise RobotFileError(f"{where}{name} is missing; it must be {allowed}")
             value = section[name]
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else isinstance(value, kind)
+            ok = (
+                isinstance(value, (int, float)) and not isinstance(value, bool)
+                if kind is float
+                else isinstance(value, kind)
+            )
             if not ok:
                 raise RobotFileError(f"{where}{name} must be {allowed}, got {value!r}")
             values[name] = float(value) if kind is float else value

@@ -21,13 +21,13 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from robosuite.models.bases import robot_base_factory
 from robosuite.models.grippers import gripper_factory
 from robosuite.models.robots import create_robot
 from robosuite.models.tasks import ManipulationTask
 from robosuite.models.world import MujocoWorldBase
 
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from kinet_manip.sim.arena import build_arena, light_task
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.objects import ObjectSpec
@@ -44,6 +44,8 @@ PARKED = (2.0, 2.0, 0.2)  # objects wait here, apart and off the table, until Pu
 def parked_poses(n: int) -> np.ndarray:
     """(n, 7) poses (position, wxyz quaternion) of n objects parked off the table, 0.3 m apart."""
     return np.array([(PARKED[0] + 0.3 * i, PARKED[1], PARKED[2], 1.0, 0.0, 0.0, 0.0) for i in range(n)])
+
+
 ROBOT_BODY_PREFIXES = ("robot0_", "gripper0_", "fixed_mount0_")  # the arm, its gripper and its mount
 
 
@@ -105,7 +107,9 @@ def build_scene(objects: list[ObjectSpec], table_texture: str | None, workdir: P
     """The arm of `spec` in front of the table with `objects`; compiled, gains set, objects parked."""
     robot, gripper = _placed_robot(spec)
     mujoco_objects = [build_object(s, workdir) for s in objects]
-    task = ManipulationTask(mujoco_arena=build_arena(table_texture), mujoco_robots=[robot], mujoco_objects=mujoco_objects)
+    task = ManipulationTask(
+        mujoco_arena=build_arena(table_texture), mujoco_robots=[robot], mujoco_objects=mujoco_objects
+    )
     root = task.root
     _drop_robot_visuals(root)
     _drop_undrawn_assets(root)
@@ -157,8 +161,12 @@ def arm_model(spec: RobotSpec) -> ArmModel:
         _drop_robot_visuals(world.root)
         model = mujoco.MjModel.from_xml_string(ET.tostring(world.root, encoding="unicode"))
         ids = [model.joint(j).id for j in robot.joints]
-        _ARM_MODELS[spec] = ArmModel(model, np.array(model.jnt_qposadr[ids]), np.array(model.jnt_dofadr[ids]),
-                                     _arm_mass_matrix(model, robot.joints, np.array(robot.init_qpos, dtype=float)))
+        _ARM_MODELS[spec] = ArmModel(
+            model,
+            np.array(model.jnt_qposadr[ids]),
+            np.array(model.jnt_dofadr[ids]),
+            _arm_mass_matrix(model, robot.joints, np.array(robot.init_qpos, dtype=float)),
+        )
     return _ARM_MODELS[spec]
 
 
@@ -199,8 +207,9 @@ def _exclude_contacts(root: ET.Element, pairs: tuple[tuple[str, str], ...]) -> N
         ET.SubElement(contact, "exclude", body1=body1, body2=body2)
 
 
-def _mode_actuators(root: ET.Element, arm_joints: list[str], modes: np.ndarray, stiffness: np.ndarray,
-                    damping: np.ndarray) -> list[str]:
+def _mode_actuators(
+    root: ET.Element, arm_joints: list[str], modes: np.ndarray, stiffness: np.ndarray, damping: np.ndarray
+) -> list[str]:
     """Replace the arm's torque motors by one position actuator per mode (a fixed tendon over the arm's
     joints) and move the motors' torque limits onto the joints; returns the actuators' names."""
     actuators = root.find("actuator")
@@ -220,8 +229,15 @@ def _mode_actuators(root: ET.Element, arm_joints: list[str], modes: np.ndarray, 
         for joint, coef in zip(arm_joints, mode):
             ET.SubElement(tendon, "joint", joint=joint, coef=f"{coef:.17g}")
         names.append(f"arm_mode{k}_position")
-        ET.SubElement(actuators, "position", name=names[-1], tendon=f"arm_mode{k}", kp=f"{kp:.17g}", kv=f"{kv:.17g}",
-                      ctrllimited="false")
+        ET.SubElement(
+            actuators,
+            "position",
+            name=names[-1],
+            tendon=f"arm_mode{k}",
+            kp=f"{kp:.17g}",
+            kv=f"{kv:.17g}",
+            ctrllimited="false",
+        )
     return names
 
 

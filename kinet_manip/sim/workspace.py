@@ -36,7 +36,12 @@ class Region:
         """Per point of `xy` (..., 2): whether it lies inside, `margin` away from the edges (NaN: outside)."""
         xy = np.asarray(xy, dtype=float)
         x, y = xy[..., 0], xy[..., 1]
-        return (x >= self.x_min + margin) & (x <= self.x_max - margin) & (y >= self.y_min + margin) & (y <= self.y_max - margin)
+        return (
+            (x >= self.x_min + margin)
+            & (x <= self.x_max - margin)
+            & (y >= self.y_min + margin)
+            & (y <= self.y_max - margin)
+        )
 
     def contains(self, xy: np.ndarray, margin: float = 0.0) -> bool:
         """Whether every point of `xy` (2,) or (..., 2) lies inside, `margin` away from the edges."""
@@ -79,4 +84,3 @@ OBJECT_MARGIN = 0.03
 # Blocks are at most 5 cm tall (sim/objects.py); YCB objects at most as tall as the default draw allows
 # (sim/ycb.py), which keeps below the gripper's palm while it pushes.
 OBJECT_HEIGHT_BOUND = {"blocks": 0.05, "ycb": 0.058}
-

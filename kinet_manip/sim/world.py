@@ -16,11 +16,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from kinet_manip.sim.config import WorldConfig
 from kinet_manip.errors import ArenaError, CameraError, ObjectStateWithheld
 from kinet_manip.sim import ycb
 from kinet_manip.sim.arena import table_texture
 from kinet_manip.sim.cameras import camera_from_sim
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.objects import ObjectSpec, sample_blocks
 from kinet_manip.sim.render import VISUAL_GROUP, SceneRenderer
 from kinet_manip.sim.robot import load_robot
@@ -74,7 +74,12 @@ class PushWorld:
                 for name in config.cameras
             }
             self._renderer = SceneRenderer(
-                self.model, config.image_size, config.image_size, self.robot_geoms, self.object_of_geom, self.scenery_geoms
+                self.model,
+                config.image_size,
+                config.image_size,
+                self.robot_geoms,
+                self.object_of_geom,
+                self.scenery_geoms,
             )
         except BaseException:
             self.close()
@@ -151,7 +156,9 @@ class PushWorld:
 
     def _refuse_if_withheld(self, what: str) -> None:
         if self._withheld:
-            raise ObjectStateWithheld(f"the objects' {what} was read while planning; a planner sees images, its own arm and the table")
+            raise ObjectStateWithheld(
+                f"the objects' {what} was read while planning; a planner sees images, its own arm and the table"
+            )
 
     def object_poses(self) -> np.ndarray:
         """(N, 7): position (m) and orientation quaternion (w, x, y, z, MuJoCo's order) per object."""

@@ -61,17 +61,13 @@ def resolve_root(root: str | Path | None) -> Path:
     if not path.is_dir():
         raise YCBError(f"YCB root {str(path)!r} does not exist or is not a directory")
     if not list_objects(path):
-        raise YCBError(
-            f"YCB root {str(path)!r} holds no objects: expected <id>_<name>/{MESH_SUBDIR}/textured.obj"
-        )
+        raise YCBError(f"YCB root {str(path)!r} holds no objects: expected <id>_<name>/{MESH_SUBDIR}/textured.obj")
     return path.resolve()
 
 
 def list_objects(root: Path) -> list[str]:
     """Object folder names (e.g. 003_cracker_box) that have a textured google_16k mesh, sorted."""
-    return sorted(
-        p.parent.parent.name for p in Path(root).glob(f"*/{MESH_SUBDIR}/textured.obj") if p.is_file()
-    )
+    return sorted(p.parent.parent.name for p in Path(root).glob(f"*/{MESH_SUBDIR}/textured.obj") if p.is_file())
 
 
 def _read_manifest(root: Path) -> dict:
@@ -278,9 +274,14 @@ def sample_objects(rng: np.random.Generator, root: Path, n: int, pool: list[str]
     pool = list(pool) if named else default_pool(specs, n)
     if n > len(pool):
         cap = DEFAULT_MAX_RADIUS[min(n, len(DEFAULT_MAX_RADIUS)) - 1]
-        why = "" if named else (
-            f" (the default pool keeps objects at most {DEFAULT_MAX_HEIGHT} m tall as they rest and, in a scene of {n}, "
-            f"at most {cap} m in footprint radius, so that they fit the push region together; name others to use them)"
+        why = (
+            ""
+            if named
+            else (
+                f" (the default pool keeps objects at most {DEFAULT_MAX_HEIGHT} m tall as they rest and, "
+                f"in a scene of {n}, at most {cap} m in footprint radius, so that they fit the push region "
+                "together; name others to use them)"
+            )
         )
         raise YCBError(f"asked for {n} YCB objects but the pool holds {len(pool)}: {', '.join(pool) or 'none'}{why}")
     chosen = rng.choice(len(pool), size=n, replace=False)

@@ -161,9 +161,7 @@ def _extract(obj: str, url: str, archive: Path, dest: Path) -> None:
     mesh = dest / obj / "google_16k"
     missing = [name for name in REQUIRED_FILES if not (mesh / name).is_file()]
     if missing:
-        raise DownloadError(
-            f"archive {label} for YCB object {obj!r} lacks {obj}/google_16k/{', '.join(missing)}"
-        )
+        raise DownloadError(f"archive {label} for YCB object {obj!r} lacks {obj}/google_16k/{', '.join(missing)}")
 
 
 def _check_member(obj: str, label: str, member: tarfile.TarInfo) -> None:
@@ -218,9 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Download official YCB google_16k meshes into a YCB root "
         "(<root>/<id>_<name>/google_16k/textured.obj, ...).",
     )
-    parser.add_argument(
-        "objects", nargs="+", metavar="OBJECT", help="YCB object names, e.g. 003_cracker_box"
-    )
+    parser.add_argument("objects", nargs="+", metavar="OBJECT", help="YCB object names, e.g. 003_cracker_box")
     parser.add_argument(
         "--root",
         default=env_root,
@@ -233,9 +229,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=OFFICIAL_BASE_URL,
         help="server holding google/<object>_google_16k.tgz (default: the official YCB bucket)",
     )
-    parser.add_argument(
-        "--force", action="store_true", help="download again even if the object is already present"
-    )
+    parser.add_argument("--force", action="store_true", help="download again even if the object is already present")
     args = parser.parse_args(argv)
     root = Path(args.root).expanduser()
     try:

@@ -9,12 +9,14 @@ Entity paths under each episode's root (`episode` for log_episode, `episode_<i>`
     world/camera/<cam>                 static Transform3D (optical frame in the world) + Pinhole (RDF)
     world/camera/<cam>/image           Image at every push boundary
     world/camera/<cam>/segmentation    SegmentationImage at every push boundary (0 table, i + 1 object_i, 255 robot)
-    world/camera/<cam>/image/push      Arrows2D of the push attempts from the current boundary (green executed, red rejected)
+    world/camera/<cam>/image/push      Arrows2D of the push attempts from the current boundary (green executed,
+                                       red rejected)
     world/push                         the same attempts as Arrows3D on the table
     world/robot_base                   static Transform3D, its axes a static TransformAxes3D
     world/objects/object_<i>           Transform3D over time + a static Boxes3D of its bounding-box size and colour,
                                        centred on the body origin (exact for cuboids, a hull for the other kinds)
-    world/ee                           Transform3D over time, its axes a static TransformAxes3D; world/ee_path the whole path, static
+    world/ee                           Transform3D over time, its axes a static TransformAxes3D; world/ee_path the
+                                       whole path, static
     world/ee_target                    the IK target as one point over time
     robot/joint_position               Scalars, one series per joint
     info                               static TextDocument: file, seed, objects, pushes
@@ -44,8 +46,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from kinet_manip.viz.rerun_common import PUSH, RERUN_PIXEL_OFFSET, SIM_TIME, rerun_module, set_time
 from kinet_manip.errors import KinetError
+from kinet_manip.viz.rerun_common import PUSH, RERUN_PIXEL_OFFSET, SIM_TIME, rerun_module, set_time
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -99,7 +101,10 @@ def _info_text(ep: Episode) -> str:
         f"# {ep.path.name}",
         "",
         f"- file: `{ep.path}`",
-        f"- index {meta.get('index')}, seed {meta.get('seed')}, arena {meta.get('arena')}, cameras {', '.join(ep.cameras)}",
+        (
+            f"- index {meta.get('index')}, seed {meta.get('seed')}, arena {meta.get('arena')}, "
+            f"cameras {', '.join(ep.cameras)}"
+        ),
         f"- {int(p.executed.sum())} of {len(p)} push attempts executed, {ep.duration:.2f} s simulated",
         "",
         "| object | kind | size (m) |",
@@ -126,7 +131,12 @@ def _log_static(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     rec.log(f"{root}/info", rr.TextDocument(_info_text(ep), media_type=rr.MediaType.MARKDOWN), static=True)
     if "robot_base" in ep.static_frames:
         base = ep.static_frames["robot_base"]
-        rec.log(f"{world}/robot_base", rr.Transform3D(translation=base[:3], quaternion=base[3:7]), rr.TransformAxes3D(0.1), static=True)
+        rec.log(
+            f"{world}/robot_base",
+            rr.Transform3D(translation=base[:3], quaternion=base[3:7]),
+            rr.TransformAxes3D(0.1),
+            static=True,
+        )
     for cam in ep.cameras:
         calib = ep.calibration[cam]
         pose = ep.static_frames[f"camera_{cam}_optical"]
@@ -243,7 +253,12 @@ def _log_objects(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     for i in range(ep.num_objects):
         path = f"{root}/world/objects/object_{i}"
         poses = ep.object_poses[:, i]
-        _send(rec, path, rr.Transform3D.columns(translation=poses[:, :3], quaternion=poses[:, 3:7]), times_ns=ep.object_times)
+        _send(
+            rec,
+            path,
+            rr.Transform3D.columns(translation=poses[:, :3], quaternion=poses[:, 3:7]),
+            times_ns=ep.object_times,
+        )
         at = ep.boundary_poses[:, i]
         _send(rec, path, rr.Transform3D.columns(translation=at[:, :3], quaternion=at[:, 3:7]), push=k)
 
@@ -253,7 +268,12 @@ def _log_robot(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
     world = f"{root}/world"
     if len(ep.ee_times):
         rec.log(f"{world}/ee", rr.TransformAxes3D(EE_AXIS_LENGTH), static=True)
-        _send(rec, f"{world}/ee", rr.Transform3D.columns(translation=ep.ee_pos, quaternion=ep.ee_quat), times_ns=ep.ee_times)
+        _send(
+            rec,
+            f"{world}/ee",
+            rr.Transform3D.columns(translation=ep.ee_pos, quaternion=ep.ee_quat),
+            times_ns=ep.ee_times,
+        )
         _send(rec, f"{world}/ee_target", rr.Points3D.columns(positions=ep.ee_target), times_ns=ep.ee_times)
         idx, k = _at_boundaries(ep.ee_times, ep.image_times)
         if len(idx):
@@ -261,7 +281,9 @@ def _log_robot(ep: Episode, rec: rr.RecordingStream, root: str) -> None:
             _send(rec, f"{world}/ee", ee, push=k)
             _send(rec, f"{world}/ee_target", rr.Points3D.columns(positions=ep.ee_target[idx]), push=k)
         rec.log(f"{world}/ee_target", rr.Points3D.from_fields(colors=[(255, 160, 0, 255)], radii=0.006), static=True)
-        rec.log(f"{world}/ee_path", rr.LineStrips3D([ep.ee_pos], colors=[(90, 140, 255, 255)], radii=0.002), static=True)
+        rec.log(
+            f"{world}/ee_path", rr.LineStrips3D([ep.ee_pos], colors=[(90, 140, 255, 255)], radii=0.002), static=True
+        )
     if len(ep.joint_times) and ep.joint_position.size:
         n = ep.joint_position.shape[1]
         names = list(ep.joint_names) or [f"joint_{j}" for j in range(n)]
@@ -298,7 +320,8 @@ def _layout(ep: Episode, root: str, name: str | None = None, model_camera: str |
         side.insert(0, rrb.Horizontal(*plan_views(root)))
     side.append(
         rrb.Tabs(
-            rrb.TimeSeriesView(origin=f"{root}/robot", name="joints"), rrb.TextDocumentView(origin=f"{root}/info", name="info")
+            rrb.TimeSeriesView(origin=f"{root}/robot", name="joints"),
+            rrb.TextDocumentView(origin=f"{root}/info", name="info"),
         )
     )
     return rrb.Horizontal(
@@ -397,7 +420,8 @@ def spawn_viewer(paths: list[Path], application_id: str = "kinet_manip", model=N
     rr = rerun_module()
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise KinetError(
-            "cannot open the Rerun viewer: no display (DISPLAY / WAYLAND_DISPLAY unset); use write_recording and open the .rrd elsewhere"
+            "cannot open the Rerun viewer: no display (DISPLAY / WAYLAND_DISPLAY unset); "
+            "use write_recording and open the .rrd elsewhere"
         )
     paths = [Path(p) for p in paths]
     if not paths:

@@ -20,6 +20,9 @@ def write_metrics_recording(metrics_jsonl: Path, out: Path, application_id: str 
         for field, splits in series.items():
             for split, values in splits.items():
                 steps = np.array(sorted(values), dtype=np.int64)
-                rec.send_columns(f"{split}/{field}", indexes=[rr.TimeColumn("step", sequence=steps)],
-                                 columns=rr.Scalars.columns(scalars=np.array([values[s] for s in steps], dtype=float)))
+                rec.send_columns(
+                    f"{split}/{field}",
+                    indexes=[rr.TimeColumn("step", sequence=steps)],
+                    columns=rr.Scalars.columns(scalars=np.array([values[s] for s in steps], dtype=float)),
+                )
     return Path(out)

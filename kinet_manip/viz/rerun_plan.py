@@ -45,23 +45,44 @@ def log_plan(ep, rec, root: str) -> None:
         goal = np.asarray(record["goal_keypoints"], dtype=float) + RERUN_PIXEL_OFFSET
         if boundary == 0:
             rec.log(f"{root}/planning/goal/keypoints", rr.Points2D(goal, colors=colours, radii=1.2), static=True)
-        rec.log(f"{image}/keypoints", rr.Points2D(kp + RERUN_PIXEL_OFFSET, colors=colours, radii=1.2,
-                                                  labels=[f"k{i}" for i in range(len(kp))]))
-        rec.log(f"{image}/goal_keypoints", rr.Points2D(goal, colors=colours // 2, radii=0.5, labels=[f"goal k{i}" for i in range(len(kp))]))
+        rec.log(
+            f"{image}/keypoints",
+            rr.Points2D(kp + RERUN_PIXEL_OFFSET, colors=colours, radii=1.2, labels=[f"k{i}" for i in range(len(kp))]),
+        )
+        rec.log(
+            f"{image}/goal_keypoints",
+            rr.Points2D(goal, colors=colours // 2, radii=0.5, labels=[f"goal k{i}" for i in range(len(kp))]),
+        )
         scores = np.asarray(record["scores"], dtype=float)
         finite = scores != UNSCORED
         span = np.ptp(scores[finite]) if finite.any() else 0.0
         level = (scores - scores[finite].min()) / span if span > 0 else np.ones_like(scores)
         level = np.where(finite, level, 0.0)
         origins, vectors = _arrows(record["candidates"])
-        rec.log(f"{image}/candidates", rr.Arrows2D(origins=origins, vectors=vectors, radii=0.15,
-                                                    colors=[(255, 200, 0, int(30 + 150 * v)) for v in level]))
+        rec.log(
+            f"{image}/candidates",
+            rr.Arrows2D(
+                origins=origins, vectors=vectors, radii=0.15, colors=[(255, 200, 0, int(30 + 150 * v)) for v in level]
+            ),
+        )
         if record["chosen"] is not None:
             o, v = _arrows(record["candidates"][record["chosen"]])
-            rec.log(f"{image}/chosen", rr.Arrows2D(origins=o, vectors=v, radii=0.5, colors=[CHOSEN_RGBA],
-                                                    labels=[f"step {record['step']}: score {scores[record['chosen']]:.3f}"]))
-            rec.log(f"{image}/predicted", rr.Points2D(np.asarray(record["predicted_keypoints"]) + RERUN_PIXEL_OFFSET,
-                                                      colors=colours // 2 + 127, radii=0.7))
+            rec.log(
+                f"{image}/chosen",
+                rr.Arrows2D(
+                    origins=o,
+                    vectors=v,
+                    radii=0.5,
+                    colors=[CHOSEN_RGBA],
+                    labels=[f"step {record['step']}: score {scores[record['chosen']]:.3f}"],
+                ),
+            )
+            rec.log(
+                f"{image}/predicted",
+                rr.Points2D(
+                    np.asarray(record["predicted_keypoints"]) + RERUN_PIXEL_OFFSET, colors=colours // 2 + 127, radii=0.7
+                ),
+            )
         else:
             rec.log(f"{image}/chosen", rr.Arrows2D(origins=np.zeros((0, 2)), vectors=np.zeros((0, 2))))
         rec.log(f"{root}/planning/distance_mm", rr.Scalars(1e3 * float(np.mean(record["distances_before"]))))
@@ -71,5 +92,7 @@ def log_plan(ep, rec, root: str) -> None:
 def plan_views(root: str) -> list:
     """Blueprint views of the goal image and the distance curve, to sit beside the camera views."""
     rrb = rerun_module().blueprint
-    return [rrb.Spatial2DView(origin=f"{root}/planning/goal", name="goal"),
-            rrb.TimeSeriesView(origin=f"{root}/planning/distance_mm", name="distance to goal (mm)")]
+    return [
+        rrb.Spatial2DView(origin=f"{root}/planning/goal", name="goal"),
+        rrb.TimeSeriesView(origin=f"{root}/planning/distance_mm", name="distance to goal (mm)"),
+    ]

@@ -79,7 +79,11 @@ class Readback:
                 continue
             batch = chunk.to_record_batch()
             if component in batch.schema.names:
-                rows += [(r, v) for r, v in zip(batch.column(ROW_ID).to_pylist(), batch.column(component).to_pylist()) if v is not None]
+                rows += [
+                    (r, v)
+                    for r, v in zip(batch.column(ROW_ID).to_pylist(), batch.column(component).to_pylist())
+                    if v is not None
+                ]
         return max(rows, key=lambda r: r[0])[1]
 
     def _descriptor(self, entity: str, component: str) -> ComponentColumnDescriptor:

@@ -37,8 +37,12 @@ def draw_arrow(draw: ImageDraw.ImageDraw, push: Sequence[float], scale: int, off
     draw.polygon(head, fill=ARROW)
 
 
-def sheet(frames: Sequence[np.ndarray], labels: Sequence[str], pushes: Sequence[Sequence[float] | None] | None = None,
-          scale: int = 4) -> Image.Image:
+def sheet(
+    frames: Sequence[np.ndarray],
+    labels: Sequence[str],
+    pushes: Sequence[Sequence[float] | None] | None = None,
+    scale: int = 4,
+) -> Image.Image:
     """(H, W, 3) uint8 frames in one row, each enlarged `scale` times under its label, each with its push arrow."""
     if len(frames) == 0 or len(labels) != len(frames) or (pushes is not None and len(pushes) != len(frames)):
         raise ValueError(f"{len(frames)} frames need as many labels ({len(labels)}) and pushes")
@@ -47,7 +51,10 @@ def sheet(frames: Sequence[np.ndarray], labels: Sequence[str], pushes: Sequence[
     draw = ImageDraw.Draw(out)
     for i, frame in enumerate(frames):
         x = i * w * scale
-        out.paste(Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize((w * scale, h * scale), Image.NEAREST), (x, LABEL_HEIGHT))
+        out.paste(
+            Image.fromarray(np.asarray(frame, dtype=np.uint8)).resize((w * scale, h * scale), Image.NEAREST),
+            (x, LABEL_HEIGHT),
+        )
         draw.text((x + 3, 1), labels[i], fill=(0, 0, 0))
         if pushes is not None and pushes[i] is not None:
             draw_arrow(draw, pushes[i], scale, (x, LABEL_HEIGHT))

@@ -29,7 +29,12 @@ RUN = ["--episodes", "3", "--pushes", "2", "--seed", "4"]
 
 def run_collect(args: list[str], timeout: float = 240) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "kinet_manip.collect", *args], check=False, cwd=REPO, capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "kinet_manip.collect", *args],
+        check=False,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
@@ -61,7 +66,9 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(reference, tmp_path):
     out = tmp_path / "data"
     proc = subprocess.Popen(
         [sys.executable, "-m", "kinet_manip.collect", *RUN, "--out", str(out)],
-        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     try:
         deadline = time.monotonic() + 180
@@ -118,14 +125,34 @@ def test_workers_stop_when_the_collecting_process_is_killed(tmp_path):
     """kill -9 of `collect --workers 3` (itself and two forked workers) while all three write an episode
     leaves no worker writing on, so a resume is the only writer."""
     out = tmp_path / "data"
-    proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", "--episodes", "6", "--pushes", "40", "--seed", "4",
-                             "--workers", "3", "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "kinet_manip.collect",
+            "--episodes",
+            "6",
+            "--pushes",
+            "40",
+            "--seed",
+            "4",
+            "--workers",
+            "3",
+            "--out",
+            str(out),
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 180
         # Kill as soon as every process has an episode in progress: a 40-push episode takes seconds, far
         # longer than a worker takes to notice that its parent is gone.
         while len(list(out.glob(S.PARTIAL_GLOB))) < 3:
-            assert proc.poll() is None and time.monotonic() < deadline, "collect ended before three episodes ran at once"
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                "collect ended before three episodes ran at once"
+            )
             time.sleep(0.01)
         workers = _workers_of(proc.pid)
         assert len(workers) == 2
@@ -178,7 +205,10 @@ BAD = [
     (["--cameras", "top,left"], "--cameras"),
     (["--image-size", "0"], "--image-size"),
     (["--image-size", "65"], "--image-size: image_size must be a multiple of 4"),
-    (["--arena", "ycb", "--ycb-root", str(REPO.parent / "shared" / "ycb"), "--geometry", "ood"], "--geometry: geometry 'ood' shapes blocks only"),
+    (
+        ["--arena", "ycb", "--ycb-root", str(REPO.parent / "shared" / "ycb"), "--geometry", "ood"],
+        "--geometry: geometry 'ood' shapes blocks only",
+    ),
     (["--pushes", "zero"], "--pushes"),
     (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
     (["--arena", "moon"], "--arena"),
@@ -243,7 +273,10 @@ def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(re
     out = tmp_path / "data"
     proc = subprocess.Popen(
         [sys.executable, "-m", "kinet_manip.collect", *RUN, "--out", str(out)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         # as at a terminal: a shell without job control starts background jobs with SIGINT ignored,
         # which the child would inherit, and then no Ctrl-C reaches it
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
@@ -269,9 +302,15 @@ def test_ctrl_c_at_a_terminal_with_workers_stops_every_process_and_keeps_what_fi
     """Ctrl-C reaches the whole process group: the collecting process and its forked worker."""
     out = tmp_path / "data"
     args = ["--episodes", "6", "--pushes", "20", "--seed", "4", "--workers", "2", "--out", str(out)]
-    proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinet_manip.collect", *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 180
     while not (list(out.glob(S.EPISODE_GLOB)) and list(out.glob(S.PARTIAL_GLOB))):  # one finished, one in progress
         assert proc.poll() is None and time.monotonic() < deadline, "collect ended before the signal"
@@ -312,11 +351,17 @@ def test_resume_reads_the_settings_back_and_refuses_an_option_that_disagrees(ref
 def test_the_collecting_process_has_one_thread_when_it_forks_its_workers_unless_the_user_chose():
     """Forking is sound from a process with one thread (collection.local_pool); numpy's and scipy's
     OpenBLAS would start a pool each at import."""
-    code = ("import os; import kinet_manip.collect;"
-            "from kinet_manip.collection.episode import import_episode_code; import_episode_code();"
-            "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))")
+    code = (
+        "import os; import kinet_manip.collect;"
+        "from kinet_manip.collection.episode import import_episode_code; import_episode_code();"
+        "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))"
+    )
     env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
-    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split() == ["1", "1"]
+    assert subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    ).stdout.split() == ["1", "1"]
     env["OPENBLAS_NUM_THREADS"] = "2"
-    threads = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
+    threads = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    ).stdout.split()
     assert threads[0] == "2" and int(threads[1]) > 1

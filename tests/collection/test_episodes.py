@@ -12,9 +12,8 @@ import pytest
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from kinet_manip.collection.episode import episode_seed, record_episode
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.sim.config import WorldConfig
+from kinet_manip.collection.episode import episode_seed, record_episode
 from kinet_manip.data import schema as S
 from kinet_manip.data.check import inspect
 from kinet_manip.data.reader import (
@@ -33,6 +32,7 @@ from kinet_manip.errors import (
     TruncatedEpisode,
 )
 from kinet_manip.replay import main as replay_main
+from kinet_manip.sim.config import WorldConfig
 
 CONFIG = CollectConfig(WorldConfig(cameras=("top", "angled")), pushes=2, seed=7)
 
@@ -55,15 +55,34 @@ class Recording(EpisodeWriter):
         self._keep("objects", t_ns, poses)
         super().objects(t_ns, poses)
 
-    def control(self, t_ns, ee_pos, ee_quat_wxyz, ee_target, joint_names, joint_position, joint_velocity, joint_target,
-                object_poses):
+    def control(
+        self,
+        t_ns,
+        ee_pos,
+        ee_quat_wxyz,
+        ee_target,
+        joint_names,
+        joint_position,
+        joint_velocity,
+        joint_target,
+        object_poses,
+    ):
         for k, t in enumerate(t_ns):  # as one step at a time: the file holds them in this order
             self._keep("ee", t, ee_pos[k], ee_quat_wxyz[k], ee_target[k])
             self._keep("joints", t, joint_position[k], joint_velocity[k], joint_target[k])
             if k < len(object_poses):
                 self._keep("objects", t, object_poses[k])
-        super().control(t_ns, ee_pos, ee_quat_wxyz, ee_target, joint_names, joint_position, joint_velocity, joint_target,
-                        object_poses)
+        super().control(
+            t_ns,
+            ee_pos,
+            ee_quat_wxyz,
+            ee_target,
+            joint_names,
+            joint_position,
+            joint_velocity,
+            joint_target,
+            object_poses,
+        )
 
     def push(self, t_ns, record):
         self._keep("push", t_ns, record)
@@ -119,7 +138,9 @@ def test_round_trip_is_bit_exact(episodes):
         np.testing.assert_array_equal(ep.pushes.start_px, [p["start_px"] for p in pushes])
         assert ep.pushes.reasons == [p["reason"] for p in pushes]
         # Boundary poses are the poses at the image times; pushes sit between consecutive frames.
-        np.testing.assert_array_equal(ep.boundary_poses, ep.object_poses[np.searchsorted(ep.object_times, ep.image_times)])
+        np.testing.assert_array_equal(
+            ep.boundary_poses, ep.object_poses[np.searchsorted(ep.object_times, ep.image_times)]
+        )
         assert ep.executed_pushes("top").shape == (stats.executed, 4)
         assert np.all(np.diff(ep.image_times) > 0) and ep.duration == pytest.approx(stats.sim_seconds, abs=1e-6)
 
@@ -200,7 +221,9 @@ def test_truncated_files_raise_truncated(episodes, tmp_path):
 
 def test_a_flipped_byte_anywhere_is_caught(episodes, tmp_path):
     data = produced_bytes(episodes)
-    positions = sorted(set(np.linspace(8, len(data) - 1, 150).astype(int).tolist()) | set(range(len(data) - 45, len(data))))
+    positions = sorted(
+        set(np.linspace(8, len(data) - 1, 150).astype(int).tolist()) | set(range(len(data) - 45, len(data)))
+    )
     kinds = set()
     for pos in positions:
         bad = bytearray(data)
@@ -306,28 +329,56 @@ def test_control_rate_messages_carry_the_bytes_protobuf_writes(tmp_path):
     from mcap.reader import make_reader
 
     rng = np.random.default_rng(0)
-    steps = [(1_500_000_123, rng.normal(size=(3, 7))), (2_000_000_000, np.zeros((3, 7))), (3_000_000_007, rng.normal(size=(2, 7)))]
+    steps = [
+        (1_500_000_123, rng.normal(size=(3, 7))),
+        (2_000_000_000, np.zeros((3, 7))),
+        (3_000_000_007, rng.normal(size=(2, 7))),
+    ]
     steps[1][1][:, 3] = 1.0  # identity quaternions at the origin: every other field zero
     with EpisodeWriter(tmp_path, 0, {}) as writer:
         for t_ns, poses in steps:
             zeros = np.zeros((1, 7))
-            writer.control([t_ns], poses[None, 0, :3], poses[None, 0, 3:], poses[None, -1, :3], [f"j{i}" for i in range(7)],
-                           zeros, zeros, zeros, poses[None])
+            writer.control(
+                [t_ns],
+                poses[None, 0, :3],
+                poses[None, 0, 3:],
+                poses[None, -1, :3],
+                [f"j{i}" for i in range(7)],
+                zeros,
+                zeros,
+                zeros,
+                poses[None],
+            )
 
     def stamp(t_ns):
         return Timestamp(seconds=t_ns // 10**9, nanos=t_ns % 10**9)
 
     def pose(t_ns, xyz, q):
-        return PoseInFrame(timestamp=stamp(t_ns), frame_id=S.WORLD_FRAME,
-                           pose=Pose(position=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))
+        return PoseInFrame(
+            timestamp=stamp(t_ns),
+            frame_id=S.WORLD_FRAME,
+            pose=Pose(
+                position=Vector3(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
+            ),
+        )
 
     expected = {S.OBJECTS_TOPIC: [], S.EE_POSE_TOPIC: [], S.EE_TARGET_TOPIC: []}
     for t_ns, poses in steps:
         q = wxyz_to_xyzw(poses[:, 3:])
-        expected[S.OBJECTS_TOPIC].append(FrameTransforms(transforms=[
-            FrameTransform(timestamp=stamp(t_ns), parent_frame_id=S.WORLD_FRAME, child_frame_id=S.object_frame(i),
-                           translation=Vector3(x=p[0], y=p[1], z=p[2]), rotation=Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]))
-            for i, (p, r) in enumerate(zip(poses[:, :3], q))]).SerializeToString())
+        expected[S.OBJECTS_TOPIC].append(
+            FrameTransforms(
+                transforms=[
+                    FrameTransform(
+                        timestamp=stamp(t_ns),
+                        parent_frame_id=S.WORLD_FRAME,
+                        child_frame_id=S.object_frame(i),
+                        translation=Vector3(x=p[0], y=p[1], z=p[2]),
+                        rotation=Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]),
+                    )
+                    for i, (p, r) in enumerate(zip(poses[:, :3], q))
+                ]
+            ).SerializeToString()
+        )
         expected[S.EE_POSE_TOPIC].append(pose(t_ns, poses[0, :3], q[0]).SerializeToString())
         expected[S.EE_TARGET_TOPIC].append(pose(t_ns, poses[-1, :3], q[0]).SerializeToString())
     with open(tmp_path / S.episode_name(0), "rb") as f:
@@ -347,8 +398,17 @@ def test_joint_states_read_back_exactly_and_non_finite_values_as_nan(tmp_path):
     names = [f"j{i}" for i in range(7)]
     with EpisodeWriter(tmp_path, 0, {}) as writer:
         one = np.zeros((1, 3))
-        writer.control([1_000], one, np.array([[1.0, 0, 0, 0]]), one, names, position[None], velocity[None], target[None],
-                       np.zeros((0, 1, 7)))
+        writer.control(
+            [1_000],
+            one,
+            np.array([[1.0, 0, 0, 0]]),
+            one,
+            names,
+            position[None],
+            velocity[None],
+            target[None],
+            np.zeros((0, 1, 7)),
+        )
     messages = [m for m in read_raw(tmp_path / S.episode_name(0)).messages if m.topic == S.JOINT_STATES_TOPIC]
     record = json.loads(messages[0].data)
     assert record["name"] == names and record["velocity"][:3] == [None, None, None]
@@ -360,8 +420,17 @@ def test_joint_states_read_back_exactly_and_non_finite_values_as_nan(tmp_path):
 
 def _control_step(writer: EpisodeWriter, t_ns: int, ee_pos: np.ndarray) -> None:
     zeros = np.zeros((1, 7))
-    writer.control([t_ns], ee_pos, np.array([[1.0, 0, 0, 0]]), ee_pos, [f"j{i}" for i in range(7)], zeros, zeros, zeros,
-                   np.zeros((0, 1, 7)))
+    writer.control(
+        [t_ns],
+        ee_pos,
+        np.array([[1.0, 0, 0, 0]]),
+        ee_pos,
+        [f"j{i}" for i in range(7)],
+        zeros,
+        zeros,
+        zeros,
+        np.zeros((0, 1, 7)),
+    )
 
 
 def _ee_positions(path: Path) -> list[list[float]]:
@@ -417,5 +486,6 @@ def test_a_write_that_fails_at_finish_leaves_no_partial_file(tmp_path):
 
             def interrupted() -> None:
                 raise KeyboardInterrupt
+
             writer._queue.append(interrupted)
     assert list(tmp_path.iterdir()) == []

@@ -99,8 +99,13 @@ def keep_until_teardown(folder: str, i: int) -> int:
 
 def test_this_process_and_another_share_the_work_and_failures_are_reported(tmp_path, method):
     done, failed = [], {}
-    run_local(list(range(6)), 2, partial(meet_then_report, str(tmp_path)), done.append,
-              lambda i, exc: failed.__setitem__(i, str(exc)))
+    run_local(
+        list(range(6)),
+        2,
+        partial(meet_then_report, str(tmp_path)),
+        done.append,
+        lambda i, exc: failed.__setitem__(i, str(exc)),
+    )
     assert sorted(i for i, _ in done) == [0, 1, 2, 4, 5] and failed == {3: "episode_3.mcap: failed"}
     pids = {pid for _, pid in done}
     assert os.getpid() in pids and len(pids) == 2
@@ -115,8 +120,13 @@ def test_a_bug_in_another_worker_is_raised_here(method):
 
 def test_ctrl_c_here_terminates_the_other_workers(tmp_path, method):
     with pytest.raises(KeyboardInterrupt):
-        run_local([0, 1], 2, partial(interrupt_here_once_a_worker_runs, str(tmp_path), os.getpid()), lambda v: None,
-                  lambda i, exc: None)
+        run_local(
+            [0, 1],
+            2,
+            partial(interrupt_here_once_a_worker_runs, str(tmp_path), os.getpid()),
+            lambda v: None,
+            lambda i, exc: None,
+        )
     deadline = time.monotonic() + 10
     while multiprocessing.active_children() and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -144,8 +154,14 @@ def test_forked_workers_start_prepared_and_spawned_ones_prepare_themselves(tmp_p
     run again), or in each spawned worker as it starts, while this process imports on first use."""
     PREPARED_IN.clear()
     done = []
-    run_local(list(range(4)), 2, partial(meet_then_report_prepared, str(tmp_path)), done.append, lambda i, exc: None,
-              prepare=note_prepared)
+    run_local(
+        list(range(4)),
+        2,
+        partial(meet_then_report_prepared, str(tmp_path)),
+        done.append,
+        lambda i, exc: None,
+        prepare=note_prepared,
+    )
     here, other = os.getpid(), {pid for pid, _ in done} - {os.getpid()}
     assert len(other) == 1
     seen = {pid: prepared for pid, prepared in done}
@@ -157,8 +173,12 @@ def test_forked_workers_start_prepared_and_spawned_ones_prepare_themselves(tmp_p
 
 def test_workers_are_forked_only_from_a_process_with_one_thread():
     """fork copies one thread: a lock another thread held at that moment stays locked in the child."""
-    fresh = subprocess.run([sys.executable, "-c", "from kinet_manip.collection.local_pool import start_method; print(start_method())"],
-                           capture_output=True, text=True, check=True)
+    fresh = subprocess.run(
+        [sys.executable, "-c", "from kinet_manip.collection.local_pool import start_method; print(start_method())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert fresh.stdout.strip() == ("fork" if sys.platform.startswith("linux") else "spawn")
     stop = threading.Event()
     busy = threading.Thread(target=stop.wait)
@@ -170,7 +190,7 @@ def test_workers_are_forked_only_from_a_process_with_one_thread():
         busy.join()
 
 
-_CTRL_C_SCRIPT = '''
+_CTRL_C_SCRIPT = """
 import os, signal, sys, time
 from functools import partial
 from pathlib import Path
@@ -194,7 +214,7 @@ if __name__ == "__main__":
         run_local([0, 1], 2, partial(task, sys.argv[1], os.getpid()), lambda v: None, lambda i, exc: None)
     except KeyboardInterrupt:
         sys.exit(130)
-'''
+"""
 
 
 def test_ctrl_c_to_the_process_group_ends_an_idle_worker_without_a_traceback(tmp_path, method):
@@ -202,9 +222,14 @@ def test_ctrl_c_to_the_process_group_ends_an_idle_worker_without_a_traceback(tmp
     a worker, busy or idle, must not answer the signal with a traceback of its own."""
     script = tmp_path / "collect_like.py"
     script.write_text(_CTRL_C_SCRIPT)
-    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path), method], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path), method],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     _wait_for(tmp_path / "worker_idle")
     time.sleep(0.3)  # the worker is back in the pool's queue
     os.killpg(proc.pid, signal.SIGINT)

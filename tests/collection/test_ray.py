@@ -14,13 +14,13 @@ from pathlib import Path
 
 import pytest
 
+from kinet_manip.collection.config import CollectConfig
 from kinet_manip.collection.ray_backend import ATTEMPT_LOG_ENV, parse_attempt_marker
 from kinet_manip.collection.run import collect
-from kinet_manip.collection.config import CollectConfig
-from kinet_manip.sim.config import WorldConfig
 from kinet_manip.data import schema as S
 from kinet_manip.data.check import inspect
 from kinet_manip.data.reader import read_raw
+from kinet_manip.sim.config import WorldConfig
 
 pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
 
@@ -61,10 +61,30 @@ def test_a_worker_killed_mid_episode_is_retried_and_the_dataset_is_complete(loca
     must be attempted exactly twice, the other once, and the dataset must come out whole."""
     out, attempts = tmp_path / "killed", tmp_path / "attempts"
     attempts.mkdir()
-    args = ["--episodes", "2", "--pushes", "4", "--cameras", "top", "--seed", "9", "--workers", "2", "--backend", "ray",
-            "--out", str(out)]
-    proc = subprocess.Popen([sys.executable, "-m", "kinet_manip.collect", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=os.environ | {ATTEMPT_LOG_ENV: str(attempts)})
+    args = [
+        "--episodes",
+        "2",
+        "--pushes",
+        "4",
+        "--cameras",
+        "top",
+        "--seed",
+        "9",
+        "--workers",
+        "2",
+        "--backend",
+        "ray",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinet_manip.collect", *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=os.environ | {ATTEMPT_LOG_ENV: str(attempts)},
+    )
     first = None
     deadline = time.monotonic() + 120
     while first is None and time.monotonic() < deadline and proc.poll() is None:

@@ -116,7 +116,9 @@ def test_a_planners_pusher_plans_the_same_with_the_objects_anywhere(one_block):
     blind = Pusher(world, knows_objects=False)
     pose = _block_at_centre(world, pusher, yaw=0.0)
     push = Push(pose[:2] - [0.05, 0.0], pose[:2] + [0.05, 0.0])
-    world.set_object_poses(pose[None])  # the same forward pass as after the move below (mj_step leaves the sites a step behind)
+    world.set_object_poses(
+        pose[None]
+    )  # the same forward pass as after the move below (mj_step leaves the sites a step behind)
     here = blind.plan(push)
     world.set_object_poses(np.r_[pose[:2] + [0.0, 0.12], pose[2:]][None])
     with world.withheld():
@@ -124,7 +126,7 @@ def test_a_planners_pusher_plans_the_same_with_the_objects_anywhere(one_block):
         with pytest.raises(ObjectStateWithheld):
             world.object_poses()
         with pytest.raises(ObjectStateWithheld):
-            world.objects
+            _ = world.objects
     np.testing.assert_array_equal(here.arm_targets, there.arm_targets)
     world.object_poses()  # readable again outside
 
@@ -176,9 +178,13 @@ def test_ik_on_the_arm_alone_reaches_the_joints_it_reaches_on_the_whole_scene(on
 
     world, pusher = one_block
     spec, arm = world.robot_spec, world.scene.arm
-    costs = dict(position_cost=spec.position_cost, orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost)
+    costs = dict(
+        position_cost=spec.position_cost, orientation_cost=spec.orientation_cost, posture_cost=spec.posture_cost
+    )
     whole = ArmIK(world.model, spec.grip_site, world.arm_qpos_idx, world.arm_dof_idx, **costs)
-    alone = ArmIK(arm.model, spec.grip_site, arm.arm_qpos_idx, arm.arm_dof_idx, scene_qpos=arm.scene_qpos(world.model), **costs)
+    alone = ArmIK(
+        arm.model, spec.grip_site, arm.arm_qpos_idx, arm.arm_dof_idx, scene_qpos=arm.scene_qpos(world.model), **costs
+    )
     assert arm.model.nv < world.model.nv
     start = world.data.qpos.copy()
     for ik in (whole, alone):

@@ -22,8 +22,8 @@ from kinet_manip.errors import CameraError, DatasetError, EpisodeError
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory) -> Path:
-    from kinet_manip.collection.episode import write_episode
     from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.collection.episode import write_episode
     from kinet_manip.sim.config import WorldConfig
 
     out = tmp_path_factory.mktemp("episodes")
@@ -166,14 +166,17 @@ def test_projection_into_a_camera_reproduces_the_logged_pixels(episodes):
 
 def test_a_camera_other_than_the_push_camera_gets_projected_pushes(tmp_path):
     """The same episode logged with its pushes in "angled" pixels, and in "top" pixels then projected."""
-    from kinet_manip.collection.episode import write_episode
     from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.collection.episode import write_episode
     from kinet_manip.sim.config import WorldConfig
 
     for name, cameras in (("logged", ("angled", "top")), ("projected", ("top", "angled"))):
         (tmp_path / name).mkdir()
         write_episode(CollectConfig(WorldConfig(cameras=cameras), pushes=1, seed=3), 0, tmp_path / name)
-    logged, projected = PushTransitions(tmp_path / "logged", "angled"), PushTransitions(tmp_path / "projected", "angled")
+    logged, projected = (
+        PushTransitions(tmp_path / "logged", "angled"),
+        PushTransitions(tmp_path / "projected", "angled"),
+    )
     assert len(logged) == len(projected) == 1
     assert torch.equal(logged[0]["It1"], projected[0]["It1"])
     torch.testing.assert_close(projected[0]["u"], logged[0]["u"], atol=1e-5, rtol=0)
@@ -229,7 +232,12 @@ def test_dataloader_batches_are_the_same_with_workers(folder):
     serial = list(torch.utils.data.DataLoader(ds, batch_size=4, num_workers=0))
     assert len(serial) == 1
     batch = serial[0]
-    assert batch["It"].shape == (4, 3, 64, 64) and "I0" not in batch and batch["u"].shape == (4, 4) and batch["t"].tolist() == [0, 1, 0, 1]
+    assert (
+        batch["It"].shape == (4, 3, 64, 64)
+        and "I0" not in batch
+        and batch["u"].shape == (4, 4)
+        and batch["t"].tolist() == [0, 1, 0, 1]
+    )
     parallel = list(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=2))
     serial = list(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=0))
     assert len(parallel) == len(serial) == 2
@@ -245,7 +253,9 @@ def test_coords_round_trip_and_ends():
     corners = np.array([[0, 0], [w - 1, h - 1], [(w - 1) / 2, (h - 1) / 2]])
     np.testing.assert_allclose(pixels_to_normalised(corners, w, h), [[-1, -1], [1, 1], [0, 0]], atol=1e-15)
     grid = torch.linspace(-1, 1, w).double().numpy()  # the spatial-softmax grid
-    np.testing.assert_allclose(pixels_to_normalised(np.stack([np.arange(w), np.zeros(w)], 1), w, h)[:, 0], grid, atol=1e-6)
+    np.testing.assert_allclose(
+        pixels_to_normalised(np.stack([np.arange(w), np.zeros(w)], 1), w, h)[:, 0], grid, atol=1e-6
+    )
     with pytest.raises(ValueError):
         pixels_to_normalised(np.zeros(3), w, h)
 
@@ -253,12 +263,14 @@ def test_coords_round_trip_and_ends():
 def test_rollout_errors_feed_predictions_back_through_the_episode(folder):
     """Two episodes of two pushes: h = 1 is the one-step keypoint error of every transition, h = 2 the
     prediction of I_2 from I_0 through both pushes, fed back; nothing-moves compares the frames' keypoints."""
-    from kinet_manip.model.config import KINetConfig
     from kinet_manip.learn.rollouts import rollout_errors
+    from kinet_manip.model.config import KINetConfig
     from kinet_manip.model.kinet import KINet
 
     torch.manual_seed(0)
-    model = KINet(KINetConfig(model="kinet-deterministic", keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)).eval()
+    model = KINet(
+        KINetConfig(model="kinet-deterministic", keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
+    ).eval()
     ds = PushTransitions(folder)
     errors = rollout_errors(model, ds, horizons=(1, 2, 5))
     one_step, still, second, still2 = [], [], [], []

@@ -42,8 +42,16 @@ def _trained(seed: int = 0):
 
 
 def _state(model, opt, sched, step: int = 3):
-    return make_state(model=model.state_dict(), optimizer=opt.state_dict(), scheduler=sched.state_dict(), rng=rng_state(),
-                      step=step, epoch=1, config=CONFIG, data_fingerprint="ab" * 32)
+    return make_state(
+        model=model.state_dict(),
+        optimizer=opt.state_dict(),
+        scheduler=sched.state_dict(),
+        rng=rng_state(),
+        step=step,
+        epoch=1,
+        config=CONFIG,
+        data_fingerprint="ab" * 32,
+    )
 
 
 def _tmp_files(folder: Path) -> list[str]:
@@ -86,8 +94,13 @@ def test_restoring_the_rng_reproduces_torch_numpy_and_python(tmp_path):
     save_checkpoint(tmp_path / "rng.pt", make_state(rng=rng_state()))
 
     def draw():
-        return (torch.rand(5).tolist(), np.random.rand(5).tolist(), np.random.randn(3).tolist(),
-                [random.random() for _ in range(5)], random.gauss(0, 1))
+        return (
+            torch.rand(5).tolist(),
+            np.random.rand(5).tolist(),
+            np.random.randn(3).tolist(),
+            [random.random() for _ in range(5)],
+            random.gauss(0, 1),
+        )
 
     expected = draw()
     torch.manual_seed(99), np.random.seed(99), random.seed(99)
@@ -106,7 +119,9 @@ def test_missing_checkpoint(tmp_path):
 def test_truncated_checkpoints_raise_checkpoint_error_naming_the_file(tmp_path):
     model, opt, sched = _trained()
     good = save_checkpoint(tmp_path / "good.pt", _state(model, opt, sched)).read_bytes()
-    assert len(good) > 8192  # cuts past the first 4 KiB make torch's zip reader raise OSError (EINVAL), not RuntimeError
+    assert (
+        len(good) > 8192
+    )  # cuts past the first 4 KiB make torch's zip reader raise OSError (EINVAL), not RuntimeError
     bad = tmp_path / "bad.pt"
     for cut in sorted({0, 1, 3, 10, 100, len(good) // 2, len(good) - 100, len(good) - 22, len(good) - 1}):
         bad.write_bytes(good[:cut])

@@ -15,11 +15,29 @@ from kinet_manip.learn.curves import plot_curves, read_metrics
 def _write_metrics(path, torn_last_line: bool = False):
     lines = []
     for step in range(1, 31):
-        lines.append({"split": "train", "step": step, "epoch": step // 10, "loss": 10.0 * math.exp(-step / 3),
-                      "rec": 1.0 / step, "fwd": None, "note": "warmup" if step < 3 else "ok", "lr": 1e-3})
+        lines.append(
+            {
+                "split": "train",
+                "step": step,
+                "epoch": step // 10,
+                "loss": 10.0 * math.exp(-step / 3),
+                "rec": 1.0 / step,
+                "fwd": None,
+                "note": "warmup" if step < 3 else "ok",
+                "lr": 1e-3,
+            }
+        )
         if step % 5 == 0:
-            lines.append({"split": "val", "step": step, "loss": 12.0 * math.exp(-step / 3), "kp_forward_px": 30.0 / step,
-                          "coverage": 0.5 + step / 100, "fwd": None})
+            lines.append(
+                {
+                    "split": "val",
+                    "step": step,
+                    "loss": 12.0 * math.exp(-step / 3),
+                    "kp_forward_px": 30.0 / step,
+                    "coverage": 0.5 + step / 100,
+                    "fwd": None,
+                }
+            )
     text = "\n".join(json.dumps(r) for r in lines) + "\n"
     if torn_last_line:
         text += '{"split": "train", "step": 31, "lo'
@@ -68,6 +86,8 @@ def test_missing_or_malformed_files(tmp_path):
     with pytest.raises(KinetError, match="nope.jsonl"):
         plot_curves(tmp_path / "nope.jsonl", tmp_path / "c.png")
     path = tmp_path / "m.jsonl"
-    path.write_text('{"split": "train", "step": 1, "loss": 1.0}\nnot json\n{"split": "train", "step": 2, "loss": 1.0}\n')
+    path.write_text(
+        '{"split": "train", "step": 1, "loss": 1.0}\nnot json\n{"split": "train", "step": 2, "loss": 1.0}\n'
+    )
     with pytest.raises(KinetError, match=r"m\.jsonl:2: not a metrics row"):
         plot_curves(path, tmp_path / "c.png")

@@ -60,17 +60,19 @@ def test_the_module_loads_without_torch_or_robosuite():
 
 def test_keypoints_near_objects_tolerance():
     seg = _scene()
-    kp = np.array([
-        [21, 15],  # 2 px right of the square: counts
-        [23, 15],  # 4 px: does not
-        [22, 15],  # exactly 3 px: counts (inclusive)
-        [15, 15],  # inside
-        [21, 21],  # diagonal, sqrt(8) from the corner pixel (19, 19)
-        [22, 22],  # sqrt(18) > 3
-        [45.5, 38.0],  # 2 px above object 1
-        [np.nan, 3.0],
-        [-30, 200],  # far outside the image
-    ])
+    kp = np.array(
+        [
+            [21, 15],  # 2 px right of the square: counts
+            [23, 15],  # 4 px: does not
+            [22, 15],  # exactly 3 px: counts (inclusive)
+            [15, 15],  # inside
+            [21, 21],  # diagonal, sqrt(8) from the corner pixel (19, 19)
+            [22, 22],  # sqrt(18) > 3
+            [45.5, 38.0],  # 2 px above object 1
+            [np.nan, 3.0],
+            [-30, 200],  # far outside the image
+        ]
+    )
     np.testing.assert_array_equal(keypoints_near_objects(kp, seg), [0, -1, 0, 0, 0, -1, 1, -1, -1])
     np.testing.assert_array_equal(keypoints_near_objects(kp[:2], seg, tol_px=4.0), [0, 0])
     assert on_object_share(kp, seg) == pytest.approx(5 / 9)
@@ -99,7 +101,9 @@ def test_frame_coverage_counts_moved_visible_objects_only():
     on_0, on_1, off = [21, 15], [45, 51], [30, 30]
     assert frame_coverage(np.array([on_0, off]), seg, np.array([True, True])) is False
     assert frame_coverage(np.array([on_0, on_1]), seg, np.array([True, True])) is True
-    assert frame_coverage(np.array([on_0, off]), seg, np.array([True, False])) is True  # object 1 not moved: not checked
+    assert (
+        frame_coverage(np.array([on_0, off]), seg, np.array([True, False])) is True
+    )  # object 1 not moved: not checked
     assert frame_coverage(np.array([off]), seg, np.array([False, False])) is None  # nothing moved: not counted
     assert frame_coverage(np.array([off]), seg, np.array([False, False, True])) is None  # object 2 invisible: skipped
     assert frame_coverage(np.array([on_0]), seg, np.array([True, False, True])) is True
@@ -146,17 +150,23 @@ def test_object_position_error():
     np.testing.assert_allclose(pred, s_t1[:, :2] - [[0, 0], motion[1]], atol=1e-9)
     # the mean displacement: one keypoint moved by the motion, one not -> half the motion
     half = np.array([exact[0], kp_t[1], kp_t[2]])
-    np.testing.assert_allclose(predicted_object_positions(kp_t, half, seg, s_t, cam)[0], s_t[0, :2] + motion[0] / 2, atol=1e-9)
+    np.testing.assert_allclose(
+        predicted_object_positions(kp_t, half, seg, s_t, cam)[0], s_t[0, :2] + motion[0] / 2, atol=1e-9
+    )
     # mapped at the object's height: the same pixels at another height give another displacement
     np.testing.assert_allclose(
         object_position_error(kp_t, exact, seg, _state([(0.10, 0.15), (-0.13, -0.13)], 0.5), s_t1, cam)[0],
-        np.linalg.norm(motion[0]) * (1 - 0.5 / 0.98), rtol=1e-9)
+        np.linalg.norm(motion[0]) * (1 - 0.5 / 0.98),
+        rtol=1e-9,
+    )
     with pytest.raises(ValueError):
         object_position_error(kp_t, exact[:2], seg, s_t, s_t1, cam)
 
 
 def test_forward_error_and_goals():
-    np.testing.assert_allclose(keypoint_forward_error(np.array([[0.0, 0], [1, 1]]), np.array([[3.0, 4], [1, 1]])), [5, 0])
+    np.testing.assert_allclose(
+        keypoint_forward_error(np.array([[0.0, 0], [1, 1]]), np.array([[3.0, 4], [1, 1]])), [5, 0]
+    )
     state = _state([(0.0, 0.0), (0.1, 0.1)])
     np.testing.assert_allclose(goal_distances(state, np.array([[0.0, 0.01], [0.1, 0.13]])), [0.01, 0.03])
     assert goal_reached(state, np.array([[0.0, 0.01], [0.1, 0.12]]))

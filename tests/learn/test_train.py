@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 import torch
 
-from kinet_manip.collection.episode import write_episode
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.sim.config import WorldConfig
-from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.config import BaselineConfig, KINetConfig
+from kinet_manip.collection.episode import write_episode
 from kinet_manip.errors import CheckpointError
 from kinet_manip.learn import trainer as trainer_module
 from kinet_manip.learn.checkpoint import load_checkpoint
+from kinet_manip.learn.config import TrainConfig
 from kinet_manip.learn.evaluate import selection_score
 from kinet_manip.learn.trainer import LAST, METRICS, Trainer
+from kinet_manip.model.config import BaselineConfig, KINetConfig
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.train import main as train_main
 
 TINY = KINetConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
@@ -33,8 +33,19 @@ def data(blocks32) -> Path:
 
 
 def config(data: Path, out: Path, **kw) -> TrainConfig:
-    return TrainConfig(data=data, out=out, **{"model": TINY, "batch_size": 4, "epochs": 5, "checkpoint_every": 3,
-                                              "val_fraction": 0.34, "device": "cpu", **kw})
+    return TrainConfig(
+        data=data,
+        out=out,
+        **{
+            "model": TINY,
+            "batch_size": 4,
+            "epochs": 5,
+            "checkpoint_every": 3,
+            "val_fraction": 0.34,
+            "device": "cpu",
+            **kw,
+        },
+    )
 
 
 def train_rows(run: Path) -> list[tuple]:
@@ -71,13 +82,38 @@ def test_resume_after_a_crash_repeats_the_uninterrupted_losses_exactly(data, tmp
 @pytest.mark.slow
 def test_a_run_writes_metrics_checkpoints_and_curves(data, tmp_path):
     run = tmp_path / "run"
-    code = train_main(["--data", str(data), "--out", str(run), "--epochs", "2", "--batch-size", "4", "--keypoints", "4",
-                       "--device", "cpu", "--val-fraction", "0.34"])
+    code = train_main(
+        [
+            "--data",
+            str(data),
+            "--out",
+            str(run),
+            "--epochs",
+            "2",
+            "--batch-size",
+            "4",
+            "--keypoints",
+            "4",
+            "--device",
+            "cpu",
+            "--val-fraction",
+            "0.34",
+        ]
+    )
     assert code == 0
-    assert {p.name for p in run.iterdir()} >= {"last.pt", "best.pt", "metrics.jsonl", "config.json", "curves.png", "metrics.rrd"}
+    assert {p.name for p in run.iterdir()} >= {
+        "last.pt",
+        "best.pt",
+        "metrics.jsonl",
+        "config.json",
+        "curves.png",
+        "metrics.rrd",
+    }
     rows = [json.loads(line) for line in (run / METRICS).read_text().splitlines()]
     val = [r for r in rows if r["split"] == "val"]
-    assert len(val) == 2 and all(k in val[-1] for k in (*LOSSES, "coverage", "on_object", "position_error_mm", "nothing_moves_mm"))
+    assert len(val) == 2 and all(
+        k in val[-1] for k in (*LOSSES, "coverage", "on_object", "position_error_mm", "nothing_moves_mm")
+    )
     from kinet_manip.viz.rerun_readback import Readback
 
     scalars = Readback(run / "metrics.rrd").column("step", "/val/rec", "Scalars:scalars")  # each val row, at its step
@@ -108,15 +144,24 @@ def test_the_learning_rate_warms_up_then_holds(data, tmp_path):
 def test_selection_reads_the_image_loss_for_kinet_and_positions_for_a_baseline():
     row = {"rec": 0.25, "total": 3.0, "coverage": 0.9, "on_object": 0.8, "position_error_mm": 20.0}
     assert selection_score(row, TINY) == -0.25
-    assert selection_score({**row, "coverage": 0.1, "position_error_mm": 90.0, "total": 0.1}, TINY) == -0.25  # nor ground truth
+    assert (
+        selection_score({**row, "coverage": 0.1, "position_error_mm": 90.0, "total": 0.1}, TINY) == -0.25
+    )  # nor ground truth
     assert selection_score({}, TINY) == -math.inf
     assert selection_score(row, BaselineConfig(model="forw")) == -20.0
 
 
 @pytest.mark.slow
 def test_best_pt_is_the_validation_with_the_lowest_image_loss(data, tmp_path, monkeypatch):
-    scripted = iter([dict(rec=0.5, coverage=0.9), dict(rec=0.3, coverage=0.1), dict(rec=0.3, coverage=0.95),
-                     dict(rec=0.4, coverage=1.0), dict(rec=0.35, coverage=1.0)])  # the first of a tie wins
+    scripted = iter(
+        [
+            dict(rec=0.5, coverage=0.9),
+            dict(rec=0.3, coverage=0.1),
+            dict(rec=0.3, coverage=0.95),
+            dict(rec=0.4, coverage=1.0),
+            dict(rec=0.35, coverage=1.0),
+        ]
+    )  # the first of a tie wins
     real_validate = Trainer.validate
     monkeypatch.setattr(Trainer, "validate", lambda self: {**real_validate(self), **next(scripted)})
     run = tmp_path / "best"
@@ -176,15 +221,48 @@ def test_init_starts_from_a_trained_models_weights_and_refuses_another_architect
     assert warm.state.step == 0  # a new run: optimizer and schedule start fresh
     cold = Trainer(config(data, tmp_path / "cold", max_steps=3, seed=5)).model.state_dict()
     assert not torch.equal(cold["detector.phi.0.0.weight"], trained["detector.phi.0.0.weight"])
-    wider = TrainConfig(**{**config(data, tmp_path / "wider").__dict__, "model": KINetConfig(keypoints=6, feature_channels=8, map_size=8,
-                                                                                              node_dim=16, hidden=32), "init": first})
-    with pytest.raises(CheckpointError, match=r"--init .*first: a model of another architecture: keypoints 4 there, 6 in this run"):
+    wider = TrainConfig(
+        **{
+            **config(data, tmp_path / "wider").__dict__,
+            "model": KINetConfig(keypoints=6, feature_channels=8, map_size=8, node_dim=16, hidden=32),
+            "init": first,
+        }
+    )
+    with pytest.raises(
+        CheckpointError, match=r"--init .*first: a model of another architecture: keypoints 4 there, 6 in this run"
+    ):
         Trainer(wider)
     # the command line adopts the init model's architecture where it sets none
-    assert train_main(["--data", str(data), "--out", str(tmp_path / "cli"), "--init", str(first), "--max-steps", "1", "--batch-size", "4",
-                       "--val-fraction", "0.34", "--device", "cpu", "--w-ctr", "0.5"]) == 0
+    assert (
+        train_main(
+            [
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "cli"),
+                "--init",
+                str(first),
+                "--max-steps",
+                "1",
+                "--batch-size",
+                "4",
+                "--val-fraction",
+                "0.34",
+                "--device",
+                "cpu",
+                "--w-ctr",
+                "0.5",
+            ]
+        )
+        == 0
+    )
     recorded = json.loads((tmp_path / "cli" / "config.json").read_text())["train"]["model"]
-    assert (recorded["keypoints"], recorded["feature_channels"], recorded["hidden"], recorded["w_ctr"]) == (4, 8, 32, 0.5)
+    assert (recorded["keypoints"], recorded["feature_channels"], recorded["hidden"], recorded["w_ctr"]) == (
+        4,
+        8,
+        32,
+        0.5,
+    )
 
 
 def test_auto_precision_is_recorded_and_a_run_from_before_the_option_resumes_in_float32(data, tmp_path):
@@ -250,7 +328,10 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
     write_episode(CollectConfig(WorldConfig(cameras=("top",), image_size=64), pushes=5, seed=2), 1, big)
     trained = tmp_path / "trained"
     shutil.copytree(data, tmp_path / "data_copy")
-    assert _code(["--data", str(data), "--out", str(trained), "--max-steps", "2", "--batch-size", "4", "--keypoints", "4"]) == 0
+    assert (
+        _code(["--data", str(data), "--out", str(trained), "--max-steps", "2", "--batch-size", "4", "--keypoints", "4"])
+        == 0
+    )
     capsys.readouterr()
     cases = [
         (["--data", str(empty), "--out", str(fresh)], "holds no episode files"),
@@ -259,12 +340,21 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
         (["--data", str(data), "--out", str(fresh), "--resume"], "no checkpoint at"),
         (["--data", str(data), "--out", str(run)], "already holds a run"),
         (["--data", str(big), "--out", str(trained), "--resume", "--keypoints", "4"], "trained on 32 px frames"),
-        (["--data", str(data), "--out", str(trained), "--resume", "--keypoints", "5"], "keypoints: 4 in the checkpoint, 5 now"),
+        (
+            ["--data", str(data), "--out", str(trained), "--resume", "--keypoints", "5"],
+            "keypoints: 4 in the checkpoint, 5 now",
+        ),
         (["--data", str(data), "--out", str(fresh), "--epochs", "0"], "--epochs"),
         (["--data", str(data), "--out", str(fresh), "--model", "kinet-huge"], "--model"),
-        (["--data", str(data), "--out", str(fresh), "--map-size", "12"], "--map-size: map_size must be the image side over 2, 4 or 8 (for 64 px: 32, 16, 8), got 12"),
+        (
+            ["--data", str(data), "--out", str(fresh), "--map-size", "12"],
+            "--map-size: map_size must be the image side over 2, 4 or 8 (for 64 px: 32, 16, 8), got 12",
+        ),
         (["--data", str(data), "--out", str(fresh), "--negatives", "random"], "invalid choice: 'random'"),
-        (["--data", str(data), "--out", str(fresh), "--feature-channels", "7"], "feature_channels must be an even integer"),
+        (
+            ["--data", str(data), "--out", str(fresh), "--feature-channels", "7"],
+            "feature_channels must be an even integer",
+        ),
     ]
     for argv, expected in cases:
         code = _code(argv)
@@ -279,8 +369,13 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
     with pytest.warns(UserWarning, match=r"skipping .*junk.*episode_00000\d\.mcap: NotMCAP"):
         assert _code(["--data", str(junk), "--out", str(fresh)]) == 2
     lines = capsys.readouterr().err.splitlines()  # pytest holds the warnings; what is left is the error, one line
-    assert lines[-1] == f"python -m kinet_manip.train: error: 1 episode files in {junk}: no usable transitions (1 episode files, 1 skipped, 0 usable with 0 executed pushes)", lines
-    assert all(line.startswith("python -m kinet_manip.train: ") for line in lines) and "PosixPath" not in " ".join(lines)
+    assert (
+        lines[-1] == f"python -m kinet_manip.train: error: 1 episode files in {junk}: no usable transitions "
+        "(1 episode files, 1 skipped, 0 usable with 0 executed pushes)"
+    ), lines
+    assert all(line.startswith("python -m kinet_manip.train: ") for line in lines) and "PosixPath" not in " ".join(
+        lines
+    )
     assert not fresh.exists()
 
 
@@ -310,13 +405,22 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     ep = open_episode(episode)
     pred = predict_episode(load_model(run), ep)
     t = int(ep.pushes.executed.sum())
-    assert pred.keypoints.shape == (t + 1, 4, 2) and pred.predicted.shape == (t, 4, 2) and pred.edge_prob.shape == (t, 4, 4)
+    assert (
+        pred.keypoints.shape == (t + 1, 4, 2)
+        and pred.predicted.shape == (t, 4, 2)
+        and pred.edge_prob.shape == (t, 4, 4)
+    )
     assert pred.reconstructed.shape == (t + 1, 32, 32, 3) and pred.predicted_frames.dtype == np.uint8
 
     out = tmp_path / "model.rrd"
     assert replay_main([str(episode), "--checkpoint", str(run), "--rerun", str(out)]) == 0
-    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(out)],
-                            check=False, capture_output=True, text=True, timeout=120)
+    verify = subprocess.run(
+        [str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(out)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert verify.returncode == 0, verify.stderr
     positions = Readback(out).column("push", "/episode_0/world/camera/top/image/keypoints", "Points2D:positions")
     assert len(positions) == t + 1
@@ -339,17 +443,51 @@ def test_two_gloo_processes_match_one_process_on_the_same_global_batch(data, tmp
     import subprocess
     import sys
 
-    common = ["--data", str(data), "--model", "kinet-deterministic", "--w-ctr", "0", "--w-rollout", "0", "--max-steps", "5", "--batch-size", "4", "--window", "2",
-              "--val-fraction", "0.34", "--threads", "1", "--checkpoint-every", "2", "--precision", "float32"]
+    common = [
+        "--data",
+        str(data),
+        "--model",
+        "kinet-deterministic",
+        "--w-ctr",
+        "0",
+        "--w-rollout",
+        "0",
+        "--max-steps",
+        "5",
+        "--batch-size",
+        "4",
+        "--window",
+        "2",
+        "--val-fraction",
+        "0.34",
+        "--threads",
+        "1",
+        "--checkpoint-every",
+        "2",
+        "--precision",
+        "float32",
+    ]
     assert train_main([*common, "--out", str(tmp_path / "one")]) == 0  # the single process, in this one
     env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
-    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "kinet_manip.train"]
+    torchrun = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "kinet_manip.train",
+    ]
     for out, steps, extra in (("two", "5", []), ("resumed", "3", []), ("resumed", "5", ["--resume"])):
         argv = [*common, "--out", str(tmp_path / out), "--max-steps", steps, *extra]  # the last --max-steps wins
         run = subprocess.run([*torchrun, *argv], capture_output=True, text=True, env=env, timeout=300)
         assert run.returncode == 0, run.stderr
         assert "effective batch 4, 2 processes x 2 samples" in run.stdout
-    rows = {name: [json.loads(line) for line in (tmp_path / name / METRICS).read_text().splitlines()] for name in ("one", "two", "resumed")}
+    rows = {
+        name: [json.loads(line) for line in (tmp_path / name / METRICS).read_text().splitlines()]
+        for name in ("one", "two", "resumed")
+    }
     train = {k: [r for r in v if r["split"] == "train"] for k, v in rows.items()}
     assert [r["step"] for r in train["one"]] == [r["step"] for r in train["two"]] == [1, 2, 3, 4, 5]
     for a, b in zip(train["one"], train["two"]):

@@ -10,19 +10,19 @@ import numpy as np
 import pytest
 import torch
 
-from kinet_manip.collection.episode import write_episode
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.sim.config import WorldConfig
-from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.config import BASELINE_MODELS, BaselineConfig
+from kinet_manip.collection.episode import write_episode
 from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.errors import CheckpointError
+from kinet_manip.learn.config import TrainConfig
 from kinet_manip.learn.inference import load_any, load_trained
 from kinet_manip.learn.metrics import positions_from_pixels
 from kinet_manip.learn.trainer import METRICS
 from kinet_manip.model.baselines.common import crops, sample_around
+from kinet_manip.model.config import BASELINE_MODELS, BaselineConfig
 from kinet_manip.model.registry import build_model
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.train import main as train_main
 
 pytestmark = pytest.mark.slow  # simulates, trains or starts processes for more than a few seconds
@@ -55,7 +55,9 @@ def test_object_positions_project_onto_their_masks_and_pad_in_batches(data, tmp_
         assert torch.equal(item["uv_prev"], ds[i - 1]["uv_t"] if item["t"] > 0 else item["uv_t"])
     two = tmp_path / "two"
     two.mkdir()
-    write_episode(CollectConfig(WorldConfig(image_size=SIZE, cameras=("top",)), objects=(2, 2), pushes=3, seed=4), 0, two)
+    write_episode(
+        CollectConfig(WorldConfig(image_size=SIZE, cameras=("top",)), objects=(2, 2), pushes=3, seed=4), 0, two
+    )
     mixed = collate_transitions([ds[0], PushTransitions(two, with_states=True)[0]])
     assert mixed["uv_t"].shape == (2, 3, 2) and mixed["object_mask"].tolist() == [[True] * 3, [True, True, False]]
     assert torch.all(mixed["uv_t"][1, 2] == 0)
@@ -150,8 +152,22 @@ def _code(argv: list[str]) -> int:
 @pytest.mark.parametrize("name", BASELINE_MODELS)
 def test_each_baseline_trains_validates_and_loads_through_the_cli(name, data, tmp_path, capsys):
     run = tmp_path / name
-    argv = ["--data", str(data), "--out", str(run), "--model", name, "--max-steps", "6", "--batch-size", "4",
-            "--val-fraction", "0.34", "--threads", "1"]
+    argv = [
+        "--data",
+        str(data),
+        "--out",
+        str(run),
+        "--model",
+        name,
+        "--max-steps",
+        "6",
+        "--batch-size",
+        "4",
+        "--val-fraction",
+        "0.34",
+        "--threads",
+        "1",
+    ]
     assert _code(argv) == 0, capsys.readouterr().err
     rows = [json.loads(line) for line in (run / METRICS).read_text().splitlines()]
     val = [r for r in rows if r["split"] == "val"][-1]
@@ -167,15 +183,49 @@ def test_in_and_visin_refuse_a_varying_object_count(data, tmp_path, capsys):
     mixed = tmp_path / "mixed"
     mixed.mkdir()
     for i, n in enumerate((2, 3, 3)):
-        write_episode(CollectConfig(WorldConfig(image_size=SIZE, cameras=("top",)), objects=(n, n), pushes=4, seed=6), i, mixed)
+        write_episode(
+            CollectConfig(WorldConfig(image_size=SIZE, cameras=("top",)), objects=(n, n), pushes=4, seed=6), i, mixed
+        )
     for name in ("in", "visin"):
-        code = _code(["--data", str(mixed), "--out", str(tmp_path / name), "--model", name, "--max-steps", "2", "--batch-size", "4"])
+        code = _code(
+            [
+                "--data",
+                str(mixed),
+                "--out",
+                str(tmp_path / name),
+                "--model",
+                name,
+                "--max-steps",
+                "2",
+                "--batch-size",
+                "4",
+            ]
+        )
         err = capsys.readouterr().err
         assert code == 2 and err.count("\n") == 1 and "one object count" in err and "2, 3 objects" in err, err
         assert not (tmp_path / name).exists()
     # forw pads the objects and trains on the same data.
-    assert _code(["--data", str(mixed), "--out", str(tmp_path / "forw"), "--model", "forw", "--max-steps", "2",
-                  "--batch-size", "4", "--val-fraction", "0.34", "--threads", "1"]) == 0
+    assert (
+        _code(
+            [
+                "--data",
+                str(mixed),
+                "--out",
+                str(tmp_path / "forw"),
+                "--model",
+                "forw",
+                "--max-steps",
+                "2",
+                "--batch-size",
+                "4",
+                "--val-fraction",
+                "0.34",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
 
 
 # --- MPC with a baseline ----------------------------------------------------------------------------
@@ -208,7 +258,7 @@ def test_the_object_scorer_ranks_pushes_by_the_model_own_goal_distance(name, thr
             expected = -((predicted - goal).norm(dim=-1) * 2 / 63).mean(dim=-1).numpy()
         else:
             phi = model.encode(image_tensor(image, torch.device("cpu")))
-            u = torch.from_numpy((pushes / 63.0 * 2 - 1)).float()
+            u = torch.from_numpy(pushes / 63.0 * 2 - 1).float()
             expected = -model.feature_distance(model.predict_features(phi, u), phi).numpy()  # goal image = start image
     assert np.allclose(scores, expected, atol=1e-4)
 
@@ -217,8 +267,25 @@ def test_plan_runs_a_baseline_checkpoint_and_cem_and_replay_refuse_it(data, tmp_
     from kinet_manip.plan import main as plan_main
 
     run = tmp_path / "forw"
-    assert _code(["--data", str(data), "--out", str(run), "--model", "forw", "--max-steps", "2", "--batch-size", "4",
-                  "--threads", "1"]) == 0
+    assert (
+        _code(
+            [
+                "--data",
+                str(data),
+                "--out",
+                str(run),
+                "--model",
+                "forw",
+                "--max-steps",
+                "2",
+                "--batch-size",
+                "4",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
 
     def plan(*extra: str) -> int:

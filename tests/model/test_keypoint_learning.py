@@ -26,13 +26,15 @@ def square_pairs(g: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor
         for i in range(n):
             for k in range(SQUARES):
                 r, c = at[i, k].tolist()
-                frames[i, :, r:r + SQUARE, c:c + SQUARE] = COLOURS[k, :, None, None]
+                frames[i, :, r : r + SQUARE, c : c + SQUARE] = COLOURS[k, :, None, None]
         return frames
 
     return draw(corners), draw(moved), corners
 
 
-def squares_with_a_keypoint(model: KINet, frames: torch.Tensor, corners: torch.Tensor, tolerance: float = 1.5) -> list[float]:
+def squares_with_a_keypoint(
+    model: KINet, frames: torch.Tensor, corners: torch.Tensor, tolerance: float = 1.5
+) -> list[float]:
     """Per square, the share of frames with a keypoint within `tolerance` px of it."""
     with torch.no_grad():
         uv = model.to_pixels(model.detect(frames).xy)  # (n, K, 2) as (u, v) = (col, row)
@@ -40,7 +42,12 @@ def squares_with_a_keypoint(model: KINet, frames: torch.Tensor, corners: torch.T
     for k in range(SQUARES):
         top = corners[:, k, None].float() - tolerance
         bottom = top + SQUARE - 1 + 2 * tolerance
-        inside = (uv[..., 1] >= top[..., 0]) & (uv[..., 1] <= bottom[..., 0]) & (uv[..., 0] >= top[..., 1]) & (uv[..., 0] <= bottom[..., 1])
+        inside = (
+            (uv[..., 1] >= top[..., 0])
+            & (uv[..., 1] <= bottom[..., 0])
+            & (uv[..., 0] >= top[..., 1])
+            & (uv[..., 0] <= bottom[..., 1])
+        )
         shares.append(float(inside.any(dim=1).float().mean()))
     return shares
 

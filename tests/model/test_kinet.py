@@ -1,17 +1,17 @@
-"""KINet's parts: where each loss's gradients go, the bottleneck, the KL, the deterministic variant, equivariance, learning,
-frames shared by consecutive pushes, mixed precision."""
+"""KINet's parts: where each loss's gradients go, the bottleneck, the KL, the deterministic variant, equivariance,
+learning, frames shared by consecutive pushes, mixed precision."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
+from kinet_manip.model import kinet, losses
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.graph import mlp, pairwise
 from kinet_manip.model.interaction import gaussian_kl
-from kinet_manip.model.kinet import KINet
-from kinet_manip.model import kinet, losses
 from kinet_manip.model.keypoints import cell_centres, conv_block, gaussian_maps, moments
+from kinet_manip.model.kinet import KINet
 from kinet_manip.model.reconstruction import Decoder, carry, transport
 
 B, K, S = 4, 5, 32
@@ -19,7 +19,11 @@ B, K, S = 4, 5, 32
 
 def small(model: str = "kinet", **kw) -> KINet:
     torch.manual_seed(0)
-    return KINet(KINetConfig(model=model, keypoints=K, image_size=S, feature_channels=8, map_size=8, node_dim=16, hidden=32, **kw))
+    return KINet(
+        KINetConfig(
+            model=model, keypoints=K, image_size=S, feature_channels=8, map_size=8, node_dim=16, hidden=32, **kw
+        )
+    )
 
 
 def batch(seed: int = 1):
@@ -31,8 +35,10 @@ def batch(seed: int = 1):
 def grads_of(model: KINet, loss: torch.Tensor) -> dict[str, bool]:
     model.zero_grad(set_to_none=True)
     loss.backward(retain_graph=True)
-    return {name: any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
-            for name, part in model.named_children()}
+    return {
+        name: any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
+        for name, part in model.named_children()
+    }
 
 
 def test_only_the_image_losses_reach_the_detector_and_the_decoder():
@@ -43,7 +49,12 @@ def test_only_the_image_losses_reach_the_detector_and_the_decoder():
     rec = grads_of(model, out.losses["rec"])
     assert rec == {"detector": True, "reconstructor": True, "node_encoder": False, "dynamics": False}
     for name in ("spread", "cover"):
-        assert grads_of(model, out.losses[name]) == {"detector": True, "reconstructor": False, "node_encoder": False, "dynamics": False}
+        assert grads_of(model, out.losses[name]) == {
+            "detector": True,
+            "reconstructor": False,
+            "node_encoder": False,
+            "dynamics": False,
+        }
     for name in ("fwd", "rollout", "ctr", "infer"):
         reached = grads_of(model, out.losses[name])
         assert not reached["detector"] and not reached["reconstructor"], name
@@ -86,8 +97,10 @@ def test_the_vcdn_variant_plans_from_positions_alone_with_the_push_in_every_node
     one, pushes = model.encode(It[:1]), torch.rand(5, 4) * 2 - 1
     torch.testing.assert_close(model.predict(one, pushes).xy_next, model.predict(one.repeat(5), pushes).xy_next)
     kinet = small()
-    assert not torch.allclose(kinet.predict(kinet.node_encoder(graph.xy, torch.randn_like(graph.visual)), u).xy_next,
-                              kinet.predict(kinet.node_encoder(graph.xy, graph.visual), u).xy_next)
+    assert not torch.allclose(
+        kinet.predict(kinet.node_encoder(graph.xy, torch.randn_like(graph.visual)), u).xy_next,
+        kinet.predict(kinet.node_encoder(graph.xy, graph.visual), u).xy_next,
+    )
 
 
 @pytest.mark.parametrize("variant", ["kinet", "vcdn"])
@@ -97,7 +110,9 @@ def test_permuting_keypoints_permutes_the_predictions(variant):
     It, _, u = batch()
     graph = model.encode(It)
     perm = torch.randperm(K, generator=torch.Generator().manual_seed(3))
-    permuted = type(graph)(graph.xy[:, perm], graph.visual[:, perm], graph.nodes[:, perm], graph.edges[:, perm][:, :, perm])
+    permuted = type(graph)(
+        graph.xy[:, perm], graph.visual[:, perm], graph.nodes[:, perm], graph.edges[:, perm][:, :, perm]
+    )
     a, b = model.predict(graph, u), model.predict(permuted, u)
     torch.testing.assert_close(b.xy_next, a.xy_next[:, perm], rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(b.nodes_next, a.nodes_next[:, perm], rtol=1e-5, atol=1e-6)
@@ -127,7 +142,9 @@ def test_one_graph_many_pushes_in_one_batch_and_rendering():
 def test_keypoints_sit_where_the_heatmap_peaks():
     """The spatial-softmax grid is the pixel-centre grid of kinet_manip.data.coords."""
     centres = cell_centres(8, 32)
-    assert float(centres[0]) == pytest.approx(2 * 1.5 / 31 - 1) and float(centres[-1]) == pytest.approx(-float(centres[0]))
+    assert float(centres[0]) == pytest.approx(2 * 1.5 / 31 - 1) and float(centres[-1]) == pytest.approx(
+        -float(centres[0])
+    )
     xy = torch.tensor([[[0.25, -0.5]]])
     maps = gaussian_maps(xy, 32, 32, 0.05, 32)
     row, col = divmod(int(maps.flatten().argmax()), 32)
@@ -193,8 +210,10 @@ def test_carry_moves_a_keypoints_patch_with_it():
     out = carry(features, was, now, sigma=0.05, image_size=image)
     torch.testing.assert_close(out[0, :, 1, 5], features[0, :, 3, 2], atol=1e-4, rtol=0)
     assert float(out[0, :, 3, 2].abs().max()) < 1e-4
-    torch.testing.assert_close(carry(features, was, was, 0.05, image), transport(features, features, *[gaussian_maps(
-        was, cells, cells, 0.05, image)] * 2))
+    torch.testing.assert_close(
+        carry(features, was, was, 0.05, image),
+        transport(features, features, *[gaussian_maps(was, cells, cells, 0.05, image)] * 2),
+    )
 
 
 def test_rendering_with_unmoved_keypoints_is_the_bottleneck_drawing_of_the_same_frame():
@@ -333,7 +352,7 @@ def test_the_subpixel_decoder_draws_full_frames_with_no_conv_at_full_resolution(
         sides = []
         for layer in decoder.modules():
             if isinstance(layer, torch.nn.Conv2d):
-                layer.register_forward_hook(lambda _m, _i, out: sides.append(out.shape[-1]))
+                layer.register_forward_hook(lambda _m, _i, out, sides=sides: sides.append(out.shape[-1]))
         image = decoder(torch.rand(2, 8, map_size, map_size))
         assert image.shape == (2, 3, 32, 32)
         widths[last] = max(sides)

@@ -118,6 +118,6 @@ def test_a_touched_start_is_refused_until_the_image_around_it_changes(scene):
     # something moved next to the spot: the memory goes, and the start is judged by the image alone
     moved = image.copy()
     u, v = np.rint(push[:2]).astype(int)
-    moved[max(v - 4, 0):v - 2, max(u - 1, 0):u + 2] = 255 - moved[max(v - 4, 0):v - 2, max(u - 1, 0):u + 2]
+    moved[max(v - 4, 0) : v - 2, max(u - 1, 0) : u + 2] = 255 - moved[max(v - 4, 0) : v - 2, max(u - 1, 0) : u + 2]
     assert len(free.touched(free.occupied(moved))) == 0
     assert len(free._touched) == 0  # forgotten for good

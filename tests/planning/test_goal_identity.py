@@ -64,8 +64,14 @@ def test_graphmpc_started_from_a_swap_moves_both_blocks(shipped):
         start = world.object_poses()
         camera = world.cameras["top"]
         settings = PlannerSettings(candidates=256)
-        planner = make_planner("graphmpc", shipped, goal, settings, valid=settings.sampler.in_region(camera, PUSH_REGION),
-                               free_space=FreeSpace(world.table_image("top"), camera, pusher.footprint()))
+        planner = make_planner(
+            "graphmpc",
+            shipped,
+            goal,
+            settings,
+            valid=settings.sampler.in_region(camera, PUSH_REGION),
+            free_space=FreeSpace(world.table_image("top"), camera, pusher.footprint()),
+        )
         rng = np.random.default_rng(0)
         for _ in range(12):
             with world.withheld():

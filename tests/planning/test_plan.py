@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from kinet_manip.model.config import KINetConfig
-from kinet_manip.planning.config import PlanConfig
 from kinet_manip.data.coords import pixels_to_normalised
 from kinet_manip.learn.checkpoint import make_state, save_checkpoint
+from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.kinet import KINet
 from kinet_manip.plan import main as plan_main
 from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.closed_loop import run_episode
+from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.planners import CEMPlanner, PlannerSettings, make_planner
 from kinet_manip.planning.scoring import GraphScorer, match
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
@@ -36,8 +36,10 @@ def model() -> KINet:
 def checkpoint(tmp_path_factory, model) -> Path:
     """A run folder holding the small model as `train` saves it (trained on the top camera)."""
     run = tmp_path_factory.mktemp("run")
-    save_checkpoint(run / "last.pt", make_state(model=model.state_dict(), step=0, epoch=0,
-                                                config={"model": SMALL.to_json(), "camera": "top"}))
+    save_checkpoint(
+        run / "last.pt",
+        make_state(model=model.state_dict(), step=0, epoch=0, config={"model": SMALL.to_json(), "camera": "top"}),
+    )
     return run
 
 
@@ -143,7 +145,9 @@ def test_every_planner_draws_the_same_candidates(model, scene):
     _, goal, image = scene
     sets = []
     for name in ("graphmpc", "random", "cem"):
-        d = make_planner(name, model, goal, PlannerSettings(candidates=32, iterations=1, horizon=1)).decide(image, np.random.default_rng(7))
+        d = make_planner(name, model, goal, PlannerSettings(candidates=32, iterations=1, horizon=1)).decide(
+            image, np.random.default_rng(7)
+        )
         sets.append({tuple(np.round(c, 6)) for c in d.candidates})
     assert sets[0] == sets[1] and sets[2] <= sets[0]  # CEM's: the sampler's, without starts closer than 2 px
 
@@ -157,7 +161,9 @@ def test_a_sequence_is_scored_after_each_of_its_pushes(model, scene, score):
     stages = scorer.score_sequences(graph, sequences)
     assert stages.shape == (24, 3)
     np.testing.assert_allclose(stages[:, 0], scorer.score(graph, sequences[:, 0]), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(stages[:, 1], scorer.score_sequences(graph, sequences[:, :2])[:, 1], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        stages[:, 1], scorer.score_sequences(graph, sequences[:, :2])[:, 1], rtol=1e-5, atol=1e-6
+    )
     assert not np.allclose(stages[:, 2], stages[:, 0])  # the later pushes count
 
 
@@ -183,7 +189,9 @@ def test_cem_ranks_sequences_by_their_value(model, scene):
 
 def test_cem_elite_score_never_falls(model, scene):
     _, goal, image = scene
-    decision = make_planner("cem", model, goal, PlannerSettings(candidates=64, horizon=3, iterations=5)).decide(image, np.random.default_rng(3))
+    decision = make_planner("cem", model, goal, PlannerSettings(candidates=64, horizon=3, iterations=5)).decide(
+        image, np.random.default_rng(3)
+    )
     assert len(decision.history) == 5
     assert all(b >= a - 1e-6 for a, b in zip(decision.history, decision.history[1:])), decision.history
     assert decision.scores[0] == decision.scores.max()
@@ -232,13 +240,28 @@ def test_a_push_cut_short_by_touch_is_logged_executed_with_its_reason_and_an_ima
     pusher.reset()
     blind = Pusher(world, knows_objects=False)
     block = world.object_poses()[0]
-    metadata = {"index": 0, "seed": world.seed, "run_seed": 0, "arena": "blocks", "geometry": "train", "background": "fixed",
-                "cameras": list(world.cameras), "push_camera": "top", "image_size": world.config.image_size} | world_metadata(world)
+    metadata = {
+        "index": 0,
+        "seed": world.seed,
+        "run_seed": 0,
+        "arena": "blocks",
+        "geometry": "train",
+        "background": "fixed",
+        "cameras": list(world.cameras),
+        "push_camera": "top",
+        "image_size": world.config.image_size,
+    } | world_metadata(world)
     with EpisodeWriter(tmp_path, 0, metadata) as sink:
         log_start(sink, world)
         push = Push(block[:2].copy(), block[:2] + [0.06, 0.0])
-        result, t_ns = execute_logged(sink, blind, blind.plan(push), world.time, list(world.arm_joints),
-                                      (0, push_record(0, "top", world.cameras["top"], push)))
+        result, t_ns = execute_logged(
+            sink,
+            blind,
+            blind.plan(push),
+            world.time,
+            list(world.arm_joints),
+            (0, push_record(0, "top", world.cameras["top"], push)),
+        )
         log_boundary(sink, world, t_ns)
     assert result.touched is not None
     report = inspect(tmp_path / "episode_000000.mcap", check_index=False)
@@ -254,14 +277,17 @@ def _cli(args: list[str], capsys) -> tuple[int, str, str]:
     return code, out.out, out.err
 
 
-@pytest.mark.parametrize("extra, needle", [
-    (["--image-size", "32"], "--image-size"),
-    (["--camera", "angled"], "--camera"),
-    (["--planner", "greedy"], "planner"),
-    (["--candidates", "0"], "--candidates"),
-    (["--steps", "0"], "--steps"),
-    (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
-])
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--image-size", "32"], "--image-size"),
+        (["--camera", "angled"], "--camera"),
+        (["--planner", "greedy"], "planner"),
+        (["--candidates", "0"], "--candidates"),
+        (["--steps", "0"], "--steps"),
+        (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
+    ],
+)
 def test_bad_input_exits_2_with_one_line(checkpoint, tmp_path, capsys, extra, needle):
     out = tmp_path / "out"
     code, _, err = _cli(["--checkpoint", str(checkpoint), "--out", str(out), *extra], capsys)
@@ -286,8 +312,22 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
     from kinet_manip.viz.rerun_readback import Readback
 
     out, rrd = tmp_path / "plan", tmp_path / "plan.rrd"
-    args = ["--checkpoint", str(checkpoint), "--planner", "graphmpc,random", "--episodes", "1", "--steps", "2",
-            "--candidates", "32", "--out", str(out), "--threads", "1"]
+    args = [
+        "--checkpoint",
+        str(checkpoint),
+        "--planner",
+        "graphmpc,random",
+        "--episodes",
+        "1",
+        "--steps",
+        "2",
+        "--candidates",
+        "32",
+        "--out",
+        str(out),
+        "--threads",
+        "1",
+    ]
     import rerun as rr
 
     rr.set_strict_mode(True)  # a value rerun cannot convert raises instead of being dropped with a warning
@@ -307,19 +347,35 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
         assert len(steps) == 2 and all(len(st["candidates"]) == 32 for st in steps)
         assert ep.planning.goal_image.shape == (64, 64, 3)
         chosen = [st for st in steps if st["chosen"] is not None]
-        np.testing.assert_allclose(ep.executed_pushes("top"), [st["candidates"][st["chosen"]] for st in chosen], atol=0.02)
-    assert summary["planners"]["graphmpc"]["mean_distance_mm"][0] == summary["planners"]["random"]["mean_distance_mm"][0]
+        np.testing.assert_allclose(
+            ep.executed_pushes("top"), [st["candidates"][st["chosen"]] for st in chosen], atol=0.02
+        )
+    assert (
+        summary["planners"]["graphmpc"]["mean_distance_mm"][0] == summary["planners"]["random"]["mean_distance_mm"][0]
+    )
     assert (out / "distance.png").stat().st_size > 1000
-    verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    verify = subprocess.run(
+        [str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)], capture_output=True, text=True
+    )
     assert verify.returncode == 0, verify.stderr
     rec = Readback(rrd)  # episode 0 is graphmpc's, episode 1 random's
     entities = rec.entities()
     plan = "/episode_0/world/camera/top/image/plan"
-    assert {"/episode_0/planning/goal", "/episode_0/planning/goal/keypoints", f"{plan}/candidates", f"{plan}/chosen",
-            f"{plan}/keypoints", f"{plan}/goal_keypoints", f"{plan}/predicted", "/episode_1/planning/goal"} <= entities
+    assert {
+        "/episode_0/planning/goal",
+        "/episode_0/planning/goal/keypoints",
+        f"{plan}/candidates",
+        f"{plan}/chosen",
+        f"{plan}/keypoints",
+        f"{plan}/goal_keypoints",
+        f"{plan}/predicted",
+        "/episode_1/planning/goal",
+    } <= entities
     first = rec.column("push", f"{plan}/candidates", "Arrows2D:vectors")[0]
     step0 = open_episode(out / "graphmpc" / "episode_000000.mcap").planning.steps[0]
-    np.testing.assert_allclose(first, np.asarray(step0["candidates"])[:, 2:] - np.asarray(step0["candidates"])[:, :2], atol=1e-4)
+    np.testing.assert_allclose(
+        first, np.asarray(step0["candidates"])[:, 2:] - np.asarray(step0["candidates"])[:, :2], atol=1e-4
+    )
     code, stdout, err = _cli([*args, "--resume"], capsys)
     assert code == 0 and stdout.count("found finished") == 2, stdout
     again = json.loads((out / "summary.json").read_text())["planners"]

@@ -34,10 +34,21 @@ def test_the_fitting_shipped_model_is_picked_and_an_absent_one_falls_back_to_blo
 
 def test_a_condition_row_reports_each_planner_and_the_share_of_the_oracle():
     def run(curves, success):
-        return {"planners": {p: {"per_episode": [{"mean_distance_mm": c, "success": s, "touched": []} for c, s in zip(curves[p], success[p])]}
-                             for p in curves}}
-    runs = [run({"graphmpc": [[100, 40, 20]], "oracle": [[100, 50, 10]]}, {"graphmpc": [False], "oracle": [True]}),
-            run({"graphmpc": [[100, 30, 20]], "oracle": [[100, 20, 10]]}, {"graphmpc": [True], "oracle": [True]})]
+        return {
+            "planners": {
+                p: {
+                    "per_episode": [
+                        {"mean_distance_mm": c, "success": s, "touched": []} for c, s in zip(curves[p], success[p])
+                    ]
+                }
+                for p in curves
+            }
+        }
+
+    runs = [
+        run({"graphmpc": [[100, 40, 20]], "oracle": [[100, 50, 10]]}, {"graphmpc": [False], "oracle": [True]}),
+        run({"graphmpc": [[100, 30, 20]], "oracle": [[100, 20, 10]]}, {"graphmpc": [True], "oracle": [True]}),
+    ]
     row = condition_row("blocks-3", "3 blocks", runs, "kinet-blocks.pt", True)
     g, o = row["planners"]["graphmpc"], row["planners"]["oracle"]
     assert g["closer"] == pytest.approx(0.8) and o["closer"] == pytest.approx(0.9)
@@ -48,20 +59,42 @@ def test_a_condition_row_reports_each_planner_and_the_share_of_the_oracle():
 @pytest.mark.slow
 def test_the_suite_writes_its_table_and_figure_and_continues_its_folder(tmp_path, capsys):
     out = tmp_path / "suite"
-    args = ["--suite", "generalisation", "--out", str(out), "--conditions", "blocks-1", "--seeds", "0", "--episodes", "1", "--steps", "2"]
+    args = [
+        "--suite",
+        "generalisation",
+        "--out",
+        str(out),
+        "--conditions",
+        "blocks-1",
+        "--seeds",
+        "0",
+        "--episodes",
+        "1",
+        "--steps",
+        "2",
+    ]
     assert plan_main(args) == 0
     table = (out / "generalisation.md").read_text()
     assert "| 1 block | kinet-blocks.pt |" in table
     result = json.loads((out / "generalisation.json").read_text())
     assert [r["condition"] for r in result["conditions"]] == ["blocks-1"]
-    assert (out / "generalisation.png").stat().st_size > 0 and (out / "blocks-1" / "seed0" / "graphmpc" / "episode_000000.mcap").is_file()
+    assert (out / "generalisation.png").stat().st_size > 0 and (
+        out / "blocks-1" / "seed0" / "graphmpc" / "episode_000000.mcap"
+    ).is_file()
     capsys.readouterr()
     assert plan_main(args) == 0  # a second call reads the finished episode back
     assert "found finished" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("extra, needle", [(["--conditions", "blocks-9"], "condition"), (["--planner", "greedy"], "planner"),
-                                           (["--episodes", "0"], "--episodes"), (["--seeds", "a"], "--seeds")])
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--conditions", "blocks-9"], "condition"),
+        (["--planner", "greedy"], "planner"),
+        (["--episodes", "0"], "--episodes"),
+        (["--seeds", "a"], "--seeds"),
+    ],
+)
 def test_bad_suite_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
     out = tmp_path / "suite"
     assert plan_main(["--suite", "generalisation", "--out", str(out), *extra]) == 2
@@ -72,8 +105,13 @@ def test_bad_suite_input_exits_2_with_one_line(tmp_path, capsys, extra, needle):
 
 def test_the_table_alone_reads_the_runs_a_folder_holds_each_planner_where_it_ran(tmp_path, capsys):
     def summary(planners):
-        return {"config": {"checkpoint": str(SHIPPED)},
-                "planners": {p: {"per_episode": [{"mean_distance_mm": [100, 10], "success": True, "touched": []}]} for p in planners}}
+        return {
+            "config": {"checkpoint": str(SHIPPED)},
+            "planners": {
+                p: {"per_episode": [{"mean_distance_mm": [100, 10], "success": True, "touched": []}]} for p in planners
+            },
+        }
+
     out = tmp_path / "suite"
     for seed, planners in ((0, ("graphmpc", "oracle")), (1, ("graphmpc", "oracle"))):
         run = out / "blocks-3" / f"seed{seed}"
@@ -87,7 +125,9 @@ def test_the_table_alone_reads_the_runs_a_folder_holds_each_planner_where_it_ran
     result = json.loads((out / "generalisation.json").read_text())
     rows = {r["condition"]: r for r in result["conditions"]}
     assert sorted(rows) == ["blocks-3", "blocks-5"]
-    assert sorted(rows["blocks-3"]["planners"]) == ["graphmpc", "oracle"] and rows["blocks-3"]["oracle_cut"] == pytest.approx(1.0)
+    assert sorted(rows["blocks-3"]["planners"]) == ["graphmpc", "oracle"] and rows["blocks-3"][
+        "oracle_cut"
+    ] == pytest.approx(1.0)
     assert sorted(rows["blocks-5"]["planners"]) == ["graphmpc"] and "oracle_cut" not in rows["blocks-5"]
     assert rows["blocks-3"]["fits"] and rows["blocks-3"]["planners"]["graphmpc"]["episodes"] == 2
     assert "blocks-1" in result["not_run"]  # nothing planned there

@@ -22,7 +22,9 @@ HEADINGS = (0.0, np.pi / 2, np.pi, -np.pi / 2)
 
 def _fingers(world: PushWorld) -> FingerWorld:
     spec = world.robot_spec
-    return FingerWorld(world, spec.push_height, spec.push_speed, OBJECT_HEIGHT_BOUND[world.config.arena] - spec.push_height)
+    return FingerWorld(
+        world, spec.push_height, spec.push_speed, OBJECT_HEIGHT_BOUND[world.config.arena] - spec.push_height
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +44,9 @@ def _behind(world: PushWorld, poses: np.ndarray, i: int, heading: float, gap: fl
     spec = world._objects[i]
     w, x, y, z = poses[i, 3:]
     yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    corners = np.array([[cx, cy] for cx in (spec.bbox_min[0], spec.bbox_max[0]) for cy in (spec.bbox_min[1], spec.bbox_max[1])])
+    corners = np.array(
+        [[cx, cy] for cx in (spec.bbox_min[0], spec.bbox_max[0]) for cy in (spec.bbox_min[1], spec.bbox_max[1])]
+    )
     corners = corners @ np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
     d = np.array([np.cos(heading), np.sin(heading)])
     start = poses[i, :2] - (np.max(corners @ d) + gap) * d
@@ -61,7 +65,9 @@ def _real_push(world: PushWorld, pusher: Pusher, start: np.ndarray, end: np.ndar
 
 def _colliding_geoms(model: mujoco.MjModel, body: int) -> list[int]:
     root = model.body_rootid[body]
-    geoms = np.flatnonzero((model.body_rootid[model.geom_bodyid] == root) & ((model.geom_contype != 0) | (model.geom_conaffinity != 0)))
+    geoms = np.flatnonzero(
+        (model.body_rootid[model.geom_bodyid] == root) & ((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+    )
     return sorted(geoms, key=lambda g: model.geom(g).name)
 
 
@@ -72,7 +78,16 @@ def _assert_same_objects(world: PushWorld, fingers: FingerWorld) -> None:
         assert np.array_equal(src.body_inertia[b_src], dst.body_inertia[b_dst])
         g_src, g_dst = _colliding_geoms(src, b_src), _colliding_geoms(dst, b_dst)
         assert len(g_src) == len(g_dst) > 0
-        for field in ("geom_type", "geom_size", "geom_friction", "geom_condim", "geom_solref", "geom_solimp", "geom_pos", "geom_quat"):
+        for field in (
+            "geom_type",
+            "geom_size",
+            "geom_friction",
+            "geom_condim",
+            "geom_solref",
+            "geom_solimp",
+            "geom_pos",
+            "geom_quat",
+        ):
             assert np.array_equal(getattr(src, field)[g_src], getattr(dst, field)[g_dst]), field
         assert np.array_equal(src.body_mass[src.geom_bodyid[g_src]], dst.body_mass[dst.geom_bodyid[g_dst]])
     table_src, table_dst = src.geom("table_collision").id, dst.geom("table_collision").id
@@ -84,7 +99,9 @@ def test_objects_table_and_physics_options_are_the_push_worlds(blocks):
     world, _, fingers = blocks
     _assert_same_objects(world, fingers)
     names = option_names(world.model.opt)
-    assert {"timestep", "gravity", "solver", "integrator", "cone", "impratio", "iterations", "disableflags"} <= set(names)
+    assert {"timestep", "gravity", "solver", "integrator", "cone", "impratio", "iterations", "disableflags"} <= set(
+        names
+    )
     for name in names:
         assert np.array_equal(getattr(world.model.opt, name), getattr(fingers.model.opt, name)), name
 
@@ -102,8 +119,19 @@ def test_the_finger_is_the_grippers_low_geoms_where_they_are_at_home(blocks):
     mujoco.mj_kinematics(m, data)
     for k, (g, _, _) in enumerate(fingers.finger_geoms):
         copy = m.geom(f"kinet_finger_{k}").id
-        for field in ("geom_type", "geom_size", "geom_friction", "geom_condim", "geom_solref", "geom_solimp", "geom_margin",
-                      "geom_gap", "geom_priority", "geom_contype", "geom_conaffinity"):
+        for field in (
+            "geom_type",
+            "geom_size",
+            "geom_friction",
+            "geom_condim",
+            "geom_solref",
+            "geom_solimp",
+            "geom_margin",
+            "geom_gap",
+            "geom_priority",
+            "geom_contype",
+            "geom_conaffinity",
+        ):
             assert np.allclose(getattr(src, field)[g], getattr(m, field)[copy]), field
         assert np.linalg.norm(data.geom_xpos[copy] - world.data.geom_xpos[g]) < 1e-3
         assert np.allclose(data.geom_xmat[copy], world.data.geom_xmat[g], atol=1e-2)
@@ -154,8 +182,10 @@ def test_pushes_like_the_planners_candidates_end_where_the_arm_leaves_the_object
         error = np.linalg.norm(after[:, :2] - real[:, :2], axis=1)
         pushed.append(error[i])
         worst.append(error.max())
-    print(f"finger world vs arm over {len(pushed)} pushes: pushed block median {np.median(pushed) * 100:.2f} cm, "
-          f"max {np.max(pushed) * 100:.2f} cm; any block max {np.max(worst) * 100:.2f} cm")
+    print(
+        f"finger world vs arm over {len(pushed)} pushes: pushed block median {np.median(pushed) * 100:.2f} cm, "
+        f"max {np.max(pushed) * 100:.2f} cm; any block max {np.max(worst) * 100:.2f} cm"
+    )
     assert np.median(pushed) < 0.01
     assert np.max(worst) < 0.03
 

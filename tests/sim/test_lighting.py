@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.world import PushWorld
 
 CLIPPED = 254
@@ -56,10 +56,12 @@ def _check_blocks(world: PushWorld, colours: list[tuple[float, float, float]] | 
             world.model.geom_rgba[world.object_of_geom == i] = (*colour, 1.0)
     pixels = _object_pixels(world)
     rows = []
-    for i, spec in enumerate(world.objects):
+    for i, _spec in enumerate(world.objects):
         colour = world.model.geom_rgba[np.flatnonzero(world.object_of_geom == i)[0], :3]
         top, angled = pixels["top"][i], pixels["angled"][i]
-        rows.append((np.round(colour, 2).tolist(), _clipped_share(top), _clipped_share(angled), _view_difference(top, angled)))
+        rows.append(
+            (np.round(colour, 2).tolist(), _clipped_share(top), _clipped_share(angled), _view_difference(top, angled))
+        )
     for colour, clip_top, clip_angled, difference in rows:
         assert clip_top <= MAX_CLIPPED_SHARE and clip_angled <= MAX_CLIPPED_SHARE, (colour, clip_top, clip_angled)
         assert difference <= MAX_VIEW_DIFFERENCE, (colour, difference)

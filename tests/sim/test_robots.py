@@ -33,7 +33,11 @@ def _broken(tmp_path: Path, old: str, new: str) -> Path:
 BAD = [
     ("kp = 1000.0", "", "[control] kp is missing; it must be a number"),
     ("kp = 1000.0", 'kp = "high"', "[control] kp must be a number, got 'high'"),
-    ("push_speed = 0.17", "push_speed = 0.17\nspeed = 2.0", "[motion] speed is not a robot setting; allowed: home, push_height"),
+    (
+        "push_speed = 0.17",
+        "push_speed = 0.17\nspeed = 2.0",
+        "[motion] speed is not a robot setting; allowed: home, push_height",
+    ),
     ("home = [-0.30, 0.0, 0.35]", "home = [-0.30, 0.0]", "[motion] home must be [x, y, z] in metres"),
     ('robosuite = "Panda"', "robosuite = 7", "robosuite must be a robosuite robot name"),
     ("kp = 1000.0", "kp = 1e9", "kp must be a number >= 50.0 and <= 5000.0"),
@@ -81,7 +85,11 @@ def test_an_episode_records_its_arm_and_the_arm_s_own_joint_names(tmp_path):
     names = {}
     for robot in ("sawyer", "panda"):
         (tmp_path / robot).mkdir()
-        write_episode(CollectConfig(WorldConfig(cameras=("top",), image_size=32, robot=robot), pushes=1, seed=3), 0, tmp_path / robot)
+        write_episode(
+            CollectConfig(WorldConfig(cameras=("top",), image_size=32, robot=robot), pushes=1, seed=3),
+            0,
+            tmp_path / robot,
+        )
         ep = open_episode(tmp_path / robot / "episode_000000.mcap")
         assert ep.metadata["robot"] == robot
         names[robot] = ep.joint_names

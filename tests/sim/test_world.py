@@ -8,10 +8,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import ARM_PARAMS, ARMS
+from robosuite.utils import camera_utils  # after sim.world, which imports robosuite quietly
 
-from kinet_manip.sim.config import WorldConfig
 from kinet_manip.control.pusher import Pusher
 from kinet_manip.errors import (
     ArenaError,
@@ -20,10 +19,10 @@ from kinet_manip.errors import (
     KinetError,
     YCBError,
 )
+from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.render import ROBOT_LABEL, SCENERY_GROUP, VISUAL_GROUP
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
 from kinet_manip.sim.world import PushWorld
-from robosuite.utils import camera_utils  # after sim.world, which imports robosuite quietly
 
 
 def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
@@ -40,14 +39,20 @@ def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
 
 
 # Every block arena with the default arm; every other arm with both geometries and both backgrounds.
-BLOCK_ARENAS = [(n, g, b, ARMS[0]) for n in (1, 5) for g in ("train", "ood") for b in ("fixed", "random")] + \
-    [case for arm in ARMS[1:] for case in ((1, "train", "fixed", arm), (5, "ood", "random", arm))]
+BLOCK_ARENAS = [(n, g, b, ARMS[0]) for n in (1, 5) for g in ("train", "ood") for b in ("fixed", "random")] + [
+    case for arm in ARMS[1:] for case in ((1, "train", "fixed", arm), (5, "ood", "random", arm))
+]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("objects, geometry, background, robot", BLOCK_ARENAS)
 def test_block_arenas_step_one_second_without_warnings(objects, geometry, background, robot):
-    assert _run_one_second(WorldConfig(objects=objects, geometry=geometry, background=background, robot=robot), seed=objects) == {}
+    assert (
+        _run_one_second(
+            WorldConfig(objects=objects, geometry=geometry, background=background, robot=robot), seed=objects
+        )
+        == {}
+    )
 
 
 @pytest.mark.slow
@@ -71,8 +76,12 @@ def test_ycb_contact_uses_the_manifest_primitive_else_a_hull(ycb_root, tmp_path)
     extents = lambda spec: sorted(np.subtract(spec.bbox_max, spec.bbox_min))  # noqa: E731
     assert extents(hull) == pytest.approx(extents(box), abs=0.02)
     assert hull.height == pytest.approx(box.height, abs=0.01)
-    assert ycb.load_object(tmp_path, "003_cracker_box", "object_0", rest="-z").height == pytest.approx(0.21, abs=0.02)  # as the mesh stands
-    with PushWorld(WorldConfig(arena="ycb", objects=1, ycb_root=tmp_path, ycb_objects=("003_cracker_box",)), seed=0) as world:
+    assert ycb.load_object(tmp_path, "003_cracker_box", "object_0", rest="-z").height == pytest.approx(
+        0.21, abs=0.02
+    )  # as the mesh stands
+    with PushWorld(
+        WorldConfig(arena="ycb", objects=1, ycb_root=tmp_path, ycb_objects=("003_cracker_box",)), seed=0
+    ) as world:
         geoms = [g for g in range(world.model.ngeom) if world.object_of_geom[g] == 0 and world.model.geom_contype[g]]
         assert [world.model.geom_type[g] for g in geoms] == [mujoco.mjtGeom.mjGEOM_MESH]
 
@@ -126,9 +135,13 @@ def test_segmentations_drawn_without_the_scenery_label_every_pixel_as_with_it(ar
                     without = world.segmentation(camera, show_robot=show_robot)
                     world.model.geom_group[world.scenery_geoms] = VISUAL_GROUP
                     try:
-                        assert np.array_equal(without, world.segmentation(camera, show_robot=show_robot)), (camera, show_robot)
+                        assert np.array_equal(without, world.segmentation(camera, show_robot=show_robot)), (
+                            camera,
+                            show_robot,
+                        )
                     finally:
                         world.model.geom_group[world.scenery_geoms] = SCENERY_GROUP
+
         rng = np.random.default_rng(0)
         for _ in range(3):
             check()
@@ -172,8 +185,9 @@ def test_pixel_table_pixel_round_trip_within_one_pixel(three_blocks):
         # the float projection agrees with robosuite's integer (row, col) projection of the same K and pose
         world_to_pixel = np.eye(4)
         world_to_pixel[:3, :3] = cam.K
-        rows_cols = camera_utils.project_points_from_world_to_camera(world_pts, world_to_pixel @ np.linalg.inv(cam.cam_to_world),
-                                                                     cam.height, cam.width)
+        rows_cols = camera_utils.project_points_from_world_to_camera(
+            world_pts, world_to_pixel @ np.linalg.inv(cam.cam_to_world), cam.height, cam.width
+        )
         assert np.max(np.abs(rows_cols[:, ::-1] - uv)) <= 0.5 + 1e-9
         pixels = rng.uniform(4, cam.width - 4, size=(100, 2))
         assert np.max(np.linalg.norm(cam.project(cam.pixel_to_table(pixels)) - pixels, axis=1)) < 1.0
@@ -195,7 +209,12 @@ def test_same_seed_same_world(ycb_root):
         with PushWorld(config, seed=seed) as world:
             pusher = Pusher(world)
             poses = pusher.reset()
-            return [o.describe() for o in world.objects], world.table_texture, poses, [world.render(c) for c in world.cameras]
+            return (
+                [o.describe() for o in world.objects],
+                world.table_texture,
+                poses,
+                [world.render(c) for c in world.cameras],
+            )
 
     config = WorldConfig(objects=4, geometry="ood", background="random")
     a, b, c = snapshot(config, 7), snapshot(config, 7), snapshot(config, 8)
@@ -233,7 +252,11 @@ def test_bad_ycb_roots_raise_and_build_nothing(tmp_path, monkeypatch):
     monkeypatch.delenv("KINET_YCB_ROOT", raising=False)
     before = _world_dirs()
     missing = tmp_path / "nowhere"
-    for root, words in ((missing, ["nowhere", "does not exist"]), (tmp_path, ["holds no objects"]), (None, ["KINET_YCB_ROOT"])):
+    for root, words in (
+        (missing, ["nowhere", "does not exist"]),
+        (tmp_path, ["holds no objects"]),
+        (None, ["KINET_YCB_ROOT"]),
+    ):
         with pytest.raises(YCBError) as info:
             PushWorld(WorldConfig(arena="ycb", objects=2, ycb_root=root), seed=0)
         assert all(w in str(info.value) for w in words), str(info.value)
@@ -267,8 +290,11 @@ def test_worlds_share_a_render_context_only_when_their_assets_are_the_same():
     from kinet_manip.sim.render import render_assets, same_assets
 
     config = WorldConfig(objects=3, cameras=("top",), image_size=64)
-    with PushWorld(config, seed=1) as a, PushWorld(config, seed=2) as b, \
-            PushWorld(WorldConfig(objects=3, cameras=("top",), image_size=64, background="random"), seed=1) as textured:
+    with (
+        PushWorld(config, seed=1) as a,
+        PushWorld(config, seed=2) as b,
+        PushWorld(WorldConfig(objects=3, cameras=("top",), image_size=64, background="random"), seed=1) as textured,
+    ):
         assert same_assets(render_assets(a.model), render_assets(b.model))
         assert not same_assets(render_assets(a.model), render_assets(textured.model))
         assert a._renderer._context is b._renderer._context
@@ -318,8 +344,11 @@ def test_scenes_leave_out_what_nothing_draws_and_keep_the_arm_s_inertia(robot):
         assert len(world.robot_geoms) == np.count_nonzero(full.geom_group != VISUAL_GROUP)  # its collision geoms only
         bodies = [full.body(i).name for i in range(1, full.nbody)]
         for field in ("body_mass", "body_inertia", "body_ipos", "body_iquat"):
-            np.testing.assert_array_equal([getattr(full, field)[full.body(b).id] for b in bodies],
-                                          [getattr(m, field)[m.body(b).id] for b in bodies], err_msg=field)
+            np.testing.assert_array_equal(
+                [getattr(full, field)[full.body(b).id] for b in bodies],
+                [getattr(m, field)[m.body(b).id] for b in bodies],
+                err_msg=field,
+            )
 
 
 def test_mesa_renders_on_the_calling_thread_unless_the_user_chose():
@@ -329,6 +358,12 @@ def test_mesa_renders_on_the_calling_thread_unless_the_user_chose():
 
     code = "import os, kinet_manip; print(os.environ['LP_NUM_THREADS'])"
     env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
-    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip() == "0"
+    assert (
+        subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip()
+        == "0"
+    )
     env["LP_NUM_THREADS"] = "3"
-    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip() == "3"
+    assert (
+        subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.strip()
+        == "3"
+    )

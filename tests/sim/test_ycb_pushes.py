@@ -7,15 +7,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinet_manip.collection.episode import NullSink, record_episode
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.sim.config import WorldConfig
+from kinet_manip.collection.episode import NullSink, record_episode
 from kinet_manip.sim import ycb
+from kinet_manip.sim.config import WorldConfig
 
 MAX_REJECTED_SHARE = 0.10
 TILTED_DEG = 20.0
 SMALL = {"007_tuna_fish_can", "008_pudding_box", "009_gelatin_box", "010_potted_meat_can"}
-LOW = SMALL | {"004_sugar_box", "006_mustard_bottle", "035_power_drill"}  # every shared object that rests below the palm
+LOW = SMALL | {
+    "004_sugar_box",
+    "006_mustard_bottle",
+    "035_power_drill",
+}  # every shared object that rests below the palm
 
 
 def _tilt_deg(wxyz: np.ndarray) -> np.ndarray:
@@ -73,10 +77,14 @@ def test_five_ycb_objects_of_the_default_draw_are_placed_and_pushed_without_tipp
     from kinet_manip.sim.world import PushWorld
 
     for seed in range(3):
-        with PushWorld(WorldConfig(arena="ycb", objects=5, cameras=("top",), image_size=32, ycb_root=ycb_root), seed=seed) as world:
+        with PushWorld(
+            WorldConfig(arena="ycb", objects=5, cameras=("top",), image_size=32, ycb_root=ycb_root), seed=seed
+        ) as world:
             Pusher(world).reset()
             assert len(world.object_poses()) == 5
-    config = CollectConfig(WorldConfig(arena="ycb", ycb_root=ycb_root, image_size=32, cameras=("top",)), objects=(5, 5), pushes=5, seed=3)
+    config = CollectConfig(
+        WorldConfig(arena="ycb", ycb_root=ycb_root, image_size=32, cameras=("top",)), objects=(5, 5), pushes=5, seed=3
+    )
     sink = _Recorder()
     record_episode(config, 0, lambda meta: sink)
     executed = [p for p in sink.pushes if p["executed"]]
@@ -88,6 +96,7 @@ def test_five_ycb_objects_of_the_default_draw_are_placed_and_pushed_without_tipp
 def test_rest_poses(ycb_root):
     """Boxes on their largest face, the drill and the mustard bottle on the side their convex hull
     rests on lowest, cylinders standing; every pose centred over the body origin, its bottom on it."""
+
     def extents(spec):
         return sorted(np.round(np.subtract(spec.bbox_max, spec.bbox_min), 3))
 
@@ -96,14 +105,18 @@ def test_rest_poses(ycb_root):
     assert spam.height == pytest.approx(0.052)
     assert spam.mesh.collision_pos == pytest.approx((0.0, 0.0, 0.026))
     cracker = ycb.load_object(ycb_root, "003_cracker_box", "object_0")
-    assert cracker.height == pytest.approx(0.066) and cracker.height > ycb.DEFAULT_MAX_HEIGHT  # flat, yet above the palm
+    assert (
+        cracker.height == pytest.approx(0.066) and cracker.height > ycb.DEFAULT_MAX_HEIGHT
+    )  # flat, yet above the palm
     drill = ycb.load_object(ycb_root, "035_power_drill", "object_0")
     assert drill.mesh.collision == "hull" and drill.height == pytest.approx(0.057, abs=0.001)
     assert extents(drill) == pytest.approx([0.057, 0.184, 0.187], abs=0.002)
     mustard = ycb.load_object(ycb_root, "006_mustard_bottle", "object_0")  # lying on its front, as its hull rests
     assert mustard.height == pytest.approx(0.058, abs=0.001) and mustard.mesh.quat is not None
     assert extents(mustard) == pytest.approx([0.058, 0.096, 0.191], abs=0.002)
-    assert ycb.load_object(ycb_root, "006_mustard_bottle", "object_0", rest="-z").height == pytest.approx(0.191, abs=0.002)
+    assert ycb.load_object(ycb_root, "006_mustard_bottle", "object_0", rest="-z").height == pytest.approx(
+        0.191, abs=0.002
+    )
     can = ycb.load_object(ycb_root, "005_tomato_soup_can", "object_0")  # a cylinder stands: lying, it rolls
     assert can.mesh.quat is None and can.height == pytest.approx(0.10)
     assert ycb.load_object(ycb_root, "005_tomato_soup_can", "object_0", rest="lowest").height == pytest.approx(0.066)
@@ -114,12 +127,15 @@ def test_rest_poses(ycb_root):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("objects", [
-    ("035_power_drill",),  # the widest set of each scene size the default draw allows
-    ("006_mustard_bottle", "004_sugar_box"),
-    ("004_sugar_box", "008_pudding_box", "010_potted_meat_can"),
-    tuple(sorted(SMALL)),
-])
+@pytest.mark.parametrize(
+    "objects",
+    [
+        ("035_power_drill",),  # the widest set of each scene size the default draw allows
+        ("006_mustard_bottle", "004_sugar_box"),
+        ("004_sugar_box", "008_pudding_box", "010_potted_meat_can"),
+        tuple(sorted(SMALL)),
+    ],
+)
 def test_the_widest_default_sets_are_placed(ycb_root, objects):
     from kinet_manip.sim.world import PushWorld
 
@@ -149,13 +165,16 @@ class _Recorder(NullSink):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("objects, pool, index", [
-    # Episode 4 of seed 1 used to draw the soup and chef cans: a third of its draws were refused
-    # (the palm landing on the cans) and the cans toppled.
-    (3, None, 4),
-    (1, ("035_power_drill",), 0),
-    (2, ("006_mustard_bottle", "004_sugar_box"), 0),
-])
+@pytest.mark.parametrize(
+    "objects, pool, index",
+    [
+        # Episode 4 of seed 1 used to draw the soup and chef cans: a third of its draws were refused
+        # (the palm landing on the cans) and the cans toppled.
+        (3, None, 4),
+        (1, ("035_power_drill",), 0),
+        (2, ("006_mustard_bottle", "004_sugar_box"), 0),
+    ],
+)
 def test_a_short_ycb_episode_reaches_its_pushes_with_few_rejections_and_nothing_tipped(ycb_root, objects, pool, index):
     world = WorldConfig(arena="ycb", ycb_root=ycb_root, ycb_objects=pool, image_size=32, cameras=("top",))
     config = CollectConfig(world, objects=(objects, objects), pushes=8, seed=1)

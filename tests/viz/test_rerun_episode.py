@@ -25,11 +25,13 @@ RERUN = Path(sys.executable).parent / "rerun"
 
 @pytest.fixture(scope="module")
 def episode_path(tmp_path_factory) -> Path:
-    from kinet_manip.collection.episode import write_episode
     from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.collection.episode import write_episode
     from kinet_manip.sim.config import WorldConfig
 
-    st = write_episode(CollectConfig(WorldConfig(cameras=("top", "angled")), pushes=2), 0, tmp_path_factory.mktemp("episode"))
+    st = write_episode(
+        CollectConfig(WorldConfig(cameras=("top", "angled")), pushes=2), 0, tmp_path_factory.mktemp("episode")
+    )
     return Path(st.path)
 
 
@@ -41,7 +43,9 @@ def strict():
 
 
 def _verify(path: Path) -> None:
-    proc = subprocess.run([str(RERUN), "rrd", "verify", str(path)], check=False, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(path)], check=False, capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
@@ -54,15 +58,27 @@ def test_recording_verifies_and_holds_the_episode(episode_path, tmp_path, strict
     _verify(out)
     layout = Readback(out, blueprint=True)  # the layout travels with the data: a view of the world and of each camera
     assert layout.application_id == "kinet_manip"
-    origins = {layout.column("blueprint", e, "ViewBlueprint:space_origin")[-1][0] for e in layout.entities("ViewBlueprint:space_origin")}
-    assert origins == {"episode_0/world", "episode_0/robot", "episode_0/info", *(f"episode_0/world/camera/{c}" for c in ep.cameras)}
+    origins = {
+        layout.column("blueprint", e, "ViewBlueprint:space_origin")[-1][0]
+        for e in layout.entities("ViewBlueprint:space_origin")
+    }
+    assert origins == {
+        "episode_0/world",
+        "episode_0/robot",
+        "episode_0/info",
+        *(f"episode_0/world/camera/{c}" for c in ep.cameras),
+    }
 
     rec = Readback(out)
     assert rec.application_id == "kinet_manip"
     world = "/episode_0/world"
     context = rec.static(world, "AnnotationContext:context")[0]  # one class per segmentation value
     assert [c["class_id"] for c in context] == [0, *range(1, ep.num_objects + 1), rerun_episode.ROBOT_LABEL]
-    assert [c["class_description"]["info"]["label"] for c in context] == ["table", *(o["name"] for o in ep.metadata["objects"]), "robot"]
+    assert [c["class_description"]["info"]["label"] for c in context] == [
+        "table",
+        *(o["name"] for o in ep.metadata["objects"]),
+        "robot",
+    ]
     for cam in ep.cameras:
         for index in ("push", "sim_time"):
             assert len(rec.column(index, f"{world}/camera/{cam}/image", "Image:buffer")) == n_frames
@@ -73,7 +89,9 @@ def test_recording_verifies_and_holds_the_episode(episode_path, tmp_path, strict
         np.testing.assert_allclose(k.T, expected, rtol=1e-6)  # rerun stores the matrix column-major
         assert k.T[0, 2] == ep.calibration[cam]["width"] / 2
         pose = ep.static_frames[f"camera_{cam}_optical"]
-        np.testing.assert_allclose(rec.static(f"{world}/camera/{cam}", "Transform3D:translation")[0], pose[:3], atol=1e-6)
+        np.testing.assert_allclose(
+            rec.static(f"{world}/camera/{cam}", "Transform3D:translation")[0], pose[:3], atol=1e-6
+        )
 
     # Object transforms at every /objects message on sim_time, and at each boundary on push, with the right poses.
     for i in range(ep.num_objects):
@@ -88,7 +106,9 @@ def test_recording_verifies_and_holds_the_episode(episode_path, tmp_path, strict
 
     ee = np.array([row[0] for row in rec.column("sim_time", f"{world}/ee", "Transform3D:translation")])
     np.testing.assert_allclose(ee, ep.ee_pos, atol=1e-6)
-    np.testing.assert_allclose(rec.static(f"{world}/ee", "TransformAxes3D:axis_length"), [rerun_episode.EE_AXIS_LENGTH])  # axes at every pose
+    np.testing.assert_allclose(
+        rec.static(f"{world}/ee", "TransformAxes3D:axis_length"), [rerun_episode.EE_AXIS_LENGTH]
+    )  # axes at every pose
     assert len(rec.column("sim_time", f"{world}/ee_target", "Points3D:positions")) == len(ep.ee_times)
 
     # The arrows of the push made from boundary k, on the push camera; none on the last image.

@@ -25,7 +25,11 @@ def test_the_latest_row_at_each_index_value_is_read_back_in_index_order(tmp_path
         rec.set_time("sim_time", duration=np.timedelta64(10 * k, "ms"))
         rec.log("w/push", rr.Arrows2D(vectors=np.full((k, 2), float(k))))
     rec.log("w/push", rr.Arrows2D(vectors=[[7.0, 8.0]]))
-    rec.send_columns("w/obj", indexes=[rr.TimeColumn("push", sequence=[0, 1])], columns=rr.Points3D.columns(positions=[[0, 0, 1], [0, 0, 2]]))
+    rec.send_columns(
+        "w/obj",
+        indexes=[rr.TimeColumn("push", sequence=[0, 1])],
+        columns=rr.Points3D.columns(positions=[[0, 0, 1], [0, 0, 2]]),
+    )
     rec.flush()
     rec.disconnect()
 

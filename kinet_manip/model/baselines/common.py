@@ -17,7 +17,9 @@ from kinet_manip.model.keypoints import gaussian_maps
 
 def conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
     """3x3 conv with replicate padding and LeakyReLU: the baselines' building block."""
-    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.1))
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, padding_mode="replicate"), nn.LeakyReLU(0.1)
+    )
 
 
 class BaselineModel(nn.Module):
@@ -83,15 +85,21 @@ def to_grid(xy: torch.Tensor, image_size: int) -> torch.Tensor:
     return (2.0 * pixels + 1.0) / image_size - 1.0
 
 
-def sample_around(features: torch.Tensor, xy: torch.Tensor, image_size: int, taps: int = 5, spacing_px: float = 4.0) -> torch.Tensor:
+def sample_around(
+    features: torch.Tensor, xy: torch.Tensor, image_size: int, taps: int = 5, spacing_px: float = 4.0
+) -> torch.Tensor:
     """(B, C, h, w) features bilinearly read on a taps x taps grid (spacing_px apart) centred on each
     of (B, N, 2) positions: (B, N, C * taps * taps)."""
     b, n, _ = xy.shape
-    offsets = (torch.arange(taps, device=xy.device, dtype=xy.dtype) - (taps - 1) / 2) * spacing_px * 2.0 / (image_size - 1)
+    offsets = (
+        (torch.arange(taps, device=xy.device, dtype=xy.dtype) - (taps - 1) / 2) * spacing_px * 2.0 / (image_size - 1)
+    )
     oy, ox = torch.meshgrid(offsets, offsets, indexing="ij")
     points = xy[:, :, None, :] + torch.stack([ox, oy], dim=-1).view(1, 1, taps * taps, 2)
     grid = to_grid(points, image_size)  # (B, N, taps^2, 2)
-    read = F.grid_sample(features, grid, mode="bilinear", padding_mode="border", align_corners=False)  # (B, C, N, taps^2)
+    read = F.grid_sample(
+        features, grid, mode="bilinear", padding_mode="border", align_corners=False
+    )  # (B, C, N, taps^2)
     return read.permute(0, 2, 1, 3).reshape(b, n, -1)
 
 

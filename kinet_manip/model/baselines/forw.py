@@ -17,7 +17,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import (
     BaselineModel,
     ImageDecoder,
@@ -29,6 +28,7 @@ from kinet_manip.model.baselines.common import (
     push_maps,
     sample_around,
 )
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.graph import mlp
 from kinet_manip.model.losses import reconstruction
 
@@ -55,7 +55,9 @@ class Forw(BaselineModel):
         c3 = config.channels[2]
         self.encoder = image_encoder(config.channels)
         self.decoder = ImageDecoder(config.channels)
-        self.forward_model = nn.Sequential(conv(c3 + 2, c3), conv(c3, c3), nn.Conv2d(c3, c3, 3, padding=1, padding_mode="replicate"))
+        self.forward_model = nn.Sequential(
+            conv(c3 + 2, c3), conv(c3, c3), nn.Conv2d(c3, c3, 3, padding=1, padding_mode="replicate")
+        )
         self.probe = ObjectProbe(c3, config.hidden, config.image_size)
 
     def image_parameters(self) -> list[nn.Parameter]:
@@ -77,7 +79,9 @@ class Forw(BaselineModel):
         """(B,) mean squared distance of predicted feature maps to a goal's (1 or B, C, h, w): the MPC cost."""
         return ((predicted - goal) ** 2).mean(dim=(1, 2, 3))
 
-    def _parts(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _parts(
+        self, batch: dict[str, torch.Tensor]
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:
         It, It1, u = batch["It"], batch["It1"], batch["u"]
         b = It.shape[0]
         phi = self.encode(torch.cat([It, It1], dim=0))
@@ -92,8 +96,9 @@ class Forw(BaselineModel):
     def _position(self, batch: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_next: torch.Tensor) -> torch.Tensor:
         return batch["uv_t"] + self.probe(phi_t.detach(), phi_next.detach(), batch["uv_t"])
 
-    def _extra_loss(self, parts: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_t1: torch.Tensor,
-                    batch: dict[str, torch.Tensor]) -> torch.Tensor | float:
+    def _extra_loss(
+        self, parts: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_t1: torch.Tensor, batch: dict[str, torch.Tensor]
+    ) -> torch.Tensor | float:
         """A subclass's further weighted term of the total (ForwInv: the inverse model); none here."""
         return 0.0
 

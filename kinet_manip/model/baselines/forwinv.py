@@ -9,9 +9,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import conv
 from kinet_manip.model.baselines.forw import Forw
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.graph import mlp
 
 
@@ -36,7 +36,8 @@ class ForwInv(Forw):
     def image_parameters(self) -> list[nn.Parameter]:
         return [*super().image_parameters(), *self.inverse.parameters()]
 
-    def _extra_loss(self, parts: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_t1: torch.Tensor,
-                    batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def _extra_loss(
+        self, parts: dict[str, torch.Tensor], phi_t: torch.Tensor, phi_t1: torch.Tensor, batch: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
         parts["inverse"] = ((self.inverse(phi_t, phi_t1) - batch["u"]) ** 2).sum(-1).mean()
         return self.config.w_inverse * parts["inverse"]

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import torch
 
-from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import BaselineModel, object_mask, position_error_px, position_loss
+from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.graph import Graph, edge_features, mlp
 from kinet_manip.model.interaction import InteractionNetwork
 
@@ -47,4 +47,6 @@ class StateIN(BaselineModel):
         mask = object_mask(batch)
         position = position_loss(predicted, batch["uv_t1"], mask)
         parts = {"position": position, "total": self.config.w_fwd * position}
-        return parts, {"object_forward_px": position_error_px(predicted.detach(), batch["uv_t1"], mask, self.config.image_size)}
+        return parts, {
+            "object_forward_px": position_error_px(predicted.detach(), batch["uv_t1"], mask, self.config.image_size)
+        }

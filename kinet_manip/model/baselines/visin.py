@@ -11,9 +11,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from kinet_manip.model.config import BaselineConfig
 from kinet_manip.model.baselines.common import conv, crops
 from kinet_manip.model.baselines.state_in import StateIN
+from kinet_manip.model.config import BaselineConfig
 
 
 class VisIN(StateIN):
@@ -21,8 +21,9 @@ class VisIN(StateIN):
         c1, c2, c3 = config.channels
         self._visual = c3
         super().__init__(config)
-        self.crop_encoder = nn.Sequential(conv(3, c1, stride=2), conv(c1, c2, stride=2), conv(c2, c3, stride=2),
-                                          nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        self.crop_encoder = nn.Sequential(
+            conv(3, c1, stride=2), conv(c1, c2, stride=2), conv(c2, c3, stride=2), nn.AdaptiveAvgPool2d(1), nn.Flatten()
+        )
 
     def node_inputs(self) -> int:
         return self._visual + 2
