@@ -1,17 +1,44 @@
-"""What every command line shares: one-line errors with exit code 2, and option names in messages."""
+"""What every command line shares: one-line errors with exit code 2, option names in messages, and
+SIGTERM answered as Ctrl-C is (exit code 143 instead of 130)."""
 
 from __future__ import annotations
 
 import argparse
 import os
 import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import NoReturn
 
 from kinet_manip.errors import KinetError
 
 USAGE_ERROR = 2
+INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
+TERMINATED = 143  # SIGTERM (what SLURM, Kubernetes and `timeout` send first), as a shell reports it
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C raises KeyboardInterrupt, so that every command answers both alike:
+    what is finished is kept, what is in progress is saved, and the command to continue is printed."""
+
+
+def terminate_as_interrupt() -> None:
+    """From now on SIGTERM raises Terminated in the main thread (a no-op outside it)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def raise_terminated(signum: int, frame: object) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
+        raise Terminated
+
+    signal.signal(signal.SIGTERM, raise_terminated)
+
+
+def interrupt_code(exc: KeyboardInterrupt) -> int:
+    """The exit code of a command ended by `exc`: 143 for SIGTERM, 130 for Ctrl-C."""
+    return TERMINATED if isinstance(exc, Terminated) else INTERRUPTED
 
 
 class Parser(argparse.ArgumentParser):

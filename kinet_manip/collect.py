@@ -23,7 +23,18 @@ import sys
 import time
 from pathlib import Path
 
-from kinet_manip.cli import Parser, exit_now, fail, given_options, python_command, ycb_root_option
+from kinet_manip.cli import (
+    INTERRUPTED,
+    TERMINATED,
+    Parser,
+    exit_now,
+    fail,
+    given_options,
+    interrupt_code,
+    python_command,
+    terminate_as_interrupt,
+    ycb_root_option,
+)
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data.schema import DATASET_INDEX
 from kinet_manip.errors import ConfigError, KinetError
@@ -31,7 +42,6 @@ from kinet_manip.settings import add_options, chosen
 from kinet_manip.sim.config import WorldConfig
 
 PROG = "python -m kinet_manip.collect"
-INTERRUPTED = 130  # the exit code of a run ended by Ctrl-C, as a shell reports SIGINT
 DEFAULTS = CollectConfig()
 WORLD = ("arena", "robot", "geometry", "background", "cameras", "image_size", "ycb_root")
 RUN = ("objects", "episodes", "pushes", "seed")
@@ -126,6 +136,7 @@ def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    terminate_as_interrupt()
     args = parse(argv)
     from kinet_manip.collection.run import collect, prepare_output
 
@@ -145,13 +156,13 @@ def main(argv: list[str] | None = None) -> int:
         result = collect(
             config, out, workers=args.workers, resume=args.resume, backend=args.backend, ray_address=args.ray_address
         )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(
             f"\ninterrupted; finished episodes are kept in {out}. Continue with:\n"
             f"  {PROG} --out {shlex.quote(str(out))} --resume",
             file=sys.stderr,
         )
-        return INTERRUPTED
+        return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     elapsed = time.perf_counter() - t0
@@ -171,6 +182,6 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     code = main()
-    if code == INTERRUPTED:
+    if code in (INTERRUPTED, TERMINATED):
         sys.exit(code)  # the workers were stopped mid-run: the interpreter's exit releases their queues
     exit_now(code)  # every file is closed, the index written and the workers gone by now

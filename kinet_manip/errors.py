@@ -86,5 +86,9 @@ class CheckpointError(KinetError):
     """A checkpoint is missing, truncated or unreadable, or does not fit the run (config, data)."""
 
 
+class NonFiniteTraining(KinetError):
+    """Training steps in a row whose loss or gradients were not finite (none was applied): the run stopped."""
+
+
 class RunFolderBusy(KinetError):
     """Another live process holds the run folder (runfolder.RunLock); nothing was touched."""

@@ -24,7 +24,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, ycb_root_option
+from kinet_manip.cli import Parser, fail, interrupt_code, terminate_as_interrupt, ycb_root_option
 from kinet_manip.errors import ConfigError, KinetError
 from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy
 from kinet_manip.settings import integer
@@ -142,6 +142,7 @@ def _write_commands(args: argparse.Namespace, scale, out: Path, ycb_root: Path |
 
 
 def main(argv: list[str] | None = None) -> int:
+    terminate_as_interrupt()
     args = parse(argv)
     try:
         from kinet_manip.experiments.scales import scale_named
@@ -193,9 +194,9 @@ def main(argv: list[str] | None = None) -> int:
                 if (out / f"{ws.result_name(n)}.md").is_file()
             ]
             atomic_write(out / results, f"# Results at {scale.name} scale, {args.split} split\n\n" + "\n".join(parts))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"\ninterrupted; finished parts are kept in {out}. Run the same command to continue.", file=sys.stderr)
-        return 130
+        return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc)
     finally:

@@ -17,13 +17,14 @@ episode under --out; --rerun adds a recording of goals, keypoints and candidate 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 import sys
 import time
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, ycb_root_option
+from kinet_manip.cli import Parser, fail, given_options, interrupt_code, terminate_as_interrupt, ycb_root_option
 from kinet_manip.errors import CheckpointError, ConfigError, KinetError
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.settings import add_options, chosen
@@ -40,7 +41,7 @@ OPTIONS = {
 }
 
 
-def parse(argv: list[str] | None) -> argparse.Namespace:
+def parser() -> argparse.ArgumentParser:
     p = Parser(
         prog=PROG,
         description=__doc__.split("\n\n")[0],
@@ -74,7 +75,38 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         "--rerun", type=Path, default=None, metavar="OUT.rrd", help="also write a rerun recording of every episode"
     )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
-    return p.parse_args(argv)
+    return p
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    """The options; with --resume, every one not on the command line is the run folder's (adopt_recorded)."""
+    args = parser().parse_args(argv)
+    if args.resume and args.out is not None:
+        adopt_recorded(args, given_options(parser(), argv))
+    return args
+
+
+def adopt_recorded(args: argparse.Namespace, given: set[str]) -> None:
+    """Fill the options not given with the settings the run in --out was planned with, so that
+    `--out R --resume` alone continues it; a folder without a readable config is left to prepare_output
+    to refuse, and a given option that differs is refused there, naming both values."""
+    from kinet_manip.planning.run import CONFIG
+
+    try:
+        recorded = PlanConfig.from_json(json.loads((args.out / CONFIG).read_text()))
+    except (OSError, ValueError, TypeError, KinetError):
+        return
+    keep = {
+        "checkpoint": recorded.checkpoint,
+        "camera": recorded.world.cameras[0],
+        "image_size": recorded.world.image_size,
+        "seed": recorded.seed,
+        **{n: getattr(recorded, n) for n in RUN},
+        **{n: getattr(recorded.world, n) for n in (*WORLD, "ycb_root")},
+    }
+    for name, value in keep.items():
+        if name not in given:
+            setattr(args, name, value)
 
 
 def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanConfig:
@@ -102,6 +134,7 @@ def build(args: argparse.Namespace, model_size: int, model_camera: str) -> PlanC
 
 
 def main(argv: list[str] | None = None) -> int:
+    terminate_as_interrupt()
     given = sys.argv[1:] if argv is None else argv
     if any(a == "--suite" or a.startswith("--suite=") for a in given):
         from kinet_manip.planning.suite import main as suite_main
@@ -150,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         summary = run_plan(config, model, lambda line: print(line, flush=True))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--resume"]
         if "--out" not in given:
             given += ["--out", str(config.out)]
@@ -159,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
             f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume",
             file=sys.stderr,
         )
-        return 130
+        return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     for name, s in summary["planners"].items():

@@ -2,7 +2,8 @@
 from a collect dataset.
 
     python -m kinet_manip.train --data logs/collect/blocks-... --out logs/runs/first
-    python -m kinet_manip.train --data ... --out logs/runs/first --resume --epochs 40   # continue, exactly
+    python -m kinet_manip.train --out logs/runs/first --resume               # continue, exactly
+    python -m kinet_manip.train --out logs/runs/first --resume --epochs 40   # continue to 40 epochs
 
 The run folder gets last.pt and best.pt (lowest validation L_rec; for a baseline, lowest object position
 error), metrics.jsonl (every step's losses, and every epoch's validation), config.json and curves.png.
@@ -16,9 +17,11 @@ import os
 import shlex
 import sys
 import warnings
+from collections.abc import Iterable
+from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, given_options, python_command
-from kinet_manip.errors import ConfigError, KinetError
+from kinet_manip.cli import Parser, fail, given_options, interrupt_code, python_command, terminate_as_interrupt
+from kinet_manip.errors import CheckpointError, ConfigError, KinetError, NonFiniteTraining
 from kinet_manip.learn.config import TrainConfig
 from kinet_manip.model.config import (
     BASELINE_MODELS,
@@ -28,9 +31,10 @@ from kinet_manip.model.config import (
     ModelConfig,
     config_class,
 )
-from kinet_manip.settings import add_options, chosen, flags
+from kinet_manip.settings import add_options, chosen, field_docs, flags, from_json
 
 PROG = "python -m kinet_manip.train"
+DIVERGED = 1  # the exit code of a run stopped by non-finite steps (docs/training.md)
 RUN = (
     "epochs",
     "max_steps",
@@ -40,6 +44,7 @@ RUN = (
     "device",
     "seed",
     "camera",
+    "skip_bad",
     "val_fraction",
     "checkpoint_every",
     "time_limit_min",
@@ -81,7 +86,13 @@ def parser() -> argparse.ArgumentParser:
         epilog=__doc__.split("\n\n", 1)[1],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    add_options(p, TrainConfig, ("data", "out"))
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help=f"{field_docs(TrainConfig)['data']} (with --resume: the run's own unless given)",
+    )
+    add_options(p, TrainConfig, ("out",))
     p.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its last.pt, bit for bit on CPU"
     )
@@ -106,35 +117,65 @@ def parser() -> argparse.ArgumentParser:
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if args.data is None and not args.resume:
+        p.error("the following arguments are required: --data")
     args.given = given_options(parser(), argv)
     return args
 
 
+def _refuse_other_family(kind: type, given: Iterable[str], model: str) -> None:
+    other = next(k for k in OWN if k is not kind)
+    stray = [n for n in OWN[other] if n in given]
+    if stray:
+        raise ConfigError(
+            f"{stray[0]} is a setting of {'KINet' if other is KINetConfig else 'the baselines'}, not of --model {model}"
+        )
+
+
+def resumed(args: argparse.Namespace) -> TrainConfig:
+    """--resume: the config last.pt in --out recorded, with the options given on the command line in its
+    place, so that `--out R --resume` alone continues the run; the trainer refuses a given option that may
+    not change, naming both values."""
+    if args.out is None:
+        raise ConfigError("--resume needs --out: the run folder to continue")
+    from kinet_manip.learn.checkpoint import load_checkpoint
+    from kinet_manip.learn.trainer import LAST
+
+    given = getattr(args, "given", ())
+    recorded = from_json(TrainConfig, load_checkpoint(args.out / LAST)["config"])
+    kind = type(recorded.model)
+    if "model" in given and args.model != recorded.model.model:
+        raise CheckpointError(f"--model {args.model}: the run in --out {args.out} trains {recorded.model.model}")
+    _refuse_other_family(kind, given, recorded.model.model)
+    model = {n: getattr(args, n) for n in (*SHARED, *OWN[kind]) if n in given}
+    run = {n: getattr(args, n) for n in ("data", *RUN) if n in given}
+    return dataclasses.replace(recorded, out=args.out, **run, model=dataclasses.replace(recorded.model, **model))
+
+
 def build(args: argparse.Namespace) -> TrainConfig:
     """The validated config; a setting of the other model family, given on the command line, is refused.
-    With --init, the model's architecture is the init model's where the command line does not set it."""
+    With --init, the model's architecture is the init model's where the command line does not set it.
+    With --resume, the run folder's recorded settings (resumed)."""
+    if args.resume:
+        return resumed(args)
     given = getattr(args, "given", ())
     adopted = {}
-    if args.init is not None and not args.resume:
+    if args.init is not None:
         from kinet_manip.learn.trainer import architecture
 
         adopted = {k: v for k, v in architecture(args.init).items() if k not in given}
         args.model = adopted.get("model", args.model)
     kind = config_class(args.model)
-    other = next(k for k in OWN if k is not kind)
-    stray = [n for n in OWN[other] if n in given]
-    if stray:
-        raise ConfigError(
-            f"{stray[0]} is a setting of {'KINet' if other is KINetConfig else 'the baselines'}, "
-            f"not of --model {args.model}"
-        )
+    _refuse_other_family(kind, given, args.model)
     fields = {f.name for f in dataclasses.fields(kind)} - {"image_size"}  # the image size comes from the data
     model = kind(**{**chosen(args, (*SHARED, *OWN[kind])), **{k: v for k, v in adopted.items() if k in fields}})
     return TrainConfig(data=args.data, out=args.out, model=model, **chosen(args, RUN))
 
 
 def main(argv: list[str] | None = None) -> int:
+    terminate_as_interrupt()
     args = parse(argv)
     import numpy as np
     import torch
@@ -165,20 +206,23 @@ def main(argv: list[str] | None = None) -> int:
         f"training {cfg.model.model} ({keypoints}{sum(p.numel() for p in trainer.model.parameters()):,} parameters) "
         f"on {len(trainer.train_set)} transitions, validating on {len(trainer.val_set) if trainer.val_set else 0}, "
         f"{trainer.device}, effective batch {cfg.batch_size}{parallel}, "
-        f"from step {trainer.state.step} to {trainer.total_steps}",
+        f"from step {trainer.state.step} to {trainer.total_steps}"
+        + (f"; skipped {len(trainer.skipped)} bad episode files (--skip-bad)" if trainer.skipped else ""),
         flush=True,
     )
     try:
         result = trainer.run()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         trainer.save()
-        given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--resume"]
         print(
             f"\ninterrupted at step {trainer.state.step}; saved {cfg.out / 'last.pt'}. Continue with:\n"
-            f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume",
+            f"  {PROG} --out {shlex.quote(str(cfg.out))} --resume",
             file=sys.stderr,
         )
-        return 130
+        return interrupt_code(exc)
+    except NonFiniteTraining as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return DIVERGED
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     finally:

@@ -150,9 +150,10 @@ class PushTransitions(Dataset):
     `camera(e)` gives episode e's camera model (data.camera.PinholeCamera), e.g. to map keypoints to
     the table plane in evaluation.
 
-    Files that are truncated, corrupt, not MCAP, not episodes or of a newer format are reported with
-    `warnings.warn` and listed in `self.skipped` as (path, reason). Raises DatasetError when nothing
-    usable is left or frame sizes differ, CameraError when an episode has no `camera`.
+    A file that is truncated, corrupt, not MCAP, not an episode or of a newer format raises DatasetError
+    naming it; with skip_bad=True it is reported with `warnings.warn` and listed in `self.skipped` as
+    (path, reason) instead. Raises DatasetError when nothing usable is left or frame sizes differ,
+    CameraError when an episode has no `camera`.
     """
 
     def __init__(
@@ -161,6 +162,7 @@ class PushTransitions(Dataset):
         camera: str = "top",
         with_states: bool = False,
         cache: bool = True,
+        skip_bad: bool = False,
     ) -> None:
         self.root = root
         self.camera_name = camera  # the name; `self.camera(e)` is episode e's camera model
@@ -186,6 +188,11 @@ class PushTransitions(Dataset):
                     )
                 self._entries.append(entry)
                 continue
+            if not skip_bad:
+                raise DatasetError(
+                    f"{path}: {reason}; move it away, or skip such files (PushTransitions(skip_bad=True), "
+                    "train --skip-bad)"
+                )
             self.skipped.append((path, reason))
             warnings.warn(f"skipping {path}: {reason}", stacklevel=2)
         counts = np.array([e.transitions for e in self._entries], dtype=np.int64)

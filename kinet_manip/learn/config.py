@@ -34,6 +34,8 @@ class TrainConfig:
     val_fraction: share of episodes held out for validation, chosen by seed (an episode is never split)
     checkpoint_every: steps between checkpoints (one is also written every epoch and at the end)
     camera: which camera's frames to learn from
+    skip_bad: train on the other episodes when some episode files are truncated, corrupt or not episodes
+        (each is named in a warning); without it such a file stops the run before it starts
     time_limit_min: stop after this many minutes of training, then validate, save and plot
     plateau: stop once this many validations in a row have not bettered, by more than 1%, the best
         selection score since its last such gain (the validation loss has levelled off); max_steps,
@@ -68,6 +70,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     checkpoint_every: int = 200
     camera: str = field(default="top", metadata=option(choices=CAMERAS))
+    skip_bad: bool = False
     time_limit_min: float | None = field(
         default=None, metadata=option(flag="--time-limit", metavar="MIN", show="no limit")
     )

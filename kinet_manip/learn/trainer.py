@@ -21,7 +21,7 @@ from torch.utils.data import DataLoader
 
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.data.episodes import episode_files
-from kinet_manip.errors import CheckpointError, ConfigError, DatasetError
+from kinet_manip.errors import CheckpointError, ConfigError, DatasetError, NonFiniteTraining
 from kinet_manip.learn import distributed
 from kinet_manip.learn.checkpoint import (
     config_differences,
@@ -48,6 +48,7 @@ RUN_CONFIG = "config.json"
 CURVES = "curves.png"
 # Fields that may change on --resume: how long to train, where, and how often to save.
 RESUMABLE = ("epochs", "max_steps", "device", "checkpoint_every", "out", "time_limit_min", "plateau")
+NON_FINITE_LIMIT = 5  # steps in a row with a non-finite loss or gradient (none applied) that stop a run
 PLATEAU_GAIN = 0.01  # what counts as a gain for --plateau: 1% of the score it betters
 MAX_VAL_SAMPLES = 256
 
@@ -193,8 +194,15 @@ class Trainer:
         self.fingerprint = data_fingerprint(files)
         train_files, val_files = split_episodes(files, config.val_fraction, config.seed)
         baseline = config.model.baseline
-        self.train_set = PushTransitions(train_files, camera=config.camera, with_states=baseline)
-        self.val_set = PushTransitions(val_files, camera=config.camera, with_states=True) if val_files else None
+        self.train_set = PushTransitions(
+            train_files, camera=config.camera, with_states=baseline, skip_bad=config.skip_bad
+        )
+        self.val_set = (
+            PushTransitions(val_files, camera=config.camera, with_states=True, skip_bad=config.skip_bad)
+            if val_files
+            else None
+        )
+        self.skipped = [*self.train_set.skipped, *(self.val_set.skipped if self.val_set else [])]
         width, height = self.train_set.image_size
         if baseline and BASELINES[config.model.model].fixed_objects:
             counts = sorted({*self.train_set.object_counts, *(self.val_set.object_counts if self.val_set else [])})
@@ -264,6 +272,7 @@ class Trainer:
             )
         self.total_steps = config.epochs * self.steps_per_epoch if config.max_steps is None else config.max_steps
         self._sitting_start = time.monotonic()
+        self._non_finite = 0  # steps in a row skipped for a non-finite loss or gradient
         self.dist.barrier()  # every process checked the run folder before process 0 writes into it
 
     # --- bookkeeping ------------------------------------------------------------------------------
@@ -300,6 +309,8 @@ class Trainer:
         return path
 
     def _write_checkpoint(self, path: Path) -> Path:
+        if not all(bool(torch.isfinite(p).all()) for p in self.model.parameters()):
+            raise NonFiniteTraining(f"step {self.state.step}: the weights are not finite; {path} was not written")
         state = make_state(
             model=self.model.state_dict(),
             optimizer=self.optimizer.state_dict(),
@@ -415,10 +426,23 @@ class Trainer:
         for part, limit in (("image", self.config.clip_image), ("graph", self.config.clip_graph)):
             params = self.model.image_parameters() if part == "image" else self.model.graph_parameters()
             norms[part] = float(torch.nn.utils.clip_grad_norm_(params, limit if limit is not None else math.inf))
-        self.optimizer.step()
-        self.scheduler.step()
         row = {k: float(v.detach()) for k, v in losses.items()}
-        row.update(extras)
+        bad = not all(math.isfinite(v) for v in (row["total"], *norms.values()))
+        if self.dist.any(bad):  # every process skips the step, so the replicas stay equal
+            self.optimizer.zero_grad(set_to_none=True)
+            self._non_finite += 1
+            if self._non_finite >= NON_FINITE_LIMIT:
+                terms = ", ".join(f"{k} {v:.4g}" for k, v in row.items())
+                raise NonFiniteTraining(
+                    f"step {self.state.step + 1}: the loss or its gradients were not finite {self._non_finite} "
+                    f"steps in a row, none applied ({terms}; gradient norms image {norms['image']:.4g}, graph "
+                    f"{norms['graph']:.4g}); last.pt and best.pt hold finite weights from before"
+                )
+        else:
+            self._non_finite = 0
+            self.optimizer.step()
+            self.scheduler.step()  # the schedule counts applied steps
+        row.update(extras, skipped=float(bad))
         if self.dist.active:
             row = self.dist.mean(row)
         row["lr"] = self.scheduler.get_last_lr()[0]

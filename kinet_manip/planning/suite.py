@@ -255,7 +255,7 @@ def run_suite(
 
 
 def main(argv: list[str]) -> int:
-    from kinet_manip.cli import Parser, fail, ycb_root_option
+    from kinet_manip.cli import Parser, fail, interrupt_code, ycb_root_option
 
     p = Parser(
         prog=PROG,
@@ -326,11 +326,11 @@ def main(argv: list[str]) -> int:
             lambda line: print(line, flush=True),
             plan=not args.table,
         )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(
             f"\ninterrupted; finished episodes are kept in {args.out}. Continue with the same command.", file=sys.stderr
         )
-        return 130
+        return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc)
     print(markdown(result["conditions"], result["not_run"]), end="")

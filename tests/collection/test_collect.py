@@ -269,7 +269,11 @@ def test_progress_bar_on_a_terminal_and_lines_otherwise():
     assert bar.startswith("\r[############------------] 2/4 episodes") and "pushes/s" in bar and bar.endswith("\n")
 
 
-def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(reference, tmp_path):
+@pytest.mark.parametrize(("sent", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_or_sigterm_keeps_finished_episodes_and_prints_the_command_that_continues(
+    reference, tmp_path, sent, code
+):
+    """SIGTERM (what a scheduler or `timeout` sends) is answered as Ctrl-C is, with its own exit code."""
     out = tmp_path / "data"
     proc = subprocess.Popen(
         [sys.executable, "-m", "kinet_manip.collect", *RUN, "--out", str(out)],
@@ -285,9 +289,9 @@ def test_ctrl_c_keeps_finished_episodes_and_prints_the_command_that_continues(re
     while not (out / S.partial_name(1)).exists():
         assert proc.poll() is None and time.monotonic() < deadline, "collect ended before episode 1 started"
         time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sent)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    assert proc.returncode == code, err
     assert "Traceback" not in err and not list(out.glob(S.PARTIAL_GLOB))
     assert [e["file"] for e in index_episodes(out)] == [S.episode_name(0)]
     command = err.strip().splitlines()[-1].split()

@@ -182,7 +182,7 @@ def test_a_camera_other_than_the_push_camera_gets_projected_pushes(tmp_path):
     torch.testing.assert_close(projected[0]["u"], logged[0]["u"], atol=1e-5, rtol=0)
 
 
-def test_bad_files_are_skipped_with_a_warning(folder, tmp_path):
+def test_a_bad_file_is_refused_by_name_or_skipped_with_a_warning_when_asked(folder, tmp_path):
     root = tmp_path / "mixed"
     shutil.copytree(folder, root)
     good = (root / S.episode_name(0)).read_bytes()
@@ -197,8 +197,10 @@ def test_bad_files_are_skipped_with_a_warning(folder, tmp_path):
     for path in bad.values():  # each really is unreadable
         with pytest.raises(EpisodeError):
             read_raw(path)
+    with pytest.raises(DatasetError, match=rf"{bad[2]}: TruncatedEpisode: .*skip_bad=True"):
+        PushTransitions(root)
     with pytest.warns(UserWarning) as record:
-        ds = PushTransitions(root)
+        ds = PushTransitions(root, skip_bad=True)
     messages = [str(w.message) for w in record]
     for path in bad.values():
         assert sum(str(path) in m for m in messages) == 1, (path, messages)
@@ -217,7 +219,7 @@ def test_empty_or_unusable_folders_raise(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with pytest.raises(DatasetError, match="1 skipped"):
-            PushTransitions(tmp_path)
+            PushTransitions(tmp_path, skip_bad=True)
     with pytest.raises(DatasetError, match="no such file"):
         PushTransitions(tmp_path / "missing")
 

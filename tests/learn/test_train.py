@@ -366,8 +366,11 @@ def test_bad_input_exits_2_with_one_line(data, tmp_path, capsys):
     junk.mkdir()
     for i in range(2):
         (junk / f"episode_00000{i}.mcap").write_bytes(b"not an episode")
+    assert _code(["--data", str(junk), "--out", str(fresh)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "episode_00000" in err and "NotMCAP" in err and "--skip-bad" in err, err
     with pytest.warns(UserWarning, match=r"skipping .*junk.*episode_00000\d\.mcap: NotMCAP"):
-        assert _code(["--data", str(junk), "--out", str(fresh)]) == 2
+        assert _code(["--data", str(junk), "--out", str(fresh), "--skip-bad"]) == 2
     lines = capsys.readouterr().err.splitlines()  # pytest holds the warnings; what is left is the error, one line
     assert (
         lines[-1] == f"python -m kinet_manip.train: error: 1 episode files in {junk}: no usable transitions "
