@@ -61,3 +61,13 @@ def test_every_module_imports_in_a_fresh_interpreter():
         "kinet_manip.learn.config, kinet_manip.planning.config, kinet_manip.sim.workspace, kinet_manip.sim.objects"
     )
     assert "torch" not in light and "robosuite" not in light and "mujoco" not in light
+
+
+@pytest.mark.parametrize("module", ["arena", "cameras", "finger_world", "models", "scene"])
+def test_robosuite_is_imported_quietly_by_every_module_that_uses_it(module):
+    """robosuite's warnings about extras we do not use stay off the terminal whichever module loads it
+    first (each imports sim.robosuite_quiet before robosuite itself)."""
+    done = subprocess.run(
+        [sys.executable, "-c", f"import kinet_manip.sim.{module}"], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0 and done.stderr == "" and done.stdout == "", done.stderr

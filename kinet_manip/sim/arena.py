@@ -20,10 +20,14 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
+
+# isort: split
+
 import robosuite
 from robosuite.models.arenas import TableArena
 
-import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from kinet_manip.errors import ArenaError
 from kinet_manip.sim.config import BACKGROUNDS
 from kinet_manip.sim.workspace import PUSH_REGION, TABLE_FULL_SIZE, TABLE_TOP_Z

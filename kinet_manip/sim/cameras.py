@@ -13,9 +13,13 @@ from types import SimpleNamespace
 
 import mujoco
 import numpy as np
-from robosuite.utils import camera_utils
 
 import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
+
+# isort: split
+
+from robosuite.utils import camera_utils
+
 from kinet_manip.data.camera import PinholeCamera
 
 __all__ = ["camera_from_sim"]

@@ -38,9 +38,13 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from robosuite.models.tasks import ManipulationTask
 
 import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
+
+# isort: split
+
+from robosuite.models.tasks import ManipulationTask
+
 from kinet_manip.control.ik import (
     DOWN,
 )  # the grip site's orientation while pushing: z down at the table, x along world +x

@@ -6,9 +6,13 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-from robosuite.models.objects import BoxObject, CompositeObject, MujocoXMLObject
 
 import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
+
+# isort: split
+
+from robosuite.models.objects import BoxObject, CompositeObject, MujocoXMLObject
+
 from kinet_manip.sim.objects import ObjectSpec
 
 # Contact parameters shared by every object: firm contacts, torsional and rolling friction as

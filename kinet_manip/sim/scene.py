@@ -21,13 +21,17 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+
+import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
+
+# isort: split
+
 from robosuite.models.bases import robot_base_factory
 from robosuite.models.grippers import gripper_factory
 from robosuite.models.robots import create_robot
 from robosuite.models.tasks import ManipulationTask
 from robosuite.models.world import MujocoWorldBase
 
-import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietly, images upright)
 from kinet_manip.sim.arena import build_arena, light_task
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.objects import ObjectSpec

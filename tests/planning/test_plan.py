@@ -384,3 +384,8 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
             assert again[name][key] == s[key], (name, key)
         assert [e["distances_mm"] for e in again[name]["per_episode"]] == [e["distances_mm"] for e in s["per_episode"]]
         assert [e["pushes"] for e in again[name]["per_episode"]] == [e["pushes"] for e in s["per_episode"]]
+    # the folder's settings are adopted: --out and --resume alone continue; a differing option is refused
+    code, stdout, err = _cli(["--out", str(out), "--resume", "--threads", "1"], capsys)
+    assert code == 0 and stdout.count("found finished") == 2 and "planning with graphmpc, random" in stdout, err
+    code, stdout, err = _cli(["--out", str(out), "--resume", "--steps", "3"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "steps: 2 there, 3 now" in err, err
