@@ -19,6 +19,9 @@ INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 TERMINATED = 143  # SIGTERM (what SLURM, Kubernetes and `timeout` send first), as a shell reports it
 
 
+DISK_FULL = 74  # a write failed for want of room: a full disk, a quota, a size limit (sysexits' EX_IOERR)
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised where Ctrl-C raises KeyboardInterrupt, so that every command answers both alike:
     what is finished is kept, what is in progress is saved, and the command to continue is printed."""
@@ -55,6 +58,16 @@ def exit_now(code: int) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+def disk_full_exit(prog: str, exc: OSError, kept: str, resume: str) -> int:
+    """Say in one line what could not be written, what is kept and how to continue once there is room."""
+    print(
+        f"{prog}: error: {exc.strerror or exc} writing {exc.filename}; {kept}. Free some space, then continue "
+        f"with: {resume}",
+        file=sys.stderr,
+    )
+    return DISK_FULL
 
 
 def fail(prog: str, exc: KinetError, options: dict[str, str] | None = None) -> int:

@@ -27,6 +27,7 @@ from kinet_manip.cli import (
     INTERRUPTED,
     TERMINATED,
     Parser,
+    disk_full_exit,
     exit_now,
     fail,
     given_options,
@@ -36,8 +37,9 @@ from kinet_manip.cli import (
     ycb_root_option,
 )
 from kinet_manip.collection.config import CollectConfig
-from kinet_manip.data.schema import DATASET_INDEX
+from kinet_manip.data.schema import DATASET_INDEX, EPISODE_GLOB
 from kinet_manip.errors import ConfigError, KinetError
+from kinet_manip.runfolder import disk_full
 from kinet_manip.settings import add_options, chosen
 from kinet_manip.sim.config import WorldConfig
 
@@ -135,16 +137,30 @@ def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
     return config, out
 
 
+def _disk_full(exc: OSError, out: Path) -> int:
+    """A full disk ends collection with one line (DISK_FULL); any other OSError propagates."""
+    full = disk_full(exc)
+    if full is None:
+        raise exc
+    kept = len(list(out.glob(EPISODE_GLOB))) if out.is_dir() else 0
+    return disk_full_exit(
+        PROG, full, f"{kept} finished episodes are kept in {out}", f"{PROG} --out {shlex.quote(str(out))} --resume"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     terminate_as_interrupt()
     args = parse(argv)
     from kinet_manip.collection.run import collect, prepare_output
 
+    out = args.out or Path(".")
     try:
         config, out = build(args)
         prepare_output(config, out, args.resume)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
+    except OSError as exc:
+        return _disk_full(exc, out)
     w = config.world
     print(
         f"collecting {config.episodes} episodes x {config.pushes} pushes ({w.arena}, objects "
@@ -165,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
+    except OSError as exc:
+        return _disk_full(exc, out)
     elapsed = time.perf_counter() - t0
     index = result.index
     pushes = sum(e["executed"] for e in index.episodes.values())

@@ -24,9 +24,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, interrupt_code, terminate_as_interrupt, ycb_root_option
+from kinet_manip.cli import Parser, disk_full_exit, fail, interrupt_code, terminate_as_interrupt, ycb_root_option
 from kinet_manip.errors import ConfigError, KinetError
-from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy
+from kinet_manip.runfolder import RunLock, atomic_write, disk_full, is_empty, refuse_if_busy
 from kinet_manip.settings import integer
 
 PROG = "python -m kinet_manip.evaluate"
@@ -199,6 +199,11 @@ def main(argv: list[str] | None = None) -> int:
         return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc)
+    except OSError as exc:
+        full = disk_full(exc)
+        if full is None:
+            raise
+        return disk_full_exit(PROG, full, f"finished parts are kept in {out}", "the same command")
     finally:
         if quiet is not None:
             quiet.close()

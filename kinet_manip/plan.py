@@ -24,9 +24,18 @@ import sys
 import time
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, given_options, interrupt_code, terminate_as_interrupt, ycb_root_option
+from kinet_manip.cli import (
+    Parser,
+    disk_full_exit,
+    fail,
+    given_options,
+    interrupt_code,
+    terminate_as_interrupt,
+    ycb_root_option,
+)
 from kinet_manip.errors import CheckpointError, ConfigError, KinetError
 from kinet_manip.planning.config import PlanConfig
+from kinet_manip.runfolder import disk_full
 from kinet_manip.settings import add_options, chosen
 from kinet_manip.sim.config import CAMERAS, WorldConfig
 
@@ -181,20 +190,22 @@ def main(argv: list[str] | None = None) -> int:
         flush=True,
     )
     t0 = time.perf_counter()
+    resume = f"{PROG} --out {shlex.quote(str(config.out))} --resume"
     try:
         summary = run_plan(config, model, lambda line: print(line, flush=True))
     except KeyboardInterrupt as exc:
-        given = [a for a in (sys.argv[1:] if argv is None else argv) if a != "--resume"]
-        if "--out" not in given:
-            given += ["--out", str(config.out)]
         print(
-            f"\ninterrupted; finished episodes are kept in {config.out}. Continue with:\n"
-            f"  {PROG} {' '.join(shlex.quote(a) for a in given)} --resume",
+            f"\ninterrupted; finished episodes are kept in {config.out}. Continue with:\n  {resume}",
             file=sys.stderr,
         )
         return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
+    except OSError as exc:
+        full = disk_full(exc)
+        if full is None:
+            raise
+        return disk_full_exit(PROG, full, f"finished episodes are kept in {config.out}", resume)
     for name, s in summary["planners"].items():
         print(
             f"{name}: mean distance to goal {s['start_mm']:.0f} -> {s['final_mm']:.0f} mm "

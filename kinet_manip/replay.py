@@ -17,8 +17,9 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, python_command
+from kinet_manip.cli import Parser, disk_full_exit, fail, python_command
 from kinet_manip.errors import DatasetError, KinetError
+from kinet_manip.runfolder import disk_full
 
 PROG = "python -m kinet_manip.replay"
 
@@ -111,6 +112,11 @@ def main(argv: list[str] | None = None) -> int:
                 spawn_viewer(good, model=model)
         except KinetError as exc:
             return fail(PROG, exc)
+        except OSError as exc:
+            full = disk_full(exc)
+            if full is None:
+                raise
+            return disk_full_exit(PROG, full, "the episodes are untouched", "the same command")
     return 0 if report.ok else 1
 
 

@@ -10,9 +10,11 @@ by the next one; the file stays, holding the last holder's pid and command for t
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
+import shutil
 from pathlib import Path
 
 from kinet_manip.errors import RunFolderBusy
@@ -30,6 +32,42 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+# A write that failed for want of room: a full disk, a quota, or a file-size limit (ulimit -f).
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+FULL_MARGIN_BYTES = 1 << 20  # free space below which a write that failed without an errno counts as a full disk
+
+
+def disk_full(exc: BaseException | None) -> OSError | None:
+    """The OSError behind `exc` (itself or a cause) when it is a full disk, a quota or a size limit."""
+    while exc is not None:
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS:
+            return exc
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def as_disk_full(exc: BaseException, path: Path) -> BaseException:
+    """`exc`, a failed write of `path`, as an OSError naming `path` when it is for want of room: a full-disk
+    error that names no file (a flush, an fsync), or any failure while the disk has no room left (libraries
+    that write in C++ or Rust, torch's zip writer or the MCAP SDK, lose the errno); else `exc` itself."""
+    full = disk_full(exc)
+    if full is not None:
+        if full.filename is not None:
+            return exc
+        named = OSError(full.errno, full.strerror, str(path))  # a flush or an fsync names no file
+        named.__cause__ = exc
+        return named
+    try:
+        free = shutil.disk_usage(Path(path).parent).free
+    except OSError:
+        return exc
+    if free >= FULL_MARGIN_BYTES:
+        return exc
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    full.__cause__ = exc
+    return full
+
+
 def atomic_write(path: Path, data: bytes | str) -> Path:
     """Replace `path` with `data` so that a reader sees the old or the new file, never half of one:
     a temporary name in the same folder, fsync, rename, fsync of the folder."""
@@ -41,6 +79,11 @@ def atomic_write(path: Path, data: bytes | str) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        failed = as_disk_full(exc, path)
+        if failed is exc:
+            raise
+        raise failed from exc
     finally:
         tmp.unlink(missing_ok=True)
     fsync_dir(path.parent)

@@ -20,7 +20,15 @@ import warnings
 from collections.abc import Iterable
 from pathlib import Path
 
-from kinet_manip.cli import Parser, fail, given_options, interrupt_code, python_command, terminate_as_interrupt
+from kinet_manip.cli import (
+    Parser,
+    disk_full_exit,
+    fail,
+    given_options,
+    interrupt_code,
+    python_command,
+    terminate_as_interrupt,
+)
 from kinet_manip.errors import CheckpointError, ConfigError, KinetError, NonFiniteTraining
 from kinet_manip.learn.config import TrainConfig
 from kinet_manip.model.config import (
@@ -31,6 +39,7 @@ from kinet_manip.model.config import (
     ModelConfig,
     config_class,
 )
+from kinet_manip.runfolder import disk_full
 from kinet_manip.settings import add_options, chosen, field_docs, flags, from_json
 
 PROG = "python -m kinet_manip.train"
@@ -174,6 +183,16 @@ def build(args: argparse.Namespace) -> TrainConfig:
     return TrainConfig(data=args.data, out=args.out, model=model, **chosen(args, RUN))
 
 
+def _disk_full(exc: OSError, trainer, resume: str) -> int:
+    """A full disk ends training with one line naming the step last.pt holds; any other OSError propagates."""
+    full = disk_full(exc)
+    if full is None:
+        raise exc
+    step, last = trainer.saved_step, trainer.config.out / "last.pt"
+    kept = f"{last} holds step {step}" if step is not None else "no checkpoint was written yet"
+    return disk_full_exit(PROG, full, kept, resume)
+
+
 def main(argv: list[str] | None = None) -> int:
     terminate_as_interrupt()
     args = parse(argv)
@@ -210,35 +229,43 @@ def main(argv: list[str] | None = None) -> int:
         + (f"; skipped {len(trainer.skipped)} bad episode files (--skip-bad)" if trainer.skipped else ""),
         flush=True,
     )
+    resume = f"{PROG} --out {shlex.quote(str(cfg.out))} --resume"
     try:
         result = trainer.run()
     except KeyboardInterrupt as exc:
-        trainer.save()
+        try:
+            trainer.save()
+        except OSError as failed:
+            return _disk_full(failed, trainer, resume)
         print(
-            f"\ninterrupted at step {trainer.state.step}; saved {cfg.out / 'last.pt'}. Continue with:\n"
-            f"  {PROG} --out {shlex.quote(str(cfg.out))} --resume",
+            f"\ninterrupted at step {trainer.state.step}; saved {cfg.out / 'last.pt'}. Continue with:\n  {resume}",
             file=sys.stderr,
         )
         return interrupt_code(exc)
     except NonFiniteTraining as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return DIVERGED
+    except OSError as exc:
+        return _disk_full(exc, trainer, resume)
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     finally:
         trainer.dist.close()
     if not trainer.dist.main:
         return 0
-    curves = plot_curves(cfg.out / METRICS, cfg.out / CURVES)
     try:
-        from kinet_manip.viz.rerun_metrics import write_metrics_recording
+        curves = plot_curves(cfg.out / METRICS, cfg.out / CURVES)
+        try:
+            from kinet_manip.viz.rerun_metrics import write_metrics_recording
 
-        print(
-            f"metrics in rerun: {python_command('rerun')} "
-            f"{write_metrics_recording(cfg.out / METRICS, cfg.out / 'metrics.rrd')}"
-        )
-    except KinetError:  # rerun-sdk is an optional extra
-        pass
+            print(
+                f"metrics in rerun: {python_command('rerun')} "
+                f"{write_metrics_recording(cfg.out / METRICS, cfg.out / 'metrics.rrd')}"
+            )
+        except KinetError:  # rerun-sdk is an optional extra
+            pass
+    except OSError as exc:
+        return _disk_full(exc, trainer, resume)  # a finished run's resume writes the curves again
     keys = ("coverage", "on_object", "position_error_mm", "nothing_moves_mm", "kp_forward_px")
     why = {
         "steps": "its steps are done",

@@ -15,10 +15,14 @@ caches. The file is published only at `finish` either way, so a crash loses noth
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import functools
 import io
 import json
+import logging
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -49,7 +53,7 @@ from foxglove.messages import (
 from PIL import Image
 
 from kinet_manip.data import schema as S
-from kinet_manip.runfolder import fsync_dir
+from kinet_manip.runfolder import as_disk_full, fsync_dir
 
 FLUSH_BYTES = 8 << 20  # queued array bytes before a batch is written: about 150 pushes at 64 px, 15 at 256
 # zstd chunks with CRCs (the SDK's defaults), compressed on the writing thread: a worker is one core.
@@ -64,6 +68,37 @@ _TYPED_CHANNELS = {
         RawImageChannel,
     )
 }
+
+
+class _SinkFailures(logging.Handler):
+    """The SDK does not raise when its MCAP sink fails to write a message: it logs "error logging
+    message: ..." and goes on, failing (and logging) every later one. This handler counts those records,
+    so that a writer stops at the first, and keeps them off the terminal."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.count = 0
+        self.last = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.count += 1
+        self.last = record.getMessage()
+
+
+_SINK_FAILURES = _SinkFailures()
+_sink_log = logging.getLogger("foxglove.log_sink_set")
+_sink_log.addHandler(_SINK_FAILURES)
+_sink_log.propagate = False
+
+
+def _write_error(path: Path, message: str, cause: BaseException | None = None) -> BaseException:
+    """The OSError of a failed write to `path`, with the errno the SDK's message carries ("code: 28")."""
+    code = re.search(r"code: (\d+)", message)
+    if code is not None:
+        exc = OSError(int(code.group(1)), os.strerror(int(code.group(1))), str(path))
+        exc.__cause__ = cause
+        return exc
+    return as_disk_full(cause or OSError(errno.EIO, message, str(path)), path)
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -150,6 +185,9 @@ class EpisodeWriter:
                 writer_options=MCAPWriteOptions(**WRITE_OPTIONS),
             )
             self._writer.write_metadata(S.METADATA_NAME, record)
+        except RuntimeError as exc:  # the SDK's I/O error, without its errno
+            self.discard()
+            raise _write_error(self.partial_path, str(exc), exc) from exc
         except BaseException:
             self.discard()
             raise
@@ -172,10 +210,14 @@ class EpisodeWriter:
             self.flush()
 
     def flush(self) -> None:
-        """Write every queued message now (to the .partial file; `finish` publishes it)."""
+        """Write every queued message now (to the .partial file; `finish` publishes it). The first message
+        the sink fails to write (a full disk) raises OSError naming the file."""
         queue, self._queue, self._queued_bytes = self._queue, [], 0
+        failures = _SINK_FAILURES.count
         for write in queue:
             write()
+            if _SINK_FAILURES.count != failures:
+                raise _write_error(self.partial_path, _SINK_FAILURES.last)
 
     # --- channels ------------------------------------------------------------------------------
     def _log(self, topic: str, t_ns: int, message) -> None:
@@ -318,7 +360,12 @@ class EpisodeWriter:
         try:
             self.flush()
             writer, self._writer = self._writer, None
-            writer.close()
+            failures = _SINK_FAILURES.count
+            try:
+                writer.close()
+            except RuntimeError as exc:  # the SDK's I/O error (FoxgloveError), without its errno
+                message = _SINK_FAILURES.last if _SINK_FAILURES.count != failures else str(exc)
+                raise _write_error(self.partial_path, message, exc) from exc
             with open(self.partial_path, "rb+") as f:
                 os.fsync(f.fileno())
         except BaseException:
@@ -331,7 +378,8 @@ class EpisodeWriter:
     def discard(self) -> None:
         self._queue, self._queued_bytes = [], 0
         if self._writer is not None:
-            self._writer.close()
+            with contextlib.suppress(RuntimeError):  # a sink that failed to write fails to close too
+                self._writer.close()
             self._writer = None
         self.partial_path.unlink(missing_ok=True)
 

@@ -30,7 +30,7 @@ import torch
 
 from kinet_manip.data import schema as S
 from kinet_manip.errors import CheckpointError, DatasetError
-from kinet_manip.runfolder import fsync_dir
+from kinet_manip.runfolder import as_disk_full, fsync_dir
 from kinet_manip.settings import ABSENT, differences
 
 __all__ = [
@@ -88,9 +88,12 @@ def save_checkpoint(path: Path, state: dict) -> Path:
                 "(store tensors, dicts, lists, tuples, str, int, float, bool or None)"
             )
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
+        failed = as_disk_full(exc, path) if isinstance(exc, (OSError, RuntimeError)) else exc
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if failed is not exc:
+            raise failed from exc
         raise
     fsync_dir(path.parent)
     return path

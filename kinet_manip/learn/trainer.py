@@ -39,7 +39,7 @@ from kinet_manip.model.baselines import BASELINES
 from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.registry import build_model
 from kinet_manip.progress import ProgressDisplay
-from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy, write_json_atomic
+from kinet_manip.runfolder import RunLock, as_disk_full, atomic_write, is_empty, refuse_if_busy, write_json_atomic
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -273,6 +273,7 @@ class Trainer:
         self.total_steps = config.epochs * self.steps_per_epoch if config.max_steps is None else config.max_steps
         self._sitting_start = time.monotonic()
         self._non_finite = 0  # steps in a row skipped for a non-finite loss or gradient
+        self.saved_step: int | None = self.state.step if checkpoint is not None else None  # last.pt's step
         self.dist.barrier()  # every process checked the run folder before process 0 writes into it
 
     # --- bookkeeping ------------------------------------------------------------------------------
@@ -297,14 +298,22 @@ class Trainer:
     def _log(self, row: dict) -> None:
         if not self.dist.main:
             return
-        with open(self.out / METRICS, "a") as f:
-            f.write(json.dumps(row) + "\n")
+        try:
+            with open(self.out / METRICS, "a") as f:
+                f.write(json.dumps(row) + "\n")
+        except OSError as exc:
+            failed = as_disk_full(exc, self.out / METRICS)
+            if failed is exc:
+                raise
+            raise failed from exc
 
     def save(self, name: str = LAST) -> Path:
         """Process 0 writes `name`; every process returns once it is on disk."""
         path = self.out / name
         if self.dist.main:
             self._write_checkpoint(path)
+            if name == LAST:
+                self.saved_step = self.state.step
         self.dist.barrier()
         return path
 

@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from kinet_manip.errors import KinetError
+from kinet_manip.runfolder import as_disk_full
 from kinet_manip.viz.rerun_common import PUSH, RERUN_PIXEL_OFFSET, SIM_TIME, rerun_module, set_time
 
 if TYPE_CHECKING:
@@ -396,9 +397,12 @@ def saved_recording(out: Path, application_id: str) -> Iterator[rr.RecordingStre
         rec.flush()
         rec.disconnect()  # closes the file sink
         os.replace(tmp, out)
-    except BaseException:
+    except BaseException as exc:
         rec.disconnect()
         tmp.unlink(missing_ok=True)
+        failed = as_disk_full(exc, out) if isinstance(exc, (OSError, RuntimeError)) else exc  # rerun's sink error
+        if failed is not exc:
+            raise failed from exc
         raise
 
 

@@ -489,3 +489,55 @@ def test_a_write_that_fails_at_finish_leaves_no_partial_file(tmp_path):
 
             writer._queue.append(interrupted)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_fuzzed_episode_reads_or_raises_a_typed_error_and_never_hangs(episodes, tmp_path):
+    """A few hundred damaged copies (cut short, bits flipped, runs of bytes zeroed or randomised): every
+    one is read in full by open_episode or refused with an EpisodeError, within a second."""
+    import signal
+
+    data = produced_bytes(episodes)
+    pushes = len(open_episode(episodes[1][0][0]).pushes)
+    rng = np.random.default_rng(7)
+
+    def damaged(k: int) -> bytes:
+        b = bytearray(data)
+        kind = k % 4
+        if kind == 0:
+            return bytes(b[: int(rng.integers(0, len(b)))])
+        start = int(rng.integers(0, len(b)))
+        width = int(rng.integers(1, 256))
+        if kind == 1:
+            for pos in rng.integers(0, len(b), size=int(rng.integers(1, 8))):
+                b[pos] ^= 1 << int(rng.integers(0, 8))
+        elif kind == 2:
+            b[start : start + width] = bytes(len(b[start : start + width]))
+        else:
+            b[start : start + width] = rng.integers(
+                0, 256, size=len(b[start : start + width]), dtype=np.uint8
+            ).tobytes()
+        return bytes(b)
+
+    def hang(signum, frame):
+        raise TimeoutError("the reader hangs")
+
+    previous = signal.signal(signal.SIGALRM, hang)
+    outcomes: dict[str, int] = {}
+    try:
+        for k in range(300):
+            path = tmp_path / "fuzzed.mcap"
+            path.write_bytes(damaged(k))
+            signal.setitimer(signal.ITIMER_REAL, 1.0)
+            try:
+                assert len(open_episode(path).pushes) == pushes  # a copy that reads, reads whole
+                outcome = "read"
+            except EpisodeError as exc:
+                assert str(path) in str(exc)
+                outcome = type(exc).__name__
+            finally:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+            outcomes[outcome] = outcomes.get(outcome, 0) + 1
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+    assert sum(outcomes.values()) == 300 and outcomes.get("TruncatedEpisode", 0) > 50, outcomes
+    assert outcomes.get("CorruptEpisode", 0) > 100, outcomes
