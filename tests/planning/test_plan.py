@@ -389,3 +389,42 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
     assert code == 0 and stdout.count("found finished") == 2 and "planning with graphmpc, random" in stdout, err
     code, stdout, err = _cli(["--out", str(out), "--resume", "--steps", "3"], capsys)
     assert code == 2 and err.count("\n") == 1 and "steps: 2 there, 3 now" in err, err
+
+
+@pytest.mark.slow
+def test_sigterm_keeps_finished_episodes_and_resume_alone_finishes_the_run(checkpoint, tmp_path):
+    """What a scheduler sends first: plan stops with exit code 143, keeps what finished, prints the
+    command that continues, and that command, alone, plans the rest."""
+    import signal
+    import time
+
+    out = tmp_path / "plan"
+    args = ["--checkpoint", str(checkpoint), "--planner", "random", "--episodes", "4", "--steps", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinet_manip.plan", *args, "--out", str(out), "--threads", "1"],
+        cwd=Path(__file__).resolve().parents[2],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 180
+    while not list(out.glob("random/episode_*.mcap")):
+        assert proc.poll() is None and time.monotonic() < deadline, "plan ended before its first episode"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    kept = sorted(p.name for p in (out / "random").glob("episode_*.mcap"))
+    assert 1 <= len(kept) < 4
+    command = err.strip().splitlines()[-1].split()
+    assert command == ["python", "-m", "kinet_manip.plan", "--out", str(out), "--resume"], err
+    done = subprocess.run(
+        [sys.executable, "-m", "kinet_manip.plan", *command[3:]],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert len(json.loads((out / "summary.json").read_text())["planners"]["random"]["per_episode"]) == 4
+    assert kept == sorted(p.name for p in (out / "random").glob("episode_*.mcap"))[: len(kept)]
