@@ -275,10 +275,12 @@ SITTING = """
 import sys
 from dataclasses import replace
 from pathlib import Path
+from kinet_manip.cli import terminate_as_interrupt
 from kinet_manip.experiments.scales import SCALES
 from kinet_manip.experiments.work import Workspace
 
 if __name__ == "__main__":
+    terminate_as_interrupt()  # as evaluate's main does
     scale = replace(
         SCALES["tiny"], jobs=2, minutes={"keypoints": 5.0, "video": 5.0, "state": 5.0}, baseline_steps=10**6
     )
@@ -288,7 +290,10 @@ if __name__ == "__main__":
 """
 
 
-def test_ctrl_c_to_the_evaluation_alone_saves_the_runs_in_its_workers_and_starts_nothing_more(tmp_path):
+@pytest.mark.parametrize("sent", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_to_the_evaluation_alone_saves_the_runs_in_its_workers_and_starts_nothing_more(
+    tmp_path, sent
+):
     import os
     import signal
     import subprocess
@@ -306,7 +311,7 @@ def test_ctrl_c_to_the_evaluation_alone_saves_the_runs_in_its_workers_and_starts
     while not all(m.is_file() and m.read_text().count('"train"') >= 3 for m in metrics):
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)  # to the evaluating process only, as a scheduler or a kill would
+    proc.send_signal(getattr(signal, sent))  # to the evaluating process only, as a scheduler or a kill would
     assert proc.wait(timeout=60) != 0
     for m in metrics:
         last = load_checkpoint(m.parent / "last.pt")
