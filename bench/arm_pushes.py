@@ -15,9 +15,10 @@ import numpy as np
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL=egl before mujoco loads)
 from kinet_manip.control.pusher import Push, Pusher
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.render import ROBOT_LABEL
-from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
+from kinet_manip.sim.workspace import PUSH_REGION
 from kinet_manip.sim.world import PushWorld
 
 

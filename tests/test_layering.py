@@ -22,6 +22,20 @@ def test_data_modules_import_neither_torch_nor_robosuite():
     assert "torch" not in loaded and "robosuite" not in loaded and "mujoco" not in loaded
 
 
+def test_the_file_contract_reads_without_the_simulator():
+    """What a reader of an episode needs (the schema, the table, the camera model) lives in data/: the
+    episode modules import nothing of kinet_manip.sim (dataset.json's index, dataset_index and check, reads
+    the collection's config, whose world settings are sim.config's)."""
+    episode = ["schema", "writer", "reader", "episodes", "coords", "camera", "table", "dataset"]
+    code = (
+        "import sys; "
+        + "; ".join(f"import kinet_manip.data.{m}" for m in episode)
+        + "; print(' '.join(m for m in sys.modules if m.startswith('kinet_manip.sim')))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=120)
+    assert done.stdout.split() == [], done.stdout
+
+
 def test_the_dataset_imports_torch_but_not_robosuite():
     loaded = _loaded_after("import kinet_manip.data.dataset")
     assert "torch" in loaded and "robosuite" not in loaded

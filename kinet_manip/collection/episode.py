@@ -186,7 +186,7 @@ def world_metadata(world) -> dict:
 def push_record(attempt: int, camera: str, model, push) -> dict:
     """A /push record (schema.PUSH_SCHEMA) for `push`, its pixels projected through camera `model`;
     marked executed until the caller learns otherwise."""
-    from kinet_manip.sim.workspace import TABLE_TOP_Z
+    from kinet_manip.data.table import TABLE_TOP_Z
 
     ends = np.array([np.r_[push.start, TABLE_TOP_Z], np.r_[push.end, TABLE_TOP_Z]])
     px = model.project(ends)

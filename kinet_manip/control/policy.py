@@ -12,8 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from kinet_manip.control.pusher import Push
+from kinet_manip.data.table import Region
 from kinet_manip.sim.objects import ObjectSpec
-from kinet_manip.sim.workspace import PUSH_REGION, Region
+from kinet_manip.sim.workspace import PUSH_REGION
 
 PUSHER_RADIUS = 0.02  # m: half the closed gripper's width, plus a little
 

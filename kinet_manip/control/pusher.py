@@ -26,9 +26,10 @@ import numpy as np
 
 from kinet_manip.control.ik import ArmIK
 from kinet_manip.control.trajectory import Segment, Trajectory, min_jerk
+from kinet_manip.data.table import TABLE_REGION, TABLE_TOP_Z
 from kinet_manip.errors import CameraError, PushRejected
 from kinet_manip.sim.scene import parked_poses
-from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION, TABLE_REGION, TABLE_TOP_Z
+from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION
 from kinet_manip.sim.world import PushWorld
 
 MIN_PUSH = 0.005  # m

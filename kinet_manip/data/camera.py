@@ -23,8 +23,8 @@ from scipy.spatial.transform import Rotation
 
 from kinet_manip.data import schema as S
 from kinet_manip.data.reader import Episode, RawEpisode, decode
+from kinet_manip.data.table import TABLE_REGION, TABLE_TOP_Z, Region  # numpy only: no robosuite
 from kinet_manip.errors import CameraError, NotAnEpisode
-from kinet_manip.sim.workspace import TABLE_REGION, TABLE_TOP_Z, Region  # numpy only: no robosuite
 
 __all__ = ["PinholeCamera", "pose_to_matrix"]
 

@@ -55,6 +55,10 @@ def segmentation_topic(camera: str) -> str:
     return f"/camera/{camera}/segmentation"
 
 
+# The segmentation's labels (mono8): 0 is the background, i + 1 is object i, ROBOT_LABEL is the arm.
+ROBOT_LABEL = 255
+
+
 PUSH_TOPIC = "/push"
 TF_TOPIC = "/tf"
 OBJECTS_TOPIC = "/objects"

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.errors import ConfigError
-from kinet_manip.sim.workspace import TABLE_TOP_Z
 
 MAX_ROUNDS = 8  # draws of 2n before the sampler fills up with copies of the ones that passed
 
@@ -99,7 +99,7 @@ class PushSampler:
 
     def in_region(self, camera, region) -> Callable[[np.ndarray], np.ndarray]:
         """A `valid` check: both ends of a push, mapped through `camera` (data.camera.PinholeCamera) onto
-        the table plane (z = TABLE_TOP_Z), lie inside `region` (sim.workspace.Region); a ray that misses the
+        the table plane (z = TABLE_TOP_Z), lie inside `region` (data.table.Region); a ray that misses the
         plane fails."""
 
         def valid(pushes: np.ndarray) -> np.ndarray:

@@ -19,8 +19,8 @@ import numpy as np
 from scipy import ndimage
 
 from kinet_manip.data.camera import PinholeCamera
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.errors import ConfigError
-from kinet_manip.sim.workspace import TABLE_TOP_Z
 
 THRESHOLD = 24  # of 255: the largest channel difference from the bare table that still counts as table
 MARGIN_M = 0.01  # kept around the footprint: the arm's tracking on the way down, and an object's top seen from an angle

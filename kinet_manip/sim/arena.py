@@ -28,9 +28,10 @@ import kinet_manip.sim.robosuite_quiet  # noqa: F401  (robosuite imported quietl
 import robosuite
 from robosuite.models.arenas import TableArena
 
+from kinet_manip.data.table import TABLE_FULL_SIZE, TABLE_TOP_Z
 from kinet_manip.errors import ArenaError
 from kinet_manip.sim.config import BACKGROUNDS
-from kinet_manip.sim.workspace import PUSH_REGION, TABLE_FULL_SIZE, TABLE_TOP_Z
+from kinet_manip.sim.workspace import PUSH_REGION
 
 TEXTURE_DIR = Path(robosuite.__file__).parent / "models" / "assets" / "textures"
 # Table textures for random backgrounds (robosuite ships them); "fixed" is a plain white table.

@@ -49,12 +49,12 @@ from kinet_manip.control.ik import (
     DOWN,
 )  # the grip site's orientation while pushing: z down at the table, x along world +x
 from kinet_manip.control.trajectory import min_jerk
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.errors import ConfigError
 from kinet_manip.sim.arena import build_arena
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.render import VISUAL_GROUP
 from kinet_manip.sim.scene import parked_poses
-from kinet_manip.sim.workspace import TABLE_TOP_Z
 from kinet_manip.sim.world import GRIPPER_CLOSING_TIME, PushWorld
 
 FINGER_BODY = "kinet_finger"

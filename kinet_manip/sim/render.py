@@ -25,10 +25,11 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from kinet_manip.data.schema import ROBOT_LABEL
+
 VISUAL_GROUP = 1  # robosuite's group for geoms that are drawn and never collide
 SCENERY_GROUP = 3  # drawn in colour images only
 HIDDEN_ROBOT_GROUP = 4
-ROBOT_LABEL = 255  # segmentation value of robot pixels; 0 is background, i + 1 is object_i
 MAX_GEOM = 10000
 FONT_SCALE = mujoco.mjtFontScale.mjFONTSCALE_50
 SPARE_CONTEXTS = 1  # render contexts kept for reuse after their worlds closed

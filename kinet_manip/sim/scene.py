@@ -32,12 +32,12 @@ from robosuite.models.robots import create_robot
 from robosuite.models.tasks import ManipulationTask
 from robosuite.models.world import MujocoWorldBase
 
+from kinet_manip.data.table import TABLE_FULL_SIZE
 from kinet_manip.sim.arena import build_arena, light_task
 from kinet_manip.sim.models import build_object
 from kinet_manip.sim.objects import ObjectSpec
 from kinet_manip.sim.render import VISUAL_GROUP
 from kinet_manip.sim.robot import RobotSpec
-from kinet_manip.sim.workspace import TABLE_FULL_SIZE
 
 ARM = "right"  # robosuite's name for a single arm
 ROBOT_IDN = 0

@@ -16,6 +16,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.errors import ArenaError, CameraError, ObjectStateWithheld
 from kinet_manip.sim import ycb
 from kinet_manip.sim.arena import table_texture
@@ -25,7 +26,7 @@ from kinet_manip.sim.objects import ObjectSpec, sample_blocks
 from kinet_manip.sim.render import VISUAL_GROUP, SceneRenderer
 from kinet_manip.sim.robot import load_robot
 from kinet_manip.sim.scene import ROBOT_BODY_PREFIXES, Scene, build_scene, parked_poses
-from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION, TABLE_TOP_Z
+from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION
 
 GRIPPER_CLOSING_TIME = 0.2  # s for the fingers to close from robosuite's open start (a compact pusher)
 MIN_GAP = 0.01  # free space kept between objects at placement (m)

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from kinet_manip.data.schema import ROBOT_LABEL
 from kinet_manip.errors import KinetError
 from kinet_manip.runfolder import as_disk_full
 from kinet_manip.viz.rerun_common import PUSH, RERUN_PIXEL_OFFSET, SIM_TIME, rerun_module, set_time
@@ -56,7 +57,6 @@ if TYPE_CHECKING:
 
     from kinet_manip.data.reader import Episode
 
-ROBOT_LABEL = 255  # segmentation value of robot pixels (kinet_manip.sim.render.ROBOT_LABEL)
 EXECUTED_RGBA = (40, 200, 60, 255)
 REJECTED_RGBA = (220, 40, 40, 255)
 EE_AXIS_LENGTH = 0.05  # m

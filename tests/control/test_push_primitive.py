@@ -7,8 +7,9 @@ import pytest
 from conftest import push_through
 
 from kinet_manip.control.pusher import REJECT_REASONS, Push, Pusher, PushResult
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.errors import KinetError, ObjectStateWithheld, PushRejected
-from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
+from kinet_manip.sim.workspace import PUSH_REGION
 
 
 def _block_at_centre(world, pusher, yaw: float) -> np.ndarray:

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from kinet_manip.data.coords import pixels_to_normalised
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.learn.checkpoint import make_state, save_checkpoint
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.kinet import KINet
@@ -21,7 +22,7 @@ from kinet_manip.planning.closed_loop import run_episode
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.planners import CEMPlanner, PlannerSettings, make_planner
 from kinet_manip.planning.scoring import GraphScorer, match
-from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
+from kinet_manip.sim.workspace import PUSH_REGION
 
 SMALL = KINetConfig(keypoints=4, feature_channels=8, map_size=8, node_dim=16, hidden=32)
 

@@ -12,6 +12,8 @@ from conftest import ARM_PARAMS, ARMS
 from robosuite.utils import camera_utils  # after sim.world, which imports robosuite quietly
 
 from kinet_manip.control.pusher import Pusher
+from kinet_manip.data.schema import ROBOT_LABEL
+from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.errors import (
     ArenaError,
     CameraError,
@@ -20,8 +22,8 @@ from kinet_manip.errors import (
     YCBError,
 )
 from kinet_manip.sim.config import WorldConfig
-from kinet_manip.sim.render import ROBOT_LABEL, SCENERY_GROUP, VISUAL_GROUP
-from kinet_manip.sim.workspace import PUSH_REGION, TABLE_TOP_Z
+from kinet_manip.sim.render import SCENERY_GROUP, VISUAL_GROUP
+from kinet_manip.sim.workspace import PUSH_REGION
 from kinet_manip.sim.world import PushWorld
 
 
