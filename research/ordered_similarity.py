@@ -1,7 +1,7 @@
 """Can S learn the order planning needs? Fine-tunes a checkpoint's graph modules with an ordered
 contrastive loss, then plans with `--score graph`.
 
-    .venv/bin/python bench/ordered_similarity.py --loss time --out logs/probe/time.pt [--reencode] [--plan]
+    .venv/bin/python research/ordered_similarity.py --loss time --out logs/probe/time.pt [--reencode] [--plan]
 
 InfoNCE pushes every negative down alike, so S never learns that a state two pushes from G_t+1 is
 nearer than one twenty pushes away, which is the order GraphMPC needs. Here each prediction is scored

@@ -1,6 +1,6 @@
 """Does S(G1, G2) see where things are? The paper's graph similarity against keypoint distance.
 
-    .venv/bin/python bench/graph_similarity.py --checkpoint logs/sweeps/runs-defaults/seed0 --test logs/blocks-test
+    .venv/bin/python research/graph_similarity.py --checkpoint logs/sweeps/runs-defaults/seed0 --test logs/blocks-test
 
 For every pair of frames of one test episode, tau pushes apart, it encodes both graphs, pairs their
 keypoints as the planner does (planning.scoring.match) and reports, per gap tau, the mean S and its
