@@ -24,7 +24,7 @@ from kinet_manip.errors import CheckpointError, ConfigError, KinetError
 PROG = "python -m kinet_manip.demo"
 
 
-def _parse(argv: list[str] | None) -> argparse.Namespace:
+def parse(argv: list[str] | None) -> argparse.Namespace:
     p = Parser(
         prog=PROG,
         description=__doc__.split("\n\n")[0],
@@ -102,7 +102,7 @@ def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parse(argv)
+    args = parse(argv)
     out = args.out or Path("logs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         for name in ("episodes", "pushes", "steps"):

@@ -58,7 +58,7 @@ def export_model(checkpoint: Path, out: Path) -> Path:
     return save_checkpoint(Path(out), make_state(**keep, exported_from=str(source)))
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse(argv: list[str] | None) -> argparse.Namespace:
     p = Parser(
         prog=PROG,
         description=__doc__.split("\n\n")[0],
@@ -67,7 +67,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("checkpoint", type=Path, help="a train run folder (best.pt, else last.pt) or a .pt file")
     p.add_argument("out", type=Path, help="the model file to write (.pt)")
-    args = p.parse_args(argv)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
     try:
         path = export_model(args.checkpoint, args.out)
     except KinetError as exc:

@@ -30,7 +30,7 @@ COLLECT = ("--pushes", "30", "--objects", "3-5", "--cameras", "top", "--seed", "
 TRAIN = ("--keypoints", "10", "--seed", "0", "--epochs", "100000")
 
 
-def _parse(argv: list[str] | None) -> argparse.Namespace:
+def parse(argv: list[str] | None) -> argparse.Namespace:
     p = Parser(
         prog=PROG,
         description=__doc__.split("\n\n")[0],
@@ -54,7 +54,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     from kinet_manip import collect, export, train
 
-    args = _parse(argv)
+    args = parse(argv)
     out = args.out or Path("logs") / f"model-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
         if out.exists():

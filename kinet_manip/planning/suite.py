@@ -254,8 +254,9 @@ def run_suite(
     return result
 
 
-def main(argv: list[str]) -> int:
-    from kinet_manip.cli import Parser, fail, interrupt_code, ycb_root_option
+def parse(argv: list[str]) -> argparse.Namespace:
+    """`plan --suite`'s options."""
+    from kinet_manip.cli import Parser
 
     p = Parser(
         prog=PROG,
@@ -293,7 +294,13 @@ def main(argv: list[str]) -> int:
         action="store_true",
         help="plan nothing: write the table and figure of the runs --out already holds, each planner where it ran",
     )
-    args = p.parse_args(argv)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str]) -> int:
+    from kinet_manip.cli import fail, interrupt_code, ycb_root_option
+
+    args = parse(argv)
     import torch
 
     torch.set_flush_denormal(True)

@@ -208,8 +208,8 @@ def _install(obj: str, root: Path, staged: Path) -> None:
         shutil.rmtree(trash, ignore_errors=True)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI entry point: download the named objects, print one line each, return the exit code."""
+def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line's options."""
     env_root = os.environ.get(ROOT_ENV_VAR) or None
     parser = argparse.ArgumentParser(
         prog="python -m kinet_manip.sim.ycb_download",
@@ -230,7 +230,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="server holding google/<object>_google_16k.tgz (default: the official YCB bucket)",
     )
     parser.add_argument("--force", action="store_true", help="download again even if the object is already present")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point: download the named objects, print one line each, return the exit code."""
+    args = parse(argv)
     root = Path(args.root).expanduser()
     try:
         for obj in args.objects:
