@@ -185,9 +185,11 @@ def option(
     show: str | None = None,
     metavar: str | None = None,
     flag: str | None = None,
+    internal: str | None = None,
 ) -> dict:
     """Field metadata for `add_options`: allowed values, a parser of the option's text (its errors should be
-    the package's), the default as the option would be written, a metavar, a flag other than --field-name."""
+    the package's), the default as the option would be written, a metavar, a flag other than --field-name.
+    `internal` says why a field has no option at all (a test wants every other field to have one)."""
     return {
         "cli": {
             "choices": None if choices is None else tuple(choices),
@@ -195,8 +197,14 @@ def option(
             "show": show,
             "metavar": metavar,
             "flag": flag,
+            "internal": internal,
         }
     }
+
+
+def internal_reason(field: dataclasses.Field) -> str | None:
+    """Why `field` has no command-line option, or None if it should have one."""
+    return field.metadata.get("cli", {}).get("internal")
 
 
 def field_docs(cls: type) -> dict[str, str]:

@@ -50,6 +50,7 @@ RUN = (
     "batch_size",
     "window",
     "lr",
+    "warmup_steps",
     "device",
     "seed",
     "camera",
@@ -63,7 +64,7 @@ RUN = (
     "precision",
     "init",
 )
-SHARED = ("model", "sigma", "w_rec", "w_fwd")
+SHARED = ("model", "sigma", "node_dim", "hidden", "w_rec", "w_fwd")
 OWN = {
     KINetConfig: (
         "keypoints",
@@ -78,7 +79,7 @@ OWN = {
         "w_ctr",
         "temperature",
     ),
-    BaselineConfig: ("w_feature", "w_inverse", "feature_norm", "crop_px"),
+    BaselineConfig: ("channels", "w_feature", "w_inverse", "feature_norm", "crop_px"),
 }
 OPTIONS = (
     flags(TrainConfig, ("data", "out", *RUN))

@@ -161,3 +161,48 @@ def test_help_texts_say_what_a_field_means_and_name_every_arm():
     robots = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "robots").glob("*.toml"))
     robot_help = " ".join(next(a for a in collect.parser()._actions if "--robot" in a.option_strings).help.split())
     assert len(robots) >= 3 and all(r in robot_help for r in robots), robot_help
+
+
+def _unflagged(parser, classes: tuple[type, ...], aliases: dict[str, str] | None = None) -> list[str]:
+    """Fields of `classes` (nested configs field by field) that are neither an option of `parser` nor
+    marked internal; `aliases` maps a field to the option that sets it under another name."""
+    import dataclasses
+    import typing
+
+    from kinet_manip.settings import internal_reason
+
+    dests = {a.dest for a in parser._actions}
+    aliases = aliases or {}
+    missing = []
+    for cls in classes:
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            kind = hints[f.name]
+            if dataclasses.is_dataclass(kind):
+                missing += _unflagged(parser, (ModelConfig,) if kind is ModelConfig else (kind,), aliases)
+            elif f.name not in dests and aliases.get(f.name) not in dests and internal_reason(f) is None:
+                missing.append(f"{cls.__name__}.{f.name}")
+    return missing
+
+
+def test_every_config_field_is_an_option_or_marked_internal():
+    """A field added to a config without an option (and without a reason to have none) fails here."""
+    import argparse
+    from dataclasses import dataclass, field
+
+    from kinet_manip import collect, plan, train
+    from kinet_manip.settings import option
+
+    assert _unflagged(train.parser(), (TrainConfig, KINetConfig, BaselineConfig)) == []
+    assert _unflagged(collect.parser(), (CollectConfig,)) == []
+    assert _unflagged(plan.parser(), (PlanConfig,), {"cameras": "camera"}) == []
+
+    @dataclass(frozen=True)
+    class Toy:
+        width: int = 3
+        depth: int = 2
+        size: int = field(default=64, metadata=option(internal="set from the data"))
+
+    toy = argparse.ArgumentParser()
+    add_options(toy, Toy, ("width",))
+    assert _unflagged(toy, (Toy,)) == ["Toy.depth"]

@@ -46,7 +46,7 @@ class ModelConfig:
     """
 
     model: str = field(default="kinet", metadata=option(choices=MODELS))
-    image_size: int = 64
+    image_size: int = field(default=64, metadata=option(internal="set from the data's frames"))
     sigma: float = 0.1
     node_dim: int = 64
     hidden: int = 128
