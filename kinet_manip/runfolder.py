@@ -15,6 +15,8 @@ import fcntl
 import json
 import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from kinet_manip.errors import RunFolderBusy
@@ -68,26 +70,34 @@ def as_disk_full(exc: BaseException, path: Path) -> BaseException:
     return full
 
 
-def atomic_write(path: Path, data: bytes | str) -> Path:
-    """Replace `path` with `data` so that a reader sees the old or the new file, never half of one:
-    a temporary name in the same folder, fsync, rename, fsync of the folder."""
+@contextmanager
+def atomic_path(path: Path, partial: Path | None = None) -> Iterator[Path]:
+    """The one way a file is published: a temporary name beside `path` (`partial`, or `.<name>.tmp-<pid>`)
+    for the writer to fill; when the block ends cleanly the file is fsynced, renamed onto `path` and the
+    folder fsynced, so a reader sees the old file or the new one, never half of one, and a power cut keeps
+    the rename. When the block raises, the temporary file is removed, `path` is untouched and a failure
+    for want of room is named (as_disk_full)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = partial or path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-            f.flush()
+        yield tmp
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except OSError as exc:
-        failed = as_disk_full(exc, path)
-        if failed is exc:
-            raise
-        raise failed from exc
-    finally:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        failed = as_disk_full(exc, path) if isinstance(exc, (OSError, RuntimeError)) else exc
+        if failed is not exc:
+            raise failed from exc
+        raise
     fsync_dir(path.parent)
-    return path
+
+
+def atomic_write(path: Path, data: bytes | str) -> Path:
+    """Replace `path` with `data` through atomic_path."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+    return Path(path)
 
 
 def write_json_atomic(path: Path, payload: dict) -> Path:

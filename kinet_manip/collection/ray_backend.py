@@ -23,7 +23,7 @@ from kinet_manip.collection.config import CollectConfig
 from kinet_manip.collection.episode import EpisodeStats, write_episode
 from kinet_manip.data import schema as S
 from kinet_manip.errors import ConfigError, KinetError
-from kinet_manip.runfolder import fsync_dir
+from kinet_manip.runfolder import atomic_path
 
 MAX_RETRIES = 3
 TASK_NAME = "kinet_manip_collect_episode"  # what `ray list tasks` (and the worker's process title) shows
@@ -66,13 +66,8 @@ def record_in_temp(config_json: dict, index: int) -> tuple[EpisodeStats, bytes]:
 def place(out: Path, stats: EpisodeStats, data: bytes) -> EpisodeStats:
     """Write a task's file into `out` as the local writer finishes one: .partial, fsync, rename."""
     final = out / S.episode_name(stats.index)
-    partial = out / S.partial_name(stats.index)
-    with open(partial, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(partial, final)
-    fsync_dir(out)
+    with atomic_path(final, out / S.partial_name(stats.index)) as partial:
+        partial.write_bytes(data)
     return EpisodeStats(**(stats.to_json() | {"path": str(final)}))
 
 

@@ -53,7 +53,7 @@ from foxglove.messages import (
 from PIL import Image
 
 from kinet_manip.data import schema as S
-from kinet_manip.runfolder import as_disk_full, fsync_dir
+from kinet_manip.runfolder import as_disk_full, atomic_path
 
 FLUSH_BYTES = 8 << 20  # queued array bytes before a batch is written: about 150 pushes at 64 px, 15 at 256
 # zstd chunks with CRCs (the SDK's defaults), compressed on the writing thread: a worker is one core.
@@ -355,24 +355,21 @@ class EpisodeWriter:
 
     # --- lifecycle -----------------------------------------------------------------------------
     def finish(self) -> Path:
-        """Write what is queued and the summary, fsync, rename to the final name, fsync the folder;
-        returns the path. A failure (or Ctrl-C) before the rename removes the .partial file."""
+        """Write what is queued and the summary, and publish the .partial file under the final name
+        (runfolder.atomic_path); returns the path. A failure (or Ctrl-C) before the rename removes it."""
         try:
-            self.flush()
-            writer, self._writer = self._writer, None
-            failures = _SINK_FAILURES.count
-            try:
-                writer.close()
-            except RuntimeError as exc:  # the SDK's I/O error (FoxgloveError), without its errno
-                message = _SINK_FAILURES.last if _SINK_FAILURES.count != failures else str(exc)
-                raise _write_error(self.partial_path, message, exc) from exc
-            with open(self.partial_path, "rb+") as f:
-                os.fsync(f.fileno())
+            with atomic_path(self.final_path, self.partial_path):
+                self.flush()
+                writer, self._writer = self._writer, None
+                failures = _SINK_FAILURES.count
+                try:
+                    writer.close()
+                except RuntimeError as exc:  # the SDK's I/O error (FoxgloveError), without its errno
+                    message = _SINK_FAILURES.last if _SINK_FAILURES.count != failures else str(exc)
+                    raise _write_error(self.partial_path, message, exc) from exc
         except BaseException:
             self.discard()
             raise
-        os.replace(self.partial_path, self.final_path)
-        fsync_dir(self.out_dir)
         return self.final_path
 
     def discard(self) -> None:

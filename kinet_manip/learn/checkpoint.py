@@ -14,10 +14,8 @@ float, bool, None), so loading a checkpoint never runs code from the file. Impor
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import math
-import os
 import pickle
 import random
 import zipfile
@@ -30,7 +28,7 @@ import torch
 
 from kinet_manip.data import schema as S
 from kinet_manip.errors import CheckpointError, DatasetError
-from kinet_manip.runfolder import as_disk_full, fsync_dir
+from kinet_manip.runfolder import atomic_path
 from kinet_manip.settings import ABSENT, differences
 
 __all__ = [
@@ -75,27 +73,15 @@ def save_checkpoint(path: Path, state: dict) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
         unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(tmp)
         if unsafe:
             raise CheckpointError(
                 f"{path}: not saved, the state holds objects that weights_only loading refuses: {', '.join(unsafe)} "
                 "(store tensors, dicts, lists, tuples, str, int, float, bool or None)"
             )
-        os.replace(tmp, path)
-    except BaseException as exc:
-        failed = as_disk_full(exc, path) if isinstance(exc, (OSError, RuntimeError)) else exc
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        if failed is not exc:
-            raise failed from exc
-        raise
-    fsync_dir(path.parent)
     return path
 
 

@@ -48,7 +48,7 @@ import numpy as np
 
 from kinet_manip.data.schema import ROBOT_LABEL
 from kinet_manip.errors import KinetError
-from kinet_manip.runfolder import as_disk_full
+from kinet_manip.runfolder import atomic_path
 from kinet_manip.viz.rerun_common import PUSH, RERUN_PIXEL_OFFSET, SIM_TIME, rerun_module, set_time
 
 if TYPE_CHECKING:
@@ -389,21 +389,14 @@ def saved_recording(out: Path, application_id: str) -> Iterator[rr.RecordingStre
     rr = rerun_module()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.partial")
     rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
-    try:
-        rec.save(tmp)
-        yield rec
-        rec.flush()
-        rec.disconnect()  # closes the file sink
-        os.replace(tmp, out)
-    except BaseException as exc:
-        rec.disconnect()
-        tmp.unlink(missing_ok=True)
-        failed = as_disk_full(exc, out) if isinstance(exc, (OSError, RuntimeError)) else exc  # rerun's sink error
-        if failed is not exc:
-            raise failed from exc
-        raise
+    with atomic_path(out) as tmp:
+        try:
+            rec.save(tmp)
+            yield rec
+            rec.flush()  # rerun's sink error (a full disk) is raised here
+        finally:
+            rec.disconnect()  # closes the file sink
 
 
 def write_recording(paths: list[Path], out: Path, application_id: str = "kinet_manip", model=None) -> Path:
