@@ -11,7 +11,7 @@ ROBOSUITE ?= robosuite==1.5.2
 PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: demo model test test-fast lint bench install clean
+.PHONY: demo model test test-fast lint bench bench-quick install clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -45,10 +45,35 @@ lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
+# Every benchmark in bench/ at its full size (docs/benchmarks.md). The two that train read BENCH_DATA,
+# collected on the first run (completed if cut short) with BENCH_COLLECT: the shipped blocks model's
+# data. Another dataset: BENCH_DATA=DIR with the BENCH_COLLECT it was collected with.
+BENCH_DATA ?= logs/blocks3to5
+BENCH_COLLECT ?= --episodes 60 --pushes 30 --objects 3-5 --cameras top --seed 1
 bench: $(VENV)/.installed
-	$(PY) bench/push_throughput.py
+	$(PY) -m kinet_manip.collect $(BENCH_COLLECT) --resume --out $(BENCH_DATA)
+	$(PY) bench/arm_pushes.py
 	$(PY) bench/collect_logging.py
+	$(PY) bench/ik_step.py
 	$(PY) bench/loader_throughput.py
+	$(PY) bench/plan_latency.py --checkpoint assets/models/kinet-blocks.pt
+	$(PY) bench/push_throughput.py
+	$(PY) bench/render_frame.py
+	$(PY) bench/scale_out.py --data $(BENCH_DATA)
+	$(PY) bench/train_throughput.py --data $(BENCH_DATA)
+
+# Every benchmark at its --quick size: a check that each still runs (about two minutes in all on two
+# busy cores), not numbers to keep. tests/test_bench.py runs the same.
+bench-quick: $(VENV)/.installed
+	$(PY) bench/arm_pushes.py --quick
+	$(PY) bench/collect_logging.py --quick
+	$(PY) bench/ik_step.py --quick
+	$(PY) bench/loader_throughput.py --quick
+	$(PY) bench/plan_latency.py --quick
+	$(PY) bench/push_throughput.py --quick
+	$(PY) bench/render_frame.py --quick
+	$(PY) bench/scale_out.py --quick
+	$(PY) bench/train_throughput.py --quick
 
 clean:
 	rm -rf $(VENV) logs/demo-* logs/model-* logs/collect

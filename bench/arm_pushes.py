@@ -1,10 +1,12 @@
 """One arm's push primitive in numbers: a 10 cm push through a lone block's centre at three headings.
 
-For each heading: the grip site's distance from the commanded line (median and max, mm), how far the
-block moved and at what angle to the push, MuJoCo warnings, and robot pixels in both views at home.
-The limits the tests hold every arm to: median <= 10 mm, max <= 20 mm, >= 6 cm within 30 degrees.
+Accuracy, not speed, so no floor: for each heading it reports the grip site's distance from the
+commanded line (median and max, mm), how far the block moved and at what angle to the push, and MuJoCo
+warnings; and the robot's pixels in both views at home. It is read against the fixed limits the tests
+hold every arm to: median <= 10 mm, max <= 20 mm, >= 6 cm within 30 degrees, 0 robot pixels at home.
 
-    .venv/bin/python bench/arm_pushes.py --robot panda
+    .venv/bin/python bench/arm_pushes.py [--robot sawyer|panda|ur5e]
+    .venv/bin/python bench/arm_pushes.py --quick   # the first heading (0 degrees) only
 """
 
 from __future__ import annotations
@@ -21,10 +23,13 @@ from kinet_manip.sim.render import ROBOT_LABEL
 from kinet_manip.sim.workspace import PUSH_REGION
 from kinet_manip.sim.world import PushWorld
 
+HEADINGS = (0.0, 135.0, -90.0)  # degrees; --quick pushes at the first only
+
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="sawyer", help="an arm in robots/ or a robot .toml (default sawyer)")
+    p.add_argument("--quick", action="store_true", help="a check in seconds: the first heading (0 degrees) only")
     args = p.parse_args()
     with PushWorld(WorldConfig(objects=1, robot=args.robot), seed=11) as world:
         pusher = Pusher(world)
@@ -38,7 +43,7 @@ def main() -> None:
         )
         print("|---|---|---|---|---|")
         spec = world.objects[0]
-        for heading_deg in (0.0, 135.0, -90.0):
+        for heading_deg in HEADINGS[:1] if args.quick else HEADINGS:
             pusher.reset()
             world.set_object_poses(np.r_[PUSH_REGION.centre, TABLE_TOP_Z + spec.bottom_offset, 1, 0, 0, 0][None])
             world.settle(pusher.home_q, 0.2)

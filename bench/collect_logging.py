@@ -1,8 +1,14 @@
 """Collection benchmark: logging overhead, bytes per push, and throughput with 1 and 2 workers.
 
-    python bench/collect_logging.py [--episodes 2] [--pushes 90] [--repeats 2] [--worker-episodes 8]
-    python bench/collect_logging.py --parts [--repeats 2]   # where a logged episode's time goes, by part
-    python bench/collect_logging.py --workers-only [--repeats 6]   # only 1 against 2 workers
+Floors, each measured in the same run: for the logging overhead, the same episodes recorded into a
+NullSink (no logging); for collection with logging, bench/push_throughput.py's push loop on each
+episode's own world and pushes (target: within 10%); for 2 workers, a 1-worker `collect` command
+(target: at least 1.8x). Bytes per push are absolute.
+
+    .venv/bin/python bench/collect_logging.py [--episodes 2] [--pushes 90] [--repeats 2] [--worker-episodes 8]
+    .venv/bin/python bench/collect_logging.py --parts [--repeats 2]   # where a logged episode's time goes, by part
+    .venv/bin/python bench/collect_logging.py --workers-only [--repeats 6]   # only 1 against 2 workers
+    .venv/bin/python bench/collect_logging.py --quick   # --episodes 1 --pushes 5 --repeats 1 --worker-episodes 2
 
 Both cameras at 64x64, 3 blocks. Logging overhead: the same episodes (same seeds) recorded into a
 NullSink and into MCAP files, alternating, in this process; the no-logging time is the floor, and
@@ -11,9 +17,10 @@ Interleaved with those, bench/push_throughput.py's push loop on each episode's o
 (the same seeds, so the same physics), the rate collection with logging is held to (target: within 10%).
 Workers: whole collect commands (process start included) of --worker-episodes x --pushes pushes into
 fresh folders with 1 and 2 worker processes; the 1-worker rate is the floor of the 2-worker ratio
-(target: at least 1.8x on two cores); beside them, two
-independent 1-worker commands of half the episodes each, started together: what two processes that
-share nothing reach on this machine.
+(target: at least 1.8x on two cores); beside them, two independent 1-worker commands of half the
+episodes each, started together: what two processes that share nothing reach on this machine.
+--parts times each part of one logged episode where it is called; collection's own work (all but the
+parts the push loop does too) is reported against those shared parts, in the same episode.
 """
 
 from __future__ import annotations
@@ -200,6 +207,8 @@ def workers(config: CollectConfig, tmp: Path, episodes: int, repeats: int) -> di
     }
 
 
+# --quick: these instead of the defaults (options given still win); 2 episodes, so 2 workers have one each.
+QUICK = {"episodes": 1, "pushes": 5, "repeats": 1, "worker_episodes": 2}
 SAMPLE = "sample the push (policy)"
 # What the push loop does too; the rest of a logged episode is collection's own work.
 SHARED_PARTS = ("execute (physics)", "plan (IK, contact checks)", "render colour", SAMPLE)
@@ -268,7 +277,14 @@ def main() -> None:
     )
     p.add_argument("--parts", action="store_true", help="only: time each part of one logged episode")
     p.add_argument("--workers-only", action="store_true", help="only: whole collect commands with 1 and 2 workers")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a check in seconds: --episodes 1 --pushes 5 --repeats 1 --worker-episodes 2 (with --parts too)",
+    )
     args = p.parse_args()
+    if args.quick:
+        args = p.parse_args(namespace=argparse.Namespace(**QUICK))
     config = CollectConfig(
         WorldConfig(cameras=("top", "angled"), image_size=64), episodes=args.episodes, pushes=args.pushes, seed=11
     )

@@ -1,9 +1,12 @@
 """Transitions per second out of PushTransitions (cold, cached, DataLoader) against the training rate.
 
-The reference is what the data path must not throttle: a training step. --train-rate (samples/s,
-default 80: the whole KINet at 64x64, batch 32, on one CPU thread, as bench/train_throughput.py
-measures it; a faster device needs the loader's workers).
-Target: every rate >= 20x it. Each case is the median of --repeats passes.
+No floor measured in the run: the reference is a given training rate, --train-rate samples/s (default
+80: the whole KINet at 64x64, batch 32, on one CPU thread, as bench/train_throughput.py measures it; a
+faster device needs the loader's workers), what the data path must not throttle. Each rate is reported
+as a multiple of it; target: every rate >= 20x it. Each case is the median of --repeats passes.
+
+    .venv/bin/python bench/loader_throughput.py [--episodes 4] [--pushes 20] [--out DIR | --reuse DIR]
+    .venv/bin/python bench/loader_throughput.py --quick   # --episodes 2 --pushes 16 --repeats 1
 
     cold:    a fresh dataset object (construction: every file read and checked) and its first full pass,
              which decodes every PNG
@@ -11,8 +14,6 @@ Target: every rate >= 20x it. Each case is the median of --repeats passes.
     no cache: a full pass with cache=False (two PNGs decoded per item)
     loader:  one epoch of DataLoader(batch_size=32) over a cached dataset, num_workers 0 and 2
              (worker start-up included; forked workers inherit the parent's cache)
-
-    .venv/bin/python bench/loader_throughput.py [--episodes 4] [--pushes 20] [--out DIR | --reuse DIR]
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.learn.trainer import epoch_order
 
 TARGET_MULTIPLE = 20
+# --quick: these instead of the defaults (options given still win). 2 x 16 pushes make exactly one of
+# the trainer's batches (8 runs of 4 consecutive pushes), so its row has a rate.
+QUICK = {"episodes": 2, "pushes": 16, "repeats": 1}
 
 
 def collect(out: Path, episodes: int, pushes: int, seed: int) -> float:
@@ -90,7 +94,10 @@ def main() -> None:
     parser.add_argument("--train-rate", type=float, default=80.0, help="training samples/s to compare with")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", type=str, default=None)
+    parser.add_argument("--quick", action="store_true", help="a check in seconds: --episodes 2 --pushes 16 --repeats 1")
     args = parser.parse_args()
+    if args.quick:
+        args = parser.parse_args(namespace=argparse.Namespace(**QUICK))
 
     collect_s = None
     if args.reuse is not None:

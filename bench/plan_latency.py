@@ -1,13 +1,17 @@
 """Planning latency per decision, and one closed-loop step broken into plan, IK, simulation and rendering.
 
-    .venv/bin/python bench/plan_latency.py [--checkpoint RUN] [--steps 10] [--threads 1]
+Floor, measured in the same run: encoding one image (the part every decision pays); each decision is
+reported in ms and as a multiple of it. Target: at most 50 ms for 256 candidates. The closed-loop
+table has no floor: it splits a step's wall time into shares.
+
+    .venv/bin/python bench/plan_latency.py [--checkpoint RUN] [--rounds 20] [--steps 10] [--threads 1]
+    .venv/bin/python bench/plan_latency.py --quick   # --rounds 3 --steps 2
 
 Decisions: GraphMPC with 256 and 1024 candidates (one batched forward pass each) and CEM (3 iterations,
 horizon 3) on a real frame, each with the closed loop's candidate checks (push region and a free start
-under the gripper's footprint), median of --rounds decisions, against the floor measured in the same run:
-encoding one image (the part every decision pays). Target: at most 50 ms for 256 candidates. The
-closed-loop table runs one GraphMPC episode of --steps steps and splits each step's wall time.
-Latency does not depend on the weights, so without --checkpoint a fresh default-size model is used.
+under the gripper's footprint), median of --rounds decisions. The closed-loop table runs one GraphMPC
+episode of --steps steps and splits each step's wall time. Latency does not depend on the weights, so
+without --checkpoint a fresh default-size model is used.
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ from kinet_manip.sim.config import WorldConfig
 from kinet_manip.sim.workspace import PUSH_REGION
 from kinet_manip.sim.world import PushWorld
 
+QUICK = {"rounds": 3, "steps": 2}  # --quick: these instead of the defaults (options given still win)
+
 
 def median_ms(fn, rounds: int) -> float:
     fn()  # warm-up
@@ -53,7 +59,10 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=20)
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the targets are for one core)")
+    p.add_argument("--quick", action="store_true", help="a check in seconds: --rounds 3 --steps 2")
     args = p.parse_args()
+    if args.quick:
+        args = p.parse_args(namespace=argparse.Namespace(**QUICK))
     for dtype in (np.float32, np.float64):
         np.finfo(dtype)
     torch.set_flush_denormal(True)

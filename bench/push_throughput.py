@@ -6,7 +6,8 @@ scene at rest, plus one raw render per camera. ratio_to_floor is total time over
 median_push_ratio the median of the pushes' own ratios. The ratio is what matters (this
 machine is shared and noisy); targets: ratio <= 2 (aim 1.5) and >= 8 pushes/s.
 
-    .venv/bin/python bench/push_throughput.py [--pushes 30] [--seed 0] [--robot sawyer|panda] [--json out.json]
+    .venv/bin/python bench/push_throughput.py [--pushes 30] [--seed 0] [--robot sawyer|panda|ur5e] [--json out.json]
+    .venv/bin/python bench/push_throughput.py --quick   # --pushes 5
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from kinet_manip.control.pusher import Pusher  # noqa: E402
 from kinet_manip.errors import PushRejected  # noqa: E402
 from kinet_manip.sim.config import WorldConfig  # noqa: E402
 from kinet_manip.sim.world import PushWorld  # noqa: E402
+
+QUICK = {"pushes": 5}  # --quick: these instead of the defaults (options given still win)
 
 
 def measure(pushes: int = 30, seed: int = 0, robot: str = "sawyer", policy_seed=None, warm_up: bool = True) -> dict:
@@ -110,7 +113,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--robot", default="sawyer", help="an arm in robots/ (default sawyer)")
     parser.add_argument("--json", type=str, default=None)
+    parser.add_argument("--quick", action="store_true", help="a check in seconds: --pushes 5")
     args = parser.parse_args()
+    if args.quick:
+        args = parser.parse_args(namespace=argparse.Namespace(**QUICK))
     out = measure(args.pushes, args.seed, args.robot)
     print("| measure | value |\n|---|---|")
     for key, value in out.items():

@@ -1,11 +1,15 @@
 """Time a 64 px colour frame and segmentation mask with Mesa's llvmpipe on its worker threads and on the
-calling thread alone (LP_NUM_THREADS=0, the package's default), in fresh processes, alternating;
-and, for scale, a mask drawn with the scenery (floor, walls, table legs) that masks leave out.
+calling thread alone (LP_NUM_THREADS=0, the package's default), in fresh processes, alternating.
+
+No floor: the reference is the threaded setting (Mesa's default), timed in the same run in the
+process beside each calling-thread one; the headline is the calling thread's time as a multiple of
+it, the median of adjacent pairs (what counts on a shared machine). For scale, also a mask drawn with
+the scenery (floor, walls, table legs) that masks leave out.
 
     .venv/bin/python bench/render_frame.py [--frames 200] [--repeats 3]
+    .venv/bin/python bench/render_frame.py --quick   # --frames 20 --repeats 1
 
-The environment variable is read when the GL driver starts, so each setting gets its own process;
-the ratio of adjacent runs is what counts on a shared machine.
+The environment variable is read when the GL driver starts, so each setting gets its own process.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import time
 
 import numpy as np
 
+QUICK = {"frames": 20, "repeats": 1}  # --quick: these instead of the defaults (options given still win)
 SETTINGS = {"llvmpipe on one thread per CPU (Mesa's default)": None, "calling thread only (LP_NUM_THREADS=0)": "0"}
 
 
@@ -58,8 +63,11 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=200, help="frames per camera and kind in each process (default 200)")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="a check in seconds: --frames 20 --repeats 1")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.quick:
+        args = p.parse_args(namespace=argparse.Namespace(**QUICK))
     if args.child:
         print(json.dumps(frames(args.frames)))
         return

@@ -1,8 +1,15 @@
 """Training throughput: samples/s, FLOPs and the share of this machine's peak, where a step's time
 goes, and the same measured for older code in the same run.
 
+Floor, measured in the same rounds of the same process: a step of the keypoint autoencoder alone; the
+whole KINet step's cost is reported as a multiple of it (target: at most 1.5x). Beside it, each
+version's samples/s against the last version named (--against; this tree without it), measured in
+the same run, and GFLOP/s against a dense-kernel peak measured between the rounds.
+
     .venv/bin/python bench/train_throughput.py --data logs/blocks3to5 [--against REV ...] [--threads 1]
     .venv/bin/python bench/train_throughput.py --data logs/blocks3to5 --against .@float32 HEAD~3
+    .venv/bin/python bench/train_throughput.py --quick   # --batch-size 8 --steps 2 --rounds 1; without
+                                                         # --data, on 3 small episodes it collects
 
 Each code version runs in its own process (`--serve`, this file with that version's package first on
 the path; older versions come from `git archive REV`, `.` is this tree, `@float32` or `@bfloat16`
@@ -56,6 +63,8 @@ CATEGORIES = (
     ("optimizer", ("optimizer", "adam", "_foreach")),
     ("copies and indexing", ("copy_", "aten::cat", "index", "clone", "gather", "scatter", "unique", "repeat")),
 )
+# --quick: these instead of the defaults (options given still win).
+QUICK = {"batch_size": 8, "steps": 2, "rounds": 1}
 
 
 def dense_peak(threads: int, dtype: torch.dtype) -> float:
@@ -275,9 +284,24 @@ def extract(revision: str, into: Path) -> Path:
     return tree
 
 
+def small_dataset(out: Path) -> Path:
+    """--quick without --data: 3 episodes of 8 pushes (3 blocks, top camera, 32 px) written into `out`,
+    as many as 2 steps of batch 8 in runs of 4 take (Version)."""
+    import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
+    from kinet_manip.collection.config import CollectConfig
+    from kinet_manip.collection.episode import write_episode
+    from kinet_manip.sim.config import WorldConfig
+
+    config = CollectConfig(WorldConfig(cameras=("top",), image_size=32), episodes=3, pushes=8, seed=2)
+    out.mkdir(parents=True, exist_ok=True)
+    for index in range(config.episodes):
+        write_episode(config, index, out)
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", required=True)
+    p.add_argument("--data", default=None, help="a dataset to train on (required, except with --quick)")
     p.add_argument(
         "--against",
         nargs="*",
@@ -297,12 +321,24 @@ def main() -> None:
         choices=PRECISIONS,
         help="the image part's arithmetic, as train --precision (versions without that option: float32)",
     )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a check in seconds: --batch-size 8 --steps 2 --rounds 1; without --data, 3 small episodes "
+        "are collected to train on",
+    )
     p.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.quick:
+        args = p.parse_args(namespace=argparse.Namespace(**QUICK))
     if args.serve:
         serve(args)
         return
+    if args.data is None and not args.quick:
+        p.error("--data is required (a dataset to train on), except with --quick")
     with tempfile.TemporaryDirectory() as tmp:
+        if args.data is None:
+            args.data = str(small_dataset(Path(tmp) / "data"))
         children = [Child("this tree", ROOT, args, args.precision)]
         for spec in args.against:
             rev, _, precision = spec.partition("@")
