@@ -27,16 +27,29 @@ class Terminated(KeyboardInterrupt):
     what is finished is kept, what is in progress is saved, and the command to continue is printed."""
 
 
-def terminate_as_interrupt() -> None:
-    """From now on SIGTERM raises Terminated in the main thread (a no-op outside it)."""
+_TERMINATION = threading.Event()
+
+
+def terminate_as_interrupt(defer: bool = False) -> None:
+    """From now on SIGTERM raises Terminated in the main thread (a no-op outside it); with `defer`, it
+    only records the request (termination_requested), for a loop that must stop at a point every
+    process agrees on: torchrun's processes, one of which may be inside a collective when it arrives."""
     if threading.current_thread() is not threading.main_thread():
         return
 
     def raise_terminated(signum: int, frame: object) -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
+        if defer:
+            _TERMINATION.set()
+            return
         raise Terminated
 
     signal.signal(signal.SIGTERM, raise_terminated)
+
+
+def termination_requested() -> bool:
+    """Whether a deferred SIGTERM has arrived (terminate_as_interrupt(defer=True))."""
+    return _TERMINATION.is_set()
 
 
 def interrupt_code(exc: KeyboardInterrupt) -> int:

@@ -195,7 +195,7 @@ def _disk_full(exc: OSError, trainer, resume: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    terminate_as_interrupt()
+    terminate_as_interrupt(defer=int(os.environ.get("WORLD_SIZE", "1")) > 1)  # torchrun: stop at a step
     args = parse(argv)
     import numpy as np
     import torch
@@ -238,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
             trainer.save()
         except OSError as failed:
             return _disk_full(failed, trainer, resume)
+        if not trainer.dist.main:  # torchrun: process 0 speaks for all
+            return interrupt_code(exc)
         print(
             f"\ninterrupted at step {trainer.state.step}; saved {cfg.out / 'last.pt'}. Continue with:\n  {resume}",
             file=sys.stderr,

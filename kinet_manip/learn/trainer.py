@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from kinet_manip.cli import Terminated, termination_requested
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.data.episodes import episode_files
 from kinet_manip.errors import CheckpointError, ConfigError, DatasetError, NonFiniteTraining
@@ -385,6 +386,8 @@ class Trainer:
                 )
                 self._log(row)
                 progress.update(self.state.step, row)
+                if self.dist.active and self.dist.any(termination_requested()):
+                    raise Terminated  # every process at the same step, none inside a collective
                 t0 = time.perf_counter()
                 if self.state.step % cfg.checkpoint_every == 0:
                     self.save()

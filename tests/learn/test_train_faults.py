@@ -166,3 +166,46 @@ def test_sigterm_saves_the_step_reached_and_resume_alone_continues(blocks32, tmp
     assert command == ["python", "-m", "kinet_manip.train", "--out", str(run), "--resume"], err
     assert _code(["--out", str(run), "--resume", "--max-steps", str(step + 2)]) == 0
     assert load_checkpoint(run / LAST)["step"] == step + 2
+
+
+def test_sigterm_to_torchrun_stops_every_process_at_one_step_and_saves_it(blocks32, tmp_path):
+    """torchrun passes SIGTERM to its processes; they stop together at the next step (not inside a
+    collective, where one would wait for the other for ever), process 0 saves last.pt there and says so
+    once."""
+    import os
+
+    run = tmp_path / "run"
+    argv = ["--data", str(blocks32), "--out", str(run), "--max-steps", "100000", "--checkpoint-every", "100000"]
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "-m",
+            "kinet_manip.train",
+            *argv,
+            *TINY_FLAGS,
+            "--window",
+            "2",
+            "--threads",
+            "1",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    deadline = time.monotonic() + 180
+    while not (run / METRICS).exists() or (run / METRICS).read_text().count('"train"') < 5:
+        assert proc.poll() is None and time.monotonic() < deadline, "no steps"
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=90)
+    reached = max(json.loads(line)["step"] for line in (run / METRICS).read_text().splitlines())
+    assert load_checkpoint(run / LAST)["step"] == reached, err
+    assert err.count("interrupted at step") == 1, err
+    assert f"python -m kinet_manip.train --out {run} --resume" in err
