@@ -39,22 +39,22 @@ def terminate_as_interrupt(defer: bool = False) -> None:
 
     def raise_terminated(signum: int, frame: object) -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
-        if defer:
-            _TERMINATION.set()
-            return
-        raise Terminated
+        _TERMINATION.set()
+        if not defer:
+            raise Terminated
 
     signal.signal(signal.SIGTERM, raise_terminated)
 
 
 def termination_requested() -> bool:
-    """Whether a deferred SIGTERM has arrived (terminate_as_interrupt(defer=True))."""
+    """Whether SIGTERM has arrived since terminate_as_interrupt (with defer, nothing else tells)."""
     return _TERMINATION.is_set()
 
 
 def interrupt_code(exc: KeyboardInterrupt) -> int:
-    """The exit code of a command ended by `exc`: 143 for SIGTERM, 130 for Ctrl-C."""
-    return TERMINATED if isinstance(exc, Terminated) else INTERRUPTED
+    """The exit code of a command ended by `exc`: 143 for SIGTERM (also where a library turned it into a
+    plain KeyboardInterrupt on its way, as Ray's wait does), 130 for Ctrl-C."""
+    return TERMINATED if isinstance(exc, Terminated) or _TERMINATION.is_set() else INTERRUPTED
 
 
 class Parser(argparse.ArgumentParser):

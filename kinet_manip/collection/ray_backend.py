@@ -14,7 +14,9 @@ Ray is an optional extra: pip install 'kinet_manip[ray]'.
 from __future__ import annotations
 
 import os
+import signal
 import tempfile
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -80,6 +82,7 @@ def session(workers: int, address: str | None = None) -> Iterator[None]:
     ray = require_ray()
     started = not ray.is_initialized()
     if started:
+        answer = signal.getsignal(signal.SIGTERM)
         try:
             ray.init(
                 address=address,
@@ -90,6 +93,8 @@ def session(workers: int, address: str | None = None) -> Iterator[None]:
             )
         except (ConnectionError, ValueError, RuntimeError) as exc:
             raise ConfigError(f"--ray-address {address}: cannot join a Ray cluster there ({exc})") from None
+        if callable(answer) and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, answer)  # Ray's driver installs its own, which exits with 1
     try:
         yield
     finally:

@@ -105,3 +105,36 @@ def test_a_worker_killed_mid_episode_is_retried_and_the_dataset_is_complete(loca
     assert messages(out) == messages(local)  # the retried episode is the same file
     assert not list(out.glob(S.PARTIAL_GLOB))
     assert inspect(out).ok and json.loads((out / S.DATASET_INDEX).read_text())["complete"] is True
+
+
+def test_sigterm_to_a_ray_collection_keeps_what_landed_and_resume_completes_it(local, tmp_path):
+    """The collecting process answers SIGTERM as Ctrl-C: the tasks in flight are cancelled, Ray is shut
+    down, exit code 143 with the command that continues, and that command completes the dataset."""
+    out, attempts = tmp_path / "data", tmp_path / "attempts"
+    attempts.mkdir()
+    args = ["--episodes", "2", "--pushes", "4", "--cameras", "top", "--seed", "9", "--workers", "1"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinet_manip.collect", *args, "--backend", "ray", "--out", str(out)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=os.environ | {ATTEMPT_LOG_ENV: str(attempts)},
+    )
+    deadline = time.monotonic() + 120
+    while not list(attempts.iterdir()):  # a task is recording an episode
+        assert proc.poll() is None and time.monotonic() < deadline, "no episode task started"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].split()[3:] == ["--out", str(out), "--resume"], err
+    again = subprocess.run(
+        [sys.executable, "-m", "kinet_manip.collect", "--out", str(out), "--resume"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert again.returncode == 0, again.stderr
+    assert messages(out) == messages(local)
