@@ -19,10 +19,11 @@ from kinet_manip.experiments.work import Workspace
 
 # Rates of one core (one torch thread) of the development machine, from the small scale's own units
 # (docs/experiments.md says which command measured each): seconds of one core per collected push (3
-# blocks, both views at 64 px), training samples per second per model family, and seconds per MPC
-# step (a GraphMPC decision of 256 candidates with its push; the oracle per candidate it simulates).
+# blocks, both views at 64 px), training samples per second per model family (the median step of
+# Table 1's 42 runs, two at a time on the two cores), and seconds per MPC step (a GraphMPC decision of
+# 256 candidates with its push; the oracle per candidate it simulates).
 CORE_S_PER_PUSH = 0.126
-SAMPLES_PER_S = {"keypoints": 167.0, "video": 47.0, "state": 900.0}
+SAMPLES_PER_S = {"keypoints": 97.6, "video": 38.2, "state": 1433.0}
 MPC_S_PER_STEP = 0.2
 ORACLE_S_PER_CANDIDATE = 0.0087
 
