@@ -60,6 +60,15 @@ def interrupt_code(exc: KeyboardInterrupt) -> int:
 class Parser(argparse.ArgumentParser):
     """argparse, but a bad option prints one line (no usage block) and exits 2."""
 
+    @classmethod
+    def for_command(cls, prog: str, doc: str, epilog: str = "") -> Parser:
+        """A command's parser from its module docstring: the first paragraph describes it, the rest
+        (its example commands) is the epilog, as written."""
+        head, _, rest = doc.partition("\n\n")
+        return cls(
+            prog=prog, description=head, epilog=rest + epilog, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
+
     def error(self, message: str) -> NoReturn:
         print(f"{self.prog}: error: {message} (see --help)", file=sys.stderr)
         sys.exit(USAGE_ERROR)

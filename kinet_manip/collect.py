@@ -50,12 +50,7 @@ RUN = ("objects", "episodes", "pushes", "seed")
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     add_options(p, WorldConfig, WORLD[:1], DEFAULTS.world)
     add_options(p, CollectConfig, RUN[:3], DEFAULTS)
     add_options(p, WorldConfig, WORLD[1:], DEFAULTS.world)

@@ -25,12 +25,7 @@ PROG = "python -m kinet_manip.demo"
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     p.add_argument("--episodes", type=int, default=4, help="episodes to collect (default 4)")
     p.add_argument("--pushes", type=int, default=10, help="random pushes per episode (default 10)")
     p.add_argument("--steps", type=int, default=20, help="steps of the planned episode (default 20)")

@@ -38,12 +38,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     from kinet_manip.experiments.scales import SCALES
     from kinet_manip.experiments.tables import EXPERIMENTS
 
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     p.add_argument(
         "--scale", default="tiny", choices=list(SCALES), help="how much data, training and MPC (default tiny)"
     )

@@ -59,12 +59,7 @@ def export_model(checkpoint: Path, out: Path) -> Path:
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     p.add_argument("checkpoint", type=Path, help="a train run folder (best.pt, else last.pt) or a .pt file")
     p.add_argument("out", type=Path, help="the model file to write (.pt)")
     return p.parse_args(argv)

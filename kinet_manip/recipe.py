@@ -31,12 +31,7 @@ TRAIN = ("--keypoints", "10", "--seed", "0", "--epochs", "100000")
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     cores = os.cpu_count() or 1
     p.add_argument("--minutes", type=float, default=4.0, help="training time (default 4)")
     p.add_argument(

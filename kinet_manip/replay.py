@@ -25,12 +25,7 @@ PROG = "python -m kinet_manip.replay"
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     p.add_argument("path", type=Path, help="an episode file or a dataset folder")
     p.add_argument(
         "--check", action="store_true", help="verify every file and dataset.json; exit 1 naming each bad file"

@@ -52,12 +52,7 @@ KEYS = (
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     p.add_argument(
         "--run", type=Path, required=True, help="a training run folder (its best.pt and last.pt) or a .pt file in one"
     )

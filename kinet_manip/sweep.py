@@ -230,12 +230,7 @@ def table(rows: dict[int, dict]) -> str:
 
 def parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     """The sweep's options, and the train options after `--`."""
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1] + "\nOptions after -- go to python -m kinet_manip.train.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__, "\nOptions after -- go to python -m kinet_manip.train.")
     p.add_argument("--data", type=Path, required=True, help="the training dataset")
     p.add_argument("--test", type=Path, required=True, help="an unseen collection to score last.pt on")
     p.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,3 (default 0-4)")

@@ -90,12 +90,7 @@ OPTIONS = (
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     p.add_argument(
         "--data",
         type=Path,

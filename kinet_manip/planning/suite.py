@@ -258,12 +258,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     """`plan --suite`'s options."""
     from kinet_manip.cli import Parser
 
-    p = Parser(
-        prog=PROG,
-        description=__doc__.split("\n\n")[0],
-        epilog=__doc__.split("\n\n", 1)[1],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = Parser.for_command(PROG, __doc__)
     p.add_argument("--suite", choices=SUITES, required=True)
     p.add_argument("--out", type=Path, required=True, help="the suite's folder; a used one is continued")
     p.add_argument(
