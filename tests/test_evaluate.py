@@ -159,7 +159,11 @@ def test_a_training_budget_holds_over_sittings(tmp_path, monkeypatch):
 def test_units_run_two_at_a_time_in_workers_and_are_then_reused(tmp_path):
     ws = _small_world(tmp_path, jobs=2)
     calls = [{"model": "in"}, {"model": "forw", "view": "angled"}]
-    ws.run_all("trained", calls)
+    lines = []
+    ws.log = lines.append
+    ws.run_all("trained", [*calls, *calls])  # a run several lines share is trained once, not by two workers at once
+    trained = sorted(line.split(" (")[0] for line in lines if line.startswith("training"))
+    assert trained == ["training forw-blocks-angled-s0", "training in-blocks-top-s0"]
     ledger = ws.ledger()
     assert {"runs/in-blocks-top-s0", "runs/forw-blocks-angled-s0", "data/blocks"} <= set(ledger)
     assert not any(ws._pending("trained", c) for c in calls)

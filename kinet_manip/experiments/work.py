@@ -71,6 +71,11 @@ def _read_json(path: Path) -> dict:
         return {}
 
 
+def _idle_worker() -> None:
+    """A worker of Workspace.run_all between units: the SIGINT that stops the run ends it quietly."""
+    signal.signal(signal.SIGINT, lambda signum, frame: os._exit(130))
+
+
 def _unit(scale: Scale, out: Path, ycb_root: Path | None, split: str, method: str, kwargs: dict) -> None:
     """One unit in a worker process of Workspace.run_all: one torch thread, its output quiet."""
     import torch
@@ -78,8 +83,11 @@ def _unit(scale: Scale, out: Path, ycb_root: Path | None, split: str, method: st
     signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C saves a run in training (Workspace.trained)
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
-    with open(os.devnull, "w") as quiet:
-        getattr(Workspace(scale, out, ycb_root, log=lambda line: None, stream=quiet, split=split), method)(**kwargs)
+    try:
+        with open(os.devnull, "w") as quiet:
+            getattr(Workspace(scale, out, ycb_root, log=lambda line: None, stream=quiet, split=split), method)(**kwargs)
+    finally:
+        _idle_worker()
 
 
 class Workspace:
@@ -111,7 +119,8 @@ class Workspace:
         """Compute the pending ones of `calls` to `method` ("trained" or "mpc"), `jobs` at a time in worker
         processes; the caller then reads each result as usual. Datasets are collected here first, so no
         two workers collect one."""
-        pending = [c for c in calls if self._pending(method, c)]
+        unique = {json.dumps(c, sort_keys=True, default=str): c for c in calls}  # a run that serves several lines
+        pending = [c for c in unique.values() if self._pending(method, c)]
         if method == "trained":
             for data in dict.fromkeys(c.get("data", "blocks") for c in pending):
                 self.dataset(data)
@@ -125,7 +134,7 @@ class Workspace:
                 f"{self.scale.jobs} at a time)"
             )
         context = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=self.scale.jobs, mp_context=context)
+        pool = ProcessPoolExecutor(max_workers=self.scale.jobs, mp_context=context, initializer=_idle_worker)
         futures = [pool.submit(_unit, self.scale, self.out, self.ycb_root, self.split, method, c) for c in pending]
         try:
             for future in futures:
