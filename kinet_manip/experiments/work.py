@@ -418,9 +418,7 @@ class Workspace:
         if summary is not None:
             return summary
         made_by = _read_json(config.out / CHECKPOINT_ID).get("checkpoint")
-        if made_by is not None and made_by != checkpoint_id(
-            run
-        ):  # planned with an earlier best.pt: set aside, never mixed
+        if made_by is not None and made_by != checkpoint_id(run):  # planned with an earlier best.pt: set aside
             aside = config.out.with_name(f"{config.out.name}.earlier-{time.strftime('%Y%m%d-%H%M%S')}")
             config.out.rename(aside)
             self.log(f"{config.out} was planned with another best.pt of {run.name}; kept as {aside.name}")
