@@ -28,7 +28,7 @@ import torch
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.collection.episode import NullSink
 from kinet_manip.control.pusher import Pusher
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import run_episode
@@ -67,7 +67,7 @@ def main() -> None:
         np.finfo(dtype)
     torch.set_flush_denormal(True)
     torch.set_num_threads(args.threads)
-    model = load_model(args.checkpoint) if args.checkpoint else KINet(KINetConfig()).eval()
+    model = load_trained_model(args.checkpoint, kinet_only=True)[0] if args.checkpoint else KINet(KINetConfig()).eval()
     with PushWorld(WorldConfig(objects=3, cameras=("top",)), seed=0) as world:
         pusher = Pusher(world, knows_objects=False)
         pusher.reset()

@@ -53,7 +53,7 @@ def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
     from kinet_manip.collection.run import collect
     from kinet_manip.data.check import inspect
     from kinet_manip.export import SHIPPED
-    from kinet_manip.learn.inference import load_model
+    from kinet_manip.learn.inference import load_trained_model
     from kinet_manip.planning.config import PlanConfig
     from kinet_manip.planning.run import PLOT, run_plan
     from kinet_manip.viz.rerun_episode import write_recording
@@ -82,7 +82,7 @@ def run(out: Path, episodes: int, pushes: int, steps: int, seed: int) -> None:
         flush=True,
     )
     episodes_rrd = write_recording([e.path for e in report.episodes], out / "episodes.rrd")
-    model = load_model(SHIPPED)
+    model = load_trained_model(SHIPPED, kinet_only=True)[0]
     plan = PlanConfig(checkpoint=SHIPPED, out=out / "plan", episodes=1, steps=steps, seed=seed)
     print(f"3/4 planning one episode of {steps} steps with GraphMPC and the shipped model ({SHIPPED.name})", flush=True)
     summary = run_plan(plan, model, lambda line: print(f"    {line}", flush=True))

@@ -2,9 +2,9 @@
 
     python -m kinet_manip.export logs/runs/shipped assets/models/kinet-blocks.pt
 
-The file loads like any checkpoint (`load_model(path)`, `plan --checkpoint path`). It records the
-training step, the training settings and a fingerprint of the training data, so it can be traced to
-the run it came from; resuming training needs the run's own last.pt.
+The file loads like any checkpoint (`learn.inference.load_trained_model(path)`, `plan --checkpoint
+path`). It records the training step, the training settings and a fingerprint of the training data, so
+it can be traced to the run it came from; resuming training needs the run's own last.pt.
 """
 
 from __future__ import annotations
@@ -47,10 +47,10 @@ def shipped_for(arena: str, background: str, camera: str) -> tuple[Path, bool]:
 def export_model(checkpoint: Path, out: Path) -> Path:
     """Write the model of `checkpoint` (a run folder's best.pt, else last.pt, or a .pt file) to `out`."""
     from kinet_manip.learn.checkpoint import load_checkpoint, make_state, save_checkpoint
-    from kinet_manip.learn.inference import checkpoint_path, load_trained
+    from kinet_manip.learn.inference import checkpoint_path, load_trained_model
 
     source = checkpoint_path(checkpoint)
-    load_trained(source)  # refuses a baseline or an unreadable file, naming it
+    load_trained_model(source, kinet_only=True)  # refuses a baseline or an unreadable file, naming it
     state = load_checkpoint(source)
     if Path(out).suffix != ".pt":
         raise CheckpointError(f"the model file must end in .pt, got {str(out)!r}")

@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_flush_denormal(True)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     from kinet_manip.export import shipped_for
-    from kinet_manip.learn.inference import load_any
+    from kinet_manip.learn.inference import load_trained_model
     from kinet_manip.planning.report import change_text
     from kinet_manip.planning.run import PLOT, SUMMARY, prepare_output, run_plan
 
@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"({kind}; assets/models/README.md)",
                 flush=True,
             )
-        model, trained = load_any(args.checkpoint)
+        model, trained = load_trained_model(args.checkpoint)
         config = build(args, model.config.image_size, trained.get("camera", "top"))
         if model.config.baseline and "cem" in config.planners:
             raise ConfigError(

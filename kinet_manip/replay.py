@@ -77,9 +77,9 @@ def main(argv: list[str] | None = None) -> int:
             raise DatasetError("--checkpoint shows a model in rerun: add --rerun OUT.rrd or --spawn")
         model = None
         if args.checkpoint is not None:
-            from kinet_manip.learn.inference import load_model
+            from kinet_manip.learn.inference import load_trained_model
 
-            model = load_model(args.checkpoint)
+            model = load_trained_model(args.checkpoint, kinet_only=True)[0]
         files = episode_files(args.path)
         report = inspect(args.path, check_index=args.check)
     except KinetError as exc:

@@ -184,9 +184,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from kinet_manip.data.dataset import PushTransitions
     from kinet_manip.learn.checkpoint import load_checkpoint
-    from kinet_manip.learn.evaluate import evaluate_model, position_gain
-    from kinet_manip.learn.inference import load_any
+    from kinet_manip.learn.inference import load_trained_model
     from kinet_manip.learn.rollouts import rollout_errors
+    from kinet_manip.learn.validation import position_gain, validate_model
     from kinet_manip.model.kinet import KINet
 
     try:
@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         camera, held_out = run_config(folder)
         files, what = episodes_to_score(folder, held_out, args.data, args.test)
         ds = PushTransitions(files, camera=camera, with_states=True)
-        models = {path.name: load_any(path)[0] for path in checkpoints}
+        models = {path.name: load_trained_model(path)[0] for path in checkpoints}
         steps = {path.name: load_checkpoint(path)["step"] for path in checkpoints}
         baseline = next((m.config.model for m in models.values() if not isinstance(m, KINet)), None)
         if args.keypoints and baseline is not None:
@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| checkpoint | step | " + " | ".join(KEYS) + " | position error vs nothing moves |")
     print("|---|---|" + "---|" * len(KEYS) + "---|")
     for name, model in models.items():
-        row = evaluate_model(model, ds)
+        row = validate_model(model, ds)
         print(
             f"| {name} | {steps[name]} | "
             + " | ".join(f"{row.get(k, np.nan):.3g}" for k in KEYS)

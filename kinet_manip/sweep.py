@@ -179,13 +179,13 @@ def training_minutes(run: Path) -> float:
 
 def score(run: Path, test: PushTransitions) -> dict[str, float]:
     """last.pt of `run` on every transition of `test` (a with_states PushTransitions): the metrics of
-    learn.evaluate.evaluate_model, its step, its training minutes and the gain over nothing-moves."""
+    learn.validation.validate_model, its step, its training minutes and the gain over nothing-moves."""
     from kinet_manip.learn.checkpoint import load_checkpoint
-    from kinet_manip.learn.evaluate import evaluate_model, position_gain
-    from kinet_manip.learn.inference import load_any
+    from kinet_manip.learn.inference import load_trained_model
+    from kinet_manip.learn.validation import position_gain, validate_model
 
     path = run / "last.pt"
-    row = evaluate_model(load_any(path)[0], test)
+    row = validate_model(load_trained_model(path)[0], test)
     row["steps"] = load_checkpoint(path)["step"]
     row["minutes"] = training_minutes(run)
     row["gain"] = position_gain(row)

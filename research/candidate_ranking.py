@@ -22,7 +22,7 @@ from scipy.stats import spearmanr
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.errors import PushRejected
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.planning.closed_loop import episode_seed, first_feasible
 from kinet_manip.planning.config import PLAN_SCORES
@@ -50,7 +50,7 @@ def main() -> None:
     from kinet_manip.sim.finger_world import FingerWorld
     from kinet_manip.sim.world import PushWorld
 
-    model = load_model(args.checkpoint)
+    model = load_trained_model(args.checkpoint, kinet_only=True)[0]
     scores = [s for s in args.scores.split(",") if s in PLAN_SCORES]
     rows: dict[str, list[tuple[float, float]]] = {s: [] for s in scores}
     config = WorldConfig(

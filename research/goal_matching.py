@@ -27,7 +27,7 @@ import torch
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.collection.episode import NullSink
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.planning import scoring
 from kinet_manip.planning.closed_loop import run_episode
 from kinet_manip.planning.config import PlanConfig
@@ -64,7 +64,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
-    model = load_model(args.checkpoint)
+    model = load_trained_model(args.checkpoint, kinet_only=True)[0]
     world = WorldConfig(
         arena=args.arena,
         objects=args.objects,

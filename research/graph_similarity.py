@@ -27,7 +27,7 @@ from scipy.stats import spearmanr
 import kinet_manip  # noqa: F401
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.data.episodes import episode_files
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.model.graph import Graph
 from kinet_manip.model.losses import graph_similarity
 from kinet_manip.planning.candidates import PushSampler
@@ -47,7 +47,7 @@ def main() -> None:
     p.add_argument("--test", type=Path, required=True)
     args = p.parse_args()
     torch.set_num_threads(1)
-    model = load_model(args.checkpoint)
+    model = load_trained_model(args.checkpoint, kinet_only=True)[0]
     ds = PushTransitions(episode_files(args.test, require=True, what="--test"))
     rows = {gap: ([], []) for gap in GAPS}
     for e in range(len(ds.episodes)):

@@ -32,7 +32,7 @@ from torch.nn import functional as F
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint, save_checkpoint
-from kinet_manip.learn.inference import load_trained
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.model import losses
 from kinet_manip.model.kinet import KINet
 
@@ -55,7 +55,7 @@ def finetune(args: argparse.Namespace) -> Path:
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    model, _ = load_trained(args.checkpoint)
+    model, _ = load_trained_model(args.checkpoint, kinet_only=True)
     data = PushTransitions(args.data)
     episodes = []
     with torch.no_grad():

@@ -9,7 +9,7 @@ import sys
 import pytest
 from conftest import REPO
 
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 
 
 def _run(*args: str):
@@ -26,7 +26,7 @@ def test_the_recipe_collects_trains_for_its_minutes_and_exports_a_model_that_loa
     assert len(list((out / "data").glob("episode_*.mcap"))) == 3
     train = json.loads((out / "run" / "config.json").read_text())["train"]
     assert train["model"]["keypoints"] == 10 and train["time_limit_min"] == 0.1 and train["seed"] == 0
-    model = load_model(out / "kinet-blocks.pt")
+    model = load_trained_model(out / "kinet-blocks.pt", kinet_only=True)[0]
     assert model.config.keypoints == 10
     last = proc.stdout.strip().splitlines()
     assert (

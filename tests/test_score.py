@@ -1,4 +1,4 @@
-"""Scoring a run's checkpoints: the numbers of evaluate_model on the same episodes, the rollout and
+"""Scoring a run's checkpoints: the numbers of validate_model on the same episodes, the rollout and
 keypoint tables, and one-line answers to bad input."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import torch
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.learn.evaluate import evaluate_model, position_gain
-from kinet_manip.learn.inference import load_any
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.learn.trainer import Trainer
+from kinet_manip.learn.validation import position_gain, validate_model
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.score import KEYS, placement
 from kinet_manip.score import main as score_main
@@ -57,7 +57,7 @@ def _rows(out: str, columns: int) -> dict[str, list[str]]:
     return rows
 
 
-def test_the_scores_are_evaluate_models_on_the_held_out_or_the_test_episodes(run, blocks32, capsys):
+def test_the_scores_are_validate_models_on_the_held_out_or_the_test_episodes(run, blocks32, capsys):
     steps = {name: load_checkpoint(run / name)["step"] for name in ("best.pt", "last.pt")}
     assert steps["last.pt"] == 4 and steps["best.pt"] in (2, 4)
     held_out = [blocks32 / name for name in json.loads((run / "config.json").read_text())["val_episodes"]]
@@ -75,7 +75,7 @@ def test_the_scores_are_evaluate_models_on_the_held_out_or_the_test_episodes(run
         scores = _rows(out, 3 + len(KEYS))
         assert sorted(scores) == [f"best.pt {steps['best.pt']}", "last.pt 4"], out
         for name, step in steps.items():
-            row = evaluate_model(load_any(run / name)[0], data)
+            row = validate_model(load_trained_model(run / name)[0], data)
             expected = [*(f"{row[k]:.3g}" for k in KEYS), f"{position_gain(row) * 100:.0f}% lower"]
             assert scores[f"{name} {step}"][2:] == expected, (option, name)
         rollouts = _rows(out, 5)
@@ -90,8 +90,8 @@ def test_keypoints_tell_where_each_keypoint_sits(run, blocks32, capsys):
     assert _code(["--run", str(run / "last.pt"), "--test", str(blocks32), "--keypoints"]) == 0
     out = capsys.readouterr().out
     data = PushTransitions(blocks32, camera="top", with_states=True)
-    model = load_any(run / "last.pt")[0]
-    row = evaluate_model(model, data)
+    model = load_trained_model(run / "last.pt")[0]
+    row = validate_model(model, data)
     assert f"last.pt: keypoints on object {row['on_object']:.3f} of {len(data)} frames" in out  # learn.metrics' share
     found = placement(model, data)
     d = found["distance_px"]

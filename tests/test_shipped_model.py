@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from kinet_manip.export import MODELS, SHIPPED, SHIPPED_MODELS
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.learn.metrics import on_object_share
 from kinet_manip.planning.scoring import image_tensor
 
@@ -13,7 +13,7 @@ from kinet_manip.planning.scoring import image_tensor
 def test_the_shipped_model_is_small_and_puts_its_keypoints_on_the_blocks(three_blocks):
     world, pusher = three_blocks
     assert SHIPPED.stat().st_size <= 5e6
-    model = load_model(SHIPPED)
+    model = load_trained_model(SHIPPED, kinet_only=True)[0]
     assert model.config.image_size == 64 and model.config.keypoints == 10
     shares = []
     for _ in range(3):  # three scenes it never saw
@@ -32,5 +32,5 @@ def test_one_small_model_per_kind_of_scene():
     assert sorted(p.name for p in files) == sorted(SHIPPED_MODELS.values())
     assert all(p.stat().st_size <= 1e6 for p in files) and sum(p.stat().st_size for p in files) <= 8e6
     for path in files:
-        model = load_model(path)
+        model = load_trained_model(path, kinet_only=True)[0]
         assert model.config.image_size == 64 and model.config.keypoints == 10, path.name

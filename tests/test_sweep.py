@@ -18,8 +18,8 @@ import torch
 
 from kinet_manip.data.dataset import PushTransitions
 from kinet_manip.learn.checkpoint import load_checkpoint
-from kinet_manip.learn.evaluate import evaluate_model
-from kinet_manip.learn.inference import load_any
+from kinet_manip.learn.inference import load_trained_model
+from kinet_manip.learn.validation import validate_model
 from kinet_manip.sweep import COLUMNS, DRAWING, cell, parse_seeds
 from kinet_manip.sweep import main as sweep_main
 
@@ -63,7 +63,7 @@ def test_two_seeds_give_a_row_each_their_median_and_worst_and_a_rerun_only_score
         run = folder / f"seed{s}"
         assert load_checkpoint(run / "last.pt")["config"]["seed"] == s
         assert row["steps"] == 2 and 0 < row["minutes"] < 1
-        expected = evaluate_model(load_any(run / "last.pt")[0], test)  # last.pt on every test transition
+        expected = validate_model(load_trained_model(run / "last.pt")[0], test)  # last.pt on every test transition
         for key in ("coverage", "on_object", "position_error_mm", "nothing_moves_mm", "kp_forward_px", *DRAWING):
             assert _same(row[key], expected[key]), (s, key)
         assert _same(row["gain"], 1 - expected["position_error_mm"] / expected["nothing_moves_mm"])

@@ -303,8 +303,8 @@ class Workspace:
     def test_score(self, model: str, view: str, seed: int) -> dict:
         """best.pt of a blocks run scored on the split's held-out episodes seen from the same view."""
         from kinet_manip.data.dataset import PushTransitions
-        from kinet_manip.learn.evaluate import evaluate_model
-        from kinet_manip.learn.inference import load_any
+        from kinet_manip.learn.inference import load_trained_model
+        from kinet_manip.learn.validation import validate_model
 
         name = self.run_name(model, "blocks", view, seed)
         held_out = f"blocks-{self.split}"
@@ -317,8 +317,8 @@ class Workspace:
                 return row
             self.log(f"{path} was scored with another best.pt of {name}; scoring again")
         t0 = time.perf_counter()
-        loaded, _ = load_any(run)
-        row = evaluate_model(loaded, PushTransitions(self.dataset(held_out), camera=view, with_states=True))
+        loaded, _ = load_trained_model(run)
+        row = validate_model(loaded, PushTransitions(self.dataset(held_out), camera=view, with_states=True))
         row = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
         row.update(model=model, view=view, seed=seed, run=str(run), split=self.split, checkpoint=checkpoint_id(run))
         row.update(self._run_facts(run))
@@ -408,7 +408,7 @@ class Workspace:
         """MPC with `run`'s best.pt on the split's seeded scenes: GraphMPC for KINet, one-step MPC on its own
         predictions for a baseline (planning.object_scoring), or the oracle (the ceiling; its candidates
         drawn around `run`'s keypoints like GraphMPC's). Returns the planner's summary (planning.report.summarise)."""
-        from kinet_manip.learn.inference import load_any
+        from kinet_manip.learn.inference import load_trained_model
         from kinet_manip.planning.run import run_plan
 
         config, planner = self._mpc_setup(run, arena, objects, geometry, background, view, episodes, steps, planner)
@@ -426,7 +426,7 @@ class Workspace:
         t0 = time.perf_counter()
         config.out.mkdir(parents=True, exist_ok=True)
         write_json_atomic(config.out / CHECKPOINT_ID, {"checkpoint": checkpoint_id(run)})
-        model, _ = load_any(run)
+        model, _ = load_trained_model(run)
         summary = run_plan(config, model, report=lambda line: None)
         self._record(key, time.perf_counter() - t0)
         return summary["planners"][planner]

@@ -53,7 +53,7 @@ class TrainConfig:
         baselines. A run folder records what auto chose
 
     best.pt is the validation with the lowest L_rec (images only; for a baseline, which trains on object
-    ground truth, the lowest object position error): learn.evaluate.selection_score says why.
+    ground truth, the lowest object position error): learn.validation.selection_score says why.
     """
 
     data: Path

@@ -1,6 +1,6 @@
 """A trained KINet applied to a recorded episode: keypoints, predictions, edges and rendered frames.
 
-model = load_model("logs/runs/first")          # a run folder (best.pt, else last.pt) or a .pt file
+model, _ = load_trained_model("logs/runs/first", kinet_only=True)   # a run folder or a .pt file
 pred = predict_episode(model, open_episode(path), camera="top")
 """
 
@@ -39,15 +39,13 @@ def checkpoint_path(path: str | Path) -> Path:
     return path
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu") -> KINet:
-    """The KINet of a checkpoint, in eval mode; CheckpointError names the file if it cannot be used
-    or holds a baseline (load those with `load_any`)."""
-    return load_trained(path, device)[0]
-
-
-def load_any(path: str | Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict]:
-    """The model of a checkpoint, KINet or baseline (eval mode), and the training config it was saved
-    with (its JSON form: camera, data, ...); CheckpointError names the file if it cannot be used."""
+def load_trained_model(
+    path: str | Path, device: str | torch.device = "cpu", kinet_only: bool = False
+) -> tuple[torch.nn.Module, dict]:
+    """The one way to load a trained model: the model of a checkpoint, a run folder (best.pt, else
+    last.pt) or an exported model, KINet or baseline, in eval mode, and the training config it was
+    saved with (its JSON form: camera, data, ...). CheckpointError names the file if it cannot be used,
+    or, with `kinet_only` (what shows or plans with keypoints), if it holds a baseline."""
     file = checkpoint_path(path)
     state = load_checkpoint(file, map_location=device)
     try:
@@ -59,17 +57,10 @@ def load_any(path: str | Path, device: str | torch.device = "cpu") -> tuple[torc
         raise CheckpointError(
             f"{file}: not a kinet_manip checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})"
         ) from None
+    if kinet_only and not isinstance(model, KINet):
+        raise CheckpointError(f"{file} holds a {model.config.model!r} baseline, not a KINet model")
     config = state["config"] if isinstance(state.get("config"), dict) else {}
     return model.to(device).eval(), config
-
-
-def load_trained(path: str | Path, device: str | torch.device = "cpu") -> tuple[KINet, dict]:
-    """`load_any` for a KINet checkpoint; a baseline's is a CheckpointError naming its model (it has no
-    keypoints to show or plan with)."""
-    model, config = load_any(path, device)
-    if not isinstance(model, KINet):
-        raise CheckpointError(f"{checkpoint_path(path)} holds a {model.config.model!r} baseline, not a KINet model")
-    return model, config
 
 
 @dataclass

@@ -34,8 +34,8 @@ from kinet_manip.learn.checkpoint import (
     set_rng_state,
 )
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.learn.evaluate import evaluate_model, selection_score
-from kinet_manip.learn.inference import load_any
+from kinet_manip.learn.inference import load_trained_model
+from kinet_manip.learn.validation import selection_score, validate_model
 from kinet_manip.model.baselines import BASELINES
 from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.registry import build_model
@@ -129,13 +129,13 @@ def _architecture_of(model: ModelConfig) -> dict:
 
 def architecture(path: Path) -> dict:
     """The ARCHITECTURE settings of the model in checkpoint `path`: what `--init` adopts unless told."""
-    return _architecture_of(load_any(path)[0].config)
+    return _architecture_of(load_trained_model(path)[0].config)
 
 
 def initial_weights(path: Path, model: ModelConfig) -> dict[str, torch.Tensor]:
     """The state dict of the model in checkpoint `path` (a .pt file or a run folder), for a run whose model
     is `model`; CheckpointError names each architecture setting on which the two differ."""
-    trained, _ = load_any(path)
+    trained, _ = load_trained_model(path)
     wanted, found = _architecture_of(model), _architecture_of(trained.config)
     diffs = [
         f"{k} {found.get(k)!r} there, {v!r} in this run"
@@ -465,7 +465,7 @@ class Trainer:
         """Every loss and the keypoint forward error on held-out episodes, plus the section 7 metrics."""
         row: dict = {"split": "val", "step": self.state.step, "epoch": self.state.epoch}
         if self.val_set is not None:
-            row.update(evaluate_model(self.model, self.val_set, self.config.batch_size, MAX_VAL_SAMPLES))
+            row.update(validate_model(self.model, self.val_set, self.config.batch_size, MAX_VAL_SAMPLES))
         return row
 
 

@@ -201,7 +201,7 @@ def run_suite(
     plan False: plan nothing; the table holds each condition whose every seed has a finished run in `out`
     (its summary.json), with the planners all its seeds ran (the oracle, say, only where it was run)."""
     from kinet_manip.export import shipped_for
-    from kinet_manip.learn.inference import load_any
+    from kinet_manip.learn.inference import load_trained_model
     from kinet_manip.planning.run import prepare_output, run_plan
 
     models: dict[Path, object] = {}
@@ -223,7 +223,7 @@ def run_suite(
             skipped[c.name] = str(exc).split(";")[0]
             continue
         if path not in models:
-            models[path] = load_any(path)[0]
+            models[path] = load_trained_model(path)[0]
         runs = []
         for seed in seeds:
             config = PlanConfig(

@@ -250,17 +250,17 @@ def test_data_fingerprint(tmp_path):
 
 def test_an_episode_or_a_dataset_given_as_a_checkpoint_is_named_for_what_it_is(tmp_path):
     from kinet_manip.data import schema as S
-    from kinet_manip.learn.inference import load_any
+    from kinet_manip.learn.inference import load_trained_model
 
     data = tmp_path / "data"
     data.mkdir()
     episode = data / S.episode_name(0)
     episode.write_bytes(S.MCAP_MAGIC + b"\x00" * 64)
     with pytest.raises(CheckpointError, match=r"episode_000000\.mcap is an episode file \(MCAP\), not a checkpoint"):
-        load_any(episode)
+        load_trained_model(episode)
     with pytest.raises(CheckpointError, match=r"is a dataset folder, not a training run; train one with"):
-        load_any(data)
+        load_trained_model(data)
     other = tmp_path / "notes.pt"
     other.write_bytes(b"hello, not a checkpoint at all")
     with pytest.raises(CheckpointError, match=r"notes\.pt: not a checkpoint \(checkpoints are torch zip archives"):
-        load_any(other)
+        load_trained_model(other)

@@ -17,8 +17,8 @@ from kinet_manip.errors import CheckpointError
 from kinet_manip.learn import trainer as trainer_module
 from kinet_manip.learn.checkpoint import load_checkpoint
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.learn.evaluate import selection_score
 from kinet_manip.learn.trainer import LAST, METRICS, Trainer
+from kinet_manip.learn.validation import selection_score
 from kinet_manip.model.config import BaselineConfig, KINetConfig
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.train import main as train_main
@@ -284,7 +284,7 @@ def test_auto_precision_is_recorded_and_a_run_from_before_the_option_resumes_in_
 
 
 def test_a_checkpoint_of_an_earlier_detector_is_refused_by_name(data, tmp_path):
-    from kinet_manip.learn.inference import load_model
+    from kinet_manip.learn.inference import load_trained_model
 
     run = tmp_path / "old"
     Trainer(config(data, run, max_steps=2)).run()
@@ -292,16 +292,16 @@ def test_a_checkpoint_of_an_earlier_detector_is_refused_by_name(data, tmp_path):
     saved["config"]["model"]["competition"] = True
     torch.save(saved, run / LAST)
     with pytest.raises(CheckpointError, match="model settings competition belong to an earlier keypoint detector"):
-        load_model(run / LAST)
+        load_trained_model(run / LAST, kinet_only=True)[0]
     del saved["config"]["model"]["competition"]
     saved["config"]["model"].update(pairs="consecutive", w_separation=0.0)  # removed options at their neutral values
     torch.save(saved, run / LAST)
-    model = load_model(run / LAST)
+    model = load_trained_model(run / LAST, kinet_only=True)[0]
     assert all(torch.equal(v, saved["model"][k]) for k, v in model.state_dict().items())
     saved["config"]["model"]["pairs"] = "first"
     torch.save(saved, run / LAST)
     with pytest.raises(CheckpointError, match="model settings pairs belong to an earlier keypoint detector"):
-        load_model(run / LAST)
+        load_trained_model(run / LAST, kinet_only=True)[0]
 
 
 def _code(argv: list[str]) -> int:
@@ -398,7 +398,7 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     import numpy as np
 
     from kinet_manip.data.reader import open_episode
-    from kinet_manip.learn.inference import load_model, predict_episode
+    from kinet_manip.learn.inference import load_trained_model, predict_episode
     from kinet_manip.replay import main as replay_main
     from kinet_manip.viz.rerun_readback import Readback
 
@@ -406,7 +406,7 @@ def test_replay_shows_a_checkpoint_in_rerun(data, tmp_path, capsys):
     Trainer(config(data, run, max_steps=3)).run()
     episode = sorted(data.glob("episode_*.mcap"))[0]
     ep = open_episode(episode)
-    pred = predict_episode(load_model(run), ep)
+    pred = predict_episode(load_trained_model(run, kinet_only=True)[0], ep)
     t = int(ep.pushes.executed.sum())
     assert (
         pred.keypoints.shape == (t + 1, 4, 2)

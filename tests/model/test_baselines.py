@@ -16,7 +16,7 @@ from kinet_manip.data.coords import normalised_to_pixels
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.errors import CheckpointError
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.learn.inference import load_any, load_trained
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.learn.metrics import positions_from_pixels
 from kinet_manip.learn.trainer import METRICS
 from kinet_manip.model.baselines.common import crops, sample_around
@@ -173,10 +173,10 @@ def test_each_baseline_trains_validates_and_loads_through_the_cli(name, data, tm
     val = [r for r in rows if r["split"] == "val"][-1]
     assert np.isfinite(val["position_error_mm"]) and np.isfinite(val["nothing_moves_mm"]) and val["pushed_objects"] > 0
     assert val["coverage"] != val["coverage"]  # nan: a baseline has no keypoints
-    model, config = load_any(run)
+    model, config = load_trained_model(run)
     assert model.config.model == name and config["model"]["model"] == name
     with pytest.raises(CheckpointError, match="baseline, not a KINet model"):
-        load_trained(run)
+        load_trained_model(run, kinet_only=True)
 
 
 def test_in_and_visin_refuse_a_varying_object_count(data, tmp_path, capsys):

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from kinet_manip.export import SHIPPED
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.model.graph import Graph
 from kinet_manip.planning.free_space import MARGIN_M, FreeSpace
 from kinet_manip.planning.scoring import GraphScorer, match, pairs
@@ -77,7 +77,7 @@ def test_pairs_leave_out_keypoints_on_bare_table():
 
 def test_the_score_counts_only_keypoints_on_objects(scene):
     image, _, free = scene
-    model = load_model(SHIPPED)
+    model = load_trained_model(SHIPPED, kinet_only=True)[0]
     scorer = GraphScorer(model, image, "keypoints", free)
     graph = scorer.encode(image)
     present = scorer.present(graph)

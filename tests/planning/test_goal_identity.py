@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kinet_manip.export import SHIPPED
-from kinet_manip.learn.inference import load_model
+from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.planning.closed_loop import first_feasible
 from kinet_manip.planning.free_space import FreeSpace
@@ -18,7 +18,7 @@ from kinet_manip.sim.workspace import PUSH_REGION
 
 @pytest.fixture(scope="module")
 def shipped():
-    return load_model(SHIPPED)
+    return load_trained_model(SHIPPED, kinet_only=True)[0]
 
 
 def _scene(world, pusher):

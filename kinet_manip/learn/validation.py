@@ -1,7 +1,7 @@
 """A model scored on transitions with ground truth: every loss, and the metrics of learn/metrics.py.
 
-`evaluate_model` serves every model: KINet through its keypoints (`evaluate`), the baselines through
-the object positions they predict (`evaluate_objects`), both into the same MetricAccumulator.
+`validate_model` serves every model: KINet through its keypoints (`validate_keypoints`), the baselines through
+the object positions they predict (`validate_objects`), both into the same MetricAccumulator.
 """
 
 from __future__ import annotations
@@ -29,7 +29,9 @@ def _batches(dataset: PushTransitions, batch_size: int, max_samples: int | None)
 
 
 @torch.no_grad()
-def evaluate(model: KINet, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None) -> dict:
+def validate_keypoints(
+    model: KINet, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None
+) -> dict:
     """Mean losses and keypoint forward error (px), plus MetricAccumulator's report, over the first
     `max_samples` transitions of a with_states dataset (all of them by default), in eval mode.
 
@@ -72,7 +74,7 @@ def evaluate(model: KINet, dataset: PushTransitions, batch_size: int = 32, max_s
 
 
 @torch.no_grad()
-def evaluate_objects(
+def validate_objects(
     model: BaselineModel, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None
 ) -> dict:
     """A baseline's mean losses and object forward error (px), plus MetricAccumulator's position report
@@ -103,13 +105,13 @@ def evaluate_objects(
     return row
 
 
-def evaluate_model(
+def validate_model(
     model: nn.Module, dataset: PushTransitions, batch_size: int = 32, max_samples: int | None = None
 ) -> dict:
-    """`evaluate` for KINet, `evaluate_objects` for a baseline."""
+    """`validate_keypoints` for KINet, `validate_objects` for a baseline."""
     if isinstance(model, BaselineModel):
-        return evaluate_objects(model, dataset, batch_size, max_samples)
-    return evaluate(model, dataset, batch_size, max_samples)
+        return validate_objects(model, dataset, batch_size, max_samples)
+    return validate_keypoints(model, dataset, batch_size, max_samples)
 
 
 def selection_score(row: dict, config: ModelConfig) -> float:
