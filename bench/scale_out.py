@@ -5,8 +5,7 @@ wall clock; each row as a multiple of it); for training, one `python -m kinet_ma
 (samples per second, the median over steps after the first five; 2 processes as a multiple of it).
 
     .venv/bin/python bench/scale_out.py --data logs/blocks3k [--episodes 4] [--pushes 10] [--steps 30] [--threads N]
-    .venv/bin/python bench/scale_out.py --quick   # --episodes 2 --pushes 3 --steps 6 --batch-size 8 --threads 1,
-                                                  # local rows only; without --data, on 3 small episodes
+    .venv/bin/python bench/scale_out.py --quick   # --episodes 2 --pushes 3, the local collection rows only
 
 Collection: the same episodes (seeded) written by the local backend with 1 and 2 processes and by Ray
 with 1 and 2 CPUs. Training: `python -m kinet_manip.train` alone and under `torchrun --nproc_per_node 2`
@@ -32,11 +31,10 @@ from kinet_manip.collection.run import collect
 from kinet_manip.sim.config import WorldConfig
 
 ROWS = (("local", 1), ("local", 2), ("ray", 1), ("ray", 2))  # collection: backend and workers
-# --quick: these instead of the defaults (options given still win). 6 steps are the fewest the median
-# over steps after the first five takes; one thread per process, since one process's two threads on
-# two busy cores took several times as long a step. No Ray rows: a local Ray takes about 10 s to start,
-# each row its own (tests/collection/test_ray.py runs that backend).
-QUICK = {"episodes": 2, "pushes": 3, "steps": 6, "batch_size": 8, "threads": 1}
+# --quick: these instead of the defaults (options given still win), and only the local collection rows:
+# a local Ray takes about 10 s to start, each row its own (tests/collection/test_ray.py runs that
+# backend), and the torchrun rows have their own test (tests/learn/test_train.py).
+QUICK = {"episodes": 2, "pushes": 3}
 QUICK_ROWS = ROWS[:2]
 
 
@@ -80,17 +78,6 @@ def training_rate(data: Path, processes: int, steps: int, batch: int, threads: i
     return statistics.median(rates)
 
 
-def small_dataset(out: Path) -> Path:
-    """--quick without --data: 3 episodes of 8 pushes (3 blocks, top camera, 32 px) written into `out`."""
-    from kinet_manip.collection.episode import write_episode
-
-    config = CollectConfig(WorldConfig(cameras=("top",), image_size=32), episodes=3, pushes=8, seed=2)
-    out.mkdir(parents=True, exist_ok=True)
-    for index in range(config.episodes):
-        write_episode(config, index, out)
-    return out
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=None, help="a dataset to train on (required, except with --quick)")
@@ -107,19 +94,17 @@ def main() -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="a short check: --episodes 2 --pushes 3 --steps 6 --batch-size 8 --threads 1, local rows only; "
-        "without --data, 3 small episodes are collected to train on",
+        help="a short check: --episodes 2 --pushes 3, the local collection rows only (no training, no Ray)",
     )
     args = p.parse_args()
     if args.quick:
         args = p.parse_args(namespace=argparse.Namespace(**QUICK))
     if args.data is None and not args.quick:
         p.error("--data is required (a dataset to train on), except with --quick")
-    with tempfile.TemporaryDirectory() as tmp:
-        measure(args, args.data or small_dataset(Path(tmp) / "data"), QUICK_ROWS if args.quick else ROWS)
+    measure(args, args.data, QUICK_ROWS if args.quick else ROWS)
 
 
-def measure(args: argparse.Namespace, data: Path, rows: tuple[tuple[str, int], ...]) -> None:
+def measure(args: argparse.Namespace, data: Path | None, rows: tuple[tuple[str, int], ...]) -> None:
     config = CollectConfig(WorldConfig(cameras=("top",)), episodes=args.episodes, pushes=args.pushes, seed=5)
     print(f"collection: {args.episodes} episodes x {args.pushes} pushes, 3 blocks, top camera, 64 px\n")
     print("| backend | workers | pushes/s | vs local, 1 worker |\n|---|---|---|---|")
@@ -128,6 +113,8 @@ def measure(args: argparse.Namespace, data: Path, rows: tuple[tuple[str, int], .
         rate = collection_rate(backend, workers, config)
         floor = floor or rate
         print(f"| {backend} | {workers} | {rate:.2f} | {rate / floor:.2f}x |", flush=True)
+    if args.quick:  # the torchrun path has its own test (tests/learn/test_train.py, two gloo processes)
+        return
     print(f"\ntraining: kinet, global batch {args.batch_size}, {args.steps} steps on {data}\n")
     print("| processes | samples/s | vs 1 process |\n|---|---|---|")
     one = None

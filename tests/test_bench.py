@@ -56,8 +56,8 @@ HEADLINES = {
         rf"^segmentation: the calling thread alone takes {N}x the threaded time \(median of adjacent pairs\)$",
     ),
     "scale_out.py": (
+        rf"^\| local \| 1 \| {N} \| 1\.00x \|$",
         rf"^\| local \| 2 \| {N} \| {N}x \|$",
-        rf"^\| 2 \| {N} \| {N}x \|$",
     ),
     "train_throughput.py": (
         rf"^\| this tree \| \w+ \| autoencoder \(floor\) \| {N} \| {N} \| {N} \| \d+% \| 1\.00x \|  \|$",
