@@ -9,8 +9,9 @@ Training validates on at most 256 transitions per epoch; this reads every held-o
 the run's training dataset, whose episodes config.json lists as held out). best.pt is chosen on
 validation (KINet's by loss, a baseline's by position error); --test scores every episode of a dataset
 the run never saw (another collection seed). A run folder scores its best.pt and last.pt, a .pt file in
-it only that one. For KINet, a second table: the keypoint error after 1, 2, 3 and 5 predicted pushes fed
-back (learn.rollouts), against nothing-moves.
+it only that one; an exported model (assets/models/*.pt) scores on --test, in the camera it was trained
+on. For KINet, a second table: the keypoint error after 1, 2, 3 and 5 predicted pushes fed back
+(learn.rollouts), against nothing-moves.
 
 --keypoints adds, for each KINet checkpoint, where each keypoint sits: on which share of frames it is on
 an object, how far it is from the nearest one, and how peaked its heatmap is (the 3 px tolerance of
@@ -79,7 +80,7 @@ def run_checkpoints(run: Path) -> tuple[Path, list[Path]]:
                 raise CheckpointError(f"--run: {exc}") from None
     else:
         raise CheckpointError(f"--run {run}: no such run folder or checkpoint")
-    if not (folder / "config.json").is_file():
+    if not (folder / "config.json").is_file() and not run.is_file():
         raise CheckpointError(f"--run {run}: no config.json in {folder}; not a training run folder")
     return folder, files
 
@@ -191,7 +192,12 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         folder, checkpoints = run_checkpoints(args.run)
-        camera, held_out = run_config(folder)
+        if (folder / "config.json").is_file():
+            camera, held_out = run_config(folder)
+        elif args.test is None:  # an exported model (assets/models): its run's held-out episodes are not known
+            raise CheckpointError(f"--run {args.run}: a model file outside its run folder scores on --test only")
+        else:
+            camera, held_out = str(load_checkpoint(args.run)["config"].get("camera", "top")), []
         files, what = episodes_to_score(folder, held_out, args.data, args.test)
         ds = PushTransitions(files, camera=camera, with_states=True)
         models = {path.name: load_trained_model(path)[0] for path in checkpoints}

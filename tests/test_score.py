@@ -145,3 +145,21 @@ def test_bad_input_exits_2_with_one_line(run, blocks32, tmp_path, capsys):
         err = captured.err
         assert err.count("\n") == 1 and expected in err and "Traceback" not in err, (argv, err)
         assert err.startswith("python -m kinet_manip.score: error: ") and captured.out == "", (argv, captured.out)
+
+
+def test_an_exported_model_scores_on_a_test_collection_in_its_own_camera(run, blocks32, tmp_path, capsys):
+    from kinet_manip.export import export_model
+
+    model = export_model(run, tmp_path / "models" / "kinet.pt")  # outside any run folder, as assets/models
+    assert _code(["--run", str(model), "--test", str(blocks32)]) == 0
+    scores = _rows(capsys.readouterr().out, 3 + len(KEYS))
+    step = load_checkpoint(model)["step"]
+    data = PushTransitions(sorted(blocks32.glob("episode_*.mcap")), camera="top", with_states=True)
+    row = validate_model(load_trained_model(model)[0], data)
+    assert scores[f"kinet.pt {step}"][2:] == [
+        *(f"{row[k]:.3g}" for k in KEYS),
+        f"{position_gain(row) * 100:.0f}% lower",
+    ]
+    assert _code(["--run", str(model), "--data", str(blocks32)]) == 2  # its run's held-out episodes are unknown
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "scores on --test only" in err
