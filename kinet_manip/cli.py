@@ -83,9 +83,15 @@ def exit_now(code: int) -> NoReturn:
 
 
 def disk_full_exit(prog: str, exc: OSError, kept: str, resume: str) -> int:
-    """Say in one line what could not be written, what is kept and how to continue once there is room."""
+    """For a full disk (runfolder.disk_full): say in one line what could not be written, what is kept and
+    how to continue once there is room, and return DISK_FULL. Any other OSError is raised again."""
+    from kinet_manip.runfolder import disk_full
+
+    full = disk_full(exc)
+    if full is None:
+        raise exc
     print(
-        f"{prog}: error: {exc.strerror or exc} writing {exc.filename}; {kept}. Free some space, then continue "
+        f"{prog}: error: {full.strerror or full} writing {full.filename}; {kept}. Free some space, then continue "
         f"with: {resume}",
         file=sys.stderr,
     )

@@ -39,7 +39,6 @@ from kinet_manip.cli import (
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.data.schema import DATASET_INDEX, EPISODE_GLOB
 from kinet_manip.errors import ConfigError, KinetError
-from kinet_manip.runfolder import disk_full
 from kinet_manip.settings import add_options, chosen
 from kinet_manip.sim.config import WorldConfig
 
@@ -134,12 +133,9 @@ def build(args: argparse.Namespace) -> tuple[CollectConfig, Path]:
 
 def _disk_full(exc: OSError, out: Path) -> int:
     """A full disk ends collection with one line (DISK_FULL); any other OSError propagates."""
-    full = disk_full(exc)
-    if full is None:
-        raise exc
     kept = len(list(out.glob(EPISODE_GLOB))) if out.is_dir() else 0
     return disk_full_exit(
-        PROG, full, f"{kept} finished episodes are kept in {out}", f"{PROG} --out {shlex.quote(str(out))} --resume"
+        PROG, exc, f"{kept} finished episodes are kept in {out}", f"{PROG} --out {shlex.quote(str(out))} --resume"
     )
 
 

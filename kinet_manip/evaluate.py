@@ -26,7 +26,7 @@ from pathlib import Path
 
 from kinet_manip.cli import Parser, disk_full_exit, fail, interrupt_code, terminate_as_interrupt, ycb_root_option
 from kinet_manip.errors import ConfigError, KinetError
-from kinet_manip.runfolder import RunLock, atomic_write, disk_full, is_empty, refuse_if_busy
+from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy
 from kinet_manip.settings import integer
 
 PROG = "python -m kinet_manip.evaluate"
@@ -195,10 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError as exc:
         return fail(PROG, exc)
     except OSError as exc:
-        full = disk_full(exc)
-        if full is None:
-            raise
-        return disk_full_exit(PROG, full, f"finished parts are kept in {out}", "the same command")
+        return disk_full_exit(PROG, exc, f"finished parts are kept in {out}", "the same command")
     finally:
         if quiet is not None:
             quiet.close()

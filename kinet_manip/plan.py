@@ -35,7 +35,6 @@ from kinet_manip.cli import (
 )
 from kinet_manip.errors import CheckpointError, ConfigError, KinetError
 from kinet_manip.planning.config import PlanConfig
-from kinet_manip.runfolder import disk_full
 from kinet_manip.settings import add_options, chosen
 from kinet_manip.sim.config import CAMERAS, WorldConfig
 
@@ -197,10 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     except KinetError as exc:
         return fail(PROG, exc, OPTIONS)
     except OSError as exc:
-        full = disk_full(exc)
-        if full is None:
-            raise
-        return disk_full_exit(PROG, full, f"finished episodes are kept in {config.out}", resume)
+        return disk_full_exit(PROG, exc, f"finished episodes are kept in {config.out}", resume)
     for name, s in summary["planners"].items():
         print(
             f"{name}: mean distance to goal {s['start_mm']:.0f} -> {s['final_mm']:.0f} mm "

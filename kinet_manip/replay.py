@@ -19,7 +19,6 @@ from pathlib import Path
 
 from kinet_manip.cli import Parser, disk_full_exit, fail, python_command
 from kinet_manip.errors import DatasetError, KinetError
-from kinet_manip.runfolder import disk_full
 
 PROG = "python -m kinet_manip.replay"
 
@@ -108,10 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         except KinetError as exc:
             return fail(PROG, exc)
         except OSError as exc:
-            full = disk_full(exc)
-            if full is None:
-                raise
-            return disk_full_exit(PROG, full, "the episodes are untouched", "the same command")
+            return disk_full_exit(PROG, exc, "the episodes are untouched", "the same command")
     return 0 if report.ok else 1
 
 

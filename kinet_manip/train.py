@@ -39,7 +39,6 @@ from kinet_manip.model.config import (
     ModelConfig,
     config_class,
 )
-from kinet_manip.runfolder import disk_full
 from kinet_manip.settings import add_options, chosen, field_docs, flags, from_json
 
 PROG = "python -m kinet_manip.train"
@@ -181,12 +180,9 @@ def build(args: argparse.Namespace) -> TrainConfig:
 
 def _disk_full(exc: OSError, trainer, resume: str) -> int:
     """A full disk ends training with one line naming the step last.pt holds; any other OSError propagates."""
-    full = disk_full(exc)
-    if full is None:
-        raise exc
     step, last = trainer.saved_step, trainer.config.out / "last.pt"
     kept = f"{last} holds step {step}" if step is not None else "no checkpoint was written yet"
-    return disk_full_exit(PROG, full, kept, resume)
+    return disk_full_exit(PROG, exc, kept, resume)
 
 
 def main(argv: list[str] | None = None) -> int:
