@@ -71,6 +71,18 @@ def as_disk_full(exc: BaseException, path: Path) -> BaseException:
 
 
 @contextmanager
+def naming_full_disk(path: Path) -> Iterator[None]:
+    """A write of `path` inside the block that fails for want of room is raised as as_disk_full's OSError."""
+    try:
+        yield
+    except (OSError, RuntimeError) as exc:
+        failed = as_disk_full(exc, path)
+        if failed is exc:
+            raise
+        raise failed from exc
+
+
+@contextmanager
 def atomic_path(path: Path, partial: Path | None = None) -> Iterator[Path]:
     """The one way a file is published: a temporary name beside `path` (`partial`, or `.<name>.tmp-<pid>`)
     for the writer to fill; when the block ends cleanly the file is fsynced, renamed onto `path` and the
@@ -79,17 +91,15 @@ def atomic_path(path: Path, partial: Path | None = None) -> Iterator[Path]:
     for want of room is named (as_disk_full)."""
     path = Path(path)
     tmp = partial or path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        tmp.unlink(missing_ok=True)
-        failed = as_disk_full(exc, path) if isinstance(exc, (OSError, RuntimeError)) else exc
-        if failed is not exc:
-            raise failed from exc
-        raise
+    with naming_full_disk(path):
+        try:
+            yield tmp
+            with open(tmp, "rb+") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
     fsync_dir(path.parent)
 
 

@@ -40,7 +40,7 @@ from kinet_manip.model.baselines import BASELINES
 from kinet_manip.model.config import ModelConfig
 from kinet_manip.model.registry import build_model
 from kinet_manip.progress import ProgressDisplay
-from kinet_manip.runfolder import RunLock, as_disk_full, atomic_write, is_empty, refuse_if_busy, write_json_atomic
+from kinet_manip.runfolder import RunLock, atomic_write, is_empty, naming_full_disk, refuse_if_busy, write_json_atomic
 
 LAST = "last.pt"
 BEST = "best.pt"
@@ -299,14 +299,8 @@ class Trainer:
     def _log(self, row: dict) -> None:
         if not self.dist.main:
             return
-        try:
-            with open(self.out / METRICS, "a") as f:
-                f.write(json.dumps(row) + "\n")
-        except OSError as exc:
-            failed = as_disk_full(exc, self.out / METRICS)
-            if failed is exc:
-                raise
-            raise failed from exc
+        with naming_full_disk(self.out / METRICS), open(self.out / METRICS, "a") as f:
+            f.write(json.dumps(row) + "\n")
 
     def save(self, name: str = LAST) -> Path:
         """Process 0 writes `name`; every process returns once it is on disk."""
