@@ -142,8 +142,6 @@ def resumed(args: argparse.Namespace) -> TrainConfig:
     """--resume: the config last.pt in --out recorded, with the options given on the command line in its
     place, so that `--out R --resume` alone continues the run; the trainer refuses a given option that may
     not change, naming both values."""
-    if args.out is None:
-        raise ConfigError("--resume needs --out: the run folder to continue")
     from kinet_manip.learn.checkpoint import load_checkpoint
     from kinet_manip.learn.trainer import LAST
 
