@@ -33,12 +33,19 @@ _TERMINATION = threading.Event()
 def terminate_as_interrupt(defer: bool = False) -> None:
     """From now on SIGTERM raises Terminated in the main thread (a no-op outside it); with `defer`, it
     only records the request (termination_requested), for a loop that must stop at a point every
-    process agrees on: torchrun's processes, one of which may be inside a collective when it arrives."""
+    process agrees on: torchrun's processes, one of which may be inside a collective when it arrives.
+    A process forked later inherits the handler but not the answer: there SIGTERM ends it as by default
+    (a pool's worker that its parent terminates prints no traceback of its own)."""
     if threading.current_thread() is not threading.main_thread():
         return
 
+    owner = os.getpid()
+
     def raise_terminated(signum: int, frame: object) -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
+        if os.getpid() != owner:  # a forked worker that inherited this handler: end as SIGTERM does
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
         _TERMINATION.set()
         if not defer:
             raise Terminated
