@@ -180,19 +180,20 @@ def nest(d: dict, key: str, names: Iterable[str], **extra: Any) -> dict:
 # --- command-line options ----------------------------------------------------------------------------
 def option(
     *,
-    choices: Iterable[Any] | None = None,
+    choices: Iterable[Any] | Callable[[], Iterable[Any]] | None = None,
     parse: Callable[[str], Any] | None = None,
     show: str | None = None,
     metavar: str | None = None,
     flag: str | None = None,
     internal: str | None = None,
 ) -> dict:
-    """Field metadata for `add_options`: allowed values, a parser of the option's text (its errors should be
-    the package's), the default as the option would be written, a metavar, a flag other than --field-name.
+    """Field metadata for `add_options`: allowed values (or a function giving them when the option is made),
+    a parser of the option's text (its errors should be the package's), the default as the option would be
+    written, a metavar, a flag other than --field-name.
     `internal` says why a field has no option at all (a test wants every other field to have one)."""
     return {
         "cli": {
-            "choices": None if choices is None else tuple(choices),
+            "choices": None if choices is None else choices if callable(choices) else tuple(choices),
             "parse": parse,
             "show": show,
             "metavar": metavar,
@@ -265,7 +266,8 @@ def add_options(
         elif kind in (int, float, str, Path):
             kwargs["type"] = kind
         if meta.get("choices") is not None and not meta.get("parse") and typing.get_origin(kind) is not tuple:
-            kwargs["choices"] = meta["choices"]
+            choices = meta["choices"]
+            kwargs["choices"] = tuple(choices() if callable(choices) else choices)
         if meta.get("metavar"):
             kwargs["metavar"] = meta["metavar"]
         shown = meta.get("show") or _show(default)

@@ -160,7 +160,7 @@ def train_config(data: Path, run: Path, extra: list[str]) -> TrainConfig:
         return train_cli.build(args)
     except KinetError as exc:
         message = str(exc)
-        option = train_cli.OPTIONS.get(message.split(" ", 1)[0])  # named as train names it
+        option = train_cli.options().get(message.split(" ", 1)[0])  # named as train names it
         raise ConfigError(f"after --: {option + ': ' if option else ''}{message}") from None
 
 

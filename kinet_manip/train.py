@@ -31,15 +31,9 @@ from kinet_manip.cli import (
 )
 from kinet_manip.errors import CheckpointError, ConfigError, KinetError, NonFiniteTraining
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.config import (
-    BASELINE_MODELS,
-    KINET_MODELS,
-    BaselineConfig,
-    KINetConfig,
-    ModelConfig,
-    config_class,
-)
-from kinet_manip.settings import add_options, chosen, field_docs, flags, from_json
+from kinet_manip.model import registry
+from kinet_manip.model.config import ModelConfig
+from kinet_manip.settings import add_options, chosen, field_docs, flags, from_json, internal_reason
 
 PROG = "python -m kinet_manip.train"
 DIVERGED = 1  # the exit code of a run stopped by non-finite steps (docs/training.md)
@@ -63,29 +57,23 @@ RUN = (
     "precision",
     "init",
 )
-SHARED = ("model", "sigma", "node_dim", "hidden", "w_rec", "w_fwd")
-OWN = {
-    KINetConfig: (
-        "keypoints",
-        "feature_channels",
-        "map_size",
-        "decoder",
-        "negatives",
-        "w_spread",
-        "w_cover",
-        "w_rollout",
-        "w_infer",
-        "w_ctr",
-        "temperature",
-    ),
-    BaselineConfig: ("channels", "w_feature", "w_inverse", "feature_norm", "crop_px"),
-}
-OPTIONS = (
-    flags(TrainConfig, ("data", "out", *RUN))
-    | flags(ModelConfig, SHARED)
-    | flags(KINetConfig, OWN[KINetConfig])
-    | flags(BaselineConfig, OWN[BaselineConfig])
-)
+
+
+def own(kind: type[ModelConfig]) -> tuple[str, ...]:
+    """The settings of config class `kind` beyond every model's (ModelConfig's), each an option."""
+    shared = {f.name for f in dataclasses.fields(ModelConfig)}
+    return tuple(f.name for f in dataclasses.fields(kind) if f.name not in shared and internal_reason(f) is None)
+
+
+SHARED = tuple(f.name for f in dataclasses.fields(ModelConfig) if internal_reason(f) is None)
+
+
+def options() -> dict[str, str]:
+    """{field: flag} of every option, for naming them in error messages."""
+    found = flags(TrainConfig, ("data", "out", *RUN)) | flags(ModelConfig, SHARED)
+    for kind in registry.config_classes():
+        found |= flags(kind, own(kind))
+    return found
 
 
 def parser() -> argparse.ArgumentParser:
@@ -108,15 +96,23 @@ def parser() -> argparse.ArgumentParser:
         SHARED,
         ModelConfig(),
     )
-    add_options(
-        p.add_argument_group(f"KINet (--model {', '.join(KINET_MODELS)})"), KINetConfig, OWN[KINetConfig], KINetConfig()
+    model = next(a for a in p._actions if a.dest == "model")
+    model.help = (
+        "; ".join(
+            f"{e.name}: {e.summary}" + (" (trained with object ground truth)" if e.reads_states else "")
+            for e in registry.entries().values()
+        )
+        + f" (default {ModelConfig().model})"
     )
-    add_options(
-        p.add_argument_group(f"the baselines (--model {', '.join(BASELINE_MODELS)})"),
-        BaselineConfig,
-        OWN[BaselineConfig],
-        BaselineConfig(),
-    )
+    added = set(SHARED)
+    for kind in registry.config_classes():  # a field two config classes share is one option
+        title = (kind.__doc__ or kind.__name__).strip().splitlines()[0].rstrip(".")
+        models = ", ".join(registry.names(kind))
+        fresh = [n for n in own(kind) if n not in added]
+        add_options(
+            p.add_argument_group(f"{title} (--model {models})"), kind, fresh, kind(model=registry.names(kind)[0])
+        )
+        added.update(fresh)
     return p
 
 
@@ -129,13 +125,16 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def _refuse_other_family(kind: type, given: Iterable[str], model: str) -> None:
-    other = next(k for k in OWN if k is not kind)
-    stray = [n for n in OWN[other] if n in given]
-    if stray:
-        raise ConfigError(
-            f"{stray[0]} is a setting of {'KINet' if other is KINetConfig else 'the baselines'}, not of --model {model}"
-        )
+def _refuse_other_family(kind: type[ModelConfig], given: Iterable[str], model: str) -> None:
+    """A setting given on the command line that model `model`'s config class does not have is refused,
+    naming the models that have it."""
+    mine = {f.name for f in dataclasses.fields(kind)}
+    for other in registry.config_classes():
+        stray = [n for n in own(other) if n in given and n not in mine]
+        if stray:
+            raise ConfigError(
+                f"{stray[0]} is a setting of --model {', '.join(registry.names(other))}, not of --model {model}"
+            )
 
 
 def resumed(args: argparse.Namespace) -> TrainConfig:
@@ -151,7 +150,7 @@ def resumed(args: argparse.Namespace) -> TrainConfig:
     if "model" in given and args.model != recorded.model.model:
         raise CheckpointError(f"--model {args.model}: the run in --out {args.out} trains {recorded.model.model}")
     _refuse_other_family(kind, given, recorded.model.model)
-    model = {n: getattr(args, n) for n in (*SHARED, *OWN[kind]) if n in given}
+    model = {n: getattr(args, n) for n in (*SHARED, *own(kind)) if n in given}
     run = {n: getattr(args, n) for n in ("data", *RUN) if n in given}
     return dataclasses.replace(recorded, out=args.out, **run, model=dataclasses.replace(recorded.model, **model))
 
@@ -169,10 +168,10 @@ def build(args: argparse.Namespace) -> TrainConfig:
 
         adopted = {k: v for k, v in architecture(args.init).items() if k not in given}
         args.model = adopted.get("model", args.model)
-    kind = config_class(args.model)
+    kind = registry.config_class(args.model)
     _refuse_other_family(kind, given, args.model)
     fields = {f.name for f in dataclasses.fields(kind)} - {"image_size"}  # the image size comes from the data
-    model = kind(**{**chosen(args, (*SHARED, *OWN[kind])), **{k: v for k, v in adopted.items() if k in fields}})
+    model = kind(**{**chosen(args, (*SHARED, *own(kind))), **{k: v for k, v in adopted.items() if k in fields}})
     return TrainConfig(data=args.data, out=args.out, model=model, **chosen(args, RUN))
 
 
@@ -201,11 +200,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         trainer = Trainer(build(args), resume=args.resume)
     except KinetError as exc:
-        return fail(PROG, exc, OPTIONS)
+        return fail(PROG, exc, options())
     cfg = trainer.config
     if not trainer.dist.main:  # torchrun: process 0 reports for all
         sys.stdout = open(os.devnull, "w")
-    keypoints = "" if cfg.model.baseline else f"K = {cfg.model.keypoints}, "
+    keypoints = f"K = {cfg.model.keypoints}, " if hasattr(cfg.model, "keypoints") else ""
     parallel = (
         f", {trainer.dist.world} processes x {cfg.batch_size // trainer.dist.world} samples"
         if trainer.dist.active
@@ -240,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         return _disk_full(exc, trainer, resume)
     except KinetError as exc:
-        return fail(PROG, exc, OPTIONS)
+        return fail(PROG, exc, options())
     finally:
         trainer.dist.close()
     if not trainer.dist.main:

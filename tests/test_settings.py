@@ -10,7 +10,8 @@ from kinet_manip.cli import Parser
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.errors import ArenaError, CameraError, ConfigError
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.config import BaselineConfig, KINetConfig, ModelConfig, model_config
+from kinet_manip.model.config import BaselineConfig, KINetConfig, ModelConfig
+from kinet_manip.model.registry import model_config
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.settings import add_options, differences, field_docs, integer, nest, one_of
 from kinet_manip.sim.config import WorldConfig
@@ -143,8 +144,8 @@ def test_train_refuses_a_setting_of_the_other_model_family(capsys):
 
     assert main(["--data", "d", "--out", "o", "--model", "forw", "--keypoints", "3"]) == 2
     assert (
-        capsys.readouterr().err.strip()
-        == "python -m kinet_manip.train: error: --keypoints: keypoints is a setting of KINet, not of --model forw"
+        capsys.readouterr().err.strip() == "python -m kinet_manip.train: error: --keypoints: keypoints is a setting of "
+        "--model kinet, kinet-deterministic, kinet-no-ctr, vcdn, not of --model forw"
     )
 
 

@@ -14,9 +14,10 @@ from kinet_manip.errors import ConfigError
 class Scale:
     """train/test episodes and pushes: the collected datasets (3 objects, both views in one dataset);
     the dev collection is the size of the test one, from other seeds.
-    minutes: the training budget of each model family (FAMILIES), minutes of one thread over every
-    sitting; None trains the step caps alone. plateau: a run also stops once this many validations in a
-    row bettered its selection score by under 1% (train --plateau); None trains to the budget.
+    minutes: the training budget of each model family (the registry's ModelEntry.family), minutes of one
+    thread over every sitting; None trains the step caps alone. plateau: a run also stops once this many
+    validations in a row bettered its selection score by under 1% (train --plateau); None trains to the
+    budget.
     kinet_steps, baseline_steps: step caps (KINet and V-CDN; the baselines). seeds: Table 1's training
     seeds. mpc_objects, mpc_geometries: Table 2's rows and columns; mpc_episodes scenes per cell,
     mpc_steps pushes each, long_steps from long_from objects on. oracle_episodes of those scenes are
@@ -62,24 +63,13 @@ class Scale:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in self.__dict__.items()}
 
 
-# A budget per family: the image-based models of the paper (forw, forwinv) train a 634k-parameter video
-# model at a third of KINet's rate; in and visin read the state and level off in a minute.
-FAMILIES = {
-    "kinet": "keypoints",
-    "kinet-deterministic": "keypoints",
-    "kinet-no-ctr": "keypoints",
-    "vcdn": "keypoints",
-    "forw": "video",
-    "forwinv": "video",
-    "in": "state",
-    "visin": "state",
-}
-
-
 def family(model: str) -> str:
-    if model not in FAMILIES:
-        raise ConfigError(f"model must be one of {', '.join(FAMILIES)}, got {model!r}")
-    return FAMILIES[model]
+    """The budget family of `model` (the registry's): the image-based models of the paper (forw, forwinv)
+    train a 634k-parameter video model at a third of KINet's rate; in and visin read the state and level
+    off in a minute."""
+    from kinet_manip.model.registry import entry
+
+    return entry(model).family
 
 
 SCALES = {

@@ -17,18 +17,10 @@ import numpy as np
 
 from kinet_manip.experiments import paper
 from kinet_manip.experiments.work import Workspace
+from kinet_manip.model.registry import entry
 from kinet_manip.runfolder import atomic_write, write_json_atomic
 
 TABLE1_MODELS = ("forw", "forwinv", "in", "visin", "kinet", "kinet-deterministic", "kinet-no-ctr")
-SUPERVISION = {
-    "forw": "Img",
-    "forwinv": "Img",
-    "in": "GT state",
-    "visin": "GT state + Img",
-    "kinet": "Img",
-    "kinet-deterministic": "Img",
-    "kinet-no-ctr": "Img",
-}
 TABLE2_MODELS = ("kinet", "kinet-deterministic", "forw")
 FIGURE3A_MODELS = ("kinet", "visin", "forwinv", "forw")
 FIGURE6_MODELS = ("kinet", "vcdn")
@@ -140,7 +132,7 @@ def table1(ws: Workspace) -> str:
             if runs
             else "—"
         )
-        lines.append(f"| {model} | {SUPERVISION[model]} | {ours} | {theirs} | {trained} |")
+        lines.append(f"| {model} | {entry(model).supervision} | {ours} | {theirs} | {trained} |")
     nothing = " | ".join(f"{rows['kinet'][v]['nothing_moves_mm']:.1f}" for v in views)
     lines.append(f"| nothing moves | — | {nothing} | " + " | ".join("—" for _ in views) + " | — |")
     kinet = "; ".join(

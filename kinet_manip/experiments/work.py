@@ -34,7 +34,7 @@ from kinet_manip.collection.config import CollectConfig
 from kinet_manip.errors import ConfigError, DatasetError
 from kinet_manip.experiments.scales import Scale
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.config import BASELINE_MODELS, model_config
+from kinet_manip.model.registry import has_setting, model_config
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.sim.config import WorldConfig
@@ -248,7 +248,7 @@ class Workspace:
     ) -> TrainConfig:
         """The TrainConfig of a unit: the paper's K per arena, this scale's step cap, batch and plateau."""
         arena = "ycb" if data == "ycb" else "blocks"
-        chosen = model_config(model, **({} if model in BASELINE_MODELS else {"keypoints": KEYPOINTS[arena]}))
+        chosen = model_config(model, **({"keypoints": KEYPOINTS[arena]} if has_setting(model, "keypoints") else {}))
         cap = self.scale.baseline_steps if chosen.baseline else self.scale.kinet_steps
         return TrainConfig(
             data=folder,

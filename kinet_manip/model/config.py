@@ -1,21 +1,18 @@
 """One config per model family: KINetConfig for the KINet variants, BaselineConfig for the paper's
-baselines, both ModelConfigs (what every model shares). Imports no torch.
+baselines, both ModelConfigs (what every model shares). Which name takes which class is the
+registry's (model/registry.py). Imports no torch.
 
-    config = model_config("visin", image_size=64, crop_px=16)    # the right class for a model name
+    config = model_config("visin", image_size=64, crop_px=16)    # registry: the right class for a name
     config = ModelConfig.from_json(checkpoint["config"]["model"])  # likewise, from what a checkpoint recorded
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any
 
 from kinet_manip.errors import ConfigError
 from kinet_manip.settings import integer, number, one_of, option, set_field, to_json
 
-KINET_MODELS = ("kinet", "kinet-deterministic", "kinet-no-ctr", "vcdn")
-BASELINE_MODELS = ("forw", "forwinv", "in", "visin")
-MODELS = KINET_MODELS + BASELINE_MODELS
 NEGATIVES = ("episode", "others", "both")
 DECODERS = ("subpixel", "upsample")
 # Removed options, each with the value under which a checkpoint trained with it is this version's
@@ -30,11 +27,7 @@ class ModelConfig:
     """What every model has; each default with the reason it has that value
     (docs/notes/keypoint-detector.md has the sweeps behind them).
 
-    model: kinet (probabilistic edges + contrastive loss), kinet-deterministic (every edge weight 1),
-        kinet-no-ctr (no contrastive loss), vcdn (the paper's V-CDN adaptation: the same detector, a
-        graph of keypoint positions alone with the push's encoding added to every node, no contrastive
-        loss), or a baseline of the paper: forw, forwinv, in, visin (model/baselines; these read
-        object ground truth in training)
+    model: the model's registered name (model/registry.py), which picks its config class and module
     image_size: square frame side; set from the data, never by hand
     sigma: std of the Gaussian maps drawn at keypoints (and at a baseline's push ends), in normalised
         units (0.1: about 3 px at 64 px, a third of a block)
@@ -45,7 +38,7 @@ class ModelConfig:
         normalised) near 0.1 per keypoint
     """
 
-    model: str = field(default="kinet", metadata=option(choices=MODELS))
+    model: str = field(default="kinet", metadata=option(choices=lambda: _registry().names()))
     image_size: int = field(default=64, metadata=option(internal="set from the data's frames"))
     sigma: float = 0.1
     node_dim: int = 64
@@ -54,7 +47,7 @@ class ModelConfig:
     w_fwd: float = 100.0
 
     def __post_init__(self) -> None:
-        one_of("model", self.model, MODELS)
+        one_of("model", self.model, _registry().names(type(self)))
         if (
             isinstance(self.image_size, bool)
             or not isinstance(self.image_size, int)
@@ -70,8 +63,9 @@ class ModelConfig:
 
     @property
     def baseline(self) -> bool:
-        """A model of model/baselines (reads object ground truth in training), not a KINet variant."""
-        return self.model in BASELINE_MODELS
+        """A model that reads object ground truth in training and predicts object positions (the paper's
+        baselines), not a keypoint model (the registry's reads_states)."""
+        return _registry().entry(self.model).reads_states
 
     def to_json(self) -> dict:
         return to_json(self)
@@ -82,8 +76,9 @@ class ModelConfig:
         versions recorded every field for every model) and removed options at the value that behaves as this
         version does (RETIRED) are dropped, options added since (ADDED) take the value the model was trained
         with, and any other unknown setting is refused."""
-        kind = config_class(str(d.get("model", "kinet")))
-        other = {f.name for f in fields(KINetConfig) + fields(BaselineConfig)} - {f.name for f in fields(kind)}
+        registry = _registry()
+        kind = registry.config_class(str(d.get("model", "kinet")))
+        other = {f.name for c in registry.config_classes() for f in fields(c)} - {f.name for f in fields(kind)}
         d = {k: v for k, v in d.items() if k not in other and not (k in RETIRED and v == RETIRED[k])}
         d = {**{k: v for k, v in ADDED.items() if k in {f.name for f in fields(kind)}}, **d}
         unknown = sorted(set(d) - {f.name for f in fields(kind)})
@@ -139,7 +134,6 @@ class KINetConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        one_of("model", self.model, KINET_MODELS)
         one_of("negatives", self.negatives, NEGATIVES)
         one_of("decoder", self.decoder, DECODERS)
         integer("keypoints", self.keypoints, 1, 64)
@@ -196,7 +190,7 @@ class BaselineConfig(ModelConfig):
         margin where contacts happen
     """
 
-    model: str = field(default="forw", metadata=option(choices=BASELINE_MODELS))
+    model: str = field(default="forw", metadata=option(choices=lambda: _registry().names(BaselineConfig)))
     channels: tuple[int, int, int] = (16, 32, 64)
     w_feature: float = 1.0
     w_inverse: float = 1.0
@@ -205,7 +199,6 @@ class BaselineConfig(ModelConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        one_of("model", self.model, BASELINE_MODELS)
         set_field(self, "channels", tuple(int(c) for c in self.channels))
         if len(self.channels) != 3 or any(c < 1 for c in self.channels):
             raise ConfigError(f"channels must be three positive widths, got {list(self.channels)!r}")
@@ -214,12 +207,7 @@ class BaselineConfig(ModelConfig):
             number(name, getattr(self, name), 0)
 
 
-def config_class(model: str) -> type[ModelConfig]:
-    """KINetConfig or BaselineConfig: the config of model `model` (ConfigError for an unknown name)."""
-    one_of("model", model, MODELS)
-    return BaselineConfig if model in BASELINE_MODELS else KINetConfig
+def _registry():
+    from kinet_manip.model import registry  # it imports this module's classes
 
-
-def model_config(model: str, **values: Any) -> ModelConfig:
-    """The config of model `model` with `values` set."""
-    return config_class(model)(model=model, **values)
+    return registry

@@ -20,8 +20,8 @@ from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.learn.metrics import positions_from_pixels
 from kinet_manip.learn.trainer import METRICS
 from kinet_manip.model.baselines.common import crops, sample_around
-from kinet_manip.model.config import BASELINE_MODELS, BaselineConfig
-from kinet_manip.model.registry import build_model
+from kinet_manip.model.config import BaselineConfig
+from kinet_manip.model.registry import build_model, names
 from kinet_manip.sim.config import WorldConfig
 from kinet_manip.train import main as train_main
 
@@ -149,7 +149,7 @@ def _code(argv: list[str]) -> int:
         return int(exc.code)
 
 
-@pytest.mark.parametrize("name", BASELINE_MODELS)
+@pytest.mark.parametrize("name", names(BaselineConfig))
 def test_each_baseline_trains_validates_and_loads_through_the_cli(name, data, tmp_path, capsys):
     run = tmp_path / name
     argv = [

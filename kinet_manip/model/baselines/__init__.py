@@ -1,4 +1,4 @@
-"""The paper's baselines (section 4.2), each in its own module, all behind `train --model`:
+"""The paper's baselines (section 4.2), each in its own module and registered in model/registry.py:
 
     forw     conv encoder of the image, action-conditioned forward model in feature space (forw.py)
     forwinv  forw plus an inverse model trained jointly (forwinv.py)
@@ -17,6 +17,4 @@ from kinet_manip.model.baselines.forwinv import ForwInv
 from kinet_manip.model.baselines.state_in import StateIN
 from kinet_manip.model.baselines.visin import VisIN
 
-BASELINES: dict[str, type[BaselineModel]] = {"forw": Forw, "forwinv": ForwInv, "in": StateIN, "visin": VisIN}
-
-__all__ = ["BASELINES", "BaselineModel", "Forw", "ForwInv", "StateIN", "VisIN"]
+__all__ = ["BaselineModel", "Forw", "ForwInv", "StateIN", "VisIN"]
