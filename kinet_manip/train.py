@@ -137,15 +137,12 @@ def _refuse_other_family(kind: type[ModelConfig], given: Iterable[str], model: s
             )
 
 
-def resumed(args: argparse.Namespace) -> TrainConfig:
-    """--resume: the config last.pt in --out recorded, with the options given on the command line in its
-    place, so that `--out R --resume` alone continues the run; the trainer refuses a given option that may
-    not change, naming both values."""
-    from kinet_manip.learn.checkpoint import load_checkpoint
-    from kinet_manip.learn.trainer import LAST
-
+def resumed(args: argparse.Namespace, last: dict) -> TrainConfig:
+    """--resume: the config that `last` (last.pt in --out, as read) recorded, with the options given on the
+    command line in its place, so that `--out R --resume` alone continues the run; the trainer refuses a
+    given option that may not change, naming both values."""
     given = getattr(args, "given", ())
-    recorded = from_json(TrainConfig, load_checkpoint(args.out / LAST)["config"])
+    recorded = from_json(TrainConfig, last["config"])
     kind = type(recorded.model)
     if "model" in given and args.model != recorded.model.model:
         raise CheckpointError(f"--model {args.model}: the run in --out {args.out} trains {recorded.model.model}")
@@ -155,12 +152,13 @@ def resumed(args: argparse.Namespace) -> TrainConfig:
     return dataclasses.replace(recorded, out=args.out, **run, model=dataclasses.replace(recorded.model, **model))
 
 
-def build(args: argparse.Namespace) -> TrainConfig:
+def build(args: argparse.Namespace, last: dict | None = None) -> TrainConfig:
     """The validated config; a setting of the other model family, given on the command line, is refused.
     With --init, the model's architecture is the init model's where the command line does not set it.
-    With --resume, the run folder's recorded settings (resumed)."""
+    With --resume, the run folder's recorded settings (resumed; from `last`, last.pt as already read,
+    else read here)."""
     if args.resume:
-        return resumed(args)
+        return resumed(args, last if last is not None else _last_checkpoint(args.out))
     given = getattr(args, "given", ())
     adopted = {}
     if args.init is not None:
@@ -173,6 +171,13 @@ def build(args: argparse.Namespace) -> TrainConfig:
     fields = {f.name for f in dataclasses.fields(kind)} - {"image_size"}  # the image size comes from the data
     model = kind(**{**chosen(args, (*SHARED, *own(kind))), **{k: v for k, v in adopted.items() if k in fields}})
     return TrainConfig(data=args.data, out=args.out, model=model, **chosen(args, RUN))
+
+
+def _last_checkpoint(out: Path) -> dict:
+    from kinet_manip.learn.checkpoint import load_checkpoint
+    from kinet_manip.learn.trainer import LAST
+
+    return load_checkpoint(out / LAST)
 
 
 def _disk_full(exc: OSError, trainer, resume: str) -> int:
@@ -198,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
 
     warnings.formatwarning = lambda message, category, *_: f"{PROG}: warning: {message}\n"  # one line, no source
     try:
-        trainer = Trainer(build(args), resume=args.resume)
+        last = _last_checkpoint(args.out) if args.resume else None  # read once: the config and the weights
+        trainer = Trainer(build(args, last), resume=args.resume, checkpoint=last)
     except KinetError as exc:
         return fail(PROG, exc, options())
     cfg = trainer.config

@@ -176,9 +176,12 @@ class RunState:
 
 
 class Trainer:
-    """Builds data, model and optimizer from a TrainConfig; `run()` trains and returns the last validation."""
+    """Builds data, model and optimizer from a TrainConfig; `run()` trains and returns the last validation.
+    With `resume`, it continues from last.pt in the run folder (`checkpoint`: that file as its caller read it)."""
 
-    def __init__(self, config: TrainConfig, resume: bool = False, stream: TextIO | None = None) -> None:
+    def __init__(
+        self, config: TrainConfig, resume: bool = False, stream: TextIO | None = None, checkpoint: dict | None = None
+    ) -> None:
         self.stream = stream or sys.stderr
         self.dist = distributed.from_environment(config.device, config.batch_size)
         files = episode_files(config.data, folder=True, require=True, what="--data")
@@ -213,9 +216,8 @@ class Trainer:
                 )
         if width != height:
             raise DatasetError(f"--data {config.data}: frames are {width}x{height}; KINet needs square frames")
-        checkpoint = None
         if resume:
-            checkpoint = load_checkpoint(out / LAST)
+            checkpoint = checkpoint if checkpoint is not None else load_checkpoint(out / LAST)
             saved = {"precision": "float32", **checkpoint["config"]}  # runs from before the option trained in float32
             if config.precision == "auto":
                 config = replace(config, precision=saved["precision"])
@@ -233,6 +235,7 @@ class Trainer:
                     f"--resume: the episodes in {config.data} are not the ones {out / LAST} was trained on"
                 )
         else:
+            checkpoint = None
             config = replace(config, model=replace(config.model, image_size=width))
         self.device = resolve_device(config.device, self.dist.local_rank)
         config = replace(config, precision=resolve_precision(config.precision, self.device, baseline))
