@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.errors import ConfigError, DatasetError
@@ -393,25 +393,15 @@ class Workspace:
                 return summary["planners"][planner]
         return None
 
-    def mpc(
-        self,
-        run: Path,
-        arena: str = "blocks",
-        objects: int = 3,
-        geometry: str = "train",
-        background: str = "fixed",
-        view: str = "top",
-        episodes: int | None = None,
-        steps: int | None = None,
-        planner: str = "graphmpc",
-    ) -> dict:
-        """MPC with `run`'s best.pt on the split's seeded scenes: GraphMPC for KINet, one-step MPC on its own
+    def mpc(self, run: Path, **scene: Any) -> dict:
+        """MPC with `run`'s best.pt on the split's seeded scenes (`scene`: _mpc_setup's arena, objects,
+        geometry, background, view, episodes, steps and planner): GraphMPC for KINet, one-step MPC on its own
         predictions for a baseline (planning.object_scoring), or the oracle (the ceiling; its candidates
         drawn around `run`'s keypoints like GraphMPC's). Returns the planner's summary (planning.report.summarise)."""
         from kinet_manip.learn.inference import load_trained_model
         from kinet_manip.planning.run import run_plan
 
-        config, planner = self._mpc_setup(run, arena, objects, geometry, background, view, episodes, steps, planner)
+        config, planner = self._mpc_setup(run, **scene)
         key = f"mpc/{config.out.relative_to(self.out / 'mpc')}"
         self.used.update({key, f"runs/{run.name}"})
         summary = self._mpc_summary(config, planner)

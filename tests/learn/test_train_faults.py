@@ -116,7 +116,10 @@ def test_resume_with_out_alone_continues_the_run_and_a_differing_option_is_refus
     for argv, expected in [
         (["--out", str(run), "--resume", "--lr", "0.01"], "lr: 0.002 in the checkpoint, 0.01 now"),
         (["--out", str(run), "--resume", "--model", "forw"], "--model forw: the run in --out"),
-        (["--out", str(run), "--resume", "--w-feature", "2"], "w_feature is a setting of --model forw, forwinv, in, visin"),
+        (
+            ["--out", str(run), "--resume", "--w-feature", "2"],
+            "w_feature is a setting of --model forw, forwinv, in, visin",
+        ),
         (["--out", str(tmp_path / "none"), "--resume"], "no checkpoint at"),
     ]:
         assert _code(argv) == 2, argv
