@@ -1,7 +1,8 @@
 """Scale-out throughput: collection by backend and workers, training by torchrun processes.
 
 Floors, measured in the same run: for collection, the local backend with 1 worker (pushes per second of
-wall clock; each row as a multiple of it); for training, one `python -m kinet_manip.train` process
+wall clock, after an untimed episode has paid this process's first imports, JIT and renderer; each row as
+a multiple of it); for training, one `python -m kinet_manip.train` process
 (samples per second, the median over steps after the first five; 2 processes as a multiple of it).
 
     .venv/bin/python bench/scale_out.py --data logs/blocks3k [--episodes 4] [--pushes 10] [--steps 30] [--threads N]
@@ -15,6 +16,7 @@ with 1 and 2 CPUs. Training: `python -m kinet_manip.train` alone and under `torc
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -108,6 +110,7 @@ def measure(args: argparse.Namespace, data: Path | None, rows: tuple[tuple[str, 
     config = CollectConfig(WorldConfig(cameras=("top",)), episodes=args.episodes, pushes=args.pushes, seed=5)
     print(f"collection: {args.episodes} episodes x {args.pushes} pushes, 3 blocks, top camera, 64 px\n")
     print("| backend | workers | pushes/s | vs local, 1 worker |\n|---|---|---|---|")
+    collection_rate("local", 1, dataclasses.replace(config, episodes=1, pushes=2))  # untimed: imports, JIT, renderer
     floor = None
     for backend, workers in rows:
         rate = collection_rate(backend, workers, config)
