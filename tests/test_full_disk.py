@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -65,6 +66,28 @@ def test_collect_on_a_full_disk_keeps_its_finished_episodes_and_says_how_to_go_o
     assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != ".lock"]  # no .partial, no temp file
     check = _run("replay", str(out), "--check")
     assert check.returncode == 0 and "check: all files pass" in check.stdout, check.stdout + check.stderr
+
+
+def test_a_ray_node_without_room_for_its_episode_stops_the_collection_as_a_full_disk(small_disk, tmp_path):
+    """A task records into its node's temporary folder (TMPDIR; Ray's own files stay in RAY_TMPDIR): when that
+    is full, the collection stops with the same one line, instead of failing every episode in turn."""
+    import os
+
+    pytest.importorskip("ray")
+    out = tmp_path / "data"
+    args = ["--episodes", "3", "--pushes", "4", "--cameras", "top", "--seed", "9", "--workers", "1", "--backend", "ray"]
+    env = os.environ | {"TMPDIR": str(small_disk(64)), "RAY_TMPDIR": tempfile.gettempdir()}
+    done = subprocess.run(
+        [sys.executable, "-m", "kinet_manip.collect", *args, "--out", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    error = _one_line_of_advice(done, "collect")
+    assert "on the Ray node that ran it; 0 finished episodes are kept" in error, error
+    assert error.endswith(f"python -m kinet_manip.collect --out {out} --resume")
 
 
 def test_train_on_a_full_disk_keeps_a_loadable_last_checkpoint(blocks32, small_disk):

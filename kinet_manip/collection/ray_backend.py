@@ -5,7 +5,8 @@ finished file's bytes with its stats. Only this process writes into the dataset 
 .partial name, fsync and rename, exactly as the local backend's episodes are finished, so a cluster
 needs no shared file system, and episode i is the same file whatever the backend and the workers.
 A task whose worker dies (killed, out of memory, node lost) is retried by Ray up to MAX_RETRIES
-times; a task that raises is not retried (the error is the episode's, and would repeat). With
+times; a task that raises is not retried (the error is the episode's, and would repeat), and one whose
+node has no room left in its temporary folder (TMPDIR there) stops the collection as a full disk here does. With
 ATTEMPT_LOG_ENV set, each attempt leaves a marker file as it starts, which shows the retries.
 
 Ray is an optional extra: pip install 'kinet_manip[ray]'.
@@ -25,7 +26,7 @@ from kinet_manip.collection.config import CollectConfig
 from kinet_manip.collection.episode import EpisodeStats, write_episode
 from kinet_manip.data import schema as S
 from kinet_manip.errors import ConfigError, KinetError
-from kinet_manip.runfolder import atomic_path
+from kinet_manip.runfolder import atomic_path, disk_full
 
 MAX_RETRIES = 3
 TASK_NAME = "kinet_manip_collect_episode"  # what `ray list tasks` (and the worker's process title) shows
@@ -128,6 +129,11 @@ def run_ray(
                 try:
                     stats, data = ray.get(ref)
                 except ray.exceptions.RayTaskError as exc:
+                    full = disk_full(exc.cause)
+                    if full is not None:  # the node's temporary folder has no room: every episode there would fail
+                        raise OSError(
+                            full.errno, full.strerror, f"{full.filename} on the Ray node that ran it"
+                        ) from None
                     cause = exc.cause if isinstance(exc.cause, KinetError) else exc
                     failed[i] = str(cause).splitlines()[0]
                     continue
