@@ -1,6 +1,6 @@
-"""A full disk during collect, train and replay --rerun: one line naming what could not be written, what
-is kept and the command that continues, exit code 74, no traceback, no partial file, and what was kept
-still reads."""
+"""A full disk during collect (local and on Ray), train, plan and replay --rerun: one line naming what
+could not be written, what is kept and the command that continues, exit code 74, no traceback, no partial
+file, and what was kept still reads."""
 
 from __future__ import annotations
 
@@ -88,6 +88,20 @@ def test_a_ray_node_without_room_for_its_episode_stops_the_collection_as_a_full_
     error = _one_line_of_advice(done, "collect")
     assert "on the Ray node that ran it; 0 finished episodes are kept" in error, error
     assert error.endswith(f"python -m kinet_manip.collect --out {out} --resume")
+
+
+def test_plan_on_a_full_disk_keeps_its_finished_episodes_and_says_how_to_go_on(small_disk):
+    out = small_disk(300) / "run"
+    done = _run("plan", "--episodes", "4", "--steps", "6", "--candidates", "32", "--out", str(out))
+    error = _one_line_of_advice(done, "plan")
+    assert f"finished episodes are kept in {out}" in error and error.endswith(
+        f"python -m kinet_manip.plan --out {out} --resume"
+    )
+    episodes = out / "graphmpc"
+    assert 1 <= len(list(episodes.glob("episode_*.mcap"))) < 4
+    assert not [p for p in episodes.iterdir() if p.name.startswith(".")]
+    check = _run("replay", str(episodes), "--check")
+    assert check.returncode == 0 and "check: all files pass" in check.stdout, check.stdout + check.stderr
 
 
 def test_train_on_a_full_disk_keeps_a_loadable_last_checkpoint(blocks32, small_disk):
