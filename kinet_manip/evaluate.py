@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 from dataclasses import replace
@@ -139,6 +140,7 @@ def _write_commands(args: argparse.Namespace, scale, out: Path, ycb_root: Path |
 def main(argv: list[str] | None = None) -> int:
     terminate_as_interrupt()
     args = parse(argv)
+    again = f"{PROG} {shlex.join(sys.argv[1:] if argv is None else argv)}".strip()  # the same command continues
     try:
         from kinet_manip.experiments.scales import scale_named
         from kinet_manip.experiments.tables import EXPERIMENTS
@@ -190,12 +192,12 @@ def main(argv: list[str] | None = None) -> int:
             ]
             atomic_write(out / results, f"# Results at {scale.name} scale, {args.split} split\n\n" + "\n".join(parts))
     except KeyboardInterrupt as exc:
-        print(f"\ninterrupted; finished parts are kept in {out}. Run the same command to continue.", file=sys.stderr)
+        print(f"\ninterrupted; finished parts are kept in {out}. Continue with:\n  {again}", file=sys.stderr)
         return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc)
     except OSError as exc:
-        return disk_full_exit(PROG, exc, f"finished parts are kept in {out}", "the same command")
+        return disk_full_exit(PROG, exc, f"finished parts are kept in {out}", again)
     finally:
         if quiet is not None:
             quiet.close()

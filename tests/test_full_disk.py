@@ -1,6 +1,6 @@
-"""A full disk during collect (local and on Ray), train, plan and replay --rerun: one line naming what
-could not be written, what is kept and the command that continues, exit code 74, no traceback, no partial
-file, and what was kept still reads."""
+"""A full disk during collect (local and on Ray), train, plan, evaluate and replay --rerun: one line naming
+what could not be written, what is kept and the command that continues, exit code 74, no traceback, no
+partial file, and what was kept still reads."""
 
 from __future__ import annotations
 
@@ -102,6 +102,15 @@ def test_plan_on_a_full_disk_keeps_its_finished_episodes_and_says_how_to_go_on(s
     assert not [p for p in episodes.iterdir() if p.name.startswith(".")]
     check = _run("replay", str(episodes), "--check")
     assert check.returncode == 0 and "check: all files pass" in check.stdout, check.stdout + check.stderr
+
+
+def test_evaluate_on_a_full_disk_names_the_file_and_the_command_that_continues(small_disk):
+    out = small_disk(200) / "ws"
+    done = _run("evaluate", "--scale", "tiny", "--only", "table1", "--out", str(out))
+    error = _one_line_of_advice(done, "evaluate")
+    assert f"finished parts are kept in {out}" in error, error
+    assert error.endswith(f"python -m kinet_manip.evaluate --scale tiny --only table1 --out {out}")
+    assert not [p for p in out.rglob(".*") if p.name != ".lock"]
 
 
 def test_train_on_a_full_disk_keeps_a_loadable_last_checkpoint(blocks32, small_disk):
