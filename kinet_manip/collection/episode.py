@@ -134,17 +134,7 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
     with PushWorld(config.episode_world(n_obj), seed=seed) as world:
         pusher = Pusher(world)
         pusher.reset()
-        metadata = {
-            "index": index,
-            "seed": seed,
-            "run_seed": config.seed,
-            "arena": config.world.arena,
-            "geometry": config.world.geometry,
-            "background": config.world.background,
-            "cameras": list(config.world.cameras),
-            "push_camera": push_camera,
-            "image_size": config.world.image_size,
-        } | world_metadata(world)
+        metadata = episode_metadata(world, index, seed, config.seed, config.world.cameras, push_camera)
         policy = RandomPushPolicy()
         rng = np.random.default_rng([seed, 2])
         joint_names = list(world.arm_joints)
@@ -168,6 +158,22 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
                 executed += 1
         sim_seconds = world.time - t0
     return EpisodeStats(index, seed, n_obj, attempts, executed, sim_seconds, time.perf_counter() - t_wall)
+
+
+def episode_metadata(world, index: int, seed: int, run_seed: int, cameras: Sequence[str], push_camera: str) -> dict:
+    """An episode's metadata header (schema.py's contract): which episode of which run, with its seed,
+    the world's arena, shapes, table and cameras, and world_metadata."""
+    return {
+        "index": index,
+        "seed": seed,
+        "run_seed": run_seed,
+        "arena": world.config.arena,
+        "geometry": world.config.geometry,
+        "background": world.config.background,
+        "cameras": list(cameras),
+        "push_camera": push_camera,
+        "image_size": world.config.image_size,
+    } | world_metadata(world)
 
 
 def world_metadata(world) -> dict:

@@ -18,12 +18,12 @@ import numpy as np
 
 from kinet_manip.collection.episode import (
     EpisodeSink,
+    episode_metadata,
     episode_seed,
     execute_logged,
     log_boundary,
     log_start,
     push_record,
-    world_metadata,
 )
 from kinet_manip.data.schema import UNSCORED, seconds_to_ns
 from kinet_manip.errors import PushRejected
@@ -138,16 +138,7 @@ def run_episode(
         # ceiling) and the baselines' (they take object positions as input, as the paper gives them).
         sensing = world.withheld if withhold and not planner.reads_ground_truth else contextlib.nullcontext
         rng = np.random.default_rng([seed, 3])
-        metadata = {
-            "index": index,
-            "seed": seed,
-            "run_seed": config.seed,
-            "arena": config.world.arena,
-            "geometry": config.world.geometry,
-            "background": config.world.background,
-            "cameras": [camera],
-            "push_camera": camera,
-            "image_size": config.world.image_size,
+        metadata = episode_metadata(world, index, seed, config.seed, [camera], camera) | {
             "planning": {
                 "planner": planner_name,
                 "checkpoint": str(config.checkpoint),
@@ -157,7 +148,7 @@ def run_episode(
                 "horizon": settings.horizon,
                 "iterations": settings.iterations,
             },
-        } | world_metadata(world)
+        }
         joint_names = list(world.arm_joints)
         cam_model = world.cameras[camera]
         distances = [goal_distances(world.object_poses(), goal_poses)]

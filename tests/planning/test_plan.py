@@ -230,7 +230,7 @@ def test_the_ycb_height_bound_the_planner_knows_holds_every_object_of_the_defaul
 
 
 def test_a_push_cut_short_by_touch_is_logged_executed_with_its_reason_and_an_image_follows(one_block, tmp_path):
-    from kinet_manip.collection.episode import execute_logged, log_boundary, log_start, push_record, world_metadata
+    from kinet_manip.collection.episode import episode_metadata, execute_logged, log_boundary, log_start, push_record
     from kinet_manip.control.pusher import Push, Pusher
     from kinet_manip.data.check import inspect
     from kinet_manip.data.reader import open_episode
@@ -241,17 +241,7 @@ def test_a_push_cut_short_by_touch_is_logged_executed_with_its_reason_and_an_ima
     pusher.reset()
     blind = Pusher(world, knows_objects=False)
     block = world.object_poses()[0]
-    metadata = {
-        "index": 0,
-        "seed": world.seed,
-        "run_seed": 0,
-        "arena": "blocks",
-        "geometry": "train",
-        "background": "fixed",
-        "cameras": list(world.cameras),
-        "push_camera": "top",
-        "image_size": world.config.image_size,
-    } | world_metadata(world)
+    metadata = episode_metadata(world, 0, world.seed, 0, list(world.cameras), "top")
     with EpisodeWriter(tmp_path, 0, metadata) as sink:
         log_start(sink, world)
         push = Push(block[:2].copy(), block[:2] + [0.06, 0.0])
