@@ -7,7 +7,6 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -88,8 +87,9 @@ def test_a_name_taken_or_an_entry_that_is_not_a_model_is_refused():
 
 
 @pytest.fixture
-def toy_plugin(tmp_path) -> dict:
-    """An installed package's view of a toy model: its module and an entry point, on PYTHONPATH."""
+def toy_plugin(tmp_path, monkeypatch) -> dict:
+    """An installed package's view of a toy model: its module and an entry point, on the path of this
+    process (the registry read afresh) and of the processes it starts (PYTHONPATH)."""
     site = tmp_path / "site"
     (site / "toy_plugin-0.1.dist-info").mkdir(parents=True)
     (site / "toy_model.py").write_text(TOY)
@@ -97,37 +97,45 @@ def toy_plugin(tmp_path) -> dict:
         "Metadata-Version: 2.1\nName: toy-plugin\nVersion: 0.1\n"
     )
     (site / "toy_plugin-0.1.dist-info" / "entry_points.txt").write_text("[kinet_manip.models]\ntoy = toy_model:ENTRY\n")
-    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(REPO)]), "MUJOCO_GL": "egl"}
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.setattr(registry, "_ENTRIES", {})
+    monkeypatch.setattr(registry, "_LOADED", False)
+    yield {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(REPO)]), "MUJOCO_GL": "egl"}
+    sys.modules.pop("toy_model", None)
 
 
-def _python(env: dict, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, *args], env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
+def test_a_toy_model_from_its_own_package_gets_its_options_and_refuses_another_family(toy_plugin, capsys):
+    from kinet_manip import train
+
+    assert registry.names()[-1] == "toy" and registry.model_config("toy", gain=2.0).gain == 2.0
+    help_text = " ".join(train.parser().format_help().split())  # unwrapped
+    assert "A toy's settings (--model toy)" in help_text and "--gain GAIN" in help_text
+    assert "toy: a toy: motion linear in the push (trained with object ground truth)" in help_text
+    assert train.main(["--data", "d", "--out", "o", "--model", "toy", "--keypoints", "4"]) == 2
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .endswith(
+            "keypoints is a setting of --model kinet, kinet-deterministic, kinet-no-ctr, vcdn, not of --model toy"
+        )
+    )
+    assert train.main(["--data", "d", "--out", "o", "--model", "kinet", "--gain", "4"]) == 2
+    assert capsys.readouterr().err.strip().endswith("gain is a setting of --model toy, not of --model kinet")
 
 
 @pytest.mark.slow
-def test_a_toy_model_from_its_own_package_trains_through_the_cli_and_loads(toy_plugin, blocks32, tmp_path):
-    help_text = _python(toy_plugin, "-m", "kinet_manip.train", "--help").stdout
-    assert "A toy's settings (--model toy)" in help_text and "--gain GAIN" in help_text
-    assert "toy: a toy: motion linear in the push" in help_text
+def test_a_toy_model_from_its_own_package_trains_resumes_and_loads_through_the_cli(toy_plugin, blocks32, tmp_path):
+    from kinet_manip.learn.inference import load_trained_model
+
     run = tmp_path / "run"
     common = ["--data", str(blocks32), "--out", str(run), "--batch-size", "4", "--val-fraction", "0.34"]
-    trained = _python(
-        toy_plugin, "-m", "kinet_manip.train", *common, "--model", "toy", "--gain", "0.25", "--max-steps", "6"
-    )
+    train = ["-m", "kinet_manip.train", *common, "--model", "toy", "--gain", "0.25", "--max-steps", "6"]
+    trained = subprocess.run([sys.executable, *train], env=toy_plugin, cwd=REPO, capture_output=True, text=True)
     assert trained.returncode == 0, trained.stderr
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r for r in rows if r["split"] == "val"][-1]["position_error_mm"] > 0
-    check = textwrap.dedent(f"""
-        from kinet_manip.learn.inference import load_trained_model
-        model, config = load_trained_model({str(run)!r})
-        print(type(model).__name__, config["model"]["model"], config["model"]["gain"])
-    """)
-    loaded = _python(toy_plugin, "-c", check)
-    assert loaded.stdout.split() == ["Toy", "toy", "0.25"], loaded.stderr
-    refused = _python(toy_plugin, "-m", "kinet_manip.train", *common, "--model", "toy", "--keypoints", "4")
-    assert refused.returncode == 2 and refused.stderr.strip().endswith(
-        "keypoints is a setting of --model kinet, kinet-deterministic, kinet-no-ctr, vcdn, not of --model toy"
-    )
-    resumed = _python(toy_plugin, "-m", "kinet_manip.train", "--out", str(run), "--resume", "--max-steps", "8")
-    assert resumed.returncode == 0, resumed.stderr
-    assert "from step 6 to 8" in resumed.stdout
+    model, config = load_trained_model(run)
+    assert type(model).__name__ == "Toy" and config["model"]["model"] == "toy" and config["model"]["gain"] == 0.25
+    resume = ["-m", "kinet_manip.train", "--out", str(run), "--resume", "--max-steps", "8"]
+    resumed = subprocess.run([sys.executable, *resume], env=toy_plugin, cwd=REPO, capture_output=True, text=True)
+    assert resumed.returncode == 0 and "from step 6 to 8" in resumed.stdout, resumed.stderr
