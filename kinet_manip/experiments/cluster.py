@@ -20,12 +20,14 @@ from kinet_manip.experiments.work import Workspace
 # Rates of one core (one torch thread) of the development machine, from the small scale's own units
 # (docs/experiments.md says which command measured each): seconds of one core per collected push (3
 # blocks, both views at 64 px), training samples per second per model family (the median step of
-# Table 1's 42 runs, two at a time on the two cores), and seconds per MPC step (a GraphMPC decision of
-# 256 candidates with its push; the oracle per candidate it simulates).
+# Table 1's 42 runs, two at a time on the two cores), and seconds per MPC step per model family (a
+# decision of 256 candidates with its push: GraphMPC for the keypoint models, one-step MPC on their own
+# predictions for the others; the oracle per candidate it simulates), over the small scale's 73 MPC
+# units of the test split, two at a time.
 CORE_S_PER_PUSH = 0.126
 SAMPLES_PER_S = {"keypoints": 97.6, "video": 38.2, "state": 1433.0}
-MPC_S_PER_STEP = 0.2
-ORACLE_S_PER_CANDIDATE = 0.0087
+MPC_S_PER_STEP = {"keypoints": 0.15, "video": 0.55, "state": 0.17}
+ORACLE_S_PER_CANDIDATE = 0.0156
 
 
 @dataclass(frozen=True)
@@ -152,29 +154,34 @@ def cost(ws: Workspace) -> list[Cost]:
             if budget is not None:
                 seconds = min(seconds, 60 * budget)
             rows.append(Cost(f"training, {kind} models", len(runs), each, len(runs) * seconds / 3600))
+    from kinet_manip.experiments.tables import FIGURE3A_MODELS, FIGURE6_MODELS, TABLE2_MODELS
+
+    def per_step(models) -> float:
+        return sum(MPC_S_PER_STEP[family(m)] for m in models)
+
     cells = len(s.views) * len(s.mpc_geometries) * len(s.mpc_objects)
     steps = sum(s.steps_for(n) for n in s.mpc_objects) * len(s.views) * len(s.mpc_geometries) // cells
-    table2 = 3 * cells * s.mpc_episodes * steps
-    oracle = cells * s.oracle_episodes * steps
-    figures = (4 + 3 + 2 * len(s.mpc_objects)) * s.figure_episodes * s.figure_steps
+    table2 = cells * s.mpc_episodes * steps * per_step(TABLE2_MODELS)
+    oracle = (
+        cells * s.oracle_episodes * steps * (MPC_S_PER_STEP["keypoints"] + s.oracle_candidates * ORACLE_S_PER_CANDIDATE)
+    )
+    lines = [*FIGURE3A_MODELS, *("kinet",) * 3, *FIGURE6_MODELS * len(s.mpc_objects)]
+    figures = s.figure_episodes * s.figure_steps * per_step(lines)
     rows += [
         Cost(
-            "Table 2 MPC (kinet, kinet-deterministic, forw)",
-            3 * cells,
+            f"Table 2 MPC ({', '.join(TABLE2_MODELS)})",
+            len(TABLE2_MODELS) * cells,
             f"{s.mpc_episodes} episodes of ~{steps} steps",
-            table2 * MPC_S_PER_STEP / 3600,
+            table2 / 3600,
         ),
         Cost(
             "Table 2 oracle",
             cells,
             f"{s.oracle_episodes} episodes, {s.oracle_candidates} candidates a step",
-            oracle * (MPC_S_PER_STEP + s.oracle_candidates * ORACLE_S_PER_CANDIDATE) / 3600,
+            oracle / 3600,
         ),
         Cost(
-            "Figures 3 and 6 MPC",
-            4 + 3 + 2 * len(s.mpc_objects),
-            f"{s.figure_episodes} episodes of {s.figure_steps} steps",
-            figures * MPC_S_PER_STEP / 3600,
+            "Figures 3 and 6 MPC", len(lines), f"{s.figure_episodes} episodes of {s.figure_steps} steps", figures / 3600
         ),
     ]
     return rows
