@@ -227,11 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     resume = f"{PROG} --out {shlex.quote(str(cfg.out))} --resume"
     try:
         result = trainer.run()
-    except KeyboardInterrupt as exc:
-        try:
-            trainer.save()
-        except OSError as failed:
-            return _disk_full(failed, trainer, resume)
+    except KeyboardInterrupt as exc:  # run() saved last.pt at the step reached
         if not trainer.dist.main:  # torchrun: process 0 speaks for all
             return interrupt_code(exc)
         print(

@@ -290,11 +290,7 @@ class Workspace:
         )
         t0 = time.perf_counter()
         trainer = Trainer(config, resume=(run / LAST).is_file(), stream=self.stream)
-        try:
-            trainer.run()
-        except KeyboardInterrupt:
-            trainer.save()  # the next sitting resumes at this step, with what is left of the budget
-            raise
+        trainer.run()  # Ctrl-C saves the step reached: the next sitting resumes there, with the budget left
         plot_curves(run / METRICS, run / CURVES)
         self._record(f"runs/{name}", time.perf_counter() - t0)
         return run

@@ -340,12 +340,17 @@ class Trainer:
     # --- training ---------------------------------------------------------------------------------
     def run(self) -> dict:
         """Train to total_steps (resuming from the restored step); returns the last validation row.
-        The run folder is locked meanwhile (process 0's): a second trainer on it gets RunFolderBusy."""
+        Ctrl-C or SIGTERM (KeyboardInterrupt) saves last.pt at the step reached, then propagates. The run
+        folder is locked meanwhile (process 0's), the save included: a second trainer on it gets
+        RunFolderBusy, and one that waits for the folder finds the step saved."""
         lock = RunLock(self.out, "python -m kinet_manip.train") if self.dist.main else None
         if lock is not None:
             lock.acquire()
         try:
             return self._run()
+        except KeyboardInterrupt:
+            self.save()
+            raise
         finally:
             if lock is not None:
                 lock.release()
