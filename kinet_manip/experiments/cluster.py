@@ -22,8 +22,8 @@ from kinet_manip.experiments.work import Workspace
 # blocks, both views at 64 px), training samples per second per model family (the median step of
 # Table 1's 42 runs, two at a time on the two cores), and seconds per MPC step per model family (a
 # decision of 256 candidates with its push: GraphMPC for the keypoint models, one-step MPC on their own
-# predictions for the others; the oracle per candidate it simulates), over the small scale's 73 MPC
-# units of the test split, two at a time.
+# predictions for the others; the oracle per candidate it simulates), over the small scale's 74 MPC
+# units and 20 oracle units of the test split, two at a time.
 CORE_S_PER_PUSH = 0.126
 SAMPLES_PER_S = {"keypoints": 97.6, "video": 38.2, "state": 1433.0}
 MPC_S_PER_STEP = {"keypoints": 0.15, "video": 0.55, "state": 0.17}
