@@ -89,6 +89,12 @@ def exit_now(code: int) -> NoReturn:
     os._exit(code)
 
 
+def command_line(prog: str, argv: list[str] | None) -> str:
+    """`prog` with the arguments it was given (sys.argv's when `argv` is None), quoted for a shell: what a
+    command whose finished parts are reused prints as the command that continues it."""
+    return f"{prog} {shlex.join(sys.argv[1:] if argv is None else argv)}".strip()
+
+
 def disk_full_exit(prog: str, exc: OSError, kept: str, resume: str) -> int:
     """For a full disk (runfolder.disk_full): say in one line what could not be written, what is kept and
     how to continue once there is room, and return DISK_FULL. Any other OSError is raised again."""

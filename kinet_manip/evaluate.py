@@ -19,13 +19,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
-from kinet_manip.cli import Parser, disk_full_exit, fail, interrupt_code, terminate_as_interrupt, ycb_root_option
+from kinet_manip.cli import (
+    Parser,
+    command_line,
+    disk_full_exit,
+    fail,
+    interrupt_code,
+    terminate_as_interrupt,
+    ycb_root_option,
+)
 from kinet_manip.errors import ConfigError, KinetError
 from kinet_manip.runfolder import RunLock, atomic_write, is_empty, refuse_if_busy
 from kinet_manip.settings import integer
@@ -140,7 +147,7 @@ def _write_commands(args: argparse.Namespace, scale, out: Path, ycb_root: Path |
 def main(argv: list[str] | None = None) -> int:
     terminate_as_interrupt()
     args = parse(argv)
-    again = f"{PROG} {shlex.join(sys.argv[1:] if argv is None else argv)}".strip()  # the same command continues
+    again = command_line(PROG, argv)  # the same command continues
     try:
         from kinet_manip.experiments.scales import scale_named
         from kinet_manip.experiments.tables import EXPERIMENTS

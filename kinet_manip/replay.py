@@ -17,7 +17,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from kinet_manip.cli import Parser, disk_full_exit, fail, python_command
+from kinet_manip.cli import Parser, command_line, disk_full_exit, fail, python_command
 from kinet_manip.errors import DatasetError, KinetError
 
 PROG = "python -m kinet_manip.replay"
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         except KinetError as exc:
             return fail(PROG, exc)
         except OSError as exc:
-            return disk_full_exit(PROG, exc, "the episodes are untouched", "the same command")
+            return disk_full_exit(PROG, exc, "the episodes are untouched", command_line(PROG, argv))
     return 0 if report.ok else 1
 
 

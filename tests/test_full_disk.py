@@ -41,9 +41,14 @@ def small_disk(tmp_path):
         subprocess.run(["umount", str(where)], check=False)
 
 
-def _run(module: str, *args: str) -> subprocess.CompletedProcess:
+def _run(module: str, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", f"kinet_manip.{module}", *args], cwd=REPO, capture_output=True, text=True, timeout=300
+        [sys.executable, "-m", f"kinet_manip.{module}", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
     )
 
 
@@ -77,14 +82,7 @@ def test_a_ray_node_without_room_for_its_episode_stops_the_collection_as_a_full_
     out = tmp_path / "data"
     args = ["--episodes", "3", "--pushes", "4", "--cameras", "top", "--seed", "9", "--workers", "1", "--backend", "ray"]
     env = os.environ | {"TMPDIR": str(small_disk(64)), "RAY_TMPDIR": tempfile.gettempdir()}
-    done = subprocess.run(
-        [sys.executable, "-m", "kinet_manip.collect", *args, "--out", str(out)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-    )
+    done = _run("collect", *args, "--out", str(out), env=env)
     error = _one_line_of_advice(done, "collect")
     assert "on the Ray node that ran it; 0 finished episodes are kept" in error, error
     assert error.endswith(f"python -m kinet_manip.collect --out {out} --resume")
@@ -144,3 +142,4 @@ def test_a_recording_on_a_full_disk_is_not_left_half_written(blocks32, small_dis
     done = _run("replay", str(blocks32), "--rerun", str(out))
     error = _one_line_of_advice(done, "replay")
     assert f"writing {out}" in error and not list(out.parent.iterdir()), error
+    assert error.endswith(f"python -m kinet_manip.replay {blocks32} --rerun {out}"), error

@@ -123,7 +123,7 @@ def train_command(ws: Workspace, run: tuple[str, str, int, str], gpus: int) -> s
         "--device",
         "cuda",
     ]
-    if not c.model.baseline:
+    if hasattr(c.model, "keypoints"):
         argv += ["--keypoints", str(c.model.keypoints)]
     if c.plateau is not None:
         argv += ["--plateau", str(c.plateau)]
