@@ -293,7 +293,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def main(argv: list[str]) -> int:
-    from kinet_manip.cli import fail, interrupt_code, ycb_root_option
+    from kinet_manip.cli import command_line, fail, interrupt_code, ycb_root_option
 
     args = parse(argv)
     import torch
@@ -329,9 +329,8 @@ def main(argv: list[str]) -> int:
             plan=not args.table,
         )
     except KeyboardInterrupt as exc:
-        print(
-            f"\ninterrupted; finished episodes are kept in {args.out}. Continue with the same command.", file=sys.stderr
-        )
+        again = command_line("python -m kinet_manip.plan", argv)
+        print(f"\ninterrupted; finished episodes are kept in {args.out}. Continue with: {again}", file=sys.stderr)
         return interrupt_code(exc)
     except KinetError as exc:
         return fail(PROG, exc)

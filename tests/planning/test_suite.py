@@ -134,3 +134,17 @@ def test_the_table_alone_reads_the_runs_a_folder_holds_each_planner_where_it_ran
     assert not (out / "blocks-1").exists()  # and nothing planned by the table
     assert "| 3 blocks | kinet-blocks.pt |" in (out / "generalisation.md").read_text()
     capsys.readouterr()
+
+
+def test_an_interrupted_suite_prints_the_command_that_continues_it(tmp_path, capsys, monkeypatch):
+    import kinet_manip.planning.suite as suite
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(suite, "run_suite", interrupted)
+    out = tmp_path / "suite"
+    args = ["--suite", "generalisation", "--out", str(out), "--conditions", "blocks-1", "--seeds", "0"]
+    assert plan_main(args) == 130
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.endswith("Continue with: python -m kinet_manip.plan " + " ".join(args)), last
