@@ -31,9 +31,9 @@ from kinet_manip.learn.metrics import GOAL_TOLERANCE_M, goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
-from kinet_manip.planning.reach import Reach
 from kinet_manip.planning.object_scoring import ObjectView
 from kinet_manip.planning.planners import PlannerSettings, make_planner
+from kinet_manip.planning.reach import Reach
 
 MAX_TRIES = 32  # candidates tried per step, best first, before the step is given up
 
