@@ -23,14 +23,10 @@ from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
 from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.planning.free_space import FreeSpace
-from kinet_manip.planning.reach import Reach
 
 # The matching's cost per unit of normalised distance, beside a cosine distance in [0, 2]: appearance
 # decides, position breaks ties (research/goal_matching.py).
 POSITION_WEIGHT = 0.02
-# What the keypoint score charges, per unit of distance, for a predicted keypoint further beyond the
-# region the arm can push objects back from (planning/reach.py) than its goal keypoint lies.
-REACH_WEIGHT = 2.0
 
 
 def _assign(graph: Graph, goal: Graph, rows: np.ndarray, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,18 +70,10 @@ class GraphScorer:
     minus the mean distance between each predicted keypoint and its matched goal keypoint
     (normalised units). Either way the goal's keypoints are matched to the current ones (`match`).
     free_space: the bare table (planning/free_space.py); with it, `encode` also records which keypoints
-    of the image lie on something it shows, and the keypoint score pairs only those (`pairs`).
-    reach: where the arm can still push an object back from (planning/reach.py); with it, the keypoint
-    score also charges REACH_WEIGHT times how much further beyond that region a predicted keypoint lies
-    than its goal keypoint: an object pushed out there stays there, whatever the later pushes."""
+    of the image lie on something it shows, and the keypoint score pairs only those (`pairs`)."""
 
     def __init__(
-        self,
-        model: KINet,
-        goal_image: np.ndarray,
-        score: str = "keypoints",
-        free_space: FreeSpace | None = None,
-        reach: Reach | None = None,
+        self, model: KINet, goal_image: np.ndarray, score: str = "keypoints", free_space: FreeSpace | None = None
     ) -> None:
         if score not in PLAN_SCORES:
             raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {score!r}")
@@ -94,7 +82,6 @@ class GraphScorer:
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
         self.free_space = free_space
-        self.reach = None if reach is None else reach.to(self.device)
         self._present: tuple[Graph, np.ndarray] | None = None
         self.goal = self.encode(goal_image)
         self.goal_present = self.present(self.goal)
@@ -146,7 +133,6 @@ class GraphScorer:
         if self.score_kind == "keypoints":
             rows, paired = self._pairs(graph)
             goal_xy = self.goal.xy[:, paired]
-            goal_beyond = None if self.reach is None else self.reach.beyond(goal_xy)
         else:
             goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
         m, horizon, _ = sequences_px.shape
@@ -156,11 +142,7 @@ class GraphScorer:
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
             if self.score_kind == "keypoints":
-                xy = prediction.xy_next[:, rows]
-                cost = (xy - goal_xy).norm(dim=-1)
-                if goal_beyond is not None:
-                    cost = cost + REACH_WEIGHT * (self.reach.beyond(xy) - goal_beyond).clamp(min=0)
-                scores.append(-cost.mean(dim=-1))
+                scores.append(-(prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
