@@ -37,7 +37,7 @@ from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 from kinet_manip.planning.scoring import image_tensor
 from kinet_manip.sim.config import WorldConfig
-from kinet_manip.sim.workspace import PUSH_REGION
+from kinet_manip.sim.workspace import PUSH_REGION, START_REGION
 from kinet_manip.sim.world import PushWorld
 
 QUICK = {"rounds": 3, "steps": 2}  # --quick: these instead of the defaults (options given still win)
@@ -83,7 +83,12 @@ def main() -> None:
     for name, n in (("graphmpc", 256), ("graphmpc", 1024), ("cem", 256)):
         settings = PlannerSettings(candidates=n)
         planner = make_planner(
-            name, model, goal, settings, valid=settings.sampler.in_region(camera, PUSH_REGION), free_space=free_space
+            name,
+            model,
+            goal,
+            settings,
+            valid=settings.sampler.in_region(camera, PUSH_REGION, START_REGION),
+            free_space=free_space,
         )
         rows.append((name, n, median_ms(lambda planner=planner: planner.decide(image, rng), args.rounds)))
     print(

@@ -1,12 +1,12 @@
-"""A blocks model from nothing, by one command: collect the shipped blocks model's data, train KINet
+"""A blocks model from nothing, by one command: collect the shipped blocks model's first episodes, train KINet
 on it for a fixed time, export the model file, and say how long each part took.
 
     python -m kinet_manip.recipe                          # what `make model` runs, into logs/model-<date>-<time>/
-    python -m kinet_manip.recipe --minutes 10 --threads 1 --out logs/model-shipped   # the shipped recipe
+    python -m kinet_manip.recipe --episodes 300 --minutes 14 --threads 1 --out logs/model-300   # the shipped data
 
-The data are the shipped model's (60 episodes of 30 random pushes of 3 to 5 blocks, top camera, 64 px,
-collection seed 1), the model KINet with the defaults and ten keypoints; --minutes bounds the training
-(the clock starts after the data are read). Writes <out>/data (the episodes), <out>/run (the train run
+The data are the first 60 of the shipped blocks model's 300 episodes (30 random pushes of 3 to 5 blocks,
+top camera, 64 px, collection seed 1), the model KINet with the defaults and ten keypoints; --minutes bounds
+the training (the clock starts after the data are read). Writes <out>/data (the episodes), <out>/run (the train run
 folder: checkpoints, metrics, curves) and <out>/kinet-blocks.pt (the exported best.pt), then prints the
 command that plans with it.
 """
@@ -24,7 +24,8 @@ from kinet_manip.cli import Parser, fail, python_command
 from kinet_manip.errors import ConfigError
 
 PROG = "python -m kinet_manip.recipe"
-# The shipped blocks model's collection and training settings (assets/models/README.md).
+# The shipped blocks model's collection and training settings (assets/models/README.md); it trains on 300
+# episodes for 2,400 steps, the recipe on the first EPISODES for --minutes.
 EPISODES = 60
 COLLECT = ("--pushes", "30", "--objects", "3-5", "--cameras", "top", "--seed", "1")
 TRAIN = ("--keypoints", "10", "--seed", "0", "--epochs", "100000")
@@ -38,7 +39,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         "--episodes",
         type=int,
         default=EPISODES,
-        help=f"episodes to collect (default {EPISODES}, the shipped model's; fewer for a quick look)",
+        help=f"episodes to collect (default {EPISODES}; the shipped model's 300; fewer for a quick look)",
     )
     p.add_argument("--workers", type=int, default=cores, help=f"collection processes (default {cores}, one per core)")
     p.add_argument("--threads", type=int, default=cores, help=f"training threads (default {cores}, one per core)")

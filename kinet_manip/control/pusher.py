@@ -29,7 +29,7 @@ from kinet_manip.control.trajectory import Segment, Trajectory, min_jerk
 from kinet_manip.data.table import TABLE_REGION, TABLE_TOP_Z
 from kinet_manip.errors import CameraError, PushRejected
 from kinet_manip.sim.scene import parked_poses
-from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION
+from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION, START_REGION
 from kinet_manip.sim.world import PushWorld
 
 MIN_PUSH = 0.005  # m
@@ -209,22 +209,23 @@ class Pusher:
         return self._rollout(push, trajectory, push_z)
 
     def check(self, push: Push) -> tuple[np.ndarray, np.ndarray]:
-        """The checks of a push that need no IK: finite ends on the table and in the push region, a
-        length within bounds; returns its start and end, or raises PushRejected."""
+        """The checks of a push that need no IK: finite ends on the table, the end in the push region and
+        the start in the start region around it (sim/workspace.py), a length within bounds; returns its
+        start and end, or raises PushRejected."""
         start, end = np.asarray(push.start, dtype=float), np.asarray(push.end, dtype=float)
         if start.shape != (2,) or end.shape != (2,) or not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))):
             raise PushRejected(
                 "invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}"
             )
-        for label, p in (("start", start), ("end", end)):
+        for label, p, region in (("start", start, START_REGION), ("end", end, PUSH_REGION)):
             if not TABLE_REGION.contains(p):
                 raise PushRejected(
                     "off_table", f"{label} {np.round(p, 3).tolist()} is off the table ({TABLE_REGION.describe()})"
                 )
-            if not PUSH_REGION.contains(p):
+            if not region.contains(p):
                 raise PushRejected(
                     "outside_region",
-                    f"{label} {np.round(p, 3).tolist()} is outside the push region {PUSH_REGION.describe()}",
+                    f"{label} {np.round(p, 3).tolist()} is outside the {label} region {region.describe()}",
                 )
         length = float(np.linalg.norm(end - start))
         if length < MIN_PUSH:

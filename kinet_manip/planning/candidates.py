@@ -97,14 +97,15 @@ class PushSampler:
         end = start + length * direction
         return self.clip(np.concatenate([start, end], axis=1))
 
-    def in_region(self, camera, region) -> Callable[[np.ndarray], np.ndarray]:
-        """A `valid` check: both ends of a push, mapped through `camera` (data.camera.PinholeCamera) onto
-        the table plane (z = TABLE_TOP_Z), lie inside `region` (data.table.Region); a ray that misses the
-        plane fails."""
+    def in_region(self, camera, region, start_region=None) -> Callable[[np.ndarray], np.ndarray]:
+        """A `valid` check: a push's end, mapped through `camera` (data.camera.PinholeCamera) onto the table
+        plane (z = TABLE_TOP_Z), lies inside `region` (data.table.Region) and its start inside
+        `start_region` (default: `region`); a ray that misses the plane fails."""
+        starts = region if start_region is None else start_region
 
         def valid(pushes: np.ndarray) -> np.ndarray:
             points = camera.pixel_to_plane(np.asarray(pushes, dtype=float).reshape(-1, 2, 2), TABLE_TOP_Z)
-            return region.inside(points[..., :2]).all(axis=-1)
+            return starts.inside(points[:, 0, :2]) & region.inside(points[:, 1, :2])
 
         return valid
 

@@ -10,6 +10,11 @@ from kinet_manip.data.table import Region
 PUSH_REGION = Region(x_min=-0.22, x_max=0.12, y_min=-0.19, y_max=0.19)
 # Object centres are sampled this far inside the push region so a push can start behind them.
 OBJECT_MARGIN = 0.03
+# A push may start this far outside the push region (it ends inside): a push starts behind the object it
+# moves, so without it an object knocked to the region's edge could never be pushed back. The arms reach
+# there and the top camera sees it.
+START_MARGIN = 0.06
+START_REGION = PUSH_REGION.shrink(-START_MARGIN)
 # How tall an arena's objects can stand as they rest: what a robot is told about its workspace, and all
 # that a planner's push clears between pushes (it knows neither the objects' poses nor their shapes).
 # Blocks are at most 5 cm tall (sim/objects.py); YCB objects at most as tall as the default draw allows

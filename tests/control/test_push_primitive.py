@@ -194,3 +194,27 @@ def test_ik_on_the_arm_alone_reaches_the_joints_it_reaches_on_the_whole_scene(on
     for k in range(40):
         target = whole.site_position() + 0.004 * np.array([np.cos(k / 5), np.sin(k / 7), -0.5])
         np.testing.assert_allclose(alone.step(target, 0.05), whole.step(target, 0.05), atol=1e-12, rtol=0)
+
+
+def test_a_push_may_start_outside_the_push_region_to_bring_a_block_back_from_its_edge(one_block):
+    """A block at the push region's edge is pushed back towards the middle by a push that starts behind
+    it, outside the region; the start region bounds that, and the end stays in the push region."""
+    from kinet_manip.sim.workspace import START_REGION
+
+    world, pusher = one_block
+    pusher.reset()
+    spec = world.objects[0]
+    edge = np.array([PUSH_REGION.x_max - 0.01, 0.0])
+    world.set_object_poses(np.r_[edge, TABLE_TOP_Z + spec.bottom_offset, 1, 0, 0, 0][None])
+    world.settle(pusher.home_q, 0.2)
+    start = edge + [float(spec.bbox_max[0]) + 0.035, 0.0]
+    assert START_REGION.contains(start) and not PUSH_REGION.contains(start)
+    result = pusher.push(Push(start, edge - [0.08, 0.0]))
+    assert result.objects_after[0, 0] < edge[0] - 0.03  # the block came back towards the middle
+    for push in (
+        Push(np.array([START_REGION.x_max + 0.01, 0.0]), np.array([0.05, 0.0])),  # beyond the start region
+        Push(np.array([0.0, 0.0]), np.array([PUSH_REGION.x_max + 0.01, 0.0])),  # ends outside the push region
+    ):
+        with pytest.raises(PushRejected) as info:
+            pusher.check(push)
+        assert info.value.reason == "outside_region"

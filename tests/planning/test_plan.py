@@ -419,3 +419,26 @@ def test_sigterm_keeps_finished_episodes_and_resume_alone_finishes_the_run(check
     assert done.returncode == 0, done.stderr
     assert len(json.loads((out / "summary.json").read_text())["planners"]["random"]["per_episode"]) == 4
     assert kept == sorted(p.name for p in (out / "random").glob("episode_*.mcap"))[: len(kept)]
+
+
+def test_the_region_check_lets_a_push_start_in_the_wider_start_region_and_end_in_the_push_region(scene):
+    from kinet_manip.sim.workspace import START_REGION
+
+    world = scene[0]
+    camera = world.cameras["top"]
+
+    def px(x, y):
+        return camera.project(np.array([x, y, TABLE_TOP_Z]))
+
+    check = PushSampler().in_region(camera, PUSH_REGION, START_REGION)
+    edge = PUSH_REGION.x_max
+    pushes = np.array(
+        [
+            [*px(edge + 0.03, 0.0), *px(edge - 0.05, 0.0)],  # starts outside the push region, ends inside
+            [*px(edge - 0.05, 0.0), *px(edge + 0.03, 0.0)],  # the other way round: ends outside
+            [*px(START_REGION.x_max + 0.01, 0.0), *px(0.0, 0.0)],  # starts beyond the start region
+            [*px(0.0, 0.0), *px(-0.05, 0.05)],  # inside both
+        ]
+    )
+    assert check(pushes).tolist() == [True, False, False, True]
+    assert PushSampler().in_region(camera, PUSH_REGION)(pushes).tolist() == [False, False, False, True]
