@@ -217,7 +217,7 @@ class Pusher:
             raise PushRejected(
                 "invalid", f"start and end must be finite (x, y) points, got {start.tolist()} -> {end.tolist()}"
             )
-        for label, p, region in (("start", start, START_REGION), ("end", end, PUSH_REGION)):
+        for label, p, name, region in (("start", start, "start", START_REGION), ("end", end, "push", PUSH_REGION)):
             if not TABLE_REGION.contains(p):
                 raise PushRejected(
                     "off_table", f"{label} {np.round(p, 3).tolist()} is off the table ({TABLE_REGION.describe()})"
@@ -225,7 +225,7 @@ class Pusher:
             if not region.contains(p):
                 raise PushRejected(
                     "outside_region",
-                    f"{label} {np.round(p, 3).tolist()} is outside the {label} region {region.describe()}",
+                    f"{label} {np.round(p, 3).tolist()} is outside the {name} region {region.describe()}",
                 )
         length = float(np.linalg.norm(end - start))
         if length < MIN_PUSH:

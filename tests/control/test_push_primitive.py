@@ -211,10 +211,16 @@ def test_a_push_may_start_outside_the_push_region_to_bring_a_block_back_from_its
     assert START_REGION.contains(start) and not PUSH_REGION.contains(start)
     result = pusher.push(Push(start, edge - [0.08, 0.0]))
     assert result.objects_after[0, 0] < edge[0] - 0.03  # the block came back towards the middle
-    for push in (
-        Push(np.array([START_REGION.x_max + 0.01, 0.0]), np.array([0.05, 0.0])),  # beyond the start region
-        Push(np.array([0.0, 0.0]), np.array([PUSH_REGION.x_max + 0.01, 0.0])),  # ends outside the push region
+    for push, says in (
+        (
+            Push(np.array([START_REGION.x_max + 0.01, 0.0]), np.array([0.05, 0.0])),
+            "start [0.19, 0.0] is outside the start region",
+        ),
+        (
+            Push(np.array([0.0, 0.0]), np.array([PUSH_REGION.x_max + 0.01, 0.0])),
+            "end [0.13, 0.0] is outside the push region",
+        ),
     ):
         with pytest.raises(PushRejected) as info:
             pusher.check(push)
-        assert info.value.reason == "outside_region"
+        assert info.value.reason == "outside_region" and says in str(info.value), str(info.value)
