@@ -1,0 +1,85 @@
+"""Probe: does the score's predicted gain say what a push will do? Read back from finished plan runs.
+
+For every GraphMPC step of the given `plan` run folders it re-encodes the logged image, takes the
+keypoint score of the current graph (no push) and the logged score of the push the loop executed, and
+sets their difference, the predicted gain, beside the true change of the mean object distance to goal
+over that step (from the run's summary). It prints their correlation and, per band of predicted gain,
+the mean true change and the share of steps that ended more than 0.5 mm further. Bands at or below
+zero are steps where the planner expected no push to help and pushed anyway.
+
+    .venv/bin/python research/predicted_gain.py logs/plan/dev/s100-shapes3 logs/plan/dev/s101-shapes3
+    .venv/bin/python research/predicted_gain.py --checkpoint logs/runs/mine logs/plan/mine
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
+from kinet_manip.data.reader import decode_png, iter_decoded
+from kinet_manip.learn.inference import load_trained_model
+from kinet_manip.planning.free_space import FreeSpace
+from kinet_manip.planning.scoring import GraphScorer
+from kinet_manip.sim.config import WorldConfig
+
+BANDS = ((-np.inf, 0.0), (0.0, 0.005), (0.005, 0.01), (0.01, 0.02), (0.02, np.inf))  # normalised units
+
+
+def steps_of(run: Path, model, camera: str) -> list[tuple[float, float, float]]:
+    """(predicted gain, true change mm, distance before mm) of every GraphMPC step of one run folder."""
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.world import PushWorld
+
+    config = json.loads((run / "config.json").read_text())
+    world_fields = config["world"] | {"cameras": tuple(config["world"]["cameras"])}
+    summary = json.loads((run / "summary.json").read_text())["planners"]["graphmpc"]["per_episode"]
+    rows = []
+    for episode in summary:
+        with PushWorld(WorldConfig(**world_fields), seed=episode["seed"]) as world:
+            free_space = FreeSpace(world.table_image(camera), world.cameras[camera], Pusher(world).footprint())
+        images, steps, goal = [], [], None
+        for topic, _, msg in iter_decoded(episode["path"]):
+            if topic == f"/camera/{camera}/image":
+                images.append(decode_png(msg.data))
+            elif topic == "/planning/step":
+                steps.append(msg)
+            elif topic == "/planning/goal_image":
+                goal = decode_png(msg.data)
+        scorer = GraphScorer(model, goal, "keypoints", free_space)
+        distance = np.asarray(episode["mean_distance_mm"])
+        for step in steps:
+            t = step["step"]
+            current = -scorer.goal_distance(scorer.encode(images[t]))
+            rows.append((step["scores"][step["chosen"]] - current, distance[t + 1] - distance[t], distance[t]))
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="plan run folders (config.json, summary.json)")
+    parser.add_argument("--checkpoint", default="assets/models/kinet-blocks.pt", help="the model the runs used")
+    parser.add_argument("--camera", default="top")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    model = load_trained_model(args.checkpoint, kinet_only=True)[0]
+    a = np.array([row for run in args.runs for row in steps_of(run, model, args.camera)])
+    gain, change = a[:, 0], a[:, 1]
+    print(f"{len(a)} steps; correlation of predicted gain and true decrease {np.corrcoef(gain, -change)[0, 1]:.2f}")
+    print("| predicted gain | steps | true change (mm, mean) | share > 0.5 mm further | distance before (mm, mean) |")
+    print("|---|---|---|---|---|")
+    for lo, hi in BANDS:
+        m = (gain > lo) & (gain <= hi)
+        if m.any():
+            print(
+                f"| ({lo}, {hi}] | {m.sum()} | {change[m].mean():+.2f} | {np.mean(change[m] > 0.5):.2f} | "
+                f"{a[m, 2].mean():.0f} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
