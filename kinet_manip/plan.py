@@ -40,7 +40,7 @@ from kinet_manip.sim.config import CAMERAS, WorldConfig
 
 PROG = "python -m kinet_manip.plan"
 D = PlanConfig(checkpoint=Path("."), out=Path("."))
-RUN = ("planners", "episodes", "steps", "candidates", "score", "horizon", "iterations", "min_gain")
+RUN = ("planners", "episodes", "steps", "candidates", "score", "horizon", "iterations")
 WORLD = ("arena", "robot", "objects", "geometry", "background", "ycb_objects", "control_freq")
 OPTIONS = {
     "planner": "--planner",

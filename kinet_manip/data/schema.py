@@ -135,7 +135,7 @@ PLAN_STEP_SCHEMA = {
         "scores": {**_NUMBERS, "description": "one per candidate; UNSCORED (-1e9) for one that got no score"},
         "chosen": {
             "type": ["integer", "null"],
-            "description": "index into candidates of the executed push; null if none could be executed or it held",
+            "description": "index into candidates of the executed push; null if none could be executed",
         },
         "tried": {
             "type": "integer",
@@ -147,10 +147,6 @@ PLAN_STEP_SCHEMA = {
         "plan_seconds": {"type": "number"},
         "distances_before": _NUMBERS,
         "history": _NUMBERS,
-        "held": {
-            "type": "boolean",
-            "description": "no candidate was predicted to gain enough to be worth a push: the step pushed nothing",
-        },
     },
     "required": [
         "step",

@@ -120,7 +120,6 @@ def run_episode(
             score=config.score,
             horizon=config.horizon,
             iterations=config.iterations,
-            min_gain=config.min_gain,
         )
         valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION, START_REGION)
         planner = make_planner(
@@ -148,7 +147,6 @@ def run_episode(
                 "score": settings.score,
                 "horizon": settings.horizon,
                 "iterations": settings.iterations,
-                "min_gain": settings.min_gain,
             },
         }
         joint_names = list(world.arm_joints)
@@ -167,8 +165,7 @@ def run_episode(
                 with sensing():
                     decision = planner.decide(image, rng)
                     t_ik = time.perf_counter()
-                    worth = decision.candidates[: decision.worth]
-                    chosen, plan, tried, rejected = first_feasible(pusher, camera, worth)
+                    chosen, plan, tried, rejected = first_feasible(pusher, camera, decision.candidates)
                     ik_seconds = time.perf_counter() - t_ik
                 sink.plan_step(
                     t_ns,
@@ -186,7 +183,6 @@ def run_episode(
                         "plan_seconds": decision.seconds,
                         "distances_before": distances[-1].tolist(),
                         "history": decision.history,
-                        "held": decision.holds,
                     },
                 )
                 for push, reason in rejected:

@@ -6,12 +6,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from kinet_manip.errors import CameraError
-from kinet_manip.settings import distinct, from_json, integer, nest, number, one_of, option, set_field, to_json
+from kinet_manip.settings import distinct, from_json, integer, nest, one_of, option, set_field, to_json
 from kinet_manip.sim.config import WorldConfig
 
 PLANNER_NAMES = ("graphmpc", "cem", "random", "oracle")
 PLAN_SCORES = ("graph", "keypoints")
-MIN_GAIN = 0.01  # normalised keypoint units (about 0.3 px at 64 px): a smaller predicted gain is not worth a push
 
 
 @dataclass(frozen=True)
@@ -30,9 +29,6 @@ class PlanConfig:
         the default, since the graph score moved the objects away from their goals (docs/planning.md)
     horizon: cem: pushes per sequence; a few pushes ahead stay cheap
     iterations: cem: refits per decision
-    min_gain: with the keypoint score, a push must be predicted to bring the keypoints at least this much
-        closer to their goal keypoints (normalised units), else the step holds and pushes nothing; 0 pushes
-        every step, as the paper's loop (docs/notes/planning-generalisation.md, section 18)
     seed: the scenes of episode i derive from it and i
     """
 
@@ -46,7 +42,6 @@ class PlanConfig:
     score: str = field(default="keypoints", metadata=option(choices=PLAN_SCORES))
     horizon: int = 3
     iterations: int = 3
-    min_gain: float = MIN_GAIN
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -59,7 +54,6 @@ class PlanConfig:
         if self.candidates is not None:
             integer("candidates", self.candidates, 1, 65536)
         integer("seed", self.seed, 0)
-        set_field(self, "min_gain", float(number("min_gain", self.min_gain, low=0.0, high=1.0)))
         if len(self.world.cameras) != 1:
             raise CameraError(f"camera: a planner sees one view, got {list(self.world.cameras)!r}")
 

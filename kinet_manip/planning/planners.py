@@ -3,10 +3,7 @@
 Every planner draws its candidates from the same PushSampler, anchored at the model's keypoints of
 the current image, and returns them ranked best first: the closed loop executes the first one the
 arm can do (a push the primitive rejects, e.g. one the arm cannot reach, falls to the next). With a
-FreeSpace (planning/free_space.py) every candidate starts where the image shows bare table. Only the
-first `Decision.worth` candidates are worth a push: with the keypoint score, those predicted to gain
-at least `min_gain` on the current keypoints (the oracle: those that bring the objects closer at all);
-when none is, the loop holds for the step.
+FreeSpace (planning/free_space.py) every candidate starts where the image shows bare table.
 
     planner = make_planner("graphmpc", model, goal_image, PlannerSettings(candidates=256))
     decision = planner.decide(image, rng)       # decision.candidates[0] is the push to try first
@@ -24,7 +21,7 @@ from kinet_manip.errors import ConfigError, PushRejected
 from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.candidates import PushSampler
-from kinet_manip.planning.config import MIN_GAIN, PLANNER_NAMES
+from kinet_manip.planning.config import PLANNER_NAMES
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView, scorer_for
 
@@ -36,16 +33,13 @@ DISTINCT_PX = 2.0  # CEM's first pushes start at least this far apart (px at 64 
 class PlannerSettings:
     """candidates: pushes scored per decision (CEM: its population); the oracle simulates each one,
     so it defaults to fewer. score: how the model planners compare a predicted graph with the goal's
-    (config.PLAN_SCORES). horizon, iterations, elite_fraction: CEM's search (horizon 1 is one-step).
-    min_gain: the keypoint score's least predicted gain over the current keypoints that is worth a push
-    (normalised units; 0: every candidate is)."""
+    (config.PLAN_SCORES). horizon, iterations, elite_fraction: CEM's search (horizon 1 is one-step)."""
 
     candidates: int = 256
     score: str = "keypoints"
     horizon: int = 3
     iterations: int = 3
     elite_fraction: float = 0.1
-    min_gain: float = MIN_GAIN
     sampler: PushSampler = field(default_factory=PushSampler)
 
     def __post_init__(self) -> None:
@@ -55,8 +49,6 @@ class PlannerSettings:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
         if not 0.0 < self.elite_fraction <= 1.0:
             raise ConfigError(f"elite_fraction must be in (0, 1], got {self.elite_fraction!r}")
-        if not 0.0 <= self.min_gain <= 1.0:
-            raise ConfigError(f"min_gain must be in [0, 1] (normalised units), got {self.min_gain!r}")
 
 
 @dataclass
@@ -71,12 +63,6 @@ class Decision:
     seconds: float = 0.0
     history: list[float] = field(default_factory=list)  # CEM: mean elite score per iteration
     sequences: np.ndarray | None = None  # CEM: (M, horizon, 4) the sequences behind `candidates`, best first
-    worth: int | None = None  # how many of the first candidates are worth a push (None: all); 0: hold
-
-    @property
-    def holds(self) -> bool:
-        """Whether no candidate is worth a push: the loop spends the step without one."""
-        return self.worth == 0
 
 
 @dataclass
@@ -144,18 +130,7 @@ class Planner:
             time.perf_counter() - t0,
             ranking.history,
             ranking.sequences,
-            self.worth(graph, ranking.scores),
         )
-
-    def worth(self, graph, scores: np.ndarray) -> int | None:
-        """How many of the ranked candidates (scores best first) are worth a push: with the keypoint score
-        and a min_gain, those predicted at least min_gain closer than the current keypoints (None: all).
-        A push the model expects to change less is as likely to undo progress as to make it on shapes it
-        never saw (docs/notes/planning-generalisation.md, section 18)."""
-        if self.settings.min_gain <= 0 or getattr(self.scorer, "score_kind", None) != "keypoints":
-            return None
-        current = -self.scorer.goal_distance(graph)
-        return int(np.count_nonzero(np.asarray(scores) >= current + self.settings.min_gain))
 
     def anchors(self, graph) -> np.ndarray:
         """(A, 2) pixels the candidates run through: the keypoints that lie on something the image shows
@@ -247,9 +222,6 @@ class RandomPlanner(Planner):
     def _rank(self, graph, candidates, rng, valid):
         return Ranking(candidates[rng.permutation(len(candidates))], np.zeros(len(candidates)))
 
-    def worth(self, graph, scores: np.ndarray) -> int | None:
-        return None
-
 
 class OraclePlanner(Planner):
     """The ceiling: simulates every candidate from the current state and ranks them by the true mean object
@@ -299,15 +271,7 @@ class OraclePlanner(Planner):
                 continue
             after = self.finger.simulate(poses, start, end)
             scores[i] = -float(goal_distances(after, self.goal_poses).mean())
-        self._now = -float(goal_distances(poses, self.goal_poses).mean())
         return _ranked(candidates, scores)
-
-    def worth(self, graph, scores: np.ndarray) -> int | None:
-        """With a min_gain, the candidates that leave the objects closer to their goals than now (the
-        ceiling holds too, rather than push a solved scene apart)."""
-        if self.settings.min_gain <= 0:
-            return None
-        return int(np.count_nonzero(np.asarray(scores) > self._now))
 
     def close(self) -> None:
         self.finger.close()

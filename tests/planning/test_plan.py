@@ -200,71 +200,23 @@ def test_cem_elite_score_never_falls(model, scene):
 
 @pytest.mark.slow
 def test_the_oracle_beats_random_and_its_trials_replay_exactly(model, tmp_path):
-    """...and it holds exactly when no candidate it simulated leaves the objects closer than they are."""
-
-    class Steps(NullSink):
-        logged: list[dict] = []
-
-        def plan_step(self, t_ns, record):
-            self.logged.append(record)
-
     config = PlanConfig(checkpoint=tmp_path, out=tmp_path, steps=3, candidates=12, seed=4)
-    oracle = run_episode(config, model, "oracle", 0, lambda meta: Steps())
+    oracle = run_episode(config, model, "oracle", 0, lambda meta: NullSink())
     rand = run_episode(config, model, "random", 0, lambda meta: NullSink())
     np.testing.assert_allclose(oracle.distances[0], rand.distances[0])  # the same start and goal
     assert oracle.distances[-1].mean() < rand.distances[-1].mean()
     assert oracle.distances[-1].mean() < oracle.distances[0].mean()
-    for record in Steps.logged:
-        helps = max(record["scores"]) > -np.mean(record["distances_before"])
-        assert record["held"] == (not helps)
 
 
 def test_nothing_the_planner_decides_changes_when_the_objects_state_is_withheld(model, tmp_path):
     """Planning runs inside PushWorld.withheld(), where reading the objects' poses or geometry raises: the
     episode runs, and its pushes, distances and touches are those of a run where nothing is withheld."""
-    config = PlanConfig(checkpoint=tmp_path, out=tmp_path, steps=4, candidates=32, seed=4, min_gain=0.0)
+    config = PlanConfig(checkpoint=tmp_path, out=tmp_path, steps=4, candidates=32, seed=4)
     withheld = run_episode(config, model, "graphmpc", 0, lambda meta: NullSink(), withhold=True)
     seen = run_episode(config, model, "graphmpc", 0, lambda meta: NullSink(), withhold=False)
     assert withheld.pushes == seen.pushes and None not in withheld.pushes
     assert withheld.touched == seen.touched
     np.testing.assert_array_equal(withheld.distances, seen.distances)
-
-
-@pytest.mark.parametrize("planner_name", ["graphmpc", "cem"])
-def test_only_candidates_predicted_to_gain_min_gain_are_worth_a_push(model, scene, planner_name):
-    """worth counts the leading candidates whose score beats the current keypoints' by min_gain; 0 holds."""
-    _, goal, image = scene
-    scorer = GraphScorer(model, goal, "keypoints")
-    current = -scorer.goal_distance(scorer.encode(image))
-    for min_gain in (0.0, 1e-4, 0.002, 1.0):
-        settings = PlannerSettings(candidates=64, min_gain=min_gain, horizon=2, iterations=2)
-        decision = make_planner(planner_name, model, goal, settings).decide(image, np.random.default_rng(1))
-        if min_gain == 0.0:
-            assert decision.worth is None and not decision.holds
-            continue
-        expected = int(np.sum(decision.scores >= current + min_gain))
-        assert decision.worth == expected
-        assert np.all(decision.scores[:expected] >= current + min_gain)  # a prefix of the ranking
-        assert decision.holds == (expected == 0)
-    assert decision.holds  # no push gains a whole normalised unit
-    assert make_planner("random", model, goal, settings).decide(image, np.random.default_rng(1)).worth is None
-
-
-def test_a_planner_that_finds_no_push_worth_it_holds_and_logs_each_held_step(model, tmp_path):
-    """With a gain no push can reach, every step holds: nothing is pushed, the objects stay where they
-    started, and each logged decision says it held with nothing chosen or tried."""
-
-    class Steps(NullSink):
-        logged: list[dict] = []
-
-        def plan_step(self, t_ns, record):
-            self.logged.append(record)
-
-    config = PlanConfig(checkpoint=tmp_path, out=tmp_path, steps=3, candidates=32, seed=4, min_gain=1.0)
-    outcome = run_episode(config, model, "graphmpc", 0, lambda meta: Steps())
-    assert outcome.pushes == [None, None, None]
-    np.testing.assert_array_equal(outcome.distances, np.repeat(outcome.distances[:1], 4, axis=0))
-    assert [(r["held"], r["chosen"], r["tried"]) for r in Steps.logged] == [(True, None, 0)] * 3
 
 
 def test_the_ycb_height_bound_the_planner_knows_holds_every_object_of_the_default_draw(ycb_root):
@@ -324,7 +276,6 @@ def _cli(args: list[str], capsys) -> tuple[int, str, str]:
         (["--planner", "greedy"], "planner"),
         (["--candidates", "0"], "--candidates"),
         (["--steps", "0"], "--steps"),
-        (["--min-gain", "-0.1"], "--min-gain"),
         (["--arena", "ycb", "--ycb-root", "/nonexistent/ycb"], "--ycb-root"),
     ],
 )
