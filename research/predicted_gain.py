@@ -8,7 +8,7 @@ the mean true change and the share of steps that ended more than 0.5 mm further.
 zero are steps where the planner expected no push to help and pushed anyway.
 
     .venv/bin/python research/predicted_gain.py logs/plan/dev/s100-shapes3 logs/plan/dev/s101-shapes3
-    .venv/bin/python research/predicted_gain.py --checkpoint logs/runs/mine logs/plan/mine
+    .venv/bin/python research/predicted_gain.py logs/plan/mine   # scored with the model the run planned with
 """
 
 from __future__ import annotations
@@ -31,11 +31,13 @@ BANDS = ((-np.inf, 0.0), (0.0, 0.005), (0.005, 0.01), (0.01, 0.02), (0.02, np.in
 
 
 def steps_of(run: Path, model, camera: str) -> list[tuple[float, float, float]]:
-    """(predicted gain, true change mm, distance before mm) of every GraphMPC step of one run folder."""
+    """(predicted gain, true change mm, distance before mm) of every GraphMPC step of one run folder, the
+    scores recomputed with `model` (None: the run's own checkpoint)."""
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 
     config = json.loads((run / "config.json").read_text())
+    model = model or load_trained_model(config["checkpoint"], kinet_only=True)[0]
     world_fields = config["world"] | {"cameras": tuple(config["world"]["cameras"])}
     summary = json.loads((run / "summary.json").read_text())["planners"]["graphmpc"]["per_episode"]
     rows = []
@@ -62,11 +64,11 @@ def steps_of(run: Path, model, camera: str) -> list[tuple[float, float, float]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="plan run folders (config.json, summary.json)")
-    parser.add_argument("--checkpoint", default="assets/models/kinet-blocks.pt", help="the model the runs used")
+    parser.add_argument("--checkpoint", default=None, help="score with this model (default: each run's own)")
     parser.add_argument("--camera", default="top")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    model = load_trained_model(args.checkpoint, kinet_only=True)[0]
+    model = load_trained_model(args.checkpoint, kinet_only=True)[0] if args.checkpoint else None
     a = np.array([row for run in args.runs for row in steps_of(run, model, args.camera)])
     gain, change = a[:, 0], a[:, 1]
     print(f"{len(a)} steps; correlation of predicted gain and true decrease {np.corrcoef(gain, -change)[0, 1]:.2f}")
