@@ -37,7 +37,6 @@ from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 from kinet_manip.planning.scoring import image_tensor
 from kinet_manip.sim.config import WorldConfig
-from kinet_manip.sim.workspace import PUSH_REGION, START_REGION
 from kinet_manip.sim.world import PushWorld
 
 QUICK = {"rounds": 3, "steps": 2}  # --quick: these instead of the defaults (options given still win)
@@ -87,7 +86,7 @@ def main() -> None:
             model,
             goal,
             settings,
-            valid=settings.sampler.in_region(camera, PUSH_REGION, START_REGION),
+            valid=settings.sampler.in_workspace(camera),
             free_space=free_space,
         )
         rows.append((name, n, median_ms(lambda planner=planner: planner.decide(image, rng), args.rounds)))

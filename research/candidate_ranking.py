@@ -30,7 +30,7 @@ from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 from kinet_manip.planning.scoring import GraphScorer
 from kinet_manip.sim.config import WorldConfig
-from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND, PUSH_REGION, START_REGION
+from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND
 
 
 def main() -> None:
@@ -71,7 +71,7 @@ def main() -> None:
                 model,
                 goal,
                 settings,
-                valid=settings.sampler.in_region(camera, PUSH_REGION, START_REGION),
+                valid=settings.sampler.in_workspace(camera),
                 free_space=free_space,
             )
             scorers = {s: GraphScorer(model, goal, s) for s in scores}

@@ -109,6 +109,13 @@ class PushSampler:
 
         return valid
 
+    def in_workspace(self, camera) -> Callable[[np.ndarray], np.ndarray]:
+        """The planners' region check, the image-space twin of `Pusher.check`'s: a push starts inside
+        sim/workspace.START_REGION and ends inside PUSH_REGION."""
+        from kinet_manip.sim.workspace import PUSH_REGION, START_REGION
+
+        return self.in_region(camera, PUSH_REGION, START_REGION)
+
     def clip(self, pushes: np.ndarray) -> np.ndarray:
         """Pushes moved inside the image (pixel centres 0 .. image_size - 1)."""
         return np.clip(pushes, 0.0, self.image_size - 1.0)

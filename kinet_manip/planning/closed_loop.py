@@ -103,7 +103,6 @@ def run_episode(
     withhold: the planner's decisions and push checks run inside `PushWorld.withheld()`, where reading the
     objects' poses or geometry raises (False only to show that nothing it decides changes with it)."""
     from kinet_manip.control.pusher import Pusher
-    from kinet_manip.sim.workspace import PUSH_REGION, START_REGION
     from kinet_manip.sim.world import PushWorld
 
     seed = episode_seed(config.seed, index)
@@ -121,7 +120,7 @@ def run_episode(
             horizon=config.horizon,
             iterations=config.iterations,
         )
-        valid = settings.sampler.in_region(world.cameras[camera], PUSH_REGION, START_REGION)
+        valid = settings.sampler.in_workspace(world.cameras[camera])
         planner = make_planner(
             planner_name,
             model,

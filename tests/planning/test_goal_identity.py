@@ -13,7 +13,6 @@ from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.planners import PlannerSettings, make_planner
 from kinet_manip.planning.scoring import GraphScorer
 from kinet_manip.sim.config import WorldConfig
-from kinet_manip.sim.workspace import PUSH_REGION, START_REGION
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +68,7 @@ def test_graphmpc_started_from_a_swap_moves_both_blocks(shipped):
             shipped,
             goal,
             settings,
-            valid=settings.sampler.in_region(camera, PUSH_REGION, START_REGION),
+            valid=settings.sampler.in_workspace(camera),
             free_space=FreeSpace(world.table_image("top"), camera, pusher.footprint()),
         )
         rng = np.random.default_rng(0)

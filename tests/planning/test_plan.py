@@ -441,4 +441,5 @@ def test_the_region_check_lets_a_push_start_in_the_wider_start_region_and_end_in
         ]
     )
     assert check(pushes).tolist() == [True, False, False, True]
+    assert PushSampler().in_workspace(camera)(pushes).tolist() == [True, False, False, True]  # the planners' check
     assert PushSampler().in_region(camera, PUSH_REGION)(pushes).tolist() == [False, False, False, True]
