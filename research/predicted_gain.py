@@ -22,35 +22,36 @@ import torch
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.data.reader import decode_png, iter_decoded
+from kinet_manip.data.schema import GOAL_IMAGE_TOPIC, PLAN_STEP_TOPIC, image_topic
 from kinet_manip.learn.inference import load_trained_model
+from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.scoring import GraphScorer
-from kinet_manip.sim.config import WorldConfig
 
 BANDS = ((-np.inf, 0.0), (0.0, 0.005), (0.005, 0.01), (0.01, 0.02), (0.02, np.inf))  # normalised units
 
 
-def steps_of(run: Path, model, camera: str) -> list[tuple[float, float, float]]:
+def steps_of(run: Path, model) -> list[tuple[float, float, float]]:
     """(predicted gain, true change mm, distance before mm) of every GraphMPC step of one run folder, the
     scores recomputed with `model` (None: the run's own checkpoint)."""
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 
-    config = json.loads((run / "config.json").read_text())
-    model = model or load_trained_model(config["checkpoint"], kinet_only=True)[0]
-    world_fields = config["world"] | {"cameras": tuple(config["world"]["cameras"])}
+    config = PlanConfig.from_json(json.loads((run / "config.json").read_text()))
+    model = model or load_trained_model(config.checkpoint, kinet_only=True)[0]
+    camera = config.camera
     summary = json.loads((run / "summary.json").read_text())["planners"]["graphmpc"]["per_episode"]
     rows = []
     for episode in summary:
-        with PushWorld(WorldConfig(**world_fields), seed=episode["seed"]) as world:
+        with PushWorld(config.world, seed=episode["seed"]) as world:
             free_space = FreeSpace(world.table_image(camera), world.cameras[camera], Pusher(world).footprint())
         images, steps, goal = [], [], None
         for topic, _, msg in iter_decoded(episode["path"]):
-            if topic == f"/camera/{camera}/image":
+            if topic == image_topic(camera):
                 images.append(decode_png(msg.data))
-            elif topic == "/planning/step":
+            elif topic == PLAN_STEP_TOPIC:
                 steps.append(msg)
-            elif topic == "/planning/goal_image":
+            elif topic == GOAL_IMAGE_TOPIC:
                 goal = decode_png(msg.data)
         scorer = GraphScorer(model, goal, "keypoints", free_space)
         distance = np.asarray(episode["mean_distance_mm"])
@@ -65,11 +66,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="plan run folders (config.json, summary.json)")
     parser.add_argument("--checkpoint", default=None, help="score with this model (default: each run's own)")
-    parser.add_argument("--camera", default="top")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = load_trained_model(args.checkpoint, kinet_only=True)[0] if args.checkpoint else None
-    a = np.array([row for run in args.runs for row in steps_of(run, model, args.camera)])
+    a = np.array([row for run in args.runs for row in steps_of(run, model)])
     gain, change = a[:, 0], a[:, 1]
     print(f"{len(a)} steps; correlation of predicted gain and true decrease {np.corrcoef(gain, -change)[0, 1]:.2f}")
     print("| predicted gain | steps | true change (mm, mean) | share > 0.5 mm further | distance before (mm, mean) |")
