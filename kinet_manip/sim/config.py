@@ -10,7 +10,7 @@ from kinet_manip.settings import distinct, integer, one_of, option, set_field
 from kinet_manip.sim.robot import load_robot
 
 ARENAS = ("blocks", "ycb")
-GEOMETRIES = ("train", "wide", "ood")
+GEOMETRIES = ("train", "ood")
 BACKGROUNDS = ("fixed", "random")
 CAMERAS = ("top", "angled")
 MAX_OBJECTS = 5
@@ -23,7 +23,7 @@ class WorldConfig:
 
     arena: blocks (sampled blocks) or ycb (objects from a YCB root)
     objects: how many objects, 1 to 5
-    geometry: blocks: train (cuboids 4-9 cm, aspect <= 1.5), wide (3-9 cm, <= 2.5) or ood (bars, L, T, prisms)
+    geometry: blocks: train (moderate cuboids) or ood (bars, L, T and prism shapes)
     background: table: fixed (white; wood for YCB) or random (one of 10 textures per episode)
     cameras: comma-separated, from top, angled; pushes are logged in the first one's pixels
     image_size: square image side in pixels, a multiple of 4 from 16 to 512; 64 is what KINet learns from

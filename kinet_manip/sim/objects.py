@@ -1,4 +1,4 @@
-"""Object descriptions: sampled blocks (train and wide cuboids, out-of-distribution shapes) and their colours.
+"""Object descriptions: sampled blocks (train and out-of-distribution shapes) and their colours.
 
 An ObjectSpec is plain data; `sim.models` turns it into a robosuite model. Sizes are half extents
 in metres, in the object body frame (the bounding box of its collision shape is given in that
@@ -132,18 +132,6 @@ def _cuboid(rng: np.random.Generator) -> list[Part]:
     return [Part((a, b, rng.uniform(0.02, 0.025)))]
 
 
-def _wide_cuboid(rng: np.random.Generator) -> list[Part]:
-    """A wider range, holding the training range: cuboids 3-9 cm long with an aspect ratio of at most 2.5."""
-    a = rng.uniform(0.015, 0.03)
-    b = min(a * rng.uniform(1.0, 2.5), 0.045)
-    if rng.uniform() < 0.5:
-        a, b = b, a
-    return [Part((a, b, rng.uniform(0.02, 0.025)))]
-
-
-CUBOIDS = {"train": _cuboid, "wide": _wide_cuboid}
-
-
 def _ood_parts(rng: np.random.Generator, shape: str) -> list[Part]:
     hz = rng.uniform(0.02, 0.025)
     if shape == "bar":
@@ -180,8 +168,8 @@ def sample_blocks(rng: np.random.Generator, n: int, geometry: str, mesh_dir: Pat
     specs = []
     for i in range(n):
         name = f"object_{i}"
-        if geometry in CUBOIDS:
-            specs.append(_box_spec(name, "cuboid", colours[i], CUBOIDS[geometry](rng)))
+        if geometry == "train":
+            specs.append(_box_spec(name, "cuboid", colours[i], _cuboid(rng)))
             continue
         shape = OOD_SHAPES[int(rng.integers(len(OOD_SHAPES)))]
         if shape == "prism":

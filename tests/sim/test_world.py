@@ -22,7 +22,6 @@ from kinet_manip.errors import (
     YCBError,
 )
 from kinet_manip.sim.config import WorldConfig
-from kinet_manip.sim.objects import sample_blocks
 from kinet_manip.sim.render import SCENERY_GROUP, VISUAL_GROUP
 from kinet_manip.sim.workspace import PUSH_REGION
 from kinet_manip.sim.world import PushWorld
@@ -42,11 +41,9 @@ def _run_one_second(config: WorldConfig, seed: int = 0) -> dict:
 
 
 # Every block arena with the default arm; every other arm with both geometries and both backgrounds.
-BLOCK_ARENAS = (
-    [(n, g, b, ARMS[0]) for n in (1, 5) for g in ("train", "ood") for b in ("fixed", "random")]
-    + [(5, "wide", "fixed", ARMS[0])]
-    + [case for arm in ARMS[1:] for case in ((1, "train", "fixed", arm), (5, "ood", "random", arm))]
-)
+BLOCK_ARENAS = [(n, g, b, ARMS[0]) for n in (1, 5) for g in ("train", "ood") for b in ("fixed", "random")] + [
+    case for arm in ARMS[1:] for case in ((1, "train", "fixed", arm), (5, "ood", "random", arm))
+]
 
 
 @pytest.mark.slow
@@ -230,34 +227,13 @@ def test_same_seed_same_world(ycb_root):
     assert snapshot(ycb, 1)[0] == snapshot(ycb, 1)[0]
 
 
-def _footprints(geometry: str, n: int = 400) -> tuple[list[str], np.ndarray]:
-    """Kinds and (long, short) footprint sides in metres of n sampled blocks of one geometry."""
-    rng = np.random.default_rng(0)
-    with tempfile.TemporaryDirectory() as mesh_dir:
-        specs = [s for _ in range(n // 5) for s in sample_blocks(rng, 5, geometry, Path(mesh_dir))]
-    sides = np.array([np.subtract(s.bbox_max, s.bbox_min)[:2] for s in specs])
-    return [s.kind for s in specs], np.sort(sides, axis=1)[:, ::-1]
-
-
-def test_wide_cuboids_span_3_to_9_cm_and_stay_apart_from_the_held_out_shapes():
-    (_, train), (wide_kinds, wide), (held_kinds, held) = (_footprints(g) for g in ("train", "wide", "ood"))
-    assert train.min() >= 0.04 - 1e-9 and train.max() <= 0.09 + 1e-9 and (train[:, 0] / train[:, 1]).max() <= 1.5
-    assert set(wide_kinds) == {"cuboid"} and wide.min() >= 0.03 - 1e-9 and wide.max() <= 0.09 + 1e-9
-    ratio = wide[:, 0] / wide[:, 1]
-    assert ratio.max() <= 2.5 + 1e-9 and ratio.max() > 2.2 and wide[:, 0].min() < 0.04 and wide[:, 0].max() > 0.085
-    # the held-out set keeps no cuboid the wide range covers: L, T and prisms, and bars longer and thinner
-    assert "cuboid" not in held_kinds
-    bars = held[[k == "bar" for k in held_kinds]]
-    assert len(bars) > 20 and bars[:, 0].min() > wide[:, 0].max() and (bars[:, 0] / bars[:, 1]).min() > 2.5
-
-
 @pytest.mark.parametrize(
     "kwargs, error, words",
     [
         ({"objects": 0}, ArenaError, ["objects", "0", "1 to 5"]),
         ({"objects": 6}, ArenaError, ["objects", "6", "1 to 5"]),
         ({"arena": "kitchen"}, ArenaError, ["arena", "kitchen", "blocks", "ycb"]),
-        ({"geometry": "huge"}, ArenaError, ["geometry", "huge", "train", "wide", "ood"]),
+        ({"geometry": "huge"}, ArenaError, ["geometry", "huge", "train", "ood"]),
         ({"background": "sky"}, ArenaError, ["background", "sky", "fixed", "random"]),
         ({"cameras": ("side",)}, CameraError, ["cameras", "side", "top", "angled"]),
         ({"image_size": 0}, ConfigError, ["image_size", "0"]),
