@@ -59,7 +59,8 @@ def pairs(graph: Graph, goal: Graph, present: np.ndarray, goal_present: np.ndarr
 
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
     """(H, W, 3) uint8 to (1, 3, H, W) float in [0, 1]; a read-only image (one decoded from MCAP) is copied."""
-    return torch.from_numpy(np.require(image, requirements=("C", "W"))).permute(2, 0, 1)[None].float().div(255).to(device)
+    pixels = torch.from_numpy(np.require(image, requirements=("C", "W")))
+    return pixels.permute(2, 0, 1)[None].float().div(255).to(device)
 
 
 class GraphScorer:
