@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
+import torch
 
 from kinet_manip.export import SHIPPED
 from kinet_manip.learn.inference import load_trained_model
@@ -11,7 +14,7 @@ from kinet_manip.learn.metrics import goal_distances
 from kinet_manip.planning.closed_loop import first_feasible
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.planners import PlannerSettings, make_planner
-from kinet_manip.planning.scoring import GraphScorer
+from kinet_manip.planning.scoring import GraphScorer, image_tensor
 from kinet_manip.sim.config import WorldConfig
 
 
@@ -82,3 +85,13 @@ def test_graphmpc_started_from_a_swap_moves_both_blocks(shipped):
         before, after = goal_distances(start, goal_poses), goal_distances(world.object_poses(), goal_poses)
     assert np.all(moved > 0.03), moved
     assert after[:2].mean() < 0.6 * before[:2].mean(), (before, after)
+
+
+def test_image_tensor_takes_a_read_only_frame_without_a_warning_and_leaves_it_alone():
+    frame = np.arange(4 * 4 * 3, dtype=np.uint8).reshape(4, 4, 3)
+    frame.flags.writeable = False  # as MCAP-decoded frames are
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pixels = image_tensor(frame, torch.device("cpu"))
+    assert pixels.shape == (1, 3, 4, 4) and not frame.flags.writeable
+    assert torch.equal(pixels[0, :, 1, 2], torch.from_numpy(frame[1, 2].astype(np.float32) / 255))
