@@ -21,8 +21,7 @@ import numpy as np
 import torch
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
-from kinet_manip.data.reader import decode_png, iter_decoded
-from kinet_manip.data.schema import GOAL_IMAGE_TOPIC, PLAN_STEP_TOPIC, image_topic
+from kinet_manip.data.reader import open_episode
 from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
@@ -45,17 +44,11 @@ def steps_of(run: Path, model) -> list[tuple[float, float, float]]:
     for episode in summary:
         with PushWorld(config.world, seed=episode["seed"]) as world:
             free_space = FreeSpace(world.table_image(camera), world.cameras[camera], Pusher(world).footprint())
-        images, steps, goal = [], [], None
-        for topic, _, msg in iter_decoded(episode["path"]):
-            if topic == image_topic(camera):
-                images.append(decode_png(msg.data))
-            elif topic == PLAN_STEP_TOPIC:
-                steps.append(msg)
-            elif topic == GOAL_IMAGE_TOPIC:
-                goal = decode_png(msg.data)
-        scorer = GraphScorer(model, goal, "keypoints", free_space)
+        log = open_episode(episode["path"])
+        images = log.images[camera]
+        scorer = GraphScorer(model, log.planning.goal_image, "keypoints", free_space)
         distance = np.asarray(episode["mean_distance_mm"])
-        for step in steps:
+        for step in log.planning.steps:
             t = step["step"]
             current = -scorer.goal_distance(scorer.encode(images[t]))
             rows.append((step["scores"][step["chosen"]] - current, distance[t + 1] - distance[t], distance[t]))
