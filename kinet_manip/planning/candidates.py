@@ -16,6 +16,7 @@ import numpy as np
 
 from kinet_manip.data.table import TABLE_TOP_Z
 from kinet_manip.errors import ConfigError
+from kinet_manip.sim.workspace import PUSH_REGION, START_REGION
 
 MAX_ROUNDS = 8  # draws of 2n before the sampler fills up with copies of the ones that passed
 
@@ -112,8 +113,6 @@ class PushSampler:
     def in_workspace(self, camera) -> Callable[[np.ndarray], np.ndarray]:
         """The planners' region check, the image-space twin of `Pusher.check`'s: a push starts inside
         sim/workspace.START_REGION and ends inside PUSH_REGION."""
-        from kinet_manip.sim.workspace import PUSH_REGION, START_REGION
-
         return self.in_region(camera, PUSH_REGION, START_REGION)
 
     def clip(self, pushes: np.ndarray) -> np.ndarray:
