@@ -30,9 +30,10 @@ from kinet_manip.planning.scoring import GraphScorer
 BANDS = ((-np.inf, 0.0), (0.0, 0.005), (0.005, 0.01), (0.01, 0.02), (0.02, np.inf))  # normalised units
 
 
-def steps_of(run: Path, model) -> list[tuple[float, float, float]]:
-    """(predicted gain, true change mm, distance before mm) of every GraphMPC step of one run folder, the
-    scores recomputed with `model` (None: the run's own checkpoint)."""
+def steps_of(run: Path, model) -> list[tuple[float, float, float, float]]:
+    """(predicted gain, true change mm, distance before mm, observed gain) of every GraphMPC step of one run
+    folder, the scores recomputed with `model` (None: the run's own checkpoint). The observed gain is the
+    score's change from this image to the next one: what the score would have predicted with perfect dynamics."""
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 
@@ -48,10 +49,20 @@ def steps_of(run: Path, model) -> list[tuple[float, float, float]]:
         images = log.images[camera]
         scorer = GraphScorer(model, log.planning.goal_image, "keypoints", free_space)
         distance = np.asarray(episode["mean_distance_mm"])
+        scores = {}
         for step in log.planning.steps:
             t = step["step"]
-            current = -scorer.goal_distance(scorer.encode(images[t]))
-            rows.append((step["scores"][step["chosen"]] - current, distance[t + 1] - distance[t], distance[t]))
+            for k in (t, t + 1):
+                if k not in scores:
+                    scores[k] = -scorer.goal_distance(scorer.encode(images[k]))
+            rows.append(
+                (
+                    step["scores"][step["chosen"]] - scores[t],
+                    distance[t + 1] - distance[t],
+                    distance[t],
+                    scores[t + 1] - scores[t],
+                )
+            )
     return rows
 
 
@@ -65,6 +76,10 @@ def main() -> None:
     a = np.array([row for run in args.runs for row in steps_of(run, model)])
     gain, change = a[:, 0], a[:, 1]
     print(f"{len(a)} steps; correlation of predicted gain and true decrease {np.corrcoef(gain, -change)[0, 1]:.2f}")
+    print(
+        f"correlation of observed gain (next image's score) and true decrease {np.corrcoef(a[:, 3], -change)[0, 1]:.2f}"
+    )
+    print(f"correlation of predicted and observed gain {np.corrcoef(gain, a[:, 3])[0, 1]:.2f}")
     print("| predicted gain | steps | true change (mm, mean) | share > 0.5 mm further | distance before (mm, mean) |")
     print("|---|---|---|---|---|")
     for lo, hi in BANDS:

@@ -25,6 +25,7 @@ from kinet_manip.errors import ConfigError
 THRESHOLD = 24  # of 255: the largest channel difference from the bare table that still counts as table
 MARGIN_M = 0.01  # kept around the footprint: the arm's tracking on the way down, and an object's top seen from an angle
 ON_OBJECT_PX = 1.5  # a keypoint this close to an occupied pixel lies on an object: keypoints sit on edges too
+COLOUR_RADIUS_PX = 3  # the window around a keypoint whose occupied pixels give its colour
 GRID = (7, 3)  # points across the footprint's x and y that are looked up in the image
 
 
@@ -78,6 +79,24 @@ class FreeSpace:
         return (
             _at(ndimage.distance_transform_edt(~occupied), np.asarray(points_px, dtype=float).reshape(-1, 2)) <= within
         )
+
+    def colours(self, image: np.ndarray, points_px: np.ndarray, radius: int = COLOUR_RADIUS_PX) -> np.ndarray:
+        """(P, 3) in [0, 1]: the median colour of the occupied pixels of `image` within a square of `radius`
+        px around each point (P, 2) pixels (u, v): the colour of what a keypoint sits on, not of the table
+        beside it (keypoints sit on edges). Zero for a point with no occupied pixel near it."""
+        image = np.asarray(image)
+        occupied = self.occupied(image)
+        h, w = occupied.shape
+        out = np.zeros((len(points_px), 3))
+        for i, (u, v) in enumerate(np.rint(np.asarray(points_px, dtype=float).reshape(-1, 2)).astype(int)):
+            window = (
+                slice(max(0, v - radius), max(0, v + radius + 1)),
+                slice(max(0, u - radius), max(0, u + radius + 1)),
+            )
+            mask = occupied[window]
+            if mask.any():
+                out[i] = np.median(image[window][mask], axis=0)
+        return out / 255.0
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied

@@ -27,15 +27,30 @@ from kinet_manip.planning.free_space import FreeSpace
 # The matching's cost per unit of normalised distance, beside a cosine distance in [0, 2]: appearance
 # decides, position breaks ties (research/goal_matching.py).
 POSITION_WEIGHT = 0.02
+# ... and per unit of RGB distance (in [0, 1] per channel) between the colours the two keypoints sit on
+# (FreeSpace.colours): the pooled features of shapes the model never saw do not tell objects apart, their
+# colour does (research/score_anatomy.py).
+COLOUR_WEIGHT = 1.0
 
 
-def _assign(graph: Graph, goal: Graph, rows: np.ndarray, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _assign(
+    graph: Graph,
+    goal: Graph,
+    rows: np.ndarray,
+    columns: np.ndarray,
+    colours: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The assignment between keypoints `rows` of `graph` and `columns` of `goal` (one graph each) that
     minimises the summed cosine distance of the pooled features plus POSITION_WEIGHT times the position
-    distance (normalised units); returns the paired (rows, columns)."""
+    distance (normalised units), plus COLOUR_WEIGHT times the distance of the keypoints' colours
+    (`colours`: (K, 3) of the graph's keypoints and of the goal's); returns the paired (rows, columns)."""
     visual = 1.0 - F.normalize(graph.visual[0, rows], dim=-1) @ F.normalize(goal.visual[0, columns], dim=-1).T
     distance = torch.cdist(graph.xy[0, rows], goal.xy[0, columns])
-    r, c = linear_sum_assignment((visual + POSITION_WEIGHT * distance).cpu().numpy())
+    cost = (visual + POSITION_WEIGHT * distance).cpu().numpy()
+    if colours is not None:
+        here, there = colours
+        cost = cost + COLOUR_WEIGHT * np.linalg.norm(here[rows][:, None] - there[columns][None], axis=-1)
+    r, c = linear_sum_assignment(cost)
     return rows[r], columns[c]
 
 
@@ -46,15 +61,22 @@ def match(graph: Graph, goal: Graph) -> np.ndarray:
     return _assign(graph, goal, every, np.arange(goal.xy.shape[1]))[1]
 
 
-def pairs(graph: Graph, goal: Graph, present: np.ndarray, goal_present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pairs(
+    graph: Graph,
+    goal: Graph,
+    present: np.ndarray,
+    goal_present: np.ndarray,
+    colours: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(rows, columns): keypoint rows[i] of `graph` is paired with goal keypoint columns[i], by `match`'s
-    cost, among the keypoints that lie on something the image shows (`present`, (K,) bool, and
-    `goal_present` in the goal image). Spare keypoints, on bare table, are left out: nothing a push does
-    moves them, and a planner that chases one stalls. With none present on a side, all keypoints pair."""
+    cost plus, given `colours` ((K, 3) for the graph's keypoints and the goal's), the distance of the
+    colours they sit on, among the keypoints that lie on something the image shows (`present`, (K,) bool,
+    and `goal_present` in the goal image). Spare keypoints, on bare table, are left out: nothing a push
+    does moves them, and a planner that chases one stalls. With none present on a side, all keypoints pair."""
     rows, columns = np.flatnonzero(present), np.flatnonzero(goal_present)
     if not len(rows) or not len(columns):
         rows, columns = np.arange(graph.xy.shape[1]), np.arange(goal.xy.shape[1])
-    return _assign(graph, goal, rows, columns)
+    return _assign(graph, goal, rows, columns, colours)
 
 
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -83,15 +105,17 @@ class GraphScorer:
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
         self.free_space = free_space
-        self._present: tuple[Graph, np.ndarray] | None = None
+        self._present: tuple[Graph, np.ndarray, np.ndarray] | None = None
         self.goal = self.encode(goal_image)
         self.goal_present = self.present(self.goal)
+        self.goal_colours = self.colours(self.goal)
 
     @torch.no_grad()
     def encode(self, image: np.ndarray) -> Graph:
         graph = self.model.encode(image_tensor(image, self.device))
         if self.free_space is not None:
-            self._present = (graph, self.free_space.on_objects(image, self.keypoints_px(graph)))
+            px = self.keypoints_px(graph)
+            self._present = (graph, self.free_space.on_objects(image, px), self.free_space.colours(image, px))
         return graph
 
     def present(self, graph: Graph) -> np.ndarray:
@@ -101,8 +125,17 @@ class GraphScorer:
             return self._present[1]
         return np.ones(graph.xy.shape[1], dtype=bool)
 
+    def colours(self, graph: Graph) -> np.ndarray | None:
+        """(K, 3) the colours a graph's keypoints sit on (FreeSpace.colours), for the graph this scorer
+        encoded last; None without a FreeSpace or for another graph."""
+        if self._present is not None and self._present[0] is graph:
+            return self._present[2]
+        return None
+
     def _pairs(self, graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:
-        rows, columns = pairs(graph, self.goal, self.present(graph), self.goal_present)
+        here, there = self.colours(graph), self.goal_colours
+        colours = (here, there) if here is not None and there is not None else None
+        rows, columns = pairs(graph, self.goal, self.present(graph), self.goal_present, colours)
         return torch.from_numpy(rows).to(self.device), torch.from_numpy(columns).to(self.device)
 
     def keypoints_px(self, graph: Graph) -> np.ndarray:

@@ -75,6 +75,32 @@ def test_pairs_leave_out_keypoints_on_bare_table():
     assert rows.tolist() == [0, 1, 2, 3] and columns.tolist() == [1, 0, 2, 3]
 
 
+def test_a_keypoint_takes_the_colour_of_the_object_it_sits_on_not_of_the_table_beside_it(scene):
+    from scipy import ndimage
+
+    image, segmentation, free = scene
+    edges = segmentation > 0
+    edges &= ~ndimage.binary_erosion(edges)  # object pixels with table next to them
+    for label in np.unique(segmentation[segmentation > 0]):
+        v, u = np.nonzero(edges & (segmentation == label))
+        colours = free.colours(image, np.stack([u, v], axis=1)[::5].astype(float))
+        inside = image[ndimage.binary_erosion(segmentation == label, iterations=2)].mean(axis=0) / 255.0
+        assert np.abs(colours - inside).max(axis=1).mean() < 0.06, label  # the block's, not the table's
+    assert not free.colours(image, np.array([[-20.0, -20.0]])).any()  # nothing occupied near it: zero
+
+
+def test_the_colour_term_pairs_look_alike_keypoints_by_the_colour_they_sit_on():
+    same = np.ones((2, 4))  # features that tell nothing apart
+    current = _graph(np.array([[0.0, 0.0], [0.3, 0.0]]), same)
+    goal = _graph(np.array([[0.0, 0.0], [0.3, 0.0]]), same)
+    red, blue = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    both = np.ones(2, bool)
+    assert pairs(current, goal, both, both)[1].tolist() == [0, 1]  # position breaks the tie
+    # the goal's red keypoint is where the blue one is now: colour overrules position
+    rows, columns = pairs(current, goal, both, both, (np.stack([red, blue]), np.stack([blue, red])))
+    assert dict(zip(rows.tolist(), columns.tolist())) == {0: 1, 1: 0}
+
+
 def test_the_score_counts_only_keypoints_on_objects(scene):
     image, _, free = scene
     model = load_trained_model(SHIPPED, kinet_only=True)[0]
@@ -84,9 +110,12 @@ def test_the_score_counts_only_keypoints_on_objects(scene):
     assert present.dtype == bool and present.shape == (model.config.keypoints,)
     assert np.array_equal(present, free.on_objects(image, scorer.keypoints_px(graph)))
     assert np.array_equal(scorer.goal_present, present)  # the goal is this image
+    assert np.array_equal(scorer.colours(graph), free.colours(image, scorer.keypoints_px(graph)))
+    assert np.array_equal(scorer.goal_colours, scorer.colours(graph))
     assert scorer.goal_distance(graph) < 1e-6
     # a graph it did not encode last counts every keypoint
     assert scorer.present(scorer.goal).all()
+    assert scorer.colours(scorer.goal) is None
 
 
 def _free_push_near_an_object(image, free, rng):

@@ -1,0 +1,169 @@
+"""Probe: where the keypoint score parts from the task's distance, read back from finished plan runs.
+
+For every GraphMPC step of the given `plan` run folders it sets the keypoint score's change over that
+step (the next image's score against this one's: what the score says with perfect dynamics) beside
+the true change of the mean object distance to goal, and splits the disagreement into its parts with
+the segmentations (evaluation only; nothing here plans):
+
+- re-paired: the score as the planner computes it, pairs drawn anew on the next image;
+- same pairs: the next image scored with this image's pairs (keypoint index k stays k);
+- same-object pairs only: the pairs whose keypoint and goal keypoint lie on the same object;
+- per object: each object's paired keypoints averaged first, then objects averaged (every object
+  counts once, however many keypoints it holds);
+- per region pair: the same with groups the image gives, the pairs whose keypoint lies on one region of
+  occupied pixels and whose goal keypoint on one region of the goal image.
+
+`--colour-weight 0` pairs as the planner did before the colour term.
+
+It also prints the share of pairs that join two different objects, and how the paired keypoints fall
+over the objects (objects with none; the most on one).
+
+    .venv/bin/python research/score_anatomy.py logs/plan/dev/s100-shapes3 logs/plan/dev/s101-shapes3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
+from kinet_manip.data.reader import open_episode
+from kinet_manip.learn.inference import load_trained_model
+from kinet_manip.planning import scoring
+from kinet_manip.planning.config import PlanConfig
+from kinet_manip.planning.free_space import FreeSpace
+from kinet_manip.planning.scoring import GraphScorer, pairs
+
+
+def object_at(segmentation: np.ndarray, px: np.ndarray, reach: int = 2) -> np.ndarray:
+    """(K,) the object index (1-based; 0 none) under each pixel (K, 2) u, v, or the most common one within
+    `reach` pixels when it sits on the table."""
+    h, w = segmentation.shape
+    out = np.zeros(len(px), dtype=int)
+    for i, (u, v) in enumerate(np.round(px).astype(int)):
+        patch = segmentation[max(0, v - reach) : v + reach + 1, max(0, u - reach) : u + reach + 1]
+        patch = patch[(patch > 0) & (patch < 255)]
+        uc, vc = min(max(u, 0), w - 1), min(max(v, 0), h - 1)
+        centre = segmentation[vc, uc]
+        out[i] = centre if 0 < centre < 255 else (np.bincount(patch).argmax() if patch.size else 0)
+    return out
+
+
+def regions(free_space: FreeSpace, image: np.ndarray, px: np.ndarray) -> np.ndarray:
+    """(K,) the connected region of occupied pixels nearest each keypoint (what the planner could group by)."""
+    from scipy import ndimage
+
+    occupied = free_space.occupied(image)
+    labels, _ = ndimage.label(occupied, structure=np.ones((3, 3)))
+    _, (vi, ui) = ndimage.distance_transform_edt(~occupied, return_indices=True)
+    h, w = occupied.shape
+    u = np.clip(np.rint(px[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.rint(px[:, 1]).astype(int), 0, h - 1)
+    return labels[vi[v, u], ui[v, u]]
+
+
+SQUARE = np.array([[x, y, 0.0] for x in (-0.03, 0.03) for y in (-0.03, 0.03)])  # m, in the object's frame
+
+
+def pose_distance(poses: np.ndarray, goal: np.ndarray) -> float:
+    """mm: the mean xy distance of the corners of a 6 cm square fixed to each object, now against at its goal:
+    the task's distance with the objects' turn counted too."""
+    from scipy.spatial.transform import Rotation
+
+    def corners(p):
+        return np.stack([Rotation.from_quat(q).apply(SQUARE) for q in p[:, 3:]]) + p[:, None, :3]
+
+    return float(np.linalg.norm((corners(poses) - corners(goal))[..., :2], axis=-1).mean() * 1000)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="plan run folders (config.json, summary.json)")
+    parser.add_argument("--colour-weight", type=float, default=scoring.COLOUR_WEIGHT, help="the pairing's colour term")
+    args = parser.parse_args()
+    scoring.COLOUR_WEIGHT = args.colour_weight
+    torch.set_num_threads(1)
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.sim.world import PushWorld
+
+    rows, cross, empty, most, turned = [], [], [], [], []
+    for run in args.runs:
+        config = PlanConfig.from_json(json.loads((run / "config.json").read_text()))
+        model = load_trained_model(config.checkpoint, kinet_only=True)[0]
+        camera = config.camera
+        summary = json.loads((run / "summary.json").read_text())["planners"]["graphmpc"]["per_episode"]
+        for episode in summary:
+            log = open_episode(episode["path"])
+            with PushWorld(config.world, seed=episode["seed"]) as world:
+                free_space = FreeSpace(world.table_image(camera), world.cameras[camera], Pusher(world).footprint())
+                world.set_object_poses(log.planning.goal_poses)
+                goal_seg = world.segmentation(camera, show_robot=False)
+            images, segs = log.images[camera], log.segmentation[camera]
+            scorer = GraphScorer(model, log.planning.goal_image, "keypoints", free_space)
+            goal_xy = scorer.goal.xy[0].numpy()
+            goal_obj = object_at(goal_seg, scorer.keypoints_px(scorer.goal))
+            goal_region = regions(free_space, log.planning.goal_image, scorer.keypoints_px(scorer.goal))
+            distance = np.asarray(episode["mean_distance_mm"])
+            graphs = {}
+
+            def graph_at(t):
+                if t not in graphs:
+                    g = scorer.encode(images[t])
+                    graphs[t] = (g, scorer.present(g), scorer.colours(g))
+                return graphs[t]
+
+            for step in log.planning.steps:
+                t = step["step"]
+                (g0, p0, k0), (g1, p1, k1) = graph_at(t), graph_at(t + 1)
+                r0, c0 = pairs(g0, scorer.goal, p0, scorer.goal_present, (k0, scorer.goal_colours))
+                r1, c1 = pairs(g1, scorer.goal, p1, scorer.goal_present, (k1, scorer.goal_colours))
+                x0, x1 = g0.xy[0].numpy(), g1.xy[0].numpy()
+                d = lambda x, r, c: float(np.linalg.norm(x[r] - goal_xy[c], axis=1).mean())  # noqa: E731
+                obj0 = object_at(segs[t], scorer.keypoints_px(g0))[r0]
+                same = (obj0 == goal_obj[c0]) & (obj0 > 0)
+                cross.append(float(np.mean((obj0 != goal_obj[c0]) & (obj0 > 0) & (goal_obj[c0] > 0))))
+                counts = np.bincount(obj0, minlength=len(log.planning.goal_poses) + 1)[1:]
+                empty.append(float(np.mean(counts == 0)))
+                most.append(int(counts.max()))
+
+                def per_object(x):
+                    e = np.linalg.norm(x[r0] - goal_xy[c0], axis=1)
+                    groups = [e[obj0 == o].mean() for o in np.unique(obj0[obj0 > 0])]
+                    return float(np.mean(groups)) if groups else float(e.mean())
+
+                key = regions(free_space, images[t], scorer.keypoints_px(g0))[r0] * 1000 + goal_region[c0]
+
+                def per_region(x):
+                    e = np.linalg.norm(x[r0] - goal_xy[c0], axis=1)
+                    return float(np.mean([e[key == k].mean() for k in np.unique(key)]))
+
+                poses = log.boundary_poses
+                turned.append(
+                    pose_distance(poses[t + 1], log.planning.goal_poses)
+                    - pose_distance(poses[t], log.planning.goal_poses)
+                )
+                rows.append(
+                    (
+                        distance[t + 1] - distance[t],
+                        d(x1, r1, c1) - d(x0, r0, c0),
+                        d(x1, r0, c0) - d(x0, r0, c0),
+                        (d(x1, r0[same], c0[same]) - d(x0, r0[same], c0[same])) if same.any() else 0.0,
+                        per_object(x1) - per_object(x0),
+                        per_region(x1) - per_region(x0),
+                    )
+                )
+    a = np.array(rows)
+    print(f"{len(a)} steps; correlation with the true change of the mean object distance (and of the pose distance):")
+    names = ("re-paired", "same pairs", "same-object pairs only", "per object", "per region pair")
+    for i, name in enumerate(names, start=1):
+        print(f"  {name}: {np.corrcoef(a[:, i], a[:, 0])[0, 1]:.2f} ({np.corrcoef(a[:, i], turned)[0, 1]:.2f})")
+    print(f"pairs joining two objects: {np.mean(cross):.3f}; objects without a paired keypoint: {np.mean(empty):.3f}; ")
+    print(f"most paired keypoints on one object: mean {np.mean(most):.1f}")
+
+
+if __name__ == "__main__":
+    main()
