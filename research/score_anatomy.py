@@ -66,6 +66,12 @@ def regions(free_space: FreeSpace, image: np.ndarray, px: np.ndarray) -> np.ndar
     return labels[vi[v, u], ui[v, u]]
 
 
+def grouped_mean(errors: np.ndarray, groups: np.ndarray) -> float:
+    """The mean over groups (labels > 0; all errors when none is) of each group's mean error."""
+    labels = np.unique(groups[groups > 0])
+    return float(np.mean([errors[groups == g].mean() for g in labels])) if len(labels) else float(errors.mean())
+
+
 SQUARE = np.array([[x, y, 0.0] for x in (-0.03, 0.03) for y in (-0.03, 0.03)])  # m, in the object's frame
 
 
@@ -108,52 +114,40 @@ def main() -> None:
             goal_obj = object_at(goal_seg, scorer.keypoints_px(scorer.goal))
             goal_region = regions(free_space, log.planning.goal_image, scorer.keypoints_px(scorer.goal))
             distance = np.asarray(episode["mean_distance_mm"])
-            graphs = {}
-
-            def graph_at(t):
-                if t not in graphs:
-                    g = scorer.encode(images[t])
-                    graphs[t] = (g, scorer.present(g), scorer.colours(g))
-                return graphs[t]
-
+            graphs: dict[int, tuple] = {}
             for step in log.planning.steps:
                 t = step["step"]
-                (g0, p0, k0), (g1, p1, k1) = graph_at(t), graph_at(t + 1)
+                for k in (t, t + 1):
+                    if k not in graphs:
+                        g = scorer.encode(images[k])
+                        graphs[k] = (g, scorer.present(g), scorer.colours(g))
+                (g0, p0, k0), (g1, p1, k1) = graphs[t], graphs[t + 1]
                 r0, c0 = pairs(g0, scorer.goal, p0, scorer.goal_present, (k0, scorer.goal_colours))
                 r1, c1 = pairs(g1, scorer.goal, p1, scorer.goal_present, (k1, scorer.goal_colours))
                 x0, x1 = g0.xy[0].numpy(), g1.xy[0].numpy()
-                d = lambda x, r, c: float(np.linalg.norm(x[r] - goal_xy[c], axis=1).mean())  # noqa: E731
                 obj0 = object_at(segs[t], scorer.keypoints_px(g0))[r0]
                 same = (obj0 == goal_obj[c0]) & (obj0 > 0)
                 cross.append(float(np.mean((obj0 != goal_obj[c0]) & (obj0 > 0) & (goal_obj[c0] > 0))))
                 counts = np.bincount(obj0, minlength=len(log.planning.goal_poses) + 1)[1:]
                 empty.append(float(np.mean(counts == 0)))
                 most.append(int(counts.max()))
-
-                def per_object(x):
-                    e = np.linalg.norm(x[r0] - goal_xy[c0], axis=1)
-                    groups = [e[obj0 == o].mean() for o in np.unique(obj0[obj0 > 0])]
-                    return float(np.mean(groups)) if groups else float(e.mean())
-
-                key = regions(free_space, images[t], scorer.keypoints_px(g0))[r0] * 1000 + goal_region[c0]
-
-                def per_region(x):
-                    e = np.linalg.norm(x[r0] - goal_xy[c0], axis=1)
-                    return float(np.mean([e[key == k].mean() for k in np.unique(key)]))
-
-                poses = log.boundary_poses
+                region = regions(free_space, images[t], scorer.keypoints_px(g0))[r0] * 1000 + goal_region[c0]
+                e0 = np.linalg.norm(x0[r0] - goal_xy[c0], axis=1)
+                e1 = np.linalg.norm(x1[r0] - goal_xy[c0], axis=1)
+                repaired = np.linalg.norm(x1[r1] - goal_xy[c1], axis=1).mean()
+                goal_poses = log.planning.goal_poses
                 turned.append(
-                    pose_distance(poses[t + 1], log.planning.goal_poses)
-                    - pose_distance(poses[t], log.planning.goal_poses)
+                    pose_distance(log.boundary_poses[t + 1], goal_poses)
+                    - pose_distance(log.boundary_poses[t], goal_poses)
                 )
                 rows.append(
                     (
                         distance[t + 1] - distance[t],
-                        d(x1, r1, c1) - d(x0, r0, c0),
-                        d(x1, r0, c0) - d(x0, r0, c0),
-                        (d(x1, r0[same], c0[same]) - d(x0, r0[same], c0[same])) if same.any() else 0.0,
-                        per_object(x1) - per_object(x0),
-                        per_region(x1) - per_region(x0),
+                        repaired - e0.mean(),
+                        e1.mean() - e0.mean(),
+                        (e1[same].mean() - e0[same].mean()) if same.any() else 0.0,
+                        grouped_mean(e1, obj0) - grouped_mean(e0, obj0),
+                        grouped_mean(e1, region) - grouped_mean(e0, region),
                     )
                 )
     a = np.array(rows)
