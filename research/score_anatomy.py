@@ -90,7 +90,6 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="plan run folders (config.json, summary.json)")
     parser.add_argument("--colour-weight", type=float, default=scoring.COLOUR_WEIGHT, help="the pairing's colour term")
-    parser.add_argument("--keep", type=float, default=0.0, help="bonus for keeping the last step's pairs")
     args = parser.parse_args()
     scoring.COLOUR_WEIGHT = args.colour_weight
     torch.set_num_threads(1)
@@ -116,8 +115,6 @@ def main() -> None:
             goal_region = regions(free_space, log.planning.goal_image, scorer.keypoints_px(scorer.goal))
             distance = np.asarray(episode["mean_distance_mm"])
             graphs: dict[int, tuple] = {}
-            keep = None
-            k_goal = scorer.goal.xy.shape[1]
             for step in log.planning.steps:
                 t = step["step"]
                 for k in (t, t + 1):
@@ -125,10 +122,8 @@ def main() -> None:
                         g = scorer.encode(images[k])
                         graphs[k] = (g, scorer.present(g), scorer.colours(g))
                 (g0, p0, k0), (g1, p1, k1) = graphs[t], graphs[t + 1]
-                r0, c0 = pairs(g0, scorer.goal, p0, scorer.goal_present, (k0, scorer.goal_colours), keep, args.keep)
-                keep = np.full(k_goal, -1)
-                keep[r0] = c0
-                r1, c1 = pairs(g1, scorer.goal, p1, scorer.goal_present, (k1, scorer.goal_colours), keep, args.keep)
+                r0, c0 = pairs(g0, scorer.goal, p0, scorer.goal_present, (k0, scorer.goal_colours))
+                r1, c1 = pairs(g1, scorer.goal, p1, scorer.goal_present, (k1, scorer.goal_colours))
                 x0, x1 = g0.xy[0].numpy(), g1.xy[0].numpy()
                 obj0 = object_at(segs[t], scorer.keypoints_px(g0))[r0]
                 same = (obj0 == goal_obj[c0]) & (obj0 > 0)

@@ -31,9 +31,6 @@ POSITION_WEIGHT = 0.02
 # (FreeSpace.colours): the pooled features of shapes the model never saw do not tell objects apart, their
 # colour does (research/score_anatomy.py).
 COLOUR_WEIGHT = 1.0
-# Taken off the cost of the pair a keypoint had at the last decision: a pairing that flips between two
-# near-equal assignments from one step to the next sends the planner after other goals every step.
-KEEP_BONUS = 0.0
 
 
 def _assign(
@@ -42,8 +39,6 @@ def _assign(
     rows: np.ndarray,
     columns: np.ndarray,
     colours: tuple[np.ndarray, np.ndarray] | None = None,
-    keep: np.ndarray | None = None,
-    keep_bonus: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The assignment between keypoints `rows` of `graph` and `columns` of `goal` (one graph each) that
     minimises the summed cosine distance of the pooled features plus POSITION_WEIGHT times the position
@@ -55,8 +50,6 @@ def _assign(
     if colours is not None:
         here, there = colours
         cost = cost + COLOUR_WEIGHT * np.linalg.norm(here[rows][:, None] - there[columns][None], axis=-1)
-    if keep is not None:
-        cost = cost - keep_bonus * (keep[rows][:, None] == columns[None])
     r, c = linear_sum_assignment(cost)
     return rows[r], columns[c]
 
@@ -74,8 +67,6 @@ def pairs(
     present: np.ndarray,
     goal_present: np.ndarray,
     colours: tuple[np.ndarray, np.ndarray] | None = None,
-    keep: np.ndarray | None = None,
-    keep_bonus: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(rows, columns): keypoint rows[i] of `graph` is paired with goal keypoint columns[i], by `match`'s
     cost plus, given `colours` ((K, 3) for the graph's keypoints and the goal's), the distance of the
@@ -85,7 +76,7 @@ def pairs(
     rows, columns = np.flatnonzero(present), np.flatnonzero(goal_present)
     if not len(rows) or not len(columns):
         rows, columns = np.arange(graph.xy.shape[1]), np.arange(goal.xy.shape[1])
-    return _assign(graph, goal, rows, columns, colours, keep, keep_bonus)
+    return _assign(graph, goal, rows, columns, colours)
 
 
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -115,7 +106,6 @@ class GraphScorer:
         self.size = model.config.image_size
         self.free_space = free_space
         self._present: tuple[Graph, np.ndarray, np.ndarray] | None = None
-        self._kept: np.ndarray | None = None  # (K,) the goal keypoint each keypoint was paired with last
         self.goal = self.encode(goal_image)
         self.goal_present = self.present(self.goal)
         self.goal_colours = self.colours(self.goal)
@@ -145,10 +135,7 @@ class GraphScorer:
     def _pairs(self, graph: Graph) -> tuple[torch.Tensor, torch.Tensor]:
         here, there = self.colours(graph), self.goal_colours
         colours = (here, there) if here is not None and there is not None else None
-        rows, columns = pairs(graph, self.goal, self.present(graph), self.goal_present, colours, self._kept, KEEP_BONUS)
-        if here is not None:  # a graph this scorer encoded: what the next decision keeps
-            self._kept = np.full(graph.xy.shape[1], -1)
-            self._kept[rows] = columns
+        rows, columns = pairs(graph, self.goal, self.present(graph), self.goal_present, colours)
         return torch.from_numpy(rows).to(self.device), torch.from_numpy(columns).to(self.device)
 
     def keypoints_px(self, graph: Graph) -> np.ndarray:
