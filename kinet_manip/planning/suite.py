@@ -131,7 +131,8 @@ def markdown(rows: list[dict], skipped: dict[str, str]) -> str:
         closer = change_text(g["start_mm"], g["final_mm"]) if g else "not run"
         solved = f"{g['solved']} / {g['episodes']}" if g else ""
         oracle = change_text(o["start_mm"], o["final_mm"]) if o else "not run"
-        cut = f"{row['oracle_cut']:.2f} (target >= {ORACLE_CUT})" if row.get("oracle_cut") is not None else ""
+        cut = row.get("oracle_cut")
+        cut = "" if cut is None else f"{cut:.3f} ({'met' if cut >= ORACLE_CUT else 'below'} the target {ORACLE_CUT})"
         model = row["model"] + ("" if row["fits"] else " (zero-shot)")
         lines.append(
             f"| {row['label']} | {model} | {closer} | {target} | {solved} | {oracle} | {cut} | "

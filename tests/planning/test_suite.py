@@ -9,7 +9,7 @@ import pytest
 from kinet_manip.errors import CheckpointError
 from kinet_manip.export import SHIPPED, SHIPPED_MODELS, shipped_for
 from kinet_manip.plan import main as plan_main
-from kinet_manip.planning.suite import CONDITIONS, condition_row
+from kinet_manip.planning.suite import CONDITIONS, condition_row, markdown
 
 
 def test_every_condition_names_a_kind_of_scene_with_a_shipped_model_slot():
@@ -54,6 +54,10 @@ def test_a_condition_row_reports_each_planner_and_the_share_of_the_oracle():
     assert g["closer"] == pytest.approx(0.8) and o["closer"] == pytest.approx(0.9)
     assert (g["solved"], o["solved"], g["episodes"]) == (1, 2, 2)
     assert row["oracle_cut"] == pytest.approx(0.8 / 0.9, abs=1e-3)
+    assert "| 0.889 (met the target 0.8) |" in markdown([row], {})
+    # a cut just under the target reads as under it, not rounded up to it
+    row["oracle_cut"] = 0.795
+    assert "| 0.795 (below the target 0.8) |" in markdown([row], {})
 
 
 @pytest.mark.slow
