@@ -14,12 +14,15 @@ float, bool, None), so loading a checkpoint never runs code from the file. Impor
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import pickle
 import random
+import signal
+import threading
 import zipfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,17 +66,43 @@ def make_state(**parts: Any) -> dict:
     return {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, **parts}
 
 
+@contextlib.contextmanager
+def interrupts_held() -> Iterator[None]:
+    """A Ctrl-C or SIGTERM that arrives inside the block is held and delivered as the block ends.
+    torch.save turns an exception raised in the middle of its write (a Ctrl-C's KeyboardInterrupt) into
+    a RuntimeError ("enforce fail at inline_container.cc"), so the Ctrl-C that asks a trainer to save
+    would otherwise cost that very save. The handlers are swapped, not the signal mask: the kernel may
+    hand a process signal to any of torch's threads, while Python runs handlers in the main thread.
+    Outside the main thread, or beside a handler Python did not install, nothing is held."""
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.getsignal(s) for s in signals}
+    if threading.current_thread() is not threading.main_thread() or None in previous.values():
+        yield
+        return
+    caught: list[int] = []
+    for s in signals:
+        signal.signal(s, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(caught):
+            signal.raise_signal(s)
+
+
 def save_checkpoint(path: Path, state: dict) -> Path:
     """Write ``state`` to ``path`` atomically: a crash or an error leaves the previous file as it was.
 
     The bytes go to ``.<name>.tmp-<pid>`` in the same folder, are fsynced, checked to hold nothing that
     ``weights_only`` loading would refuse (CheckpointError naming the offending globals), then renamed onto
     ``path``; the folder is fsynced so the rename survives a power cut. On any error the temp file is removed
-    and the exception propagates.
+    and the exception propagates. A Ctrl-C or SIGTERM during the write arrives once the file is in place
+    (`interrupts_held`).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
+    with interrupts_held(), atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             torch.save(state, f)
         unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(tmp)

@@ -195,6 +195,48 @@ def test_a_save_that_fails_midway_leaves_the_previous_checkpoint(tmp_path, monke
     assert load_checkpoint(path)["step"] == 3
 
 
+@pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
+def test_a_ctrl_c_in_the_middle_of_a_save_arrives_once_the_checkpoint_is_whole(tmp_path, monkeypatch, name):
+    """torch.save turns a KeyboardInterrupt raised during its write into a RuntimeError; the trainer's
+    save on Ctrl-C (or on SIGTERM, which the commands raise as Terminated) must not be lost to that."""
+    import signal
+
+    from kinet_manip import cli
+    from kinet_manip.cli import Terminated, terminate_as_interrupt
+
+    number = getattr(signal, name)
+
+    model, opt, sched = _trained()
+    path = save_checkpoint(tmp_path / "last.pt", _state(model, opt, sched))
+    real_save = torch.save
+
+    class InterruptedFile:  # the file torch.save writes to; Ctrl-C lands after a few of its writes
+        def __init__(self, f):
+            self.f, self.writes = f, 0
+
+        def write(self, data):
+            self.writes += 1
+            if self.writes == 3:
+                os.kill(os.getpid(), number)
+            return self.f.write(data)
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+    monkeypatch.setattr(ck.torch, "save", lambda obj, f: real_save(obj, InterruptedFile(f)))
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    terminate_as_interrupt()
+    try:
+        with pytest.raises(Terminated if name == "SIGTERM" else KeyboardInterrupt):
+            save_checkpoint(path, _state(model, opt, sched, step=4))
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+        cli._TERMINATION.clear()  # what the SIGTERM recorded stays in this test
+    assert load_checkpoint(path)["step"] == 4 and _tmp_files(tmp_path) == []
+
+
 def test_config_differences():
     assert config_differences(CONFIG, dict(CONFIG)) == []
     assert config_differences(CONFIG, {**CONFIG, "sizes": [64, 64]}) == []  # a tuple that went through JSON
