@@ -11,7 +11,10 @@ the segmentations (evaluation only; nothing here plans):
 - per object: each object's paired keypoints averaged first, then objects averaged (every object
   counts once, however many keypoints it holds);
 - per region pair: the same with groups the image gives, the pairs whose keypoint lies on one region of
-  occupied pixels and whose goal keypoint on one region of the goal image.
+  occupied pixels and whose goal keypoint on one region of the goal image;
+- translation targets: each keypoint measured against where it would be if its object moved to its
+  goal without turning (its object's centroid shift, from the segmentations), not against a goal
+  keypoint: what the score would read if keypoints did not move about on the objects.
 
 `--colour-weight 0` pairs as the planner did before the colour term.
 
@@ -31,6 +34,7 @@ import numpy as np
 import torch
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
+from kinet_manip.data.coords import pixels_to_normalised
 from kinet_manip.data.reader import open_episode
 from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.planning import scoring
@@ -64,6 +68,16 @@ def regions(free_space: FreeSpace, image: np.ndarray, px: np.ndarray) -> np.ndar
     u = np.clip(np.rint(px[:, 0]).astype(int), 0, w - 1)
     v = np.clip(np.rint(px[:, 1]).astype(int), 0, h - 1)
     return labels[vi[v, u], ui[v, u]]
+
+
+def centroids(segmentation: np.ndarray) -> dict[int, np.ndarray]:
+    """Each object's pixel centroid (normalised units) in a segmentation (evaluation only)."""
+    h, w = segmentation.shape
+    out = {}
+    for o in np.unique(segmentation[(segmentation > 0) & (segmentation < 255)]):
+        v, u = np.nonzero(segmentation == o)
+        out[int(o)] = pixels_to_normalised(np.array([[u.mean(), v.mean()]]), w, h)[0]
+    return out
 
 
 def grouped_mean(errors: np.ndarray, groups: np.ndarray) -> float:
@@ -140,6 +154,12 @@ def main() -> None:
                     pose_distance(log.boundary_poses[t + 1], goal_poses)
                     - pose_distance(log.boundary_poses[t], goal_poses)
                 )
+                here, there = centroids(segs[t]), centroids(goal_seg)
+                known = np.array([o in here and o in there for o in obj0])
+                shift = np.array([there[o] - here[o] if k else (0.0, 0.0) for o, k in zip(obj0, known)]).reshape(-1, 2)
+                target = x0[r0] + shift  # where each keypoint goes if its object moves to its goal without turning
+                t0 = np.linalg.norm(x0[r0] - target, axis=1)[known]
+                t1 = np.linalg.norm(x1[r0] - target, axis=1)[known]
                 rows.append(
                     (
                         distance[t + 1] - distance[t],
@@ -148,11 +168,19 @@ def main() -> None:
                         (e1[same].mean() - e0[same].mean()) if same.any() else 0.0,
                         grouped_mean(e1, obj0) - grouped_mean(e0, obj0),
                         grouped_mean(e1, region) - grouped_mean(e0, region),
+                        (t1.mean() - t0.mean()) if known.any() else 0.0,
                     )
                 )
     a = np.array(rows)
     print(f"{len(a)} steps; correlation with the true change of the mean object distance (and of the pose distance):")
-    names = ("re-paired", "same pairs", "same-object pairs only", "per object", "per region pair")
+    names = (
+        "re-paired",
+        "same pairs",
+        "same-object pairs only",
+        "per object",
+        "per region pair",
+        "translation targets",
+    )
     for i, name in enumerate(names, start=1):
         print(f"  {name}: {np.corrcoef(a[:, i], a[:, 0])[0, 1]:.2f} ({np.corrcoef(a[:, i], turned)[0, 1]:.2f})")
     print(f"pairs joining two objects: {np.mean(cross):.3f}; objects without a paired keypoint: {np.mean(empty):.3f}; ")
