@@ -5,9 +5,9 @@ the similarity the contrastive loss trains (model/losses.graph_similarity), or b
 corresponding keypoints. Both compare keypoint k with the goal keypoint it is matched to: an
 assignment (Hungarian, on appearance and position; the keypoint score also on the colour each
 keypoint sits on) between the current keypoints and the goal's, since nothing makes the detector
-give an object the same index in two images. Every candidate of a
-step is predicted in one batched forward pass; sequences roll the prediction forward, re-encoding
-each predicted node from its predicted position and the current visual feature.
+give an object the same index in two images. Every candidate of a step is predicted in one batched
+forward pass; sequences roll the prediction forward, re-encoding each predicted node from its
+predicted position and the current visual feature.
 """
 
 from __future__ import annotations
