@@ -35,23 +35,16 @@ COLOUR_WEIGHT = 1.0
 
 
 def _assign(
-    graph: Graph,
-    goal: Graph,
-    rows: np.ndarray,
-    columns: np.ndarray,
-    colours: tuple[np.ndarray, np.ndarray] | None = None,
+    graph: Graph, goal: Graph, rows: np.ndarray, columns: np.ndarray, extra: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The assignment between keypoints `rows` of `graph` and `columns` of `goal` (one graph each) that
     minimises the summed cosine distance of the pooled features plus POSITION_WEIGHT times the position
-    distance (normalised units), plus COLOUR_WEIGHT times the distance of the keypoints' colours
-    (`colours`: (K, 3) of the graph's keypoints and of the goal's); returns the paired (rows, columns)."""
+    distance (normalised units), plus `extra` (len(rows), len(columns)) when given; returns the paired
+    (rows, columns)."""
     visual = 1.0 - F.normalize(graph.visual[0, rows], dim=-1) @ F.normalize(goal.visual[0, columns], dim=-1).T
     distance = torch.cdist(graph.xy[0, rows], goal.xy[0, columns])
     cost = (visual + POSITION_WEIGHT * distance).cpu().numpy()
-    if colours is not None:
-        here, there = colours
-        cost = cost + COLOUR_WEIGHT * np.linalg.norm(here[rows][:, None] - there[columns][None], axis=-1)
-    r, c = linear_sum_assignment(cost)
+    r, c = linear_sum_assignment(cost if extra is None else cost + extra)
     return rows[r], columns[c]
 
 
@@ -77,7 +70,11 @@ def pairs(
     rows, columns = np.flatnonzero(present), np.flatnonzero(goal_present)
     if not len(rows) or not len(columns):
         rows, columns = np.arange(graph.xy.shape[1]), np.arange(goal.xy.shape[1])
-    return _assign(graph, goal, rows, columns, colours)
+    extra = None
+    if colours is not None:
+        here, there = colours
+        extra = COLOUR_WEIGHT * np.linalg.norm(here[rows][:, None] - there[columns][None], axis=-1)
+    return _assign(graph, goal, rows, columns, extra)
 
 
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
