@@ -28,12 +28,15 @@ from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.scoring import GraphScorer
 
 BANDS = ((-np.inf, 0.0), (0.0, 0.005), (0.005, 0.01), (0.01, 0.02), (0.02, np.inf))  # normalised units
+NULL_PUSHES = np.array([[2, 2, 2, 2], [61, 2, 61, 2], [2, 61, 2, 61], [61, 61, 61, 61]], float)  # px: move nothing
 
 
-def steps_of(run: Path, model) -> list[tuple[float, float, float, float]]:
-    """(predicted gain, true change mm, distance before mm, observed gain) of every GraphMPC step of one run
-    folder, the scores recomputed with `model` (None: the run's own checkpoint). The observed gain is the
-    score's change from this image to the next one: what the score would have predicted with perfect dynamics."""
+def steps_of(run: Path, model) -> list[tuple[float, float, float, float, float]]:
+    """(predicted gain, true change mm, distance before mm, observed gain, null gain) of every GraphMPC step
+    of one run folder, the scores recomputed with `model` (None: the run's own checkpoint). The observed gain
+    is the score's change from this image to the next one: what the score would have predicted with perfect
+    dynamics; the null gain is what the model predicts for pushes that move nothing (zero length, in the
+    image's corners), against the current score."""
     from kinet_manip.control.pusher import Pusher
     from kinet_manip.sim.world import PushWorld
 
@@ -49,18 +52,21 @@ def steps_of(run: Path, model) -> list[tuple[float, float, float, float]]:
         images = log.images[camera]
         scorer = GraphScorer(model, log.planning.goal_image, "keypoints", free_space)
         distance = np.asarray(episode["mean_distance_mm"])
-        scores = {}
+        scores, nothing = {}, {}
         for step in log.planning.steps:
             t = step["step"]
             for k in (t, t + 1):
                 if k not in scores:
-                    scores[k] = -scorer.goal_distance(scorer.encode(images[k]))
+                    graph = scorer.encode(images[k])
+                    scores[k] = -scorer.goal_distance(graph)
+                    nothing[k] = float(scorer.score(graph, NULL_PUSHES).max())
             rows.append(
                 (
                     step["scores"][step["chosen"]] - scores[t],
                     distance[t + 1] - distance[t],
                     distance[t],
                     scores[t + 1] - scores[t],
+                    nothing[t] - scores[t],
                 )
             )
     return rows
@@ -80,6 +86,10 @@ def main() -> None:
         f"correlation of observed gain (next image's score) and true decrease {np.corrcoef(a[:, 3], -change)[0, 1]:.2f}"
     )
     print(f"correlation of predicted and observed gain {np.corrcoef(gain, a[:, 3])[0, 1]:.2f}")
+    print(
+        f"a push that moves nothing: predicted {a[:, 4].mean():+.4f} over the current score on average; "
+        f"the executed push predicted above it on {np.mean(gain > a[:, 4]):.2f} of the steps"
+    )
     print("| predicted gain | steps | true change (mm, mean) | share > 0.5 mm further | distance before (mm, mean) |")
     print("|---|---|---|---|---|")
     for lo, hi in BANDS:
