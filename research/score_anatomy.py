@@ -16,7 +16,9 @@ the segmentations (evaluation only; nothing here plans):
   goal without turning (its object's centroid shift, from the segmentations), not against a goal
   keypoint: what the score would read if keypoints did not move about on the objects.
 
-`--colour-weight 0` pairs as the planner did before the colour term.
+Each correlation is printed twice: against the task's distance and, in parentheses, against a pose
+distance that counts the objects' turn too (`pose_distance`). `--colour-weight 0` pairs as the planner
+did before the colour term.
 
 It also prints the share of pairs that join two different objects, and how the paired keypoints fall
 over the objects (objects with none; the most on one).
