@@ -8,7 +8,9 @@ then summary.json and distance.png.
     out/distance.png              mean distance to goal against step, one line per planner (paper Figure 3)
 
 A finished episode is never redone: --resume reads it back from its file, so a crash costs at most the
-episode in progress (its .partial file is removed).
+episode in progress (its .partial file is removed). The summary also holds every other planner whose
+episodes an earlier run of the folder finished, so planners can be planned one run at a time (the
+oracle, say, long after GraphMPC) and still be compared on the same scenes.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from kinet_manip.data.dataset_index import DatasetIndex, write_index
 from kinet_manip.errors import DatasetError, EpisodeError
 from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.closed_loop import EpisodeOutcome, write_episode
-from kinet_manip.planning.config import PlanConfig
+from kinet_manip.planning.config import PLANNER_NAMES, PlanConfig
 from kinet_manip.planning.report import change_text, outcome_from_episode, plot_distance, summarise
 from kinet_manip.runfolder import RunLock, is_empty, refuse_if_busy, write_json_atomic
 from kinet_manip.settings import differences
@@ -115,6 +117,11 @@ def run_plan(config: PlanConfig, model: KINet, report: Callable[[str], None] = p
                     f"{planner} episode {i + 1}/{config.episodes} {done}: {mean[0]:.0f} -> {mean[-1]:.0f} mm "
                     f"({change_text(mean[0], mean[-1])}), {len(outcome.pushes)} steps"
                 )
+        for planner in PLANNER_NAMES:  # planned into this folder by an earlier run: the same scenes and settings
+            if planner not in outcomes and (out / planner).is_dir():
+                found = [_finished(out / planner, i) for i in range(config.episodes)]
+                if all(outcome is not None for outcome in found):
+                    outcomes[planner] = found
         summary = summarise(outcomes)
         summary["config"] = config.to_json()
         write_json_atomic(out / SUMMARY, summary)

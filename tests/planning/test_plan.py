@@ -380,6 +380,12 @@ def test_plan_writes_episodes_summary_plot_and_recording_and_resumes(checkpoint,
     assert code == 0 and stdout.count("found finished") == 2 and "planning with graphmpc, random" in stdout, err
     code, stdout, err = _cli(["--out", str(out), "--resume", "--steps", "3"], capsys)
     assert code == 2 and err.count("\n") == 1 and "steps: 2 there, 3 now" in err, err
+    # one planner resumed alone: the summary keeps the other's finished episodes beside it, read back
+    code, stdout, err = _cli([*args[:2], "--planner", "random", *args[4:], "--resume"], capsys)
+    assert code == 0 and stdout.count("found finished") == 1, err
+    alone = json.loads((out / "summary.json").read_text())["planners"]
+    assert sorted(alone) == ["graphmpc", "random"]
+    assert alone["graphmpc"]["mean_distance_mm"] == summary["planners"]["graphmpc"]["mean_distance_mm"]
 
 
 @pytest.mark.slow
