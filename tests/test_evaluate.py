@@ -126,6 +126,20 @@ def _small_world(tmp_path: Path, **changes):
     return Workspace(replace(SCALES["tiny"], **changes), tmp_path / "ws", log=lambda line: None)
 
 
+def test_the_stated_compute_does_not_depend_on_the_order_the_units_were_used_in(tmp_path):
+    import itertools
+
+    ws = _small_world(tmp_path)
+    seconds = {"runs/a": 0.47, "runs/b": 0.14, "data/c": 4.18, "mpc/d": 2.16}  # 6.95: a float sum rounds either way
+    for key, value in seconds.items():
+        ws._record(key, value)
+    totals = set()
+    for order in itertools.permutations(seconds):
+        ws.used = list(order)
+        totals.add(ws.seconds_used())
+    assert len(totals) == 1 and totals <= {6.9, 7.0}
+
+
 def test_a_training_budget_holds_over_sittings(tmp_path, monkeypatch):
     from kinet_manip.learn import trainer as trainer_module
     from kinet_manip.learn.checkpoint import load_checkpoint

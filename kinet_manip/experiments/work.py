@@ -179,9 +179,11 @@ class Workspace:
         return totals
 
     def seconds_used(self) -> float:
-        """Seconds the units in `used` took here, over every sitting (0 for any still unfinished)."""
+        """Seconds the units in `used` took here, over every sitting (0 for any still unfinished). Summed
+        exactly (math.fsum): `used` is a set, and a float sum in its order could round a total at x.x5
+        either way from one sitting to the next."""
         ledger = self.ledger()
-        return round(sum(ledger.get(k, 0.0) for k in self.used), 1)
+        return round(math.fsum(ledger.get(k, 0.0) for k in self.used), 1)
 
     def _record(self, key: str, seconds: float) -> None:
         with open(self.out / LEDGER, "a") as f:  # one short appended line: safe beside another evaluation
