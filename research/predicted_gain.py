@@ -28,7 +28,12 @@ from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.scoring import GraphScorer
 
 BANDS = ((-np.inf, 0.0), (0.0, 0.005), (0.005, 0.01), (0.01, 0.02), (0.02, np.inf))  # normalised units
-NULL_PUSHES = np.array([[2, 2, 2, 2], [61, 2, 61, 2], [2, 61, 2, 61], [61, 61, 61, 61]], float)  # px: move nothing
+
+
+def null_pushes(size: int) -> np.ndarray:
+    """(4, 4) px: pushes of zero length two pixels in from each corner of a size x size image (they move nothing)."""
+    lo, hi = 2.0, size - 3.0
+    return np.array([[u, v, u, v] for u, v in ((lo, lo), (hi, lo), (lo, hi), (hi, hi))])
 
 
 def steps_of(run: Path, model) -> list[tuple[float, float, float, float, float]]:
@@ -59,7 +64,7 @@ def steps_of(run: Path, model) -> list[tuple[float, float, float, float, float]]
                 if k not in scores:
                     graph = scorer.encode(images[k])
                     scores[k] = -scorer.goal_distance(graph)
-                    nothing[k] = float(scorer.score(graph, NULL_PUSHES).max())
+                    nothing[k] = float(scorer.score(graph, null_pushes(scorer.size)).max())
             rows.append(
                 (
                     step["scores"][step["chosen"]] - scores[t],

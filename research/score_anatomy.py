@@ -130,6 +130,8 @@ def main() -> None:
             goal_obj = object_at(goal_seg, scorer.keypoints_px(scorer.goal))
             goal_region = regions(free_space, log.planning.goal_image, scorer.keypoints_px(scorer.goal))
             distance = np.asarray(episode["mean_distance_mm"])
+            goal_poses, goal_centroids = log.planning.goal_poses, centroids(goal_seg)
+            posed = [pose_distance(p, goal_poses) for p in log.boundary_poses]
             graphs: dict[int, tuple] = {}
             for step in log.planning.steps:
                 t = step["step"]
@@ -141,22 +143,19 @@ def main() -> None:
                 r0, c0 = pairs(g0, scorer.goal, p0, scorer.goal_present, (k0, scorer.goal_colours))
                 r1, c1 = pairs(g1, scorer.goal, p1, scorer.goal_present, (k1, scorer.goal_colours))
                 x0, x1 = g0.xy[0].numpy(), g1.xy[0].numpy()
-                obj0 = object_at(segs[t], scorer.keypoints_px(g0))[r0]
+                px0 = scorer.keypoints_px(g0)
+                obj0 = object_at(segs[t], px0)[r0]
                 same = (obj0 == goal_obj[c0]) & (obj0 > 0)
                 cross.append(float(np.mean((obj0 != goal_obj[c0]) & (obj0 > 0) & (goal_obj[c0] > 0))))
-                counts = np.bincount(obj0, minlength=len(log.planning.goal_poses) + 1)[1:]
+                counts = np.bincount(obj0, minlength=len(goal_poses) + 1)[1:]
                 empty.append(float(np.mean(counts == 0)))
                 most.append(int(counts.max()))
-                region = regions(free_space, images[t], scorer.keypoints_px(g0))[r0] * 1000 + goal_region[c0]
+                region = regions(free_space, images[t], px0)[r0] * 1000 + goal_region[c0]
                 e0 = np.linalg.norm(x0[r0] - goal_xy[c0], axis=1)
                 e1 = np.linalg.norm(x1[r0] - goal_xy[c0], axis=1)
                 repaired = np.linalg.norm(x1[r1] - goal_xy[c1], axis=1).mean()
-                goal_poses = log.planning.goal_poses
-                turned.append(
-                    pose_distance(log.boundary_poses[t + 1], goal_poses)
-                    - pose_distance(log.boundary_poses[t], goal_poses)
-                )
-                here, there = centroids(segs[t]), centroids(goal_seg)
+                turned.append(posed[t + 1] - posed[t])
+                here, there = centroids(segs[t]), goal_centroids
                 known = np.array([o in here and o in there for o in obj0])
                 shift = np.array([there[o] - here[o] if k else (0.0, 0.0) for o, k in zip(obj0, known)]).reshape(-1, 2)
                 target = x0[r0] + shift  # where each keypoint goes if its object moves to its goal without turning
