@@ -27,7 +27,7 @@ class PushSampler:
 
     image_size: int = 64
     min_length: float = 4.0  # px at 64 px
-    max_length: float = 10.0
+    max_length: float = 16.0
     min_gap: float = 4.0  # px behind the anchor where the pusher starts: keypoints sit on edges and corners,
     max_gap: float = 9.0  # and the closed gripper (2 cm, about 2 px) must clear the block it pushes
     explore: float = 0.25  # share of candidates through a uniformly drawn image point instead of a keypoint,
