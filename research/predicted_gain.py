@@ -14,18 +14,13 @@ zero are steps where the planner expected no push to help and pushed anyway.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
+from plan_runs import planned_episodes
 
-import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
-from kinet_manip.data.reader import open_episode
 from kinet_manip.learn.inference import load_trained_model
-from kinet_manip.planning.config import PlanConfig
-from kinet_manip.planning.free_space import FreeSpace
-from kinet_manip.planning.scoring import GraphScorer
 
 BANDS = ((-np.inf, 0.0), (0.0, 0.005), (0.005, 0.01), (0.01, 0.02), (0.02, np.inf))  # normalised units
 
@@ -42,23 +37,12 @@ def steps_of(run: Path, model) -> list[tuple[float, float, float, float, float]]
     is the score's change from this image to the next one: what the score would have predicted with perfect
     dynamics; the null gain is what the model predicts for pushes that move nothing (zero length, in the
     image's corners), against the current score."""
-    from kinet_manip.control.pusher import Pusher
-    from kinet_manip.sim.world import PushWorld
-
-    config = PlanConfig.from_json(json.loads((run / "config.json").read_text()))
-    model = model or load_trained_model(config.checkpoint, kinet_only=True)[0]
-    camera = config.camera
-    summary = json.loads((run / "summary.json").read_text())["planners"]["graphmpc"]["per_episode"]
     rows = []
-    for episode in summary:
-        with PushWorld(config.world, seed=episode["seed"]) as world:
-            free_space = FreeSpace(world.table_image(camera), world.cameras[camera], Pusher(world).footprint())
-        log = open_episode(episode["path"])
-        images = log.images[camera]
-        scorer = GraphScorer(model, log.planning.goal_image, "keypoints", free_space)
-        distance = np.asarray(episode["mean_distance_mm"])
+    for ep in planned_episodes(run, model):
+        images, scorer = ep.log.images[ep.config.camera], ep.scorer
+        distance = np.asarray(ep.summary["mean_distance_mm"])
         scores, nothing = {}, {}
-        for step in log.planning.steps:
+        for step in ep.log.planning.steps:
             t = step["step"]
             for k in (t, t + 1):
                 if k not in scores:

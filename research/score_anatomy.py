@@ -29,34 +29,16 @@ over the objects (objects with none; the most on one).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
+from plan_runs import object_at, planned_episodes
 
-import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
 from kinet_manip.data.coords import pixels_to_normalised
-from kinet_manip.data.reader import open_episode
-from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.planning import scoring
-from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
-from kinet_manip.planning.scoring import GraphScorer, pairs
-
-
-def object_at(segmentation: np.ndarray, px: np.ndarray, reach: int = 2) -> np.ndarray:
-    """(K,) the object index (1-based; 0 none) under each pixel (K, 2) u, v, or the most common one within
-    `reach` pixels when it sits on the table."""
-    h, w = segmentation.shape
-    out = np.zeros(len(px), dtype=int)
-    for i, (u, v) in enumerate(np.round(px).astype(int)):
-        patch = segmentation[max(0, v - reach) : v + reach + 1, max(0, u - reach) : u + reach + 1]
-        patch = patch[(patch > 0) & (patch < 255)]
-        uc, vc = min(max(u, 0), w - 1), min(max(v, 0), h - 1)
-        centre = segmentation[vc, uc]
-        out[i] = centre if 0 < centre < 255 else (np.bincount(patch).argmax() if patch.size else 0)
-    return out
+from kinet_manip.planning.scoring import pairs
 
 
 def regions(free_space: FreeSpace, image: np.ndarray, px: np.ndarray) -> np.ndarray:
@@ -109,27 +91,17 @@ def main() -> None:
     args = parser.parse_args()
     scoring.COLOUR_WEIGHT = args.colour_weight
     torch.set_num_threads(1)
-    from kinet_manip.control.pusher import Pusher
-    from kinet_manip.sim.world import PushWorld
-
     rows, cross, empty, most, turned = [], [], [], [], []
     for run in args.runs:
-        config = PlanConfig.from_json(json.loads((run / "config.json").read_text()))
-        model = load_trained_model(config.checkpoint, kinet_only=True)[0]
-        camera = config.camera
-        summary = json.loads((run / "summary.json").read_text())["planners"]["graphmpc"]["per_episode"]
-        for episode in summary:
-            log = open_episode(episode["path"])
-            with PushWorld(config.world, seed=episode["seed"]) as world:
-                free_space = FreeSpace(world.table_image(camera), world.cameras[camera], Pusher(world).footprint())
-                world.set_object_poses(log.planning.goal_poses)
-                goal_seg = world.segmentation(camera, show_robot=False)
+        for ep in planned_episodes(run):
+            log, scorer, free_space, camera = ep.log, ep.scorer, ep.free_space, ep.config.camera
+            ep.world.set_object_poses(log.planning.goal_poses)
+            goal_seg = ep.world.segmentation(camera, show_robot=False)
             images, segs = log.images[camera], log.segmentation[camera]
-            scorer = GraphScorer(model, log.planning.goal_image, "keypoints", free_space)
             goal_xy = scorer.goal.xy[0].numpy()
             goal_obj = object_at(goal_seg, scorer.keypoints_px(scorer.goal))
             goal_region = regions(free_space, log.planning.goal_image, scorer.keypoints_px(scorer.goal))
-            distance = np.asarray(episode["mean_distance_mm"])
+            distance = np.asarray(ep.summary["mean_distance_mm"])
             goal_poses, goal_centroids = log.planning.goal_poses, centroids(goal_seg)
             posed = [pose_distance(p, goal_poses) for p in log.boundary_poses]
             graphs: dict[int, tuple] = {}
