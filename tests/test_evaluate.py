@@ -235,8 +235,8 @@ def test_the_paper_scale_commands_build_the_configs_the_evaluation_reuses(tmp_pa
     ws = Workspace(SCALES["paper"], out, ycb_root)
     runs = training_runs(ws)
     assert (
-        len(lines) == len(DATASETS) + len(runs) + 1 and len(runs) == len(set(runs)) == 42 + 3
-    )  # Table 1, the random-table and two YCB runs
+        len(lines) == len(DATASETS) + len(runs) + 1 and len(runs) == len(set(runs)) == 42 + 6 + 1 + 1 + 2
+    )  # Table 1; on the planning collections Table 2's six, Figure 3(a)'s forwinv, random tables, two YCB
     for name, line in zip(DATASETS, lines):
         argv = shlex.split(line)
         assert argv[:3] == ["python", "-m", "kinet_manip.collect"] and "--backend" in argv and "ray" in argv
@@ -261,6 +261,37 @@ def test_the_paper_scale_commands_build_the_configs_the_evaluation_reuses(tmp_pa
         "--jobs",
         "32",
     ]
+
+
+def test_table_2_and_the_figures_plan_with_models_of_the_shipped_recipe(tmp_path):
+    """Table 1 keeps the paper's 3 blocks and K; the planners train on the planning collections as the
+    shipped models were made: 3-5 blocks (2-4 YCB objects), ten keypoints, the recipe's steps without a
+    budget or plateau; a baseline there keeps its family's budget."""
+    from kinet_manip.experiments.cluster import training_runs
+    from kinet_manip.experiments.scales import SCALES
+    from kinet_manip.experiments.work import Workspace
+
+    ws = Workspace(SCALES["small"], tmp_path / "small", None)
+    assert ws.dataset_config("blocks").objects == (3, 3) and ws.dataset_config("blocks-plan").objects == (3, 5)
+    plan = ws.dataset_config("blocks-plan")
+    assert (plan.episodes, plan.world.cameras, plan.world.objects) == (300, ("top", "angled"), 5)
+    assert ws.dataset_config("ycb-plan").objects == (2, 4) and ws.dataset_config("ycb-plan").world.arena == "ycb"
+    assert ws.dataset_config("blocks-random-plan").world.background == "random"
+
+    def config(model, data, view="top"):
+        return ws.train_config(model, view, 0, data, tmp_path / "d", tmp_path / "r", ws.budget(model, data))
+
+    recipe = config("kinet", "blocks-plan", "angled")
+    assert (recipe.model.keypoints, recipe.max_steps, recipe.plateau, recipe.time_limit_min) == (10, 2400, None, None)
+    assert config("vcdn", "ycb-plan").model.keypoints == 10
+    paper = config("kinet", "blocks")
+    assert (paper.model.keypoints, paper.plateau, paper.time_limit_min) == (6, 6, SCALES["small"].minutes["keypoints"])
+    forw = config("forw", "blocks-plan")
+    assert (forw.plateau, forw.time_limit_min) == (6, SCALES["small"].minutes["video"])
+    planners = {r for r in training_runs(ws) if r[3] != "blocks"}
+    assert {("kinet", v, 0, "blocks-plan") for v in ("top", "angled")} <= planners
+    assert {("kinet", "top", 0, "blocks-random-plan"), ("vcdn", "top", 0, "ycb-plan")} <= planners
+    assert ("forwinv", "top", 0, "blocks-plan") in planners and not any(r[0] in ("in", "visin") for r in planners)
 
 
 def test_scores_and_plans_made_with_another_best_pt_are_made_again_and_the_old_plans_kept(tmp_path):

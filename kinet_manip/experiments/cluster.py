@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from kinet_manip.experiments.scales import family
-from kinet_manip.experiments.work import Workspace
+from kinet_manip.experiments.work import PLAN_OBJECTS, Workspace
 
 # Rates of one core (one torch thread) of the development machine, from the small scale's own units
 # (docs/experiments.md says which command measured each): seconds of one core per collected push (3
@@ -42,18 +42,24 @@ class Cost:
 
 def training_runs(ws: Workspace) -> list[tuple[str, str, int, str]]:
     """(model, view, seed, data) of every run the five experiments train."""
-    from kinet_manip.experiments.tables import FIGURE3A_MODELS, FIGURE6_MODELS, TABLE1_MODELS, TABLE2_MODELS
+    from kinet_manip.experiments.tables import (
+        FIGURE3A_MODELS,
+        FIGURE6_MODELS,
+        TABLE1_MODELS,
+        TABLE2_MODELS,
+        figure3a_data,
+    )
 
     s = ws.scale
     runs = [(m, v, seed, "blocks") for m in TABLE1_MODELS for v in s.views for seed in s.seeds]
-    runs += [(m, v, 0, "blocks") for m in TABLE2_MODELS for v in s.views] + [
-        (m, "top", 0, "blocks") for m in FIGURE3A_MODELS
+    runs += [(m, v, 0, "blocks-plan") for m in TABLE2_MODELS for v in s.views] + [
+        (m, "top", 0, figure3a_data(m)) for m in FIGURE3A_MODELS
     ]
-    runs += [("kinet", "top", 0, "blocks-random")] + [(m, "top", 0, "ycb") for m in FIGURE6_MODELS]
+    runs += [("kinet", "top", 0, "blocks-random-plan")] + [(m, "top", 0, "ycb-plan") for m in FIGURE6_MODELS]
     return list(dict.fromkeys(runs))
 
 
-DATASETS = ("blocks", "blocks-dev", "blocks-test", "blocks-random", "ycb")
+DATASETS = ("blocks", "blocks-dev", "blocks-test", "blocks-plan", "blocks-random-plan", "ycb-plan")
 
 
 def collect_command(ws: Workspace, name: str, ray_address: str, workers: int) -> str:
@@ -79,6 +85,8 @@ def collect_command(ws: Workspace, name: str, ray_address: str, workers: int) ->
         str(w.image_size),
         "--episodes",
         str(c.episodes),
+        "--objects",
+        f"{c.objects[0]}-{c.objects[1]}",
         "--pushes",
         str(c.pushes),
         "--seed",
@@ -144,16 +152,19 @@ def cost(ws: Workspace) -> list[Cost]:
     s = ws.scale
     pushes = sum(ws.dataset_config(n).episodes * ws.dataset_config(n).pushes for n in DATASETS)
     rows = [Cost("collection", len(DATASETS), f"{pushes:,} pushes in all", pushes * CORE_S_PER_PUSH / 3600)]
-    for kind in ("keypoints", "video", "state"):
-        runs = [r for r in training_runs(ws) if family(r[0]) == kind]
-        if runs:
-            steps = s.baseline_steps if kind != "keypoints" else s.kinet_steps
-            seconds = steps * s.batch_size / SAMPLES_PER_S[kind]
-            budget = s.budget(runs[0][0])
-            each = f"{steps:,} steps of {s.batch_size}" if budget is None else f"at most {budget:g} minutes"
+    for planning in (False, True):
+        for kind in ("keypoints", "video", "state"):
+            runs = [r for r in training_runs(ws) if family(r[0]) == kind and (r[3] in PLAN_OBJECTS) == planning]
+            if not runs:
+                continue
+            config = ws.train_config(*runs[0], ws.out / "data" / runs[0][3], ws.out / "runs" / "estimate")
+            budget = ws.budget(runs[0][0], runs[0][3])
+            seconds = config.max_steps * s.batch_size / SAMPLES_PER_S[kind]
+            each = f"{config.max_steps:,} steps of {s.batch_size}" if budget is None else f"at most {budget:g} minutes"
             if budget is not None:
                 seconds = min(seconds, 60 * budget)
-            rows.append(Cost(f"training, {kind} models", len(runs), each, len(runs) * seconds / 3600))
+            where = "the planning collections" if planning else "Table 1's collection"
+            rows.append(Cost(f"training, {kind} models, {where}", len(runs), each, len(runs) * seconds / 3600))
     from kinet_manip.experiments.tables import FIGURE3A_MODELS, FIGURE6_MODELS, TABLE2_MODELS
 
     def per_step(models) -> float:

@@ -18,7 +18,10 @@ class Scale:
     thread over every sitting; None trains the step caps alone. plateau: a run also stops once this many
     validations in a row bettered its selection score by under 1% (train --plateau); None trains to the
     budget.
-    kinet_steps, baseline_steps: step caps (KINet and V-CDN; the baselines). seeds: Table 1's training
+    kinet_steps, baseline_steps: step caps (KINet and V-CDN; the baselines). plan_episodes: episodes of
+    each planning collection (experiments.work.PLAN_OBJECTS: the shipped models' recipe per kind of scene,
+    which Table 2 and the figures plan with), where the KINet family trains exactly plan_steps steps (the
+    recipe's) and the baselines as on Table 1's collection. seeds: Table 1's training
     seeds. mpc_objects, mpc_geometries: Table 2's rows and columns; mpc_episodes scenes per cell,
     mpc_steps pushes each, long_steps from long_from objects on. oracle_episodes of those scenes are
     planned by the oracle too, with oracle_candidates. figure_episodes x figure_steps per line of
@@ -34,6 +37,8 @@ class Scale:
     plateau: int | None
     kinet_steps: int
     baseline_steps: int
+    plan_episodes: int
+    plan_steps: int
     batch_size: int
     seeds: tuple[int, ...]
     views: tuple[str, ...]
@@ -83,6 +88,8 @@ SCALES = {
         plateau=None,
         kinet_steps=3,
         baseline_steps=3,
+        plan_episodes=3,
+        plan_steps=3,
         batch_size=4,
         seeds=(0, 1),
         views=("top", "angled"),
@@ -110,6 +117,8 @@ SCALES = {
         plateau=6,
         kinet_steps=20_000,
         baseline_steps=20_000,
+        plan_episodes=300,
+        plan_steps=2_400,
         batch_size=32,
         seeds=(0, 1, 2),
         views=("top", "angled"),
@@ -137,6 +146,8 @@ SCALES = {
         plateau=None,
         kinet_steps=200_000,
         baseline_steps=100_000,
+        plan_episodes=8000,
+        plan_steps=200_000,
         batch_size=32,
         seeds=(0, 1, 2),
         views=("top", "angled"),

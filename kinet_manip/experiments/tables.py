@@ -5,7 +5,10 @@ curves, <name>.png into the workspace folder, and returns its markdown.
     table2     distance to goal after MPC, 1-5 objects x train / ood geometry, kinet, kinet-deterministic, forw
     figure3a   distance to goal against step: kinet (GraphMPC), visin, forwinv, forw (MPC on their predictions)
     figure3b   kinet trained on the fixed table, tested on random tables, and trained on random tables
-    figure6    kinet and the V-CDN-style vcdn on YCB objects, trained on 3, tested on 1-5
+    figure6    kinet and the V-CDN-style vcdn on YCB objects, trained on 2-4, tested on 1-5
+
+Table 1 trains on the paper's 3-block collection; Table 2 and the figures plan with models trained on the
+planning collections (experiments.work.PLAN_OBJECTS: the shipped models' recipe per kind of scene).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from kinet_manip.experiments import paper
-from kinet_manip.experiments.work import Workspace
+from kinet_manip.experiments.work import PLAN_KEYPOINTS, PLAN_OBJECTS, Workspace
 from kinet_manip.model.registry import entry
 from kinet_manip.runfolder import atomic_write, write_json_atomic
 
@@ -161,9 +164,11 @@ def _first(summary: dict, episodes: int) -> tuple[float, float]:
 def table2(ws: Workspace) -> str:
     ws.used.clear()
     s = ws.scale
-    ws.run_all("trained", [dict(model=m, view=v, seed=0) for v in s.views for m in TABLE2_MODELS])
+    data = "blocks-plan"
+    ws.run_all("trained", [dict(model=m, view=v, seed=0, data=data) for v in s.views for m in TABLE2_MODELS])
     grid = [(v, g, n) for v in s.views for g in s.mpc_geometries for n in s.mpc_objects]
-    runs = {(m, v): ws.trained(m, v, 0) for v in s.views for m in TABLE2_MODELS}
+    runs = {(m, v): ws.trained(m, v, 0, data) for v in s.views for m in TABLE2_MODELS}
+    lo, hi = PLAN_OBJECTS[data]
 
     def call(model: str, view: str, geometry: str, objects: int, planner: str = "graphmpc") -> dict:
         return dict(
@@ -184,10 +189,11 @@ def table2(ws: Workspace) -> str:
     k = s.oracle_episodes
     lines = [
         f"Table 2: mean distance to goal (mm) after MPC, {_plural(s.mpc_episodes, 'scene')} per cell (± over scenes), "
-        f"{s.mpc_steps} steps ({s.long_steps} from {s.long_from} objects on); every model trained on 3 blocks (train "
-        "geometry), seed 0, in the view it plans in. The oracle (the ceiling: it simulates each of "
-        f"{s.oracle_candidates} candidates) plans the first {_plural(k, 'scene')} of each cell, beside kinet on the "
-        "same ones. Paper: Table 2 as printed (x1e-3, its own units)."
+        f"{s.mpc_steps} steps ({s.long_steps} from {s.long_from} objects on); every model trained on the planning "
+        f"collection ({lo} to {hi} blocks of the train shapes, {s.plan_episodes} episodes; the KINet variants "
+        f"{s.plan_steps} steps with {PLAN_KEYPOINTS} keypoints), seed 0, in the view it plans in. The oracle (the "
+        f"ceiling: it simulates each of {s.oracle_candidates} candidates) plans the first {_plural(k, 'scene')} of "
+        "each cell, beside kinet on the same ones. Paper: Table 2 as printed (x1e-3, its own units)."
     ]
     wins: dict = {}
     for view in s.views:
@@ -285,15 +291,25 @@ def _lines(ws: Workspace, lines: dict[str, tuple[tuple[str, str, int, str], dict
     return {label: ws.mpc(**c) for label, c in calls.items()}
 
 
+def figure3a_data(model: str) -> str:
+    """The collection Figure 3(a)'s `model` trains on: the planning one, or Table 1's 3-block one for a model
+    built for one object count (visin)."""
+    from kinet_manip.model.registry import model_class
+
+    return "blocks" if getattr(model_class(model), "fixed_objects", False) else "blocks-plan"
+
+
 def figure3a(ws: Workspace) -> str:
     ws.used.clear()
-    lines = _lines(ws, {m: ((m, "top", 0, "blocks"), {}) for m in FIGURE3A_MODELS})
+    lines = _lines(ws, {m: ((m, "top", 0, figure3a_data(m)), {}) for m in FIGURE3A_MODELS})
     return _curves(
         ws,
         "figure3a",
         "3 blocks, top view",
         lines,
-        "Figure 3(a): mean distance to goal against MPC step, 3 blocks, top view. kinet plans with GraphMPC; "
+        "Figure 3(a): mean distance to goal against MPC step, 3 blocks, top view; every model trained on the "
+        "planning collection but visin, which reads a fixed object count: Table 1's 3-block run. kinet plans with "
+        "GraphMPC; "
         "the baselines with one-step MPC on their own predictions, from candidates anchored at the true object "
         "positions (planning.object_scoring).",
     )
@@ -301,7 +317,7 @@ def figure3a(ws: Workspace) -> str:
 
 def figure3b(ws: Workspace) -> str:
     ws.used.clear()
-    fixed, random_trained = ("kinet", "top", 0, "blocks"), ("kinet", "top", 0, "blocks-random")
+    fixed, random_trained = ("kinet", "top", 0, "blocks-plan"), ("kinet", "top", 0, "blocks-random-plan")
     lines = _lines(
         ws,
         {
@@ -326,7 +342,7 @@ def figure6(ws: Workspace) -> str:
     lines = _lines(
         ws,
         {
-            f"{m}, {_plural(n, 'object')}": ((m, "top", 0, "ycb"), {"arena": "ycb", "objects": n})
+            f"{m}, {_plural(n, 'object')}": ((m, "top", 0, "ycb-plan"), {"arena": "ycb", "objects": n})
             for m in FIGURE6_MODELS
             for n in s.mpc_objects
         },
@@ -334,10 +350,10 @@ def figure6(ws: Workspace) -> str:
     return _curves(
         ws,
         "figure6",
-        "kinet and vcdn on YCB objects, trained on 3",
+        "kinet and vcdn on YCB objects, trained on 2 to 4",
         lines,
         "Figure 6: kinet and vcdn (the paper's V-CDN adaptation: the same keypoint detector, a graph of "
-        "keypoint positions alone, the push's encoding added to every node), trained on 3 YCB objects, "
+        "keypoint positions alone, the push's encoding added to every node), trained on 2 to 4 YCB objects, "
         "GraphMPC on 1-5 objects, top view (mean distance per object).",
     )
 

@@ -32,7 +32,7 @@ from typing import Any, TextIO
 
 from kinet_manip.collection.config import CollectConfig
 from kinet_manip.errors import ConfigError, DatasetError
-from kinet_manip.experiments.scales import Scale
+from kinet_manip.experiments.scales import Scale, family
 from kinet_manip.learn.config import TrainConfig
 from kinet_manip.model.registry import has_setting, model_config
 from kinet_manip.planning.config import PlanConfig
@@ -45,7 +45,22 @@ SPLITS = ("dev", "test")
 # Seeds apart from every collection a choice looked at: the dev split's are those earlier small-scale
 # evaluations reported from (and settings were chosen beside); the test split's were never looked at
 # before its numbers were reported.
-SEEDS = {"blocks": 1, "blocks-dev": 2, "blocks-test": 9001, "blocks-random": 3, "ycb": 4}
+SEEDS = {
+    "blocks": 1,
+    "blocks-dev": 2,
+    "blocks-test": 9001,
+    "blocks-random": 3,
+    "ycb": 4,
+    "blocks-plan": 11,
+    "blocks-random-plan": 13,
+    "ycb-plan": 14,
+}
+# The planning collections: the shipped models' recipe per kind of scene (assets/models/README.md), so that
+# Table 2 and the figures plan with models made as the ones planning.md measures: objects per episode drawn
+# from these ranges, scale.plan_episodes episodes, ten keypoints, the KINet family trained scale.plan_steps
+# steps. Table 1 keeps the paper's set-up (3 blocks, K of KEYPOINTS).
+PLAN_OBJECTS = {"blocks-plan": (3, 5), "blocks-random-plan": (3, 5), "ycb-plan": (2, 4)}
+PLAN_KEYPOINTS = 10
 MPC_SEEDS = {"dev": 100, "test": 9100}  # MPC scenes apart from every collected dataset's
 LEDGER = "ledger.jsonl"
 
@@ -202,8 +217,14 @@ class Workspace:
             "blocks-random": (WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), train),
             "ycb": (WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE), train),
         }
+        planning = dict(episodes=s.plan_episodes, pushes=s.train_pushes)
+        worlds |= {
+            "blocks-plan": (both, planning),
+            "blocks-random-plan": (worlds["blocks-random"][0], planning),
+            "ycb-plan": (worlds["ycb"][0], planning),
+        }
         world, size = worlds[name]
-        return CollectConfig(world, seed=SEEDS[name], **size)
+        return CollectConfig(world, seed=SEEDS[name], objects=PLAN_OBJECTS.get(name, (3, 3)), **size)
 
     def dataset(self, name: str) -> Path:
         """The folder of dataset `name` (SEEDS' keys), collected if needed."""
@@ -245,13 +266,28 @@ class Workspace:
 
         return (run / LAST).is_file() and bool(load_checkpoint(run / LAST).get("stopped"))
 
+    def budget(self, model: str, data: str) -> float | None:
+        """Minutes of training for `model` on dataset `data` (None: its step cap alone, as the KINet family
+        on a planning collection: the recipe's steps)."""
+        if data in PLAN_OBJECTS and family(model) == "keypoints":
+            return None
+        return self.scale.budget(model)
+
     def train_config(
         self, model: str, view: str, seed: int, data: str, folder: Path, run: Path, minutes: float | None = None
     ) -> TrainConfig:
-        """The TrainConfig of a unit: the paper's K per arena, this scale's step cap, batch and plateau."""
-        arena = "ycb" if data == "ycb" else "blocks"
-        chosen = model_config(model, **({"keypoints": KEYPOINTS[arena]} if has_setting(model, "keypoints") else {}))
-        cap = self.scale.baseline_steps if chosen.baseline else self.scale.kinet_steps
+        """The TrainConfig of a unit: K (the paper's per arena; PLAN_KEYPOINTS on a planning collection), this
+        scale's step cap, batch and plateau (none for the KINet family on a planning collection: the recipe
+        trains its steps)."""
+        planning = data in PLAN_OBJECTS
+        keypoints = PLAN_KEYPOINTS if planning else KEYPOINTS["ycb" if data == "ycb" else "blocks"]
+        chosen = model_config(model, **({"keypoints": keypoints} if has_setting(model, "keypoints") else {}))
+        recipe = planning and family(model) == "keypoints"
+        cap = (
+            self.scale.baseline_steps
+            if chosen.baseline
+            else (self.scale.plan_steps if recipe else self.scale.kinet_steps)
+        )
         return TrainConfig(
             data=folder,
             out=run,
@@ -264,7 +300,7 @@ class Workspace:
             checkpoint_every=min(200, max(25, cap // 4)),
             device="auto",
             time_limit_min=minutes,
-            plateau=self.scale.plateau,
+            plateau=None if recipe else self.scale.plateau,
         )
 
     def trained(self, model: str, view: str = "top", seed: int = 0, data: str = "blocks") -> Path:
@@ -281,7 +317,7 @@ class Workspace:
         self.used.update({f"runs/{name}", f"data/{data}"})  # the dataset counts even when the run is reused
         if self._run_done(run):
             return run
-        budget = self.scale.budget(model)
+        budget = self.budget(model, data)
         spent = load_checkpoint(run / LAST).get("seconds", 0.0) if (run / LAST).is_file() else 0.0
         left = None if budget is None else max(budget - spent / 60, 0.01)  # a spent budget still validates and saves
         config = self.train_config(model, view, seed, data, self.dataset(data), run, left)
