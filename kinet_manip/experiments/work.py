@@ -40,7 +40,7 @@ from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.sim.config import WorldConfig
 
 IMAGE_SIZE = 64
-KEYPOINTS = {"blocks": 6, "ycb": 9}  # the paper's K (section 4.3)
+TABLE1_KEYPOINTS = 6  # the paper's K for its block scenes (section 4.3)
 SPLITS = ("dev", "test")
 # Seeds apart from every collection a choice looked at: the dev split's are those earlier small-scale
 # evaluations reported from (and settings were chosen beside); the test split's were never looked at
@@ -49,8 +49,6 @@ SEEDS = {
     "blocks": 1,
     "blocks-dev": 2,
     "blocks-test": 9001,
-    "blocks-random": 3,
-    "ycb": 4,
     "blocks-plan": 11,
     "blocks-random-plan": 13,
     "ycb-plan": 14,
@@ -58,7 +56,7 @@ SEEDS = {
 # The planning collections: the shipped models' recipe per kind of scene (assets/models/README.md), so that
 # Table 2 and the figures plan with models made as the ones planning.md measures: objects per episode drawn
 # from these ranges, scale.plan_episodes episodes, ten keypoints, the KINet family trained scale.plan_steps
-# steps. Table 1 keeps the paper's set-up (3 blocks, K of KEYPOINTS).
+# steps. Table 1 keeps the paper's set-up (3 blocks, TABLE1_KEYPOINTS).
 PLAN_OBJECTS = {"blocks-plan": (3, 5), "blocks-random-plan": (3, 5), "ycb-plan": (2, 4)}
 PLAN_KEYPOINTS = 10
 MPC_SEEDS = {"dev": 100, "test": 9100}  # MPC scenes apart from every collected dataset's
@@ -210,18 +208,17 @@ class Workspace:
         train = dict(episodes=s.train_episodes, pushes=s.train_pushes)
         held_out = dict(episodes=s.test_episodes, pushes=s.test_pushes)
         both = WorldConfig(cameras=s.views, image_size=IMAGE_SIZE)
+        planning = dict(episodes=s.plan_episodes, pushes=s.train_pushes)
         worlds = {
             "blocks": (both, train),
             "blocks-dev": (both, held_out),
             "blocks-test": (both, held_out),
-            "blocks-random": (WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), train),
-            "ycb": (WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE), train),
-        }
-        planning = dict(episodes=s.plan_episodes, pushes=s.train_pushes)
-        worlds |= {
             "blocks-plan": (both, planning),
-            "blocks-random-plan": (worlds["blocks-random"][0], planning),
-            "ycb-plan": (worlds["ycb"][0], planning),
+            "blocks-random-plan": (WorldConfig(background="random", cameras=("top",), image_size=IMAGE_SIZE), planning),
+            "ycb-plan": (
+                WorldConfig(arena="ycb", ycb_root=self.ycb_root, cameras=("top",), image_size=IMAGE_SIZE),
+                planning,
+            ),
         }
         world, size = worlds[name]
         return CollectConfig(world, seed=SEEDS[name], objects=PLAN_OBJECTS.get(name, (3, 3)), **size)
@@ -276,11 +273,11 @@ class Workspace:
     def train_config(
         self, model: str, view: str, seed: int, data: str, folder: Path, run: Path, minutes: float | None = None
     ) -> TrainConfig:
-        """The TrainConfig of a unit: K (the paper's per arena; PLAN_KEYPOINTS on a planning collection), this
+        """The TrainConfig of a unit: K (the paper's on Table 1's collection, PLAN_KEYPOINTS on a planning one), this
         scale's step cap, batch and plateau (none for the KINet family on a planning collection: the recipe
         trains its steps)."""
         planning = data in PLAN_OBJECTS
-        keypoints = PLAN_KEYPOINTS if planning else KEYPOINTS["ycb" if data == "ycb" else "blocks"]
+        keypoints = PLAN_KEYPOINTS if planning else TABLE1_KEYPOINTS
         chosen = model_config(model, **({"keypoints": keypoints} if has_setting(model, "keypoints") else {}))
         recipe = planning and family(model) == "keypoints"
         cap = (
