@@ -58,13 +58,15 @@ def main() -> None:
             outside += distances[-1][~PUSH_REGION.inside(poses[-1, :, :2])].sum()
             steps = {s["step"]: s for s in ep.log.planning.steps}
             for t, step in steps.items():
-                if t + 1 not in steps:
+                if t + 1 >= len(poses):
                     continue
                 push = np.asarray(ep.summary["pushes"][t], dtype=float)
                 met = first_met(segs[t], push) - 1
                 left = PUSH_REGION.inside(poses[t, :, :2]) & ~PUSH_REGION.inside(poses[t + 1, :, :2])
                 for o in np.nonzero(left)[0]:
                     leaving["pushed" if o == met else "knocked"] += 1
+                if t + 1 not in steps:  # the last step: no next keypoints to compare with
+                    continue
                 moved = np.linalg.norm(poses[t + 1, :, :2] - poses[t, :, :2], axis=1) >= MOVED
                 now = np.asarray(step["keypoints"])
                 predicted, seen = np.asarray(step["predicted_keypoints"]), np.asarray(steps[t + 1]["keypoints"])
