@@ -334,8 +334,8 @@ if __name__ == "__main__":
         SCALES["tiny"], jobs=2, minutes={"keypoints": 5.0, "video": 5.0, "state": 5.0}, baseline_steps=10**6
     )
     Workspace(scale, Path(sys.argv[1]), log=lambda line: None).run_all(
-        "trained", [{"model": "forw"}, {"model": "forwinv"}]
-    )
+        "trained", [{"model": "forw"}, {"model": "forwinv"}, {"model": "visin"}]
+    )  # the third is handed to a worker before either of the first two ends
 """
 
 
@@ -375,3 +375,5 @@ def test_sigterm_to_the_evaluation_alone_saves_the_runs_in_its_workers_and_start
     for m in metrics:
         last = load_checkpoint(m.parent / "last.pt")
         assert last["step"] >= 3 and last["stopped"] == ""  # saved where it was, to be resumed
+    time.sleep(3)
+    assert not (out / "runs" / "visin-blocks-top-s0").exists()  # nothing more started

@@ -89,11 +89,24 @@ def _idle_worker() -> None:
     signal.signal(signal.SIGINT, lambda signum, frame: os._exit(130))
 
 
+_STOPPED = False  # in a worker: a SIGINT stopped one of its units, so it starts no more
+
+
+def _stop_unit(signum: int, frame: object) -> None:
+    global _STOPPED
+    _STOPPED = True
+    raise KeyboardInterrupt  # Ctrl-C saves a run in training (Workspace.trained)
+
+
 def _unit(scale: Scale, out: Path, ycb_root: Path | None, split: str, method: str, kwargs: dict) -> None:
-    """One unit in a worker process of Workspace.run_all: one torch thread, its output quiet."""
+    """One unit in a worker process of Workspace.run_all: one torch thread, its output quiet. A worker that a
+    SIGINT stopped starts no further unit: the pool hands a worker its next unit before the running one ends,
+    so cancelling the pending futures does not reach that one."""
     import torch
 
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # Ctrl-C saves a run in training (Workspace.trained)
+    if _STOPPED:
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGINT, _stop_unit)
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
     try:
