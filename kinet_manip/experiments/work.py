@@ -276,12 +276,16 @@ class Workspace:
 
         return (run / LAST).is_file() and bool(load_checkpoint(run / LAST).get("stopped"))
 
+    @staticmethod
+    def follows_recipe(model: str, data: str) -> bool:
+        """Whether `model` on dataset `data` trains by the shipped recipe: the KINet family on a planning
+        collection, for the recipe's steps, without budget or plateau."""
+        return data in PLAN_OBJECTS and family(model) == "keypoints"
+
     def budget(self, model: str, data: str) -> float | None:
-        """Minutes of training for `model` on dataset `data` (None: its step cap alone, as the KINet family
-        on a planning collection: the recipe's steps)."""
-        if data in PLAN_OBJECTS and family(model) == "keypoints":
-            return None
-        return self.scale.budget(model)
+        """Minutes of training for `model` on dataset `data` (None: its step cap alone, as a run that
+        follows the recipe)."""
+        return None if self.follows_recipe(model, data) else self.scale.budget(model)
 
     def train_config(
         self, model: str, view: str, seed: int, data: str, folder: Path, run: Path, minutes: float | None = None
@@ -289,10 +293,9 @@ class Workspace:
         """The TrainConfig of a unit: K (the paper's on Table 1's collection, PLAN_KEYPOINTS on a planning one), this
         scale's step cap, batch and plateau (none for the KINet family on a planning collection: the recipe
         trains its steps)."""
-        planning = data in PLAN_OBJECTS
-        keypoints = PLAN_KEYPOINTS if planning else TABLE1_KEYPOINTS
+        keypoints = PLAN_KEYPOINTS if data in PLAN_OBJECTS else TABLE1_KEYPOINTS
         chosen = model_config(model, **({"keypoints": keypoints} if has_setting(model, "keypoints") else {}))
-        recipe = planning and family(model) == "keypoints"
+        recipe = self.follows_recipe(model, data)
         cap = (
             self.scale.baseline_steps
             if chosen.baseline
