@@ -29,16 +29,12 @@ MOVED = 0.01  # m: an object that moved less over a step is left out of the disp
 
 
 def first_met(segmentation: np.ndarray, push: np.ndarray) -> int:
-    """The object index (1-based; 0 none) the push's path (u0, v0, u1, v1) meets first in `segmentation`."""
-    h, w = segmentation.shape
+    """The object index (1-based; 0 none) the push's path (u0, v0, u1, v1) meets first in `segmentation`:
+    the first quarter-pixel point along it with an object within the closed gripper's reach."""
     start, end = push[:2], push[2:]
-    for f in np.linspace(0.0, 1.0, int(np.ceil(4 * np.linalg.norm(end - start))) + 2):
-        u, v = np.rint(start + f * (end - start)).astype(int)
-        patch = segmentation[max(0, v - FINGER_PX) : v + FINGER_PX + 1, max(0, u - FINGER_PX) : u + FINGER_PX + 1]
-        hit = patch[(patch > 0) & (patch < 255)]
-        if hit.size:
-            return int(np.bincount(hit).argmax())
-    return 0
+    path = start + np.linspace(0.0, 1.0, int(np.ceil(4 * np.linalg.norm(end - start))) + 2)[:, None] * (end - start)
+    met = object_at(segmentation, path, reach=FINGER_PX)
+    return int(met[met > 0][0]) if (met > 0).any() else 0
 
 
 def main() -> None:
