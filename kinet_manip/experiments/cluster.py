@@ -157,10 +157,9 @@ def cost(ws: Workspace) -> list[Cost]:
             runs = [r for r in training_runs(ws) if family(r[0]) == kind and (r[3] in PLAN_OBJECTS) == planning]
             if not runs:
                 continue
-            config = ws.train_config(*runs[0], ws.out / "data" / runs[0][3], ws.out / "runs" / "estimate")
-            budget = ws.budget(runs[0][0], runs[0][3])
-            seconds = config.max_steps * s.batch_size / SAMPLES_PER_S[kind]
-            each = f"{config.max_steps:,} steps of {s.batch_size}" if budget is None else f"at most {budget:g} minutes"
+            cap, budget = ws.step_cap(runs[0][0], runs[0][3]), ws.budget(runs[0][0], runs[0][3])
+            seconds = cap * s.batch_size / SAMPLES_PER_S[kind]
+            each = f"{cap:,} steps of {s.batch_size}" if budget is None else f"at most {budget:g} minutes"
             if budget is not None:
                 seconds = min(seconds, 60 * budget)
             where = "the planning collections" if planning else "Table 1's collection"

@@ -294,9 +294,9 @@ def _lines(ws: Workspace, lines: dict[str, tuple[tuple[str, str, int, str], dict
 def figure3a_data(model: str) -> str:
     """The collection Figure 3(a)'s `model` trains on: the planning one, or Table 1's 3-block one for a model
     built for one object count (visin)."""
-    from kinet_manip.model.registry import model_class
+    from kinet_manip.model.registry import fixed_objects
 
-    return "blocks" if getattr(model_class(model), "fixed_objects", False) else "blocks-plan"
+    return "blocks" if fixed_objects(model) else "blocks-plan"
 
 
 def figure3a(ws: Workspace) -> str:

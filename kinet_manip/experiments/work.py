@@ -34,7 +34,7 @@ from kinet_manip.collection.config import CollectConfig
 from kinet_manip.errors import ConfigError, DatasetError
 from kinet_manip.experiments.scales import Scale, family
 from kinet_manip.learn.config import TrainConfig
-from kinet_manip.model.registry import has_setting, model_config
+from kinet_manip.model.registry import entry, has_setting, model_config
 from kinet_manip.planning.config import PlanConfig
 from kinet_manip.runfolder import write_json_atomic
 from kinet_manip.sim.config import WorldConfig
@@ -287,6 +287,13 @@ class Workspace:
         follows the recipe)."""
         return None if self.follows_recipe(model, data) else self.scale.budget(model)
 
+    def step_cap(self, model: str, data: str) -> int:
+        """The most steps `model` trains on dataset `data`: the baselines' cap, the recipe's steps on a
+        planning collection, KINet's cap otherwise."""
+        if entry(model).reads_states:
+            return self.scale.baseline_steps
+        return self.scale.plan_steps if self.follows_recipe(model, data) else self.scale.kinet_steps
+
     def train_config(
         self, model: str, view: str, seed: int, data: str, folder: Path, run: Path, minutes: float | None = None
     ) -> TrainConfig:
@@ -295,12 +302,7 @@ class Workspace:
         trains its steps)."""
         keypoints = PLAN_KEYPOINTS if data in PLAN_OBJECTS else TABLE1_KEYPOINTS
         chosen = model_config(model, **({"keypoints": keypoints} if has_setting(model, "keypoints") else {}))
-        recipe = self.follows_recipe(model, data)
-        cap = (
-            self.scale.baseline_steps
-            if chosen.baseline
-            else (self.scale.plan_steps if recipe else self.scale.kinet_steps)
-        )
+        cap = self.step_cap(model, data)
         return TrainConfig(
             data=folder,
             out=run,
@@ -313,7 +315,7 @@ class Workspace:
             checkpoint_every=min(200, max(25, cap // 4)),
             device="auto",
             time_limit_min=minutes,
-            plateau=None if recipe else self.scale.plateau,
+            plateau=None if self.follows_recipe(model, data) else self.scale.plateau,
         )
 
     def trained(self, model: str, view: str = "top", seed: int = 0, data: str = "blocks") -> Path:

@@ -37,7 +37,7 @@ from kinet_manip.learn.config import TrainConfig
 from kinet_manip.learn.inference import load_trained_model
 from kinet_manip.learn.validation import selection_score, validate_model
 from kinet_manip.model.config import ModelConfig
-from kinet_manip.model.registry import build_model, model_class
+from kinet_manip.model.registry import build_model, fixed_objects
 from kinet_manip.progress import ProgressDisplay
 from kinet_manip.runfolder import RunLock, atomic_write, is_empty, naming_full_disk, refuse_if_busy, write_json_atomic
 
@@ -207,7 +207,7 @@ class Trainer:
         )
         self.skipped = [*self.train_set.skipped, *(self.val_set.skipped if self.val_set else [])]
         width, height = self.train_set.image_size
-        if getattr(model_class(config.model.model), "fixed_objects", False):
+        if fixed_objects(config.model.model):
             counts = sorted({*self.train_set.object_counts, *(self.val_set.object_counts if self.val_set else [])})
             if len(counts) > 1:
                 raise DatasetError(

@@ -184,6 +184,12 @@ def model_class(model: str) -> type[nn.Module]:
     return getattr(importlib.import_module(module), name)
 
 
+def fixed_objects(model: str) -> bool:
+    """Whether `model` is built for one object count (its class says so: visin's object slots), so that it
+    trains on and plans for scenes of that count alone."""
+    return bool(getattr(model_class(model), "fixed_objects", False))
+
+
 def build_model(config: ModelConfig) -> nn.Module:
     """The model `config` describes, freshly initialised."""
     return model_class(config.model)(config)
