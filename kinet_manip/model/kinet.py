@@ -25,7 +25,7 @@ from kinet_manip.model.interaction import InteractionNetwork, Prediction
 from kinet_manip.model.keypoints import KeypointDetector, Keypoints, gaussian_maps
 from kinet_manip.model.reconstruction import Decoder, carry, transport
 
-LOSS_NAMES = ("total", "rec", "spread", "cover", "fwd", "rollout", "infer", "ctr")
+LOSS_NAMES = ("total", "rec", "spread", "cover", "fwd", "rollout", "infer", "ctr", "unc")
 
 
 def distinct_frames(It: torch.Tensor, It1: torch.Tensor, successor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -70,7 +70,11 @@ class KINet(nn.Module):
         self.reconstructor = Decoder(c.feature_channels, c.image_size, c.map_cells, c.decoder)
         self.node_encoder = NodeEncoder(c.feature_channels, c.hidden, c.node_dim, use_visual=c.visual_nodes)
         self.dynamics = InteractionNetwork(
-            c.node_dim, c.hidden, probabilistic=c.probabilistic, push_embedding=c.push_embedding
+            c.node_dim,
+            c.hidden,
+            probabilistic=c.probabilistic,
+            push_embedding=c.push_embedding,
+            std=c.w_uncertainty > 0,
         )
 
     def image_parameters(self) -> list[nn.Parameter]:
@@ -174,6 +178,11 @@ class KINet(nn.Module):
                     "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), successor),
                     "infer": prediction.kl,
                     "ctr": ctr if c.contrastive else zero,
+                    "unc": (
+                        losses.residual_nll(prediction.xy_next, prediction.log_std, kpt1.xy)
+                        if prediction.log_std is not None
+                        else zero
+                    ),
                 }
             )
         weights = {
@@ -184,6 +193,7 @@ class KINet(nn.Module):
             "rollout": c.w_rollout,
             "infer": c.w_infer,
             "ctr": c.w_ctr,
+            "unc": c.w_uncertainty,
         }
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()

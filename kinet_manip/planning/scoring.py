@@ -20,6 +20,7 @@ from torch.nn import functional as F
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.errors import ConfigError
 from kinet_manip.model.graph import Graph
+from kinet_manip.model.interaction import Prediction
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
 from kinet_manip.planning.config import PLAN_SCORES
@@ -75,6 +76,17 @@ def pairs(
         here, there = colours
         extra = COLOUR_WEIGHT * np.linalg.norm(here[rows][:, None] - there[columns][None], axis=-1)
     return _assign(graph, goal, rows, columns, extra)
+
+
+def expected_distance(prediction: Prediction, rows: torch.Tensor, goal_xy: torch.Tensor) -> torch.Tensor:
+    """(M, len(rows)) how far predicted keypoints `rows` lie from their goal keypoints goal_xy (1, R, 2):
+    the distance of the predicted positions, or, from a model that predicts each position's std sigma
+    (model/interaction.py's f_std), sqrt(d^2 + 2 sigma^2), the root of the expected squared distance
+    under its Gaussian: a push whose outcome the model is unsure of costs what it may scatter."""
+    d2 = ((prediction.xy_next[:, rows] - goal_xy) ** 2).sum(dim=-1)
+    if prediction.log_std is not None:
+        d2 = d2 + 2.0 * torch.exp(2.0 * prediction.log_std[:, rows])
+    return d2.sqrt()
 
 
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -174,7 +186,7 @@ class GraphScorer:
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
             if self.score_kind == "keypoints":
-                scores.append(-(prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
+                scores.append(-expected_distance(prediction, rows, goal_xy).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
