@@ -25,6 +25,7 @@ from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
 from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.planning.free_space import FreeSpace
+from kinet_manip.planning.reach import Reach
 
 # The matching's cost per unit of normalised distance, beside a cosine distance in [0, 2]: appearance
 # decides, position breaks ties (research/goal_matching.py).
@@ -33,6 +34,12 @@ POSITION_WEIGHT = 0.02
 # (FreeSpace.colours): the pooled features of shapes the model never saw do not tell objects apart, their
 # colour does (research/score_anatomy.py).
 COLOUR_WEIGHT = 1.0
+# What the keypoint score charges, per unit of distance, for a predicted keypoint further beyond the
+# region the arm can push objects back from (planning/reach.py) than its goal keypoint lies.
+REACH_WEIGHT = 2.0
+# Draws of each predicted keypoint from its Gaussian (a model with a std head) that the reach term averages
+# over: the same standard normal draws for every candidate, so that the ranking is not noise.
+REACH_SAMPLES = 16
 
 
 def _assign(
@@ -103,10 +110,18 @@ class GraphScorer:
     minus the mean distance between each predicted keypoint and its matched goal keypoint
     (normalised units). Either way the goal's keypoints are matched to the current ones (`match`).
     free_space: the bare table (planning/free_space.py); with it, `encode` also records which keypoints
-    of the image lie on something it shows, and the keypoint score pairs only those (`pairs`)."""
+    of the image lie on something it shows, and the keypoint score pairs only those (`pairs`).
+    reach: where the arm can still push an object back from (planning/reach.py); with it, the keypoint
+    score also charges REACH_WEIGHT times how much further beyond that region a predicted keypoint lies
+    than its goal keypoint: an object pushed out there stays there, whatever the later pushes."""
 
     def __init__(
-        self, model: KINet, goal_image: np.ndarray, score: str = "keypoints", free_space: FreeSpace | None = None
+        self,
+        model: KINet,
+        goal_image: np.ndarray,
+        score: str = "keypoints",
+        free_space: FreeSpace | None = None,
+        reach: Reach | None = None,
     ) -> None:
         if score not in PLAN_SCORES:
             raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {score!r}")
@@ -115,6 +130,7 @@ class GraphScorer:
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
         self.free_space = free_space
+        self.reach = None if reach is None else reach.to(self.device)
         self._present: tuple[Graph, np.ndarray, np.ndarray] | None = None
         self.goal = self.encode(goal_image)
         self.goal_present = self.present(self.goal)
@@ -177,6 +193,7 @@ class GraphScorer:
         if self.score_kind == "keypoints":
             rows, paired = self._pairs(graph)
             goal_xy = self.goal.xy[:, paired]
+            goal_beyond = None if self.reach is None else self.reach.beyond(goal_xy)
         else:
             goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
         m, horizon, _ = sequences_px.shape
@@ -186,12 +203,26 @@ class GraphScorer:
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
             if self.score_kind == "keypoints":
-                scores.append(-expected_distance(prediction, rows, goal_xy).mean(dim=-1))
+                cost = expected_distance(prediction, rows, goal_xy)
+                if goal_beyond is not None:
+                    cost = cost + REACH_WEIGHT * self._beyond_goal(prediction, rows, goal_beyond)
+                scores.append(-cost.mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
                 current = self.model.node_encoder(prediction.xy_next, graph.visual.expand(m, *graph.visual.shape[1:]))
         return torch.stack(scores, dim=1).cpu().numpy()
+
+    def _beyond_goal(self, prediction: Prediction, rows: torch.Tensor, goal_beyond: torch.Tensor) -> torch.Tensor:
+        """(M, R) how much further beyond the reach region (planning/reach.py) predicted keypoints `rows`
+        lie than their goal keypoints (goal_beyond (1, R)), 0 where they lie no further; averaged over
+        REACH_SAMPLES draws from each keypoint's Gaussian where the model predicts a std."""
+        xy = prediction.xy_next[:, rows]
+        if prediction.log_std is None:
+            return (self.reach.beyond(xy) - goal_beyond).clamp(min=0)
+        draws = torch.randn(REACH_SAMPLES, 1, *xy.shape[1:], generator=torch.Generator().manual_seed(0))
+        points = xy[None] + torch.exp(prediction.log_std[:, rows])[None, ..., None] * draws.to(xy.device)
+        return (self.reach.beyond(points) - goal_beyond).clamp(min=0).mean(dim=0)
 
     @torch.no_grad()
     def predicted_keypoints(self, graph: Graph, push_px: np.ndarray) -> np.ndarray:
