@@ -19,7 +19,7 @@ DECODERS = ("subpixel", "upsample")
 # model: the bottleneck drew consecutive frames, and no repulsion acted on the keypoints.
 RETIRED = {"pairs": "consecutive", "w_separation": 0.0}
 # Options added since, each with the value that a checkpoint recorded before it existed was trained with.
-ADDED = {"w_cover": 0.0, "decoder": "upsample", "feature_norm": False, "w_uncertainty": 0.0}
+ADDED = {"w_cover": 0.0, "decoder": "upsample", "feature_norm": False, "w_uncertainty": 0.0, "push_messages": False}
 
 
 @dataclass(frozen=True)
@@ -118,6 +118,8 @@ class KINetConfig(ModelConfig):
     w_uncertainty: weight of L_unc, the Gaussian likelihood of each keypoint's forward residual under a
         predicted std (model/interaction.py's f_std, on the detached next node and residual, so it
         leaves the dynamics as L_fwd trains them); 0 builds no such head
+    push_messages: the interaction network's messages read the push relative to both keypoints of an
+        edge (model/interaction.py), not only the node update; the paper's messages do not
 
     The image losses (rec, spread, cover) and the graph losses (fwd, rollout, infer, ctr) train disjoint
     parameters, so only the graph weights trade off against each other.
@@ -135,6 +137,7 @@ class KINetConfig(ModelConfig):
     negatives: str = field(default="episode", metadata=option(choices=NEGATIVES))
     w_rollout: float = 100.0
     w_uncertainty: float = 0.0
+    push_messages: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()

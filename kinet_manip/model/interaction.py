@@ -2,7 +2,9 @@
 
     posterior  f_enc([n_i, n_j]) -> (mu, log_std) of a Gaussian edge logit; z_ij = sigmoid(mu + std * eps)
                (reparameterised; eval mode uses z_ij = sigmoid(mu)); KL(N(mu, std) || N(0, 1)) per edge
-    edges      e^_ij = f_e(n_i, n_j, e_ij)
+    edges      e^_ij = f_e(n_i, n_j, e_ij), or with push_messages f_e([n_i, u - x_i], [n_j, u - x_j], e_ij): a
+               message that knows where the push runs relative to both keypoints, so that a keypoint
+               can learn that a push moves its neighbour into it (knock-on)
     nodes      n^_k = f_n(n_k, sum_j z_kj e^_kj, u, u relative to x_k)
     state      x^_k(t+1) = x_k + f_state(n^_k)                 (first order)
     std        log sigma_k = f_std(n^_k, detached)             (optional: how far x_k(t+1) may lie from x^_k,
@@ -56,12 +58,19 @@ class EdgePosterior(nn.Module):
 
 class InteractionNetwork(nn.Module):
     def __init__(
-        self, node: int, hidden: int, probabilistic: bool = True, push_embedding: bool = False, std: bool = False
+        self,
+        node: int,
+        hidden: int,
+        probabilistic: bool = True,
+        push_embedding: bool = False,
+        std: bool = False,
+        push_messages: bool = False,
     ) -> None:
         super().__init__()
         self.probabilistic = probabilistic
         self.posterior = EdgePosterior(node, hidden) if probabilistic else None
-        self.f_e = mlp([2 * node + 3, hidden, node])
+        self.push_messages = push_messages
+        self.f_e = mlp([2 * (node + 4 if push_messages else node) + 3, hidden, node])
         self.f_u = mlp([4, hidden, node]) if push_embedding else None
         self.f_n = mlp([node + node if push_embedding else node + node + 4 + 4, hidden, node])
         self.f_state = mlp([node, hidden, 2])
@@ -85,26 +94,27 @@ class InteractionNetwork(nn.Module):
         return torch.sigmoid(logit) * mask, kl
 
     def forward(self, graph: Graph, push: torch.Tensor) -> Prediction:
-        """One graph per push, or one graph (batch 1) for M pushes: its edge weights and messages do not
-        depend on the push, so they are computed once and shared (candidate scoring: K^2 messages once,
-        not M times)."""
+        """One graph per push, or one graph (batch 1) for M pushes: its edge weights, and its messages
+        unless they read the push (push_messages), do not depend on the push, so they are computed once
+        and shared (candidate scoring: K^2 messages once, not M times)."""
         nodes, xy = graph.nodes, graph.xy
         b, k, d = nodes.shape
         z, kl = self.edge_weights(nodes)
         if self.f_u is not None:
             return self._push_embedded(graph, push, z, kl)
-        messages = pairwise(self.f_e, nodes, graph.edges)  # (B, K, K, D): message from j to k at [k, j]
-        aggregate = (z[..., None] * messages).sum(dim=2)
+        if not self.push_messages:
+            messages = pairwise(self.f_e, nodes, graph.edges)  # (B, K, K, D): message from j to k at [k, j]
+            aggregate = (z[..., None] * messages).sum(dim=2)
         if b == 1 and push.shape[0] > 1:
             b = push.shape[0]
-            nodes, xy, aggregate, z = (
-                nodes.expand(b, k, d),
-                xy.expand(b, k, 2),
-                aggregate.expand(b, k, d),
-                z.expand(b, k, k),
-            )
+            nodes, xy, z = nodes.expand(b, k, d), xy.expand(b, k, 2), z.expand(b, k, k)
+            if not self.push_messages:
+                aggregate = aggregate.expand(b, k, d)
         u = push[:, None, :].expand(b, k, 4)
         u_rel = u - xy.repeat(1, 1, 2)
+        if self.push_messages:
+            messages = pairwise(self.f_e, torch.cat([nodes, u_rel], dim=-1), graph.edges)
+            aggregate = (z[..., None] * messages).sum(dim=2)
         nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))
         return self._predicted(xy, nodes_next, z, kl)
 

@@ -75,6 +75,7 @@ class KINet(nn.Module):
             probabilistic=c.probabilistic,
             push_embedding=c.push_embedding,
             std=c.w_uncertainty > 0,
+            push_messages=c.push_messages,
         )
 
     def image_parameters(self) -> list[nn.Parameter]:

@@ -103,9 +103,9 @@ def test_the_vcdn_variant_plans_from_positions_alone_with_the_push_in_every_node
     )
 
 
-@pytest.mark.parametrize("variant", ["kinet", "vcdn"])
-def test_permuting_keypoints_permutes_the_predictions(variant):
-    model = small(variant)
+@pytest.mark.parametrize("variant, options", [("kinet", {}), ("vcdn", {}), ("kinet", {"push_messages": True})])
+def test_permuting_keypoints_permutes_the_predictions(variant, options):
+    model = small(variant, **options)
     model.eval()
     It, _, u = batch()
     graph = model.encode(It)
@@ -119,8 +119,9 @@ def test_permuting_keypoints_permutes_the_predictions(variant):
     torch.testing.assert_close(b.edge_prob, a.edge_prob[:, perm][:, :, perm], rtol=1e-5, atol=1e-6)
 
 
-def test_one_graph_many_pushes_in_one_batch_and_rendering():
-    model = small()
+@pytest.mark.parametrize("options", [{}, {"push_messages": True}])
+def test_one_graph_many_pushes_in_one_batch_and_rendering(options):
+    model = small(**options)
     model.eval()
     It, _, _ = batch()
     graph = model.encode(It[:1])
@@ -421,3 +422,17 @@ def test_the_std_head_fits_the_spread_of_residuals_it_cannot_explain():
         opt.step()
     sigma = torch.exp(prediction.log_std.detach())
     assert torch.allclose(sigma, torch.full_like(sigma, 0.1), rtol=0.15), sigma
+
+
+def test_with_push_messages_a_keypoint_feels_a_push_it_is_not_near_through_its_neighbour():
+    """Only the messages differ: keypoint 0's update reads the push relative to itself either way, so a
+    change to where the push runs relative to keypoint 1 alone reaches keypoint 0 only by its message."""
+    It, _, _ = batch()
+    for options, reached in (({}, False), ({"push_messages": True}, True)):
+        model = small(**options).eval()
+        graph = model.encode(It[:1])
+        u = torch.tensor([[0.1, 0.1, 0.3, 0.3]])
+        plain = model.predict(graph, u).xy_next[0, 0]
+        moved = type(graph)(graph.xy.clone(), graph.visual, graph.nodes, graph.edges)
+        moved.xy[0, 1] += 0.2  # keypoint 1's u - x_1 changes; its node embedding and the edges stay as they were
+        assert torch.allclose(model.predict(moved, u).xy_next[0, 0] - moved.xy[0, 0], plain - graph.xy[0, 0]) != reached
