@@ -8,8 +8,7 @@ For every GraphMPC step of the given `plan` run folders:
 - the share of the final distance held by objects whose centre ends outside the push region;
 - each keypoint on an object that moved at least 1 cm: its predicted displacement (the logged prediction
   for the executed push) against its observed one (the next image's keypoint), for keypoints on the pushed
-  object and on the others (knocked on by it); with a model that predicts a std (f_std), also the std it
-  predicts for those keypoints and for the keypoints of objects that did not move.
+  object and on the others (knocked on by it).
 
     .venv/bin/python research/collateral.py logs/plan/dev/s100-ycb5 logs/plan/dev/s100-blocks5
 """
@@ -47,9 +46,7 @@ def main() -> None:
         leaving = {"pushed": 0, "knocked": 0}
         final = outside = 0.0
         rows: dict[str, list[tuple[float, float]]] = {"pushed": [], "knocked": []}
-        stds: dict[str, list[float]] = {"pushed": [], "knocked": [], "still": []}
         for ep in planned_episodes(run):
-            model = ep.scorer.model
             camera = ep.config.camera
             poses, segs = np.asarray(ep.log.boundary_poses), ep.log.segmentation[camera]
             distances = np.asarray(ep.summary["distances_mm"])
@@ -69,15 +66,7 @@ def main() -> None:
                 moved = np.linalg.norm(poses[t + 1, :, :2] - poses[t, :, :2], axis=1) >= MOVED
                 now = np.asarray(step["keypoints"])
                 predicted, seen = np.asarray(step["predicted_keypoints"]), np.asarray(steps[t + 1]["keypoints"])
-                sigma = None
-                if model.dynamics.f_std is not None:
-                    graph = ep.scorer.encode(ep.log.images[camera][t])
-                    with torch.no_grad():
-                        log_std = model.predict(graph, ep.scorer._pushes(push[None])).log_std[0]
-                    sigma = torch.exp(log_std).numpy() * (model.config.image_size - 1) / 2
                 for k, o in enumerate(object_at(segs[t], now) - 1):
-                    if sigma is not None and o >= 0:
-                        stds["still" if not moved[o] else "pushed" if o == met else "knocked"].append(float(sigma[k]))
                     if o >= 0 and moved[o]:
                         rows["pushed" if o == met else "knocked"].append(
                             (np.linalg.norm(predicted[k] - now[k]), np.linalg.norm(seen[k] - now[k]))
@@ -91,11 +80,6 @@ def main() -> None:
                     f"  keypoints on {kind} objects ({len(a)}): predicted {a[:, 0].mean():.2f} px, seen "
                     f"{a[:, 1].mean():.2f} px, predicted / seen {a[:, 0].sum() / a[:, 1].sum():.2f}"
                 )
-        if stds["still"]:
-            print(
-                "  predicted std (px), mean / 90th percentile: "
-                + ", ".join(f"{kind} {np.mean(v):.2f} / {np.quantile(v, 0.9):.2f}" for kind, v in stds.items() if v)
-            )
 
 
 if __name__ == "__main__":

@@ -16,10 +16,10 @@ from kinet_manip.settings import integer, number, one_of, option, set_field, to_
 NEGATIVES = ("episode", "others", "both")
 DECODERS = ("subpixel", "upsample")
 # Removed options, each with the value under which a checkpoint trained with it is this version's
-# model: the bottleneck drew consecutive frames, and no repulsion acted on the keypoints.
-RETIRED = {"pairs": "consecutive", "w_separation": 0.0}
+# model: the bottleneck drew consecutive frames, no repulsion acted on the keypoints, no std head sat on the dynamics.
+RETIRED = {"pairs": "consecutive", "w_separation": 0.0, "w_uncertainty": 0.0}
 # Options added since, each with the value that a checkpoint recorded before it existed was trained with.
-ADDED = {"w_cover": 0.0, "decoder": "upsample", "feature_norm": False, "w_uncertainty": 0.0, "push_messages": False}
+ADDED = {"w_cover": 0.0, "decoder": "upsample", "feature_norm": False, "push_messages": False}
 
 
 @dataclass(frozen=True)
@@ -115,9 +115,6 @@ class KINetConfig(ModelConfig):
         things are, so S must learn positions), of other episodes (others), or both
     w_rollout: weight of L_rollout, the forward error of predictions fed back over the following
         pushes of the same episode (TrainConfig.window of them in a batch); the same per step as w_fwd
-    w_uncertainty: weight of L_unc, the Gaussian likelihood of each keypoint's forward residual under a
-        predicted std (model/interaction.py's f_std, on the detached next node and residual, so it
-        leaves the dynamics as L_fwd trains them); 0 builds no such head
     push_messages: the interaction network's messages read the push relative to both keypoints of an
         edge (model/interaction.py), not only the node update; the paper's messages do not
 
@@ -136,7 +133,6 @@ class KINetConfig(ModelConfig):
     temperature: float = 0.1
     negatives: str = field(default="episode", metadata=option(choices=NEGATIVES))
     w_rollout: float = 100.0
-    w_uncertainty: float = 0.0
     push_messages: bool = False
 
     def __post_init__(self) -> None:
@@ -154,7 +150,7 @@ class KINetConfig(ModelConfig):
         if self.feature_channels % 2:
             raise ConfigError(f"feature_channels must be an even integer from 2 to 512, got {self.feature_channels!r}")
         number("temperature", self.temperature, above=0)
-        for name in ("w_spread", "w_cover", "w_infer", "w_ctr", "w_rollout", "w_uncertainty"):
+        for name in ("w_spread", "w_cover", "w_infer", "w_ctr", "w_rollout"):
             number(name, getattr(self, name), 0)
 
     @property

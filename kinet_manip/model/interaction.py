@@ -7,8 +7,6 @@
                can learn that a push moves its neighbour into it (knock-on)
     nodes      n^_k = f_n(n_k, sum_j z_kj e^_kj, u, u relative to x_k)
     state      x^_k(t+1) = x_k + f_state(n^_k)                 (first order)
-    std        log sigma_k = f_std(n^_k, detached)             (optional: how far x_k(t+1) may lie from x^_k,
-               isotropic, trained by the residual's likelihood, losses.residual_nll)
 
 Shapes: nodes (B, K, D); edges (B, K, K, 3); push u (B, 4) normalised (x0, y0, x1, y1), or B pushes for
 one graph; z (B, K, K),
@@ -28,9 +26,6 @@ from torch import nn
 
 from kinet_manip.model.graph import Graph, mlp, off_diagonal, pairwise
 
-# f_std's range in normalised units: exp(-7) is a hundredth of a pixel at 64 px, exp(0) half the image
-LOG_STD_MIN, LOG_STD_MAX = -7.0, 0.0
-
 
 def gaussian_kl(mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
     """KL(N(mu, exp(log_std)^2) || N(0, 1)), elementwise; zero exactly when mu = 0 and log_std = 0."""
@@ -43,7 +38,6 @@ class Prediction:
     nodes_next: torch.Tensor  # (B, K, D)
     edge_prob: torch.Tensor  # (B, K, K), the weights z used in aggregation
     kl: torch.Tensor  # scalar: mean KL over edges and batch (0 for the deterministic variant)
-    log_std: torch.Tensor | None = None  # (B, K) log sigma of each predicted position; None without f_std
 
 
 class EdgePosterior(nn.Module):
@@ -63,7 +57,6 @@ class InteractionNetwork(nn.Module):
         hidden: int,
         probabilistic: bool = True,
         push_embedding: bool = False,
-        std: bool = False,
         push_messages: bool = False,
     ) -> None:
         super().__init__()
@@ -74,13 +67,6 @@ class InteractionNetwork(nn.Module):
         self.f_u = mlp([4, hidden, node]) if push_embedding else None
         self.f_n = mlp([node + node if push_embedding else node + node + 4 + 4, hidden, node])
         self.f_state = mlp([node, hidden, 2])
-        self.f_std = mlp([node, hidden, 1]) if std else None
-
-    def _predicted(self, xy: torch.Tensor, nodes_next: torch.Tensor, z: torch.Tensor, kl: torch.Tensor) -> Prediction:
-        log_std = None
-        if self.f_std is not None:
-            log_std = self.f_std(nodes_next.detach())[..., 0].clamp(LOG_STD_MIN, LOG_STD_MAX)
-        return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl, log_std)
 
     def edge_weights(self, nodes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """z (B, K, K) with zero diagonal, and the mean KL (0 when deterministic)."""
@@ -116,7 +102,7 @@ class InteractionNetwork(nn.Module):
             messages = pairwise(self.f_e, torch.cat([nodes, u_rel], dim=-1), graph.edges)
             aggregate = (z[..., None] * messages).sum(dim=2)
         nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))
-        return self._predicted(xy, nodes_next, z, kl)
+        return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl)
 
     def _push_embedded(self, graph: Graph, push: torch.Tensor, z: torch.Tensor, kl: torch.Tensor) -> Prediction:
         """V-CDN's step: the push's encoding added to every node, then messages between those (so one
@@ -124,4 +110,4 @@ class InteractionNetwork(nn.Module):
         h = graph.nodes + self.f_u(push)[:, None]
         aggregate = (z[..., None] * pairwise(self.f_e, h, graph.edges)).sum(dim=2)
         nodes_next = self.f_n(torch.cat([h, aggregate], dim=-1))
-        return self._predicted(graph.xy, nodes_next, z.expand(len(h), -1, -1), kl)
+        return Prediction(graph.xy + self.f_state(nodes_next), nodes_next, z.expand(len(h), -1, -1), kl)

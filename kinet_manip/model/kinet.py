@@ -25,7 +25,7 @@ from kinet_manip.model.interaction import InteractionNetwork, Prediction
 from kinet_manip.model.keypoints import KeypointDetector, Keypoints, gaussian_maps
 from kinet_manip.model.reconstruction import Decoder, carry, transport
 
-LOSS_NAMES = ("total", "rec", "spread", "cover", "fwd", "rollout", "infer", "ctr", "unc")
+LOSS_NAMES = ("total", "rec", "spread", "cover", "fwd", "rollout", "infer", "ctr")
 
 
 def distinct_frames(It: torch.Tensor, It1: torch.Tensor, successor: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -74,7 +74,6 @@ class KINet(nn.Module):
             c.hidden,
             probabilistic=c.probabilistic,
             push_embedding=c.push_embedding,
-            std=c.w_uncertainty > 0,
             push_messages=c.push_messages,
         )
 
@@ -179,11 +178,6 @@ class KINet(nn.Module):
                     "rollout": self.rollout_error(graph, prediction, u, kpt1.xy.detach(), successor),
                     "infer": prediction.kl,
                     "ctr": ctr if c.contrastive else zero,
-                    "unc": (
-                        losses.residual_nll(prediction.xy_next, prediction.log_std, kpt1.xy)
-                        if prediction.log_std is not None
-                        else zero
-                    ),
                 }
             )
         weights = {
@@ -194,7 +188,6 @@ class KINet(nn.Module):
             "rollout": c.w_rollout,
             "infer": c.w_infer,
             "ctr": c.w_ctr,
-            "unc": c.w_uncertainty,
         }
         parts["total"] = sum(weights[k] * v for k, v in parts.items())
         error = (self.to_pixels(prediction.xy_next) - self.to_pixels(kpt1.xy.detach())).norm(dim=-1).mean().detach()

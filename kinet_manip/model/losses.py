@@ -51,14 +51,6 @@ def forward_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor
     return ((predicted - target.detach()) ** 2).sum(dim=(1, 2)).mean()
 
 
-def residual_nll(predicted: torch.Tensor, log_std: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """sum_k -log N(f_kp(I_t+1)_k; x^_k, sigma_k^2 I) up to a constant, averaged over the batch: what
-    trains the predicted spread (B, K) log sigma. Position and target are detached, so the mean
-    prediction is L_fwd's alone; sigma_k^2 learns the expected squared residual per axis."""
-    squared = ((predicted.detach() - target.detach()) ** 2).sum(dim=-1)
-    return (0.5 * squared * torch.exp(-2.0 * log_std) + 2.0 * log_std).sum(dim=1).mean()
-
-
 def graph_similarity(a: torch.Tensor, b: torch.Tensor, temperature: float) -> torch.Tensor:
     """S(G1, G2) = sum_k n1_k . n2_k / (K temperature) with unit-length node embeddings, for every pair of
     the two batches: (B, K, D) x (B, K, D) -> (B, B). Unit length keeps the logits bounded."""

@@ -33,7 +33,6 @@ from kinet_manip.planning.config import PlanConfig
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectView
 from kinet_manip.planning.planners import PlannerSettings, make_planner
-from kinet_manip.planning.reach import Reach
 
 MAX_TRIES = 32  # candidates tried per step, best first, before the step is given up
 
@@ -104,7 +103,6 @@ def run_episode(
     withhold: the planner's decisions and push checks run inside `PushWorld.withheld()`, where reading the
     objects' poses or geometry raises (False only to show that nothing it decides changes with it)."""
     from kinet_manip.control.pusher import Pusher
-    from kinet_manip.sim.workspace import OBJECT_MARGIN, PUSH_REGION
     from kinet_manip.sim.world import PushWorld
 
     seed = episode_seed(config.seed, index)
@@ -134,7 +132,6 @@ def run_episode(
             valid=valid,
             objects=ObjectView(world, camera, goal_poses),
             free_space=free_space,
-            reach=Reach(world.cameras[camera], PUSH_REGION.shrink(OBJECT_MARGIN), config.world.image_size),
         )
         # What the planner decides from: images, its arm, the table. Ground truth is the oracle's (the
         # ceiling) and the baselines' (they take object positions as input, as the paper gives them).

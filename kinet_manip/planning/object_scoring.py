@@ -118,9 +118,9 @@ class ObjectScorer:
         return normalised_to_pixels(predicted[0].cpu().numpy(), self.size, self.size)
 
 
-def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None, free_space=None, reach=None):
-    """GraphScorer for KINet (with the bare table's FreeSpace and the arm's Reach, if given), ObjectScorer
-    for a baseline (which needs the simulator's ObjectView)."""
+def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | None, free_space=None):
+    """GraphScorer for KINet (with the bare table's FreeSpace, if given), ObjectScorer for a baseline
+    (which needs the simulator's ObjectView)."""
     from kinet_manip.planning.scoring import GraphScorer
 
     if isinstance(model, BaselineModel):
@@ -129,4 +129,4 @@ def scorer_for(model, goal_image: np.ndarray, score: str, objects: ObjectView | 
                 f"the {model.config.model!r} baseline plans from the objects' true positions: pass an ObjectView"
             )
         return ObjectScorer(model, goal_image, objects)
-    return GraphScorer(model, goal_image, score, free_space, reach)
+    return GraphScorer(model, goal_image, score, free_space)

@@ -24,7 +24,6 @@ from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.config import PLANNER_NAMES
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView, scorer_for
-from kinet_manip.planning.reach import Reach
 
 DISTINCT_PX = 2.0  # CEM's first pushes start at least this far apart (px at 64 px; the closed gripper is about 2):
 # the closed loop falls to the next candidate when the arm refuses one, and a copy would be refused alike
@@ -105,12 +104,11 @@ class Planner:
         valid: Callable[[np.ndarray], np.ndarray] | None = None,
         objects: ObjectView | None = None,
         free_space: FreeSpace | None = None,
-        reach: Reach | None = None,
     ) -> None:
         self.settings = settings
         self.valid = valid
         self.free_space = free_space
-        self.scorer = scorer_for(model, goal_image, settings.score, objects, free_space, reach)
+        self.scorer = scorer_for(model, goal_image, settings.score, objects, free_space)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
         self.reads_ground_truth = isinstance(self.scorer, ObjectScorer)
 
@@ -247,12 +245,11 @@ class OraclePlanner(Planner):
         valid: Callable[[np.ndarray], np.ndarray] | None = None,
         objects: ObjectView | None = None,
         free_space: FreeSpace | None = None,
-        reach: Reach | None = None,
     ) -> None:
         from kinet_manip.sim.finger_world import FingerWorld
         from kinet_manip.sim.workspace import OBJECT_HEIGHT_BOUND
 
-        super().__init__(model, goal_image, settings, valid, objects, free_space, reach)
+        super().__init__(model, goal_image, settings, valid, objects, free_space)
         self.reads_ground_truth = True
         self.pusher, self.camera = pusher, camera
         self.goal_poses = np.asarray(goal_poses)
@@ -292,17 +289,15 @@ def make_planner(
     valid: Callable[[np.ndarray], np.ndarray] | None = None,
     objects: ObjectView | None = None,
     free_space: FreeSpace | None = None,
-    reach: Reach | None = None,
 ) -> Planner:
     """A planner by name; the oracle also needs the pusher (its world), the camera and the goal poses.
     valid and free_space filter the candidates of every planner alike (PushSampler.sample). objects: the
-    true object positions, which a baseline model plans from (planning.object_scoring). reach: where the
-    arm can push objects back from, which the keypoint score keeps them inside (planning/reach.py)."""
+    true object positions, which a baseline model plans from (planning.object_scoring)."""
     if name == "oracle":
         if pusher is None or camera is None or goal_poses is None:
             raise ConfigError("planner 'oracle' needs the simulator: pass pusher, camera and goal_poses")
-        return OraclePlanner(model, goal_image, settings, pusher, camera, goal_poses, valid, objects, free_space, reach)
+        return OraclePlanner(model, goal_image, settings, pusher, camera, goal_poses, valid, objects, free_space)
     kinds = {"graphmpc": GraphMPC, "cem": CEMPlanner, "random": RandomPlanner}
     if name not in kinds:
         raise ConfigError(f"planner must be one of {', '.join(PLANNER_NAMES)}, got {name!r}")
-    return kinds[name](model, goal_image, settings, valid, objects, free_space, reach)
+    return kinds[name](model, goal_image, settings, valid, objects, free_space)

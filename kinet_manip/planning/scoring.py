@@ -20,12 +20,10 @@ from torch.nn import functional as F
 from kinet_manip.data.coords import normalised_to_pixels, pixels_to_normalised
 from kinet_manip.errors import ConfigError
 from kinet_manip.model.graph import Graph
-from kinet_manip.model.interaction import Prediction
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
 from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.planning.free_space import FreeSpace
-from kinet_manip.planning.reach import Reach
 
 # The matching's cost per unit of normalised distance, beside a cosine distance in [0, 2]: appearance
 # decides, position breaks ties (research/goal_matching.py).
@@ -34,12 +32,6 @@ POSITION_WEIGHT = 0.02
 # (FreeSpace.colours): the pooled features of shapes the model never saw do not tell objects apart, their
 # colour does (research/score_anatomy.py).
 COLOUR_WEIGHT = 1.0
-# What the keypoint score charges, per unit of distance, for a predicted keypoint further beyond the
-# region the arm can push objects back from (planning/reach.py) than its goal keypoint lies.
-REACH_WEIGHT = 2.0
-# Draws of each predicted keypoint from its Gaussian (a model with a std head) that the reach term averages
-# over: the same standard normal draws for every candidate, so that the ranking is not noise.
-REACH_SAMPLES = 16
 
 
 def _assign(
@@ -85,17 +77,6 @@ def pairs(
     return _assign(graph, goal, rows, columns, extra)
 
 
-def expected_distance(prediction: Prediction, rows: torch.Tensor, goal_xy: torch.Tensor) -> torch.Tensor:
-    """(M, len(rows)) how far predicted keypoints `rows` lie from their goal keypoints goal_xy (1, R, 2):
-    the distance of the predicted positions, or, from a model that predicts each position's std sigma
-    (model/interaction.py's f_std), sqrt(d^2 + 2 sigma^2), the root of the expected squared distance
-    under its Gaussian: a push whose outcome the model is unsure of costs what it may scatter."""
-    d2 = ((prediction.xy_next[:, rows] - goal_xy) ** 2).sum(dim=-1)
-    if prediction.log_std is not None:
-        d2 = d2 + 2.0 * torch.exp(2.0 * prediction.log_std[:, rows])
-    return d2.sqrt()
-
-
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
     """(H, W, 3) uint8 to (1, 3, H, W) float in [0, 1]; a read-only image (one decoded from MCAP) is copied."""
     pixels = torch.from_numpy(np.require(image, requirements=("C", "W")))
@@ -110,18 +91,10 @@ class GraphScorer:
     minus the mean distance between each predicted keypoint and its matched goal keypoint
     (normalised units). Either way the goal's keypoints are matched to the current ones (`match`).
     free_space: the bare table (planning/free_space.py); with it, `encode` also records which keypoints
-    of the image lie on something it shows, and the keypoint score pairs only those (`pairs`).
-    reach: where the arm can still push an object back from (planning/reach.py); with it, the keypoint
-    score also charges REACH_WEIGHT times how much further beyond that region a predicted keypoint lies
-    than its goal keypoint: an object pushed out there stays there, whatever the later pushes."""
+    of the image lie on something it shows, and the keypoint score pairs only those (`pairs`)."""
 
     def __init__(
-        self,
-        model: KINet,
-        goal_image: np.ndarray,
-        score: str = "keypoints",
-        free_space: FreeSpace | None = None,
-        reach: Reach | None = None,
+        self, model: KINet, goal_image: np.ndarray, score: str = "keypoints", free_space: FreeSpace | None = None
     ) -> None:
         if score not in PLAN_SCORES:
             raise ConfigError(f"score must be one of {', '.join(PLAN_SCORES)}, got {score!r}")
@@ -130,7 +103,6 @@ class GraphScorer:
         self.device = next(model.parameters()).device
         self.size = model.config.image_size
         self.free_space = free_space
-        self.reach = None if reach is None else reach.to(self.device)
         self._present: tuple[Graph, np.ndarray, np.ndarray] | None = None
         self.goal = self.encode(goal_image)
         self.goal_present = self.present(self.goal)
@@ -193,7 +165,6 @@ class GraphScorer:
         if self.score_kind == "keypoints":
             rows, paired = self._pairs(graph)
             goal_xy = self.goal.xy[:, paired]
-            goal_beyond = None if self.reach is None else self.reach.beyond(goal_xy)
         else:
             goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
         m, horizon, _ = sequences_px.shape
@@ -203,26 +174,12 @@ class GraphScorer:
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
             if self.score_kind == "keypoints":
-                cost = expected_distance(prediction, rows, goal_xy)
-                if goal_beyond is not None:
-                    cost = cost + REACH_WEIGHT * self._beyond_goal(prediction, rows, goal_beyond)
-                scores.append(-cost.mean(dim=-1))
+                scores.append(-(prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
                 current = self.model.node_encoder(prediction.xy_next, graph.visual.expand(m, *graph.visual.shape[1:]))
         return torch.stack(scores, dim=1).cpu().numpy()
-
-    def _beyond_goal(self, prediction: Prediction, rows: torch.Tensor, goal_beyond: torch.Tensor) -> torch.Tensor:
-        """(M, R) how much further beyond the reach region (planning/reach.py) predicted keypoints `rows`
-        lie than their goal keypoints (goal_beyond (1, R)), 0 where they lie no further; averaged over
-        REACH_SAMPLES draws from each keypoint's Gaussian where the model predicts a std."""
-        xy = prediction.xy_next[:, rows]
-        if prediction.log_std is None:
-            return (self.reach.beyond(xy) - goal_beyond).clamp(min=0)
-        draws = torch.randn(REACH_SAMPLES, 1, *xy.shape[1:], generator=torch.Generator().manual_seed(0))
-        points = xy[None] + torch.exp(prediction.log_std[:, rows])[None, ..., None] * draws.to(xy.device)
-        return (self.reach.beyond(points) - goal_beyond).clamp(min=0).mean(dim=0)
 
     @torch.no_grad()
     def predicted_keypoints(self, graph: Graph, push_px: np.ndarray) -> np.ndarray:

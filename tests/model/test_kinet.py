@@ -373,57 +373,6 @@ def test_a_pair_mlp_split_by_columns_is_the_mlp_on_the_concatenated_pairs():
     assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(*grads))
 
 
-def test_the_std_head_learns_only_from_the_residual_likelihood_and_leaves_the_dynamics_alone():
-    model = small(w_uncertainty=1.0)
-    model.train()
-    out = model(*batch())
-    assert out.prediction.log_std.shape == (B, K)
-    model.zero_grad(set_to_none=True)
-    out.losses["unc"].backward(retain_graph=True)
-    touched = {n for n, p in model.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
-    assert touched and all(n.startswith("dynamics.f_std.") for n in touched), touched
-    model.zero_grad(set_to_none=True)
-    out.losses["fwd"].backward()
-    assert all(p.grad is None for p in model.dynamics.f_std.parameters())
-    assert "unc" in kinet.LOSS_NAMES and float(small().forward(*batch()).losses["unc"]) == 0.0
-    assert small().dynamics.f_std is None and small().forward(*batch()).prediction.log_std is None
-
-
-def test_the_residual_likelihood_is_lowest_at_the_residuals_own_spread():
-    """For residuals of known std s per axis, sum_k NLL over log sigma is least at sigma = s."""
-    g = torch.Generator().manual_seed(0)
-    target = torch.zeros(4000, 1, 2)
-    predicted = torch.randn(4000, 1, 2, generator=g) * 0.05
-    nll = {
-        s: float(losses.residual_nll(predicted, torch.full((4000, 1), float(torch.log(torch.tensor(s)))), target))
-        for s in (0.025, 0.05, 0.1)
-    }
-    assert nll[0.05] < nll[0.025] and nll[0.05] < nll[0.1], nll
-
-
-def test_the_std_head_fits_the_spread_of_residuals_it_cannot_explain():
-    """Two transitions from the same frames and push whose next keypoints differ: the mean prediction
-    cannot tell them apart, and sigma learns the spread between them (each axis off by 0.1)."""
-    model = small(w_uncertainty=1.0)
-    for p in [*model.image_parameters(), *model.node_encoder.parameters()]:
-        p.requires_grad_(False)
-    It, _, u = batch(3)
-    xy = model.detect(It[:1]).xy.detach()
-    graph = model.graph(model.detect(It[:1]))
-    targets = torch.cat([xy + 0.1, xy - 0.1])
-    opt = torch.optim.Adam(model.dynamics.parameters(), lr=3e-3)
-    for _ in range(600):
-        prediction = model.dynamics(graph, u[:1].expand(2, 4))
-        loss = losses.forward_error(prediction.xy_next, targets) + losses.residual_nll(
-            prediction.xy_next, prediction.log_std, targets
-        )
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    sigma = torch.exp(prediction.log_std.detach())
-    assert torch.allclose(sigma, torch.full_like(sigma, 0.1), rtol=0.15), sigma
-
-
 def test_with_push_messages_a_keypoint_feels_a_push_it_is_not_near_through_its_neighbour():
     """Only the messages differ: keypoint 0's update reads the push relative to itself either way, so a
     change to where the push runs relative to keypoint 1 alone reaches keypoint 0 only by its message."""
