@@ -79,6 +79,10 @@ class InteractionNetwork(nn.Module):
         kl = (gaussian_kl(mu, log_std) * mask).sum() / (mask.sum() * b)
         return torch.sigmoid(logit) * mask, kl
 
+    def _aggregate(self, nodes: torch.Tensor, edges: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """sum_j z_kj f_e(nodes_k, nodes_j, e_kj) (B, K, D): the message from j to k sits at [k, j]."""
+        return (z[..., None] * pairwise(self.f_e, nodes, edges)).sum(dim=2)
+
     def forward(self, graph: Graph, push: torch.Tensor) -> Prediction:
         """One graph per push, or one graph (batch 1) for M pushes: its edge weights, and its messages
         unless they read the push (push_messages), do not depend on the push, so they are computed once
@@ -88,19 +92,14 @@ class InteractionNetwork(nn.Module):
         z, kl = self.edge_weights(nodes)
         if self.f_u is not None:
             return self._push_embedded(graph, push, z, kl)
-        if not self.push_messages:
-            messages = pairwise(self.f_e, nodes, graph.edges)  # (B, K, K, D): message from j to k at [k, j]
-            aggregate = (z[..., None] * messages).sum(dim=2)
+        shared = None if self.push_messages else self._aggregate(nodes, graph.edges, z)
         if b == 1 and push.shape[0] > 1:
             b = push.shape[0]
             nodes, xy, z = nodes.expand(b, k, d), xy.expand(b, k, 2), z.expand(b, k, k)
-            if not self.push_messages:
-                aggregate = aggregate.expand(b, k, d)
+            shared = None if shared is None else shared.expand(b, k, d)
         u = push[:, None, :].expand(b, k, 4)
         u_rel = u - xy.repeat(1, 1, 2)
-        if self.push_messages:
-            messages = pairwise(self.f_e, torch.cat([nodes, u_rel], dim=-1), graph.edges)
-            aggregate = (z[..., None] * messages).sum(dim=2)
+        aggregate = self._aggregate(torch.cat([nodes, u_rel], dim=-1), graph.edges, z) if shared is None else shared
         nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))
         return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl)
 
@@ -108,6 +107,6 @@ class InteractionNetwork(nn.Module):
         """V-CDN's step: the push's encoding added to every node, then messages between those (so one
         graph for M pushes passes M sets of messages; the graph's own tensors broadcast over them)."""
         h = graph.nodes + self.f_u(push)[:, None]
-        aggregate = (z[..., None] * pairwise(self.f_e, h, graph.edges)).sum(dim=2)
+        aggregate = self._aggregate(h, graph.edges, z)
         nodes_next = self.f_n(torch.cat([h, aggregate], dim=-1))
         return Prediction(graph.xy + self.f_state(nodes_next), nodes_next, z.expand(len(h), -1, -1), kl)
