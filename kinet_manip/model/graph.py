@@ -23,17 +23,29 @@ def mlp(sizes: list[int], last_activation: bool = False) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def _pair_preactivation(first: nn.Linear, nodes: torch.Tensor, edges: torch.Tensor | None) -> torch.Tensor:
+    """first([n_i, n_j, e_ij]) (B, K, K, H) as W_i n_i + W_j n_j + W_e e_ij: the node parts run on K rows,
+    not K^2, and the pair tensor is never built."""
+    w, d = first.weight, nodes.shape[-1]
+    pre = F.linear(nodes, w[:, :d], first.bias)[:, :, None] + F.linear(nodes, w[:, d : 2 * d])[:, None]
+    return pre if edges is None else pre + F.linear(edges, w[:, 2 * d :])
+
+
 def pairwise(net: nn.Sequential, nodes: torch.Tensor, edges: torch.Tensor | None = None) -> torch.Tensor:
     """net([n_i, n_j, e_ij]) for every pair (B, K, K, ...) of nodes (B, K, D) and edges (B, K, K, E), with
-    net's first Linear split by columns: W [n_i, n_j, e_ij] = W_i n_i + W_j n_j + W_e e_ij. Its node
-    parts run on K rows, not K^2, and the pair tensor is never built: the same function and parameters
-    as net on the concatenation."""
-    first, d = net[0], nodes.shape[-1]
-    w = first.weight
-    pre = F.linear(nodes, w[:, :d], first.bias)[:, :, None] + F.linear(nodes, w[:, d : 2 * d])[:, None]
-    if edges is not None:
-        pre = pre + F.linear(edges, w[:, 2 * d :])
-    return net[1:](pre)
+    net's first Linear split by columns: the same function and parameters as net on the concatenation."""
+    return net[1:](_pair_preactivation(net[0], nodes, edges))
+
+
+def pairwise_sum(
+    net: nn.Sequential, nodes: torch.Tensor, edges: torch.Tensor | None, weight: torch.Tensor
+) -> torch.Tensor:
+    """sum_j weight_kj net([n_k, n_j, e_kj]) (B, K, out) for weights (B, K, K): pairwise's outputs summed
+    before net's last Linear rather than after it (sum_j w_kj (W a_kj + b) = W sum_j w_kj a_kj +
+    b sum_j w_kj), so that Linear runs on K rows, not K^2; the same function up to float rounding."""
+    hidden = torch.einsum("bkj,bkjh->bkh", weight, net[1:-1](_pair_preactivation(net[0], nodes, edges)))
+    last = net[-1]
+    return F.linear(hidden, last.weight) + weight.sum(dim=-1, keepdim=True) * last.bias
 
 
 def edge_features(xy: torch.Tensor) -> torch.Tensor:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from kinet_manip.model.graph import Graph, mlp, off_diagonal, pairwise
+from kinet_manip.model.graph import Graph, mlp, off_diagonal, pairwise, pairwise_sum
 
 
 def gaussian_kl(mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
@@ -81,7 +81,7 @@ class InteractionNetwork(nn.Module):
 
     def _aggregate(self, nodes: torch.Tensor, edges: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """sum_j z_kj f_e(nodes_k, nodes_j, e_kj) (B, K, D): the message from j to k sits at [k, j]."""
-        return (z[..., None] * pairwise(self.f_e, nodes, edges)).sum(dim=2)
+        return pairwise_sum(self.f_e, nodes, edges, z)
 
     def forward(self, graph: Graph, push: torch.Tensor) -> Prediction:
         """One graph per push, or one graph (batch 1) for M pushes: its edge weights, and its messages

@@ -8,7 +8,7 @@ import torch
 
 from kinet_manip.model import kinet, losses
 from kinet_manip.model.config import KINetConfig
-from kinet_manip.model.graph import mlp, pairwise
+from kinet_manip.model.graph import mlp, pairwise, pairwise_sum
 from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.keypoints import cell_centres, conv_block, gaussian_maps, moments
 from kinet_manip.model.kinet import KINet
@@ -370,6 +370,20 @@ def test_a_pair_mlp_split_by_columns_is_the_mlp_on_the_concatenated_pairs():
     assert split.shape == (2, 6, 6, 4) and torch.allclose(split, reference, atol=1e-5)
     assert (split[0, 1, 2] - net(torch.cat([nodes[0, 1], nodes[0, 2], edges[0, 1, 2]]))).abs().max() < 1e-5
     grads = [torch.autograd.grad(out.square().sum(), [nodes, *net.parameters()]) for out in (reference, split)]
+    assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(*grads))
+
+
+def test_a_weighted_pair_sum_before_the_last_linear_is_the_sum_of_the_pair_mlp():
+    torch.manual_seed(0)
+    net = mlp([2 * 5 + 3, 16, 8, 4])
+    nodes, edges = torch.randn(3, 6, 5, requires_grad=True), torch.randn(1, 6, 6, 3)
+    weight = torch.rand(3, 6, 6) * (1 - torch.eye(6))
+    reference = (weight[..., None] * pairwise(net, nodes, edges)).sum(dim=2)
+    summed = pairwise_sum(net, nodes, edges, weight)
+    assert summed.shape == (3, 6, 4) and torch.allclose(summed, reference, atol=1e-5)
+    # a row of zero weights receives nothing, not the last layer's bias
+    assert pairwise_sum(net, nodes, edges, torch.zeros(3, 6, 6)).abs().max() == 0
+    grads = [torch.autograd.grad(out.square().sum(), [nodes, *net.parameters()]) for out in (reference, summed)]
     assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(*grads))
 
 
