@@ -108,6 +108,9 @@ def condition_row(name: str, label: str, runs: list[dict], model: str, fits: boo
     if "graphmpc" in row["planners"] and "oracle" in row["planners"]:
         oracle = row["planners"]["oracle"]["closer"]
         row["oracle_cut"] = round(row["planners"]["graphmpc"]["closer"] / oracle, 3) if oracle > 0 else None
+    elif "graphmpc" in row["planners"]:
+        # no oracle can remove more than all of the distance, so its share is at least GraphMPC's cut
+        row["oracle_cut_at_least"] = round(row["planners"]["graphmpc"]["closer"], 3)
     return row
 
 
@@ -131,8 +134,13 @@ def markdown(rows: list[dict], skipped: dict[str, str]) -> str:
         closer = change_text(g["start_mm"], g["final_mm"]) if g else "not run"
         solved = f"{g['solved']} / {g['episodes']}" if g else ""
         oracle = change_text(o["start_mm"], o["final_mm"]) if o else "not run"
-        cut = row.get("oracle_cut")
-        cut = "" if cut is None else f"{cut:.3f} ({'met' if cut >= ORACLE_CUT else 'below'} the target {ORACLE_CUT})"
+        cut, bound = row.get("oracle_cut"), row.get("oracle_cut_at_least")
+        if cut is not None:
+            cut = f"{cut:.3f} ({'met' if cut >= ORACLE_CUT else 'below'} the target {ORACLE_CUT})"
+        elif bound is not None and bound >= ORACLE_CUT:
+            cut = f"at least {bound:.3f}, whatever the oracle does (met the target {ORACLE_CUT})"
+        else:
+            cut = ""
         model = row["model"] + ("" if row["fits"] else " (zero-shot)")
         lines.append(
             f"| {row['label']} | {model} | {closer} | {target} | {solved} | {oracle} | {cut} | "

@@ -58,6 +58,18 @@ def test_a_condition_row_reports_each_planner_and_the_share_of_the_oracle():
     # a cut just under the target reads as under it, not rounded up to it
     row["oracle_cut"] = 0.795
     assert "| 0.795 (below the target 0.8) |" in markdown([row], {})
+    # without the oracle, its share is bounded by GraphMPC's own cut (no planner removes more than all)
+    alone = condition_row(
+        "blocks-3",
+        "3 blocks",
+        [{"planners": {"graphmpc": r["planners"]["graphmpc"]}} for r in runs],
+        "kinet-blocks.pt",
+        True,
+    )
+    assert "oracle_cut" not in alone and alone["oracle_cut_at_least"] == pytest.approx(0.8)
+    assert "| at least 0.800, whatever the oracle does (met the target 0.8) |" in markdown([alone], {})
+    alone["oracle_cut_at_least"] = 0.52
+    assert "| not run |  |" in markdown([alone], {})
 
 
 @pytest.mark.slow
