@@ -284,6 +284,9 @@ def test_table_2_and_the_figures_plan_with_models_of_the_shipped_recipe(tmp_path
     recipe = config("kinet", "blocks-plan", "angled")
     assert (recipe.model.keypoints, recipe.max_steps, recipe.plateau, recipe.time_limit_min) == (10, 2400, None, None)
     assert config("vcdn", "ycb-plan").model.keypoints == 10
+    # the YCB recipe's messages read the push; the blocks recipes' and V-CDN's do not
+    assert config("kinet", "ycb-plan").model.push_messages and not recipe.model.push_messages
+    assert not config("vcdn", "ycb-plan").model.push_messages
     paper = config("kinet", "blocks")
     assert (paper.model.keypoints, paper.plateau, paper.time_limit_min) == (6, 6, SCALES["small"].minutes["keypoints"])
     forw = config("forw", "blocks-plan")

@@ -59,6 +59,9 @@ SEEDS = {
 # steps. Table 1 keeps the paper's set-up (3 blocks, TABLE1_KEYPOINTS).
 PLAN_OBJECTS = {"blocks-plan": (3, 5), "blocks-random-plan": (3, 5), "ycb-plan": (2, 4)}
 PLAN_KEYPOINTS = 10
+# Settings of a shipped recipe beyond K, per (model, planning collection): the YCB model's messages read the
+# push (assets/models/README.md); V-CDN keeps the paper's adaptation.
+RECIPE_SETTINGS = {("kinet", "ycb-plan"): {"push_messages": True}}
 MPC_SEEDS = {"dev": 100, "test": 9100}  # MPC scenes apart from every collected dataset's
 LEDGER = "ledger.jsonl"
 
@@ -297,11 +300,12 @@ class Workspace:
     def train_config(
         self, model: str, view: str, seed: int, data: str, folder: Path, run: Path, minutes: float | None = None
     ) -> TrainConfig:
-        """The TrainConfig of a unit: K (the paper's on Table 1's collection, PLAN_KEYPOINTS on a planning one), this
-        scale's step cap, batch and plateau (none for the KINet family on a planning collection: the recipe
+        """The TrainConfig of a unit: K (the paper's on Table 1's collection, PLAN_KEYPOINTS on a planning one) and
+        the recipe's other settings (RECIPE_SETTINGS), this scale's step cap, batch and plateau (none for the KINet family on a planning collection: the recipe
         trains its steps)."""
         keypoints = PLAN_KEYPOINTS if data in PLAN_OBJECTS else TABLE1_KEYPOINTS
-        chosen = model_config(model, **({"keypoints": keypoints} if has_setting(model, "keypoints") else {}))
+        settings = {"keypoints": keypoints} if has_setting(model, "keypoints") else {}
+        chosen = model_config(model, **settings, **RECIPE_SETTINGS.get((model, data), {}))
         cap = self.step_cap(model, data)
         return TrainConfig(
             data=folder,
