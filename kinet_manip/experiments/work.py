@@ -300,9 +300,9 @@ class Workspace:
     def train_config(
         self, model: str, view: str, seed: int, data: str, folder: Path, run: Path, minutes: float | None = None
     ) -> TrainConfig:
-        """The TrainConfig of a unit: K (the paper's on Table 1's collection, PLAN_KEYPOINTS on a planning one) and
-        the recipe's other settings (RECIPE_SETTINGS), this scale's step cap, batch and plateau (none for the KINet family on a planning collection: the recipe
-        trains its steps)."""
+        """The TrainConfig of a unit: K (the paper's on Table 1's collection, PLAN_KEYPOINTS on a planning one)
+        and the recipe's other settings (RECIPE_SETTINGS), this scale's step cap, batch and plateau (none for
+        the KINet family on a planning collection: the recipe trains its steps)."""
         keypoints = PLAN_KEYPOINTS if data in PLAN_OBJECTS else TABLE1_KEYPOINTS
         settings = {"keypoints": keypoints} if has_setting(model, "keypoints") else {}
         chosen = model_config(model, **settings, **RECIPE_SETTINGS.get((model, data), {}))
