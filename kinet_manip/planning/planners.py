@@ -11,6 +11,7 @@ FreeSpace (planning/free_space.py) every candidate starts where the image shows 
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -116,7 +117,12 @@ class Planner:
         t0 = time.perf_counter()
         graph = self.scorer.encode(image)
         keypoints = self.scorer.keypoints_px(graph)
-        valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid)
+        ahead = None
+        if os.environ.get("KINET_CLEAR_AHEAD") and self.name == "graphmpc":
+            from kinet_manip.sim.workspace import PUSH_REGION
+
+            ahead = PUSH_REGION
+        valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid, ahead)
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
         candidates = self.settings.sampler.sample(rng, self.anchors(graph), self.settings.candidates, valid, explore)
         ranking = self._rank(graph, candidates, rng, valid)
