@@ -111,27 +111,6 @@ class FreeSpace:
             free &= ~near
         return free
 
-    def ahead_clear(self, occupied: np.ndarray, pushes: np.ndarray, region) -> np.ndarray:
-        """(M,) bool: whether each push (M, 4) pixels keeps what lies ahead of it inside `region`: where the
-        image shows something in the corridor one push length beyond its end (the pusher's width), that
-        corridor must end inside the region, so that what the push drives on is not driven out of reach."""
-        pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
-        ends = self.camera.pixel_to_plane(pushes.reshape(-1, 2, 2), TABLE_TOP_Z)[..., :2]  # (M, 2, 2)
-        step = ends[:, 1] - ends[:, 0]
-        length = np.linalg.norm(step, axis=1, keepdims=True)
-        d = np.divide(step, length, out=np.zeros_like(step), where=length > 1e-9)
-        n = np.stack([-d[:, 1], d[:, 0]], axis=1)
-        t = np.linspace(0.0, 1.0, 6)[None, :, None, None] * length[:, None, None]  # (M, 6, 1, 1)
-        lateral = np.array([-1.0, 0.0, 1.0])[None, None, :, None] * self.half.max()
-        points = ends[:, 1, None, None] + d[:, None, None] * t + n[:, None, None] * lateral  # (M, 6, 3, 2)
-        flat = points.reshape(len(pushes), -1, 2)
-        px = self.camera.project(np.concatenate([flat, np.full(flat.shape[:2] + (1,), TABLE_TOP_Z)], axis=2))
-        h, w = occupied.shape
-        seen = np.isfinite(px).all(axis=2) & (px[..., 0] >= 0) & (px[..., 0] <= w - 1) & (px[..., 1] >= 0)
-        seen &= px[..., 1] <= h - 1
-        hit = (_at(occupied, np.nan_to_num(px)) & seen).any(axis=1)
-        return ~hit | region.inside(ends[:, 1] + d * length)
-
     def remember_touch(self, image: np.ndarray, push: np.ndarray) -> None:
         """The arm met something on its way down at the start of `push` (4,) pixels in `image`: pushes
         that start within the footprint of that spot are refused while the occupied pixels around it
@@ -156,18 +135,15 @@ class FreeSpace:
         return np.array([xy for xy, _, _ in self._touched]).reshape(-1, 2)
 
     def check(
-        self, image: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None, ahead=None
+        self, image: np.ndarray, valid: Callable[[np.ndarray], np.ndarray] | None = None
     ) -> Callable[[np.ndarray], np.ndarray]:
         """A sampler `valid` check for pushes (M, 4) pixels in `image`: the start is free, away from the
-        spots the arm touched (`remember_touch`), `valid` holds, and (given a Region `ahead`) what lies
-        ahead of the push stays inside it (`ahead_clear`)."""
+        spots the arm touched (`remember_touch`), and `valid` holds."""
         occupied = self.occupied(image)
         touched = self.touched(occupied)
 
         def free(pushes: np.ndarray) -> np.ndarray:
             ok = self.starts_free(occupied, pushes, touched)
-            if ahead is not None:
-                ok &= self.ahead_clear(occupied, pushes, ahead)
             return ok if valid is None else ok & np.asarray(valid(pushes), dtype=bool)
 
         return free

@@ -11,7 +11,6 @@ FreeSpace (planning/free_space.py) every candidate starts where the image shows 
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -117,12 +116,7 @@ class Planner:
         t0 = time.perf_counter()
         graph = self.scorer.encode(image)
         keypoints = self.scorer.keypoints_px(graph)
-        ahead = None
-        if os.environ.get("KINET_CLEAR_AHEAD") and self.name == "graphmpc":
-            from kinet_manip.sim.workspace import PUSH_REGION
-
-            ahead = PUSH_REGION
-        valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid, ahead)
+        valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid)
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
         candidates = self.settings.sampler.sample(rng, self.anchors(graph), self.settings.candidates, valid, explore)
         ranking = self._rank(graph, candidates, rng, valid)
