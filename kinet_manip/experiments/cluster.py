@@ -133,6 +133,8 @@ def train_command(ws: Workspace, run: tuple[str, str, int, str], gpus: int) -> s
     ]
     if hasattr(c.model, "keypoints"):
         argv += ["--keypoints", str(c.model.keypoints)]
+    if getattr(c.model, "push_messages", False):
+        argv += ["--push-messages"]
     if c.plateau is not None:
         argv += ["--plateau", str(c.plateau)]
     return shlex.join(argv)
