@@ -13,6 +13,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from kinet_manip.errors import ConfigError
+
 
 def mlp(sizes: list[int], last_activation: bool = False) -> nn.Sequential:
     layers: list[nn.Module] = []
@@ -42,7 +44,10 @@ def pairwise_sum(
 ) -> torch.Tensor:
     """sum_j weight_kj net([n_k, n_j, e_kj]) (B, K, out) for weights (B, K, K): pairwise's outputs summed
     before net's last Linear rather than after it (sum_j w_kj (W a_kj + b) = W sum_j w_kj a_kj +
-    b sum_j w_kj), so that Linear runs on K rows, not K^2; the same function up to float rounding."""
+    b sum_j w_kj), so that Linear runs on K rows, not K^2; the same function up to float rounding. net
+    needs a hidden layer: with one Linear alone, its first and last would be the same layer."""
+    if len(net) < 3:
+        raise ConfigError(f"pairwise_sum needs an MLP with a hidden layer, got {len(net)} module(s): {net}")
     hidden = torch.einsum("bkj,bkjh->bkh", weight, net[1:-1](_pair_preactivation(net[0], nodes, edges)))
     last = net[-1]
     return F.linear(hidden, last.weight) + weight.sum(dim=-1, keepdim=True) * last.bias

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from kinet_manip.errors import ConfigError
 from kinet_manip.model import kinet, losses
 from kinet_manip.model.config import KINetConfig
 from kinet_manip.model.graph import mlp, pairwise, pairwise_sum
@@ -385,6 +386,8 @@ def test_a_weighted_pair_sum_before_the_last_linear_is_the_sum_of_the_pair_mlp()
     assert pairwise_sum(net, nodes, edges, torch.zeros(3, 6, 6)).abs().max() == 0
     grads = [torch.autograd.grad(out.square().sum(), [nodes, *net.parameters()]) for out in (reference, summed)]
     assert all(torch.allclose(a, b, atol=1e-4) for a, b in zip(*grads))
+    with pytest.raises(ConfigError, match="hidden layer"):  # one Linear would be applied as first and last
+        pairwise_sum(mlp([2 * 5 + 3, 4]), nodes, edges, weight)
 
 
 def test_with_push_messages_a_keypoint_feels_a_push_it_is_not_near_through_its_neighbour():
