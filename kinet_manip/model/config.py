@@ -19,7 +19,7 @@ DECODERS = ("subpixel", "upsample")
 # model: the bottleneck drew consecutive frames, no repulsion acted on the keypoints, no std head sat on the dynamics.
 RETIRED = {"pairs": "consecutive", "w_separation": 0.0, "w_uncertainty": 0.0}
 # Options added since, each with the value that a checkpoint recorded before it existed was trained with.
-ADDED = {"w_cover": 0.0, "decoder": "upsample", "feature_norm": False, "push_messages": False, "knock_transfer": False}
+ADDED = {"w_cover": 0.0, "decoder": "upsample", "feature_norm": False, "push_messages": False}
 
 
 @dataclass(frozen=True)
@@ -117,8 +117,6 @@ class KINetConfig(ModelConfig):
         pushes of the same episode (TrainConfig.window of them in a batch); the same per step as w_fwd
     push_messages: the interaction network's messages read the push relative to both keypoints of an
         edge (model/interaction.py), not only the node update; the paper's messages do not
-    knock_transfer: a second hop after the node update hands each keypoint's predicted motion on to the
-        keypoints it interacts with (model/interaction.KnockTransfer), for objects a push drives into others
 
     The image losses (rec, spread, cover) and the graph losses (fwd, rollout, infer, ctr) train disjoint
     parameters, so only the graph weights trade off against each other.
@@ -136,7 +134,6 @@ class KINetConfig(ModelConfig):
     negatives: str = field(default="episode", metadata=option(choices=NEGATIVES))
     w_rollout: float = 100.0
     push_messages: bool = False
-    knock_transfer: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()

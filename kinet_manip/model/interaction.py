@@ -7,10 +7,6 @@
                can learn that a push moves its neighbour into it (knock-on)
     nodes      n^_k = f_n(n_k, sum_j z_kj e^_kj, u, u relative to x_k)
     state      x^_k(t+1) = x_k + f_state(n^_k)                 (first order)
-    knock      with knock_transfer, + sum_j z_kj V_kj relu(W_kj d_j), d_j = f_state(n^_j): a second hop
-               that hands the motion predicted for keypoint j on to k, through maps (W_kj, V_kj) read
-               from the pair before the push (KnockTransfer), so that an object the push drives into
-               another can move it
 
 Shapes: nodes (B, K, D); edges (B, K, K, 3); push u (B, 4) normalised (x0, y0, x1, y1), or B pushes for
 one graph; z (B, K, K),
@@ -54,33 +50,6 @@ class EdgePosterior(nn.Module):
         return out[..., 0], out[..., 1].clamp(-5.0, 3.0)
 
 
-class KnockTransfer(nn.Module):
-    """sum_j z_kj V_kj relu(W_kj d_j) (B, K, 2): how the displacement d_j predicted for keypoint j carries
-    over to keypoint k, through `heads` rectified directions W_kj (H, 2) and their effects V_kj (2, H), both
-    read from [n_k, n_j, e_kj] before the push. The maps are computed once per graph, so candidate pushes
-    pay only the two small contractions. V starts at zero: a new model predicts what it did without it."""
-
-    def __init__(self, node: int, hidden: int, heads: int = 8) -> None:
-        super().__init__()
-        self.heads = heads
-        self.net = mlp([2 * node + 3, hidden, 4 * heads])
-        last = self.net[-1]
-        with torch.no_grad():
-            last.weight[2 * heads :].zero_()
-            last.bias[2 * heads :].zero_()
-
-    def forward(self, nodes: torch.Tensor, edges: torch.Tensor, z: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
-        """nodes (G, K, D), edges (G, K, K, 3) and z (G, K, K) of G graphs; d (B, K, 2), B = G or G = 1."""
-        g, k, _ = nodes.shape
-        maps = pairwise(self.net, nodes, edges).view(g, k, k, 2, 2, self.heads)
-        w, v = maps[:, :, :, 0], maps[:, :, :, 1]  # (G, K, K, 2, H): W_kj transposed, V_kj
-        if g == 1 and d.shape[0] > 1:
-            b = d.shape[0]
-            w, v, z = w.expand(b, k, k, 2, self.heads), v.expand(b, k, k, 2, self.heads), z.expand(b, k, k)
-        drive = torch.relu(torch.einsum("bkjch,bjc->bkjh", w, d))
-        return torch.einsum("bkj,bkjch,bkjh->bkc", z, v, drive)
-
-
 class InteractionNetwork(nn.Module):
     def __init__(
         self,
@@ -89,11 +58,9 @@ class InteractionNetwork(nn.Module):
         probabilistic: bool = True,
         push_embedding: bool = False,
         push_messages: bool = False,
-        knock_transfer: bool = False,
     ) -> None:
         super().__init__()
         self.probabilistic = probabilistic
-        self.transfer = KnockTransfer(node, hidden) if knock_transfer else None
         self.posterior = EdgePosterior(node, hidden) if probabilistic else None
         self.push_messages = push_messages
         self.f_e = mlp([2 * (node + 4 if push_messages else node) + 3, hidden, node])
@@ -134,15 +101,7 @@ class InteractionNetwork(nn.Module):
         u_rel = u - xy.repeat(1, 1, 2)
         aggregate = self._aggregate(torch.cat([nodes, u_rel], dim=-1), graph.edges, z) if shared is None else shared
         nodes_next = self.f_n(torch.cat([nodes, aggregate, u, u_rel], dim=-1))
-        return Prediction(xy + self._displacement(graph, z, nodes_next), nodes_next, z, kl)
-
-    def _displacement(self, graph: Graph, z: torch.Tensor, nodes_next: torch.Tensor) -> torch.Tensor:
-        """f_state(n^_k), plus the knock it hands on when knock_transfer is set; z of graph's own batch."""
-        d = self.f_state(nodes_next)
-        if self.transfer is None:
-            return d
-        g = graph.nodes.shape[0]
-        return d + self.transfer(graph.nodes, graph.edges, z[:g], d)
+        return Prediction(xy + self.f_state(nodes_next), nodes_next, z, kl)
 
     def _push_embedded(self, graph: Graph, push: torch.Tensor, z: torch.Tensor, kl: torch.Tensor) -> Prediction:
         """V-CDN's step: the push's encoding added to every node, then messages between those (so one
@@ -150,4 +109,4 @@ class InteractionNetwork(nn.Module):
         h = graph.nodes + self.f_u(push)[:, None]
         aggregate = self._aggregate(h, graph.edges, z)
         nodes_next = self.f_n(torch.cat([h, aggregate], dim=-1))
-        return Prediction(graph.xy + self._displacement(graph, z, nodes_next), nodes_next, z.expand(len(h), -1, -1), kl)
+        return Prediction(graph.xy + self.f_state(nodes_next), nodes_next, z.expand(len(h), -1, -1), kl)

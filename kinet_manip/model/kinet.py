@@ -75,7 +75,6 @@ class KINet(nn.Module):
             probabilistic=c.probabilistic,
             push_embedding=c.push_embedding,
             push_messages=c.push_messages,
-            knock_transfer=c.knock_transfer,
         )
 
     def image_parameters(self) -> list[nn.Parameter]:

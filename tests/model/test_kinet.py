@@ -9,8 +9,8 @@ import torch
 from kinet_manip.errors import ConfigError
 from kinet_manip.model import kinet, losses
 from kinet_manip.model.config import KINetConfig
-from kinet_manip.model.graph import NodeEncoder, mlp, off_diagonal, pairwise, pairwise_sum
-from kinet_manip.model.interaction import KnockTransfer, gaussian_kl
+from kinet_manip.model.graph import mlp, pairwise, pairwise_sum
+from kinet_manip.model.interaction import gaussian_kl
 from kinet_manip.model.keypoints import cell_centres, conv_block, gaussian_maps, moments
 from kinet_manip.model.kinet import KINet
 from kinet_manip.model.reconstruction import Decoder, carry, transport
@@ -20,15 +20,11 @@ B, K, S = 4, 5, 32
 
 def small(model: str = "kinet", **kw) -> KINet:
     torch.manual_seed(0)
-    net = KINet(
+    return KINet(
         KINetConfig(
             model=model, keypoints=K, image_size=S, feature_channels=8, map_size=8, node_dim=16, hidden=32, **kw
         )
     )
-    if net.dynamics.transfer is not None:  # a trained transfer: a new one hands nothing on
-        with torch.no_grad():
-            net.dynamics.transfer.net[-1].weight.normal_()
-    return net
 
 
 def batch(seed: int = 1):
@@ -108,10 +104,7 @@ def test_the_vcdn_variant_plans_from_positions_alone_with_the_push_in_every_node
     )
 
 
-@pytest.mark.parametrize(
-    "variant, options",
-    [("kinet", {}), ("vcdn", {}), ("kinet", {"push_messages": True}), ("kinet", {"knock_transfer": True})],
-)
+@pytest.mark.parametrize("variant, options", [("kinet", {}), ("vcdn", {}), ("kinet", {"push_messages": True})])
 def test_permuting_keypoints_permutes_the_predictions(variant, options):
     model = small(variant, **options)
     model.eval()
@@ -127,7 +120,7 @@ def test_permuting_keypoints_permutes_the_predictions(variant, options):
     torch.testing.assert_close(b.edge_prob, a.edge_prob[:, perm][:, :, perm], rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("options", [{}, {"push_messages": True}, {"knock_transfer": True}])
+@pytest.mark.parametrize("options", [{}, {"push_messages": True}])
 def test_one_graph_many_pushes_in_one_batch_and_rendering(options):
     model = small(**options)
     model.eval()
@@ -409,32 +402,3 @@ def test_with_push_messages_a_keypoint_feels_a_push_it_is_not_near_through_its_n
         moved = type(graph)(graph.xy.clone(), graph.visual, graph.nodes, graph.edges)
         moved.xy[0, 1] += 0.2  # keypoint 1's u - x_1 changes; its node embedding and the edges stay as they were
         assert torch.allclose(model.predict(moved, u).xy_next[0, 0] - moved.xy[0, 0], plain - graph.xy[0, 0]) != reached
-
-
-def test_knock_transfer_starts_silent_and_learns_a_knock_only_toward_the_struck_keypoint():
-    """A new transfer hands nothing on (its V is zero). Trained alone on a knock that happens only when
-    keypoint 0 moves toward keypoint 1 (1 then moves along the line between them), it fits both sides, which
-    a map linear in d could not: the rectification is what tells a knock from a push away."""
-    torch.manual_seed(0)
-    transfer = KnockTransfer(node=8, hidden=32, heads=4)
-    xy = torch.tensor([[[0.0, 0.0], [0.2, 0.0], [0.0, 0.5]]])
-    graph = NodeEncoder(4, 16, 8)(xy, torch.zeros(1, 3, 4))
-    nodes, edges = graph.nodes.detach(), graph.edges
-    z = off_diagonal(3).expand(1, 3, 3)
-    d = torch.zeros(256, 3, 2)
-    d[:, 0] = torch.randn(256, 2) * 0.1
-    assert transfer(nodes, edges, z, d).abs().max() == 0
-    target = torch.zeros(256, 3, 2)
-    target[:, 1, 0] = d[:, 0, 0].clamp(min=0)  # x toward keypoint 1 carries over; away, nothing
-    optimiser = torch.optim.Adam(transfer.parameters(), lr=3e-3)
-    for _ in range(400):
-        optimiser.zero_grad()
-        loss = (transfer(nodes, edges, z, d) - target).square().mean()
-        loss.backward()
-        optimiser.step()
-    out = transfer(nodes, edges, z, d).detach()
-    toward, away = d[:, 0, 0] > 0.05, d[:, 0, 0] < -0.05
-    assert (out[toward, 1, 0] / d[toward, 0, 0]).mean() > 0.8
-    assert out[away, 1].abs().max() < 0.02
-    linear = torch.linalg.lstsq(d[:, 0], target[:, 1]).solution  # the best map linear in d
-    assert (d[:, 0] @ linear - target[:, 1]).square().mean() > 5 * (out[:, 1] - target[:, 1]).square().mean()
