@@ -1,6 +1,7 @@
-"""Probe: is KINet's graph under-trained? Train its graph part longer on keypoints detected once.
+r"""Probe: is KINet's graph under-trained? Train its graph part longer on keypoints detected once.
 
-    python research/fit_dynamics.py assets/models/kinet-ycb.pt logs/ycb2to4-300 logs/runs/ycb-graph.pt --steps 20000 --test logs/ycb2to4-test
+    python research/fit_dynamics.py assets/models/kinet-ycb.pt logs/ycb2to4-300 logs/runs/ycb-graph.pt \
+        --steps 20000 --test logs/ycb2to4-test
 
 The image losses and the graph losses train disjoint parameters (model/config.py), so the graph part
 (node encoder and interaction network) can go on learning from a frozen detector's keypoints: each
@@ -19,9 +20,8 @@ import argparse
 from pathlib import Path
 
 import torch
-from torch.utils.data import DataLoader
-
 from knock_foresight import foresight
+from torch.utils.data import DataLoader
 
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
 from kinet_manip.learn.checkpoint import load_checkpoint, make_state, save_checkpoint

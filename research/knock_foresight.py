@@ -30,7 +30,7 @@ STILL = 0.002  # m: an object that moved less over a step counts as still (its k
 
 
 def foresight(model: torch.nn.Module, data: PushTransitions) -> dict[str, np.ndarray]:
-    """(n, 3) rows of (predicted displacement, seen displacement, error) in pixels per keypoint, for "pushed", "knocked" and "still"."""
+    """(n, 3) rows of (predicted, seen displacement, error) in pixels per keypoint: "pushed", "knocked", "still"."""
     rows: dict[str, list[tuple[float, float, float]]] = {"pushed": [], "knocked": [], "still": []}
     loader = DataLoader(data, batch_size=32, collate_fn=collate_transitions)
     with torch.no_grad():
@@ -72,7 +72,8 @@ def main() -> None:
             if len(a):
                 print(
                     f"  keypoints on {kind} objects ({len(a)}): predicted {a[:, 0].mean():.2f} px, seen "
-                    f"{a[:, 1].mean():.2f} px, predicted / seen {a[:, 0].sum() / a[:, 1].sum():.2f}, error {a[:, 2].mean():.2f} px"
+                    f"{a[:, 1].mean():.2f} px, predicted / seen {a[:, 0].sum() / a[:, 1].sum():.2f}, "
+                    f"error {a[:, 2].mean():.2f} px"
                 )
 
 
