@@ -20,6 +20,7 @@ import argparse
 from pathlib import Path
 
 import torch
+from between_edges import BetweenEdges, between_features
 from knock_foresight import foresight
 from torch.utils.data import DataLoader
 
@@ -31,16 +32,19 @@ from kinet_manip.model import losses
 
 
 @torch.no_grad()
-def detections(model: torch.nn.Module, data: PushTransitions) -> dict[str, torch.Tensor]:
-    """Every transition's keypoints and pooled features before the push, the push, and the next keypoints."""
-    parts: dict[str, list[torch.Tensor]] = {"xy": [], "visual": [], "u": [], "target": []}
+def detections(model: torch.nn.Module, data: PushTransitions, between: bool) -> dict[str, torch.Tensor]:
+    """Every transition's keypoints and pooled features before the push, the push, and the next keypoints;
+    with `between`, the features between each pair of keypoints too (research/between_edges.py)."""
+    parts: dict[str, list[torch.Tensor]] = {"xy": [], "visual": [], "u": [], "target": [], "between": []}
     for batch in DataLoader(data, batch_size=64, collate_fn=collate_transitions):
         kpt, kpt1 = model.detect(batch["It"]), model.detect(batch["It1"])
         parts["xy"].append(kpt.xy)
         parts["visual"].append(kpt.pooled())
         parts["u"].append(batch["u"])
         parts["target"].append(kpt1.xy)
-    return {k: torch.cat(v) for k, v in parts.items()}
+        if between:
+            parts["between"].append(between_features(kpt.features.float(), kpt.xy, model.config.image_size))
+    return {k: torch.cat(v) for k, v in parts.items() if v}
 
 
 def main() -> None:
@@ -52,10 +56,11 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--test", type=Path, help="an unseen collection to print the foresight rows on")
+    p.add_argument("--test", type=Path, nargs="*", default=[], help="collections to print the foresight rows on")
     p.add_argument("--every", type=int, default=4000)
     p.add_argument("--episodes", type=int, help="train on the first N training episodes only")
     p.add_argument("--more", type=Path, nargs="*", default=[], help="other collections, every episode trained on")
+    p.add_argument("--between", type=int, default=0, help="this many edge attributes read between keypoints")
     args = p.parse_args()
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
@@ -63,18 +68,22 @@ def main() -> None:
     state = load_checkpoint(file)
     model, config = load_trained_model(file, kinet_only=True)
     train_files, _ = split_episodes(sorted(args.data.glob("episode_*.mcap")), config["val_fraction"], config["seed"])
-    cache = detections(model, PushTransitions([*train_files[: args.episodes], *args.more], config["camera"]))
-    test = PushTransitions(args.test, config["camera"], with_states=True) if args.test else None
+    cache = detections(
+        model, PushTransitions([*train_files[: args.episodes], *args.more], config["camera"]), args.between > 0
+    )
+    tests = {path: PushTransitions(path, config["camera"], with_states=True) for path in args.test}
+    edges = BetweenEdges(model, args.between) if args.between else None
     print(f"{len(cache['xy'])} transitions detected", flush=True)
     c = model.config
-    params = [*model.node_encoder.parameters(), *model.dynamics.parameters()]
+    params = [*model.node_encoder.parameters(), *model.dynamics.parameters(), *(edges.parameters() if edges else [])]
     optimiser = torch.optim.Adam(params, lr=args.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, args.steps)
     model.train()
     n = len(cache["xy"])
     for step in range(1, args.steps + 1):
         i = torch.randint(n, (args.batch,))
-        prediction = model.dynamics(model.node_encoder(cache["xy"][i], cache["visual"][i]), cache["u"][i])
+        graph = model.node_encoder(cache["xy"][i], cache["visual"][i])
+        prediction = model.dynamics(edges.graph(graph, cache["between"][i]) if edges else graph, cache["u"][i])
         fwd = losses.forward_error(prediction.xy_next, cache["target"][i])
         loss = c.w_fwd * fwd + c.w_infer * prediction.kl
         optimiser.zero_grad()
@@ -84,16 +93,23 @@ def main() -> None:
         if step % 1000 == 0:
             px = (fwd / c.keypoints).sqrt() * (c.image_size - 1) / 2
             print(f"step {step}: fwd {fwd.item():.5f} (rms {px.item():.2f} px per keypoint)", flush=True)
-        if test is not None and (step % args.every == 0 or step == args.steps):
+        if step % args.every == 0 or step == args.steps:
             model.eval()
-            rows = foresight(model, test)
+            for path, test in tests.items():
+                rows = foresight(
+                    model, test, (lambda images: edges.encode(model, model.detect(images))) if edges else None
+                )
+                print(
+                    f"  {path}, step {step}: error px (predicted / seen) "
+                    + ", ".join(
+                        f"{k} {a[:, 2].mean():.2f} ({a[:, 0].sum() / a[:, 1].sum():.2f})" for k, a in rows.items()
+                    ),
+                    flush=True,
+                )
             model.train()
-            print(
-                f"  unseen, step {step}: error px (predicted / seen) "
-                + ", ".join(f"{k} {a[:, 2].mean():.2f} ({a[:, 0].sum() / a[:, 1].sum():.2f})" for k, a in rows.items()),
-                flush=True,
-            )
     model.eval()
+    if edges:
+        return  # the package's models do not read these edges
     state["model"] = model.state_dict()
     keep = {k: state[k] for k in ("model", "config", "step", "epoch", "data_fingerprint") if k in state}
     save_checkpoint(

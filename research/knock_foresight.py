@@ -7,7 +7,9 @@ least 1 cm (poses and segmentations: evaluation only) is counted as on the pushe
 meets it first) or on a knocked one, and its predicted displacement (the model's for the executed push) is
 set against its seen one (the keypoint detected in the next image), with the error between the two
 (nothing-moves' error is the seen displacement). Keypoints on objects that moved under
-2 mm give the detector's jitter, the floor of what "seen" holds.
+2 mm give the detector's jitter, the floor of what "seen" holds. A second line per kind says whether a motion
+is missed or under-predicted: the share predicted to move under 1 px, and among keypoints seen to move 3 px or
+more, the share missed so and their predicted / seen.
 
     .venv/bin/python research/knock_foresight.py logs/ycb2to4-test assets/models/kinet-ycb.pt logs/runs/other
 """
@@ -15,6 +17,7 @@ set against its seen one (the keypoint detected in the next image), with the err
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,16 +32,18 @@ from kinet_manip.learn.inference import load_trained_model
 STILL = 0.002  # m: an object that moved less over a step counts as still (its keypoints' motion is jitter)
 
 
-def foresight(model: torch.nn.Module, data: PushTransitions) -> dict[str, np.ndarray]:
-    """(n, 3) rows of (predicted, seen displacement, error) in pixels per keypoint: "pushed", "knocked", "still"."""
+def foresight(model: torch.nn.Module, data: PushTransitions, encode: Callable | None = None) -> dict[str, np.ndarray]:
+    """(n, 3) rows of (predicted, seen displacement, error) in pixels per keypoint: "pushed", "knocked", "still";
+    `encode` (images to graph) replaces model.encode (research/between_edges.py's graphs)."""
+    encode = encode or model.encode
     rows: dict[str, list[tuple[float, float, float]]] = {"pushed": [], "knocked": [], "still": []}
     loader = DataLoader(data, batch_size=32, collate_fn=collate_transitions)
     with torch.no_grad():
         for batch in loader:
-            graph = model.encode(batch["It"])
+            graph = encode(batch["It"])
             now = model.to_pixels(graph.xy).numpy()
             predicted = model.to_pixels(model.predict(graph, batch["u"]).xy_next).numpy()
-            seen = model.to_pixels(model.encode(batch["It1"]).xy).numpy()
+            seen = model.to_pixels(encode(batch["It1"]).xy).numpy()
             pushes = model.to_pixels(batch["u"]).numpy()
             before, after = batch["state_t"].numpy(), batch["state_t1"].numpy()
             for i, seg in enumerate(batch["seg_t"].numpy()):
@@ -74,6 +79,13 @@ def main() -> None:
                     f"  keypoints on {kind} objects ({len(a)}): predicted {a[:, 0].mean():.2f} px, seen "
                     f"{a[:, 1].mean():.2f} px, predicted / seen {a[:, 0].sum() / a[:, 1].sum():.2f}, "
                     f"error {a[:, 2].mean():.2f} px"
+                )
+                big = a[a[:, 1] >= 3]  # keypoints that plainly moved: is their motion missed or under-predicted?
+                missed = np.mean(big[:, 0] < 1) if len(big) else 0.0
+                ratio = big[:, 0].sum() / max(big[:, 1].sum(), 1e-9)
+                print(
+                    f"    predicted under 1 px: {np.mean(a[:, 0] < 1):.0%}; of the {len(big)} seen to move "
+                    f"3 px or more: {missed:.0%}, their predicted / seen {ratio:.2f}"
                 )
 
 

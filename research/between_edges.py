@@ -1,0 +1,60 @@
+"""Probe: edge attributes read from the image between two keypoints (for research/fit_dynamics.py --between).
+
+A keypoint graph's edge e_kj says only where j sits relative to k. Whether a push that moves k's object
+drives it into j's turns on what lies between them: table, or the two objects touching. `BetweenEdges`
+samples the frozen detector's feature map at points along the segment x_k -> x_j, averages them and
+projects them to `extra` more edge attributes; f_e's first layer is widened with zero columns, so the
+model predicts exactly what it did until the new columns are trained. Research only: a checkpoint
+trained with it is not saved (the package's models do not read these edges).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from kinet_manip.model.graph import Graph
+from kinet_manip.model.keypoints import Keypoints
+
+POINTS = (0.25, 0.5, 0.75)  # where along x_k -> x_j the features are read
+
+
+def between_features(features: torch.Tensor, xy: torch.Tensor, image_size: int) -> torch.Tensor:
+    """(B, C, h, w) feature maps and (B, K, 2) normalised keypoints to (B, K, K, C): the mean feature
+    at POINTS along each segment x_k -> x_j (bilinear, on the map's cell centres)."""
+    b, k, _ = xy.shape
+    ends = xy[:, :, None, :], xy[:, None, :, :]
+    points = torch.stack([(1 - t) * ends[0] + t * ends[1] for t in POINTS], dim=3)  # (B, K, K, P, 2)
+    # normalised image coordinates (pixel centres at -1 and +1) to grid_sample's (map edges at -1 and +1)
+    grid = ((points + 1) * (image_size - 1) / 2 + 0.5) * 2 / image_size - 1
+    sampled = F.grid_sample(features, grid.reshape(b, k * k, len(POINTS), 2), align_corners=False)
+    return sampled.mean(dim=-1).permute(0, 2, 1).reshape(b, k, k, -1)
+
+
+class BetweenEdges(nn.Module):
+    """The projection of between-keypoint features to extra edge attributes, and the graph that carries them."""
+
+    def __init__(self, model: nn.Module, extra: int = 8) -> None:
+        super().__init__()
+        channels = model.config.feature_channels
+        self.image_size = model.config.image_size
+        self.project = nn.Linear(channels, extra)
+        first = model.dynamics.f_e[0]
+        wide = nn.Linear(first.in_features + extra, first.out_features)
+        with torch.no_grad():
+            wide.weight.zero_()
+            wide.weight[:, : first.in_features] = first.weight
+            wide.bias.copy_(first.bias)
+        model.dynamics.f_e[0] = wide
+
+    def graph(self, graph: Graph, between: torch.Tensor) -> Graph:
+        """`graph` with the projected features (B, K, K, C) appended to its edges."""
+        return replace(graph, edges=torch.cat([graph.edges, self.project(between)], dim=-1))
+
+    def encode(self, model: nn.Module, kp: Keypoints) -> Graph:
+        """The model's graph of detected keypoints, with the between-keypoint edges."""
+        between = between_features(kp.features.float(), kp.xy, self.image_size)
+        return self.graph(model.graph(kp), between)
