@@ -11,7 +11,9 @@ shapes the node embeddings only the graph score reads, nor L_rollout); the detec
 untouched, so the saved checkpoint plans with the same keypoints and features. With --test, every
 --every steps prints research/knock_foresight.py's rows on that unseen collection (poses and segmentations
 read for the printout only; nothing chooses by them); --episodes keeps the first N training episodes and
---more adds other collections of the same scenes, to see how the unseen errors scale with data.
+--more adds other collections of the same scenes, to see how the unseen errors scale with data. --between
+and --privileged give the graph more inputs (research/between_edges.py, research/privileged_graph.py);
+those runs print their rows and save nothing.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from pathlib import Path
 import torch
 from between_edges import BetweenEdges, between_features
 from knock_foresight import foresight
+from privileged_graph import PrivilegedGraph, batch_inputs
 from torch.utils.data import DataLoader
 
 from kinet_manip.data.dataset import PushTransitions, collate_transitions
@@ -32,10 +35,13 @@ from kinet_manip.model import losses
 
 
 @torch.no_grad()
-def detections(model: torch.nn.Module, data: PushTransitions, between: bool) -> dict[str, torch.Tensor]:
+def detections(
+    model: torch.nn.Module, data: PushTransitions, between: bool, privileged: bool
+) -> dict[str, torch.Tensor]:
     """Every transition's keypoints and pooled features before the push, the push, and the next keypoints;
-    with `between`, the features between each pair of keypoints too (research/between_edges.py)."""
-    parts: dict[str, list[torch.Tensor]] = {"xy": [], "visual": [], "u": [], "target": [], "between": []}
+    with `between`, the features between each pair of keypoints too (research/between_edges.py), with
+    `privileged` the true poses' extras (research/privileged_graph.py)."""
+    parts: dict[str, list[torch.Tensor]] = {k: [] for k in ("xy", "visual", "u", "target", "between", "node", "edge")}
     for batch in DataLoader(data, batch_size=64, collate_fn=collate_transitions):
         kpt, kpt1 = model.detect(batch["It"]), model.detect(batch["It1"])
         parts["xy"].append(kpt.xy)
@@ -44,6 +50,10 @@ def detections(model: torch.nn.Module, data: PushTransitions, between: bool) -> 
         parts["target"].append(kpt1.xy)
         if between:
             parts["between"].append(between_features(kpt.features.float(), kpt.xy, model.config.image_size))
+        if privileged:
+            node, edge = batch_inputs(model, kpt, batch)
+            parts["node"].append(node)
+            parts["edge"].append(edge)
     return {k: torch.cat(v) for k, v in parts.items() if v}
 
 
@@ -51,7 +61,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", type=Path)
     p.add_argument("data", type=Path, help="the model's training collection (its validation episodes are left out)")
-    p.add_argument("out", type=Path)
+    p.add_argument("out", type=Path, nargs="?", help="where the checkpoint goes (not with --between or --privileged)")
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -61,6 +71,7 @@ def main() -> None:
     p.add_argument("--episodes", type=int, help="train on the first N training episodes only")
     p.add_argument("--more", type=Path, nargs="*", default=[], help="other collections, every episode trained on")
     p.add_argument("--between", type=int, default=0, help="this many edge attributes read between keypoints")
+    p.add_argument("--privileged", action="store_true", help="nodes and edges also told the true object poses")
     args = p.parse_args()
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
@@ -68,11 +79,13 @@ def main() -> None:
     state = load_checkpoint(file)
     model, config = load_trained_model(file, kinet_only=True)
     train_files, _ = split_episodes(sorted(args.data.glob("episode_*.mcap")), config["val_fraction"], config["seed"])
+    files = [*train_files[: args.episodes], *args.more]
     cache = detections(
-        model, PushTransitions([*train_files[: args.episodes], *args.more], config["camera"]), args.between > 0
+        model, PushTransitions(files, config["camera"], with_states=args.privileged), args.between > 0, args.privileged
     )
     tests = {path: PushTransitions(path, config["camera"], with_states=True) for path in args.test}
     edges = BetweenEdges(model, args.between) if args.between else None
+    told = PrivilegedGraph(model) if args.privileged else None
     print(f"{len(cache['xy'])} transitions detected", flush=True)
     c = model.config
     params = [*model.node_encoder.parameters(), *model.dynamics.parameters(), *(edges.parameters() if edges else [])]
@@ -82,8 +95,12 @@ def main() -> None:
     n = len(cache["xy"])
     for step in range(1, args.steps + 1):
         i = torch.randint(n, (args.batch,))
-        graph = model.node_encoder(cache["xy"][i], cache["visual"][i])
-        prediction = model.dynamics(edges.graph(graph, cache["between"][i]) if edges else graph, cache["u"][i])
+        if told:
+            graph = told.graph(cache["xy"][i], cache["visual"][i], cache["node"][i], cache["edge"][i])
+        else:
+            graph = model.node_encoder(cache["xy"][i], cache["visual"][i])
+            graph = edges.graph(graph, cache["between"][i]) if edges else graph
+        prediction = model.dynamics(graph, cache["u"][i])
         fwd = losses.forward_error(prediction.xy_next, cache["target"][i])
         loss = c.w_fwd * fwd + c.w_infer * prediction.kl
         optimiser.zero_grad()
@@ -97,7 +114,9 @@ def main() -> None:
             model.eval()
             for path, test in tests.items():
                 rows = foresight(
-                    model, test, (lambda images: edges.encode(model, model.detect(images))) if edges else None
+                    model,
+                    test,
+                    told.encode if told else (lambda b: edges.encode(model, model.detect(b["It"]))) if edges else None,
                 )
                 print(
                     f"  {path}, step {step}: error px (predicted / seen) "
@@ -108,8 +127,8 @@ def main() -> None:
                 )
             model.train()
     model.eval()
-    if edges:
-        return  # the package's models do not read these edges
+    if edges or told or args.out is None:
+        return  # the package's models do not read the probes' inputs
     state["model"] = model.state_dict()
     keep = {k: state[k] for k in ("model", "config", "step", "epoch", "data_fingerprint") if k in state}
     save_checkpoint(

@@ -34,16 +34,17 @@ STILL = 0.002  # m: an object that moved less over a step counts as still (its k
 
 def foresight(model: torch.nn.Module, data: PushTransitions, encode: Callable | None = None) -> dict[str, np.ndarray]:
     """(n, 3) rows of (predicted, seen displacement, error) in pixels per keypoint: "pushed", "knocked", "still";
-    `encode` (images to graph) replaces model.encode (research/between_edges.py's graphs)."""
-    encode = encode or model.encode
+    `encode` (a batch to the graph before the push) replaces model.encode of its images (the graphs of
+    research/between_edges.py and research/privileged_graph.py)."""
+    encode = encode or (lambda batch: model.encode(batch["It"]))
     rows: dict[str, list[tuple[float, float, float]]] = {"pushed": [], "knocked": [], "still": []}
     loader = DataLoader(data, batch_size=32, collate_fn=collate_transitions)
     with torch.no_grad():
         for batch in loader:
-            graph = encode(batch["It"])
+            graph = encode(batch)
             now = model.to_pixels(graph.xy).numpy()
             predicted = model.to_pixels(model.predict(graph, batch["u"]).xy_next).numpy()
-            seen = model.to_pixels(encode(batch["It1"]).xy).numpy()
+            seen = model.to_pixels(model.detect(batch["It1"]).xy).numpy()
             pushes = model.to_pixels(batch["u"]).numpy()
             before, after = batch["state_t"].numpy(), batch["state_t1"].numpy()
             for i, seg in enumerate(batch["seg_t"].numpy()):
