@@ -45,7 +45,7 @@ from kinet_manip.sim.config import WorldConfig
 PROG = "python -m kinet_manip.collect"
 DEFAULTS = CollectConfig()
 WORLD = ("arena", "robot", "geometry", "background", "cameras", "image_size", "ycb_root", "ycb_objects", "control_freq")
-RUN = ("objects", "episodes", "pushes", "seed", "toward_others")
+RUN = ("objects", "episodes", "pushes", "seed")
 
 
 def parser() -> argparse.ArgumentParser:

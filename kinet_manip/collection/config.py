@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from kinet_manip.errors import ArenaError, ConfigError
-from kinet_manip.settings import from_json, integer, nest, number, option, set_field, to_json
+from kinet_manip.settings import from_json, integer, nest, option, set_field, to_json
 from kinet_manip.sim.config import MAX_OBJECTS, WorldConfig
 
 
@@ -28,7 +28,6 @@ class CollectConfig:
     episodes: episode files to write
     pushes: executed pushes per episode; rejected draws are logged and redrawn (the paper: 90 blocks, 60 YCB)
     seed: run seed; episode i's seed derives from it and i, so content never depends on workers or resume
-    toward_others: share of pushes aimed at another object, long enough to reach it (knock-on); 0 to 1
     """
 
     world: WorldConfig = WorldConfig(cameras=("top",))
@@ -36,7 +35,6 @@ class CollectConfig:
     episodes: int = 10
     pushes: int = 25
     seed: int = 0
-    toward_others: float = 0.0
 
     def __post_init__(self) -> None:
         lo, hi = tuple(self.objects)
@@ -46,7 +44,6 @@ class CollectConfig:
         integer("episodes", self.episodes, 1, 1_000_000)
         integer("pushes", self.pushes, 1, 10_000)
         integer("seed", self.seed, 0)
-        number("toward_others", self.toward_others, 0.0, 1.0)
         if self.world.objects != hi:
             set_field(self, "world", dataclasses.replace(self.world, objects=hi))
 

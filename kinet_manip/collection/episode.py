@@ -135,7 +135,7 @@ def record_episode(config: CollectConfig, index: int, open_sink: Callable[[dict]
         pusher = Pusher(world)
         pusher.reset()
         metadata = episode_metadata(world, index, seed, config.seed, config.world.cameras, push_camera)
-        policy = RandomPushPolicy(toward_others=config.toward_others)
+        policy = RandomPushPolicy()
         rng = np.random.default_rng([seed, 2])
         joint_names = list(world.arm_joints)
         t0 = world.time

@@ -2,9 +2,7 @@
 
 Choose an object, start behind it (outside its footprint), push through (near) its centre with
 some direction noise, 4-15 cm long, shortened so the pushed object stays inside the push region;
-a start that would land on another object is drawn again. With `toward_others`, that share of the
-pushes is aimed from its object's centre at another object's and runs at least far enough to reach it,
-so that the pushed object meets a neighbour (knock-on) more often than random headings make it.
+a start that would land on another object is drawn again.
 """
 
 from __future__ import annotations
@@ -31,7 +29,6 @@ class RandomPushPolicy:
     start_gap: float = 0.015  # between the object's footprint and the pusher at the start
     region: Region = PUSH_REGION
     max_tries: int = 50
-    toward_others: float = 0.0  # share of pushes aimed at another object
 
     def _room(self, point: np.ndarray, direction: np.ndarray) -> float:
         """How far one can go from `point` along `direction` before leaving the region."""
@@ -51,13 +48,6 @@ class RandomPushPolicy:
         for _ in range(self.max_tries):
             i = int(rng.integers(len(objects)))
             heading = rng.uniform(-np.pi, np.pi)
-            contact = 0.0  # how far the push must run for object i to meet the one it is aimed at
-            if self.toward_others > 0 and len(objects) > 1 and rng.random() < self.toward_others:
-                j = int(rng.choice(np.delete(np.arange(len(objects)), i)))
-                offset = centres[j] - centres[i]
-                heading = float(np.arctan2(offset[1], offset[0]))
-                gap = float(np.linalg.norm(offset) - radii[i] - radii[j])
-                contact = min(gap + self.min_length / 2, self.max_length)
             direction = np.array([np.cos(heading), np.sin(heading)])
             start = centres[i] - direction * (radii[i] + PUSHER_RADIUS + self.start_gap)
             if not self.region.contains(start):
@@ -69,7 +59,7 @@ class RandomPushPolicy:
             direction = np.array([np.cos(heading), np.sin(heading)])
             # Stop early enough that the pushed object ends inside the region (and the views).
             reach = self._room(start, direction) - radii[i] - PUSHER_RADIUS
-            length = min(max(rng.uniform(self.min_length, self.max_length), contact), reach)
+            length = min(rng.uniform(self.min_length, self.max_length), reach)
             if length < self.min_length / 2:
                 continue
             return Push(start=start, end=start + direction * length)

@@ -36,34 +36,3 @@ def test_policy_is_seeded(three_blocks):
     poses = world.object_poses()
     a = [RandomPushPolicy().sample(np.random.default_rng(3), world.objects, poses) for _ in range(2)]
     assert np.array_equal(a[0].start, a[1].start) and np.array_equal(a[0].end, a[1].end)
-
-
-def _meets_another(push, pushed: int, centres: np.ndarray, radii: np.ndarray, start_gap: float) -> bool:
-    """Whether the pushed object's footprint, carried along the push, would overlap another's."""
-    d = (push.end - push.start) / push.length
-    travel = max(push.length - start_gap, 0.0)
-    for j in np.delete(np.arange(len(centres)), pushed):
-        rel = centres[j] - centres[pushed]
-        along = float(np.clip(rel @ d, 0.0, travel))
-        if np.linalg.norm(rel - along * d) < radii[pushed] + radii[j]:
-            return True
-    return False
-
-
-def test_pushes_toward_others_drive_the_pushed_object_into_a_neighbour(three_blocks):
-    world, _ = three_blocks
-    poses = world.object_poses()
-    centres = poses[:, :2]
-    radii = np.array([s.footprint_radius for s in world.objects])
-    share = {}
-    for toward in (0.0, 1.0):
-        policy, rng = RandomPushPolicy(toward_others=toward), np.random.default_rng(0)
-        met = 0
-        for _ in range(300):
-            push = policy.sample(rng, world.objects, poses)
-            assert PUSH_REGION.contains(push.start) and PUSH_REGION.contains(push.end)
-            assert policy.min_length / 2 <= push.length <= policy.max_length + 1e-9
-            behind = np.linalg.norm(centres - push.start, axis=1) - radii
-            met += _meets_another(push, int(np.argmin(behind)), centres, radii, policy.start_gap)
-        share[toward] = met / 300
-    assert share[1.0] >= 0.8 and share[1.0] >= 2 * share[0.0], share
