@@ -22,9 +22,10 @@ from kinet_manip.model.keypoints import Keypoints
 POINTS = (0.25, 0.5, 0.75)  # where along x_k -> x_j the features are read
 
 
-def between_features(features: torch.Tensor, xy: torch.Tensor, image_size: int) -> torch.Tensor:
-    """(B, C, h, w) feature maps and (B, K, 2) normalised keypoints to (B, K, K, C): the mean feature
-    at POINTS along each segment x_k -> x_j (bilinear, on the map's cell centres)."""
+def between_features(kp: Keypoints, image_size: int) -> torch.Tensor:
+    """Detected keypoints (B, K) and their feature maps (B, C, h, w) to (B, K, K, C): the mean feature at
+    POINTS along each segment x_k -> x_j (bilinear, on the map's cell centres)."""
+    features, xy = kp.features.float(), kp.xy
     b, k, _ = xy.shape
     ends = xy[:, :, None, :], xy[:, None, :, :]
     points = torch.stack([(1 - t) * ends[0] + t * ends[1] for t in POINTS], dim=3)  # (B, K, K, P, 2)
@@ -34,27 +35,29 @@ def between_features(features: torch.Tensor, xy: torch.Tensor, image_size: int) 
     return sampled.mean(dim=-1).permute(0, 2, 1).reshape(b, k, k, -1)
 
 
-class BetweenEdges(nn.Module):
-    """The projection of between-keypoint features to extra edge attributes, and the graph that carries them."""
+def widen(layer: nn.Linear, extra: int) -> nn.Linear:
+    """`layer` with `extra` more inputs whose weights are zero: the same function until they are trained."""
+    wide = nn.Linear(layer.in_features + extra, layer.out_features)
+    with torch.no_grad():
+        wide.weight.zero_()
+        wide.weight[:, : layer.in_features] = layer.weight
+        wide.bias.copy_(layer.bias)
+    return wide
+
+
+class BetweenEdges:
+    """Widens `model`'s f_e for the projection of between-keypoint features, and builds graphs that carry them."""
 
     def __init__(self, model: nn.Module, extra: int = 8) -> None:
-        super().__init__()
-        channels = model.config.feature_channels
-        self.image_size = model.config.image_size
-        self.project = nn.Linear(channels, extra)
-        first = model.dynamics.f_e[0]
-        wide = nn.Linear(first.in_features + extra, first.out_features)
-        with torch.no_grad():
-            wide.weight.zero_()
-            wide.weight[:, : first.in_features] = first.weight
-            wide.bias.copy_(first.bias)
-        model.dynamics.f_e[0] = wide
+        self.project = nn.Linear(model.config.feature_channels, extra)
+        model.dynamics.f_e[0] = widen(model.dynamics.f_e[0], extra)
+        self.model = model
 
     def graph(self, graph: Graph, between: torch.Tensor) -> Graph:
         """`graph` with the projected features (B, K, K, C) appended to its edges."""
         return replace(graph, edges=torch.cat([graph.edges, self.project(between)], dim=-1))
 
-    def encode(self, model: nn.Module, kp: Keypoints) -> Graph:
-        """The model's graph of detected keypoints, with the between-keypoint edges."""
-        between = between_features(kp.features.float(), kp.xy, self.image_size)
-        return self.graph(model.graph(kp), between)
+    def encode(self, batch: dict) -> Graph:
+        """The graph of a collated batch's frame t, with the between-keypoint edges."""
+        kp = self.model.detect(batch["It"])
+        return self.graph(self.model.graph(kp), between_features(kp, self.model.config.image_size))

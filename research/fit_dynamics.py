@@ -49,7 +49,7 @@ def detections(
         parts["u"].append(batch["u"])
         parts["target"].append(kpt1.xy)
         if between:
-            parts["between"].append(between_features(kpt.features.float(), kpt.xy, model.config.image_size))
+            parts["between"].append(between_features(kpt, model.config.image_size))
         if privileged:
             node, edge = batch_inputs(model, kpt, batch)
             parts["node"].append(node)
@@ -76,19 +76,22 @@ def main() -> None:
     torch.manual_seed(args.seed)
     torch.set_num_threads(1)
     file = checkpoint_path(args.checkpoint)
-    state = load_checkpoint(file)
     model, config = load_trained_model(file, kinet_only=True)
     train_files, _ = split_episodes(sorted(args.data.glob("episode_*.mcap")), config["val_fraction"], config["seed"])
     files = [*train_files[: args.episodes], *args.more]
-    cache = detections(
-        model, PushTransitions(files, config["camera"], with_states=args.privileged), args.between > 0, args.privileged
-    )
+    data = PushTransitions(files, config["camera"], with_states=args.privileged)
+    cache = detections(model, data, args.between > 0, args.privileged)
     tests = {path: PushTransitions(path, config["camera"], with_states=True) for path in args.test}
+    # after the detections, whose loader draws from torch's generator: the new layers' initial weights follow
     edges = BetweenEdges(model, args.between) if args.between else None
     told = PrivilegedGraph(model) if args.privileged else None
     print(f"{len(cache['xy'])} transitions detected", flush=True)
     c = model.config
-    params = [*model.node_encoder.parameters(), *model.dynamics.parameters(), *(edges.parameters() if edges else [])]
+    params = [
+        *model.node_encoder.parameters(),
+        *model.dynamics.parameters(),
+        *(edges.project.parameters() if edges else []),
+    ]
     optimiser = torch.optim.Adam(params, lr=args.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, args.steps)
     model.train()
@@ -113,11 +116,7 @@ def main() -> None:
         if step % args.every == 0 or step == args.steps:
             model.eval()
             for path, test in tests.items():
-                rows = foresight(
-                    model,
-                    test,
-                    told.encode if told else (lambda b: edges.encode(model, model.detect(b["It"]))) if edges else None,
-                )
+                rows = foresight(model, test, (told or edges).encode if told or edges else None)
                 print(
                     f"  {path}, step {step}: error px (predicted / seen) "
                     + ", ".join(
@@ -129,6 +128,7 @@ def main() -> None:
     model.eval()
     if edges or told or args.out is None:
         return  # the package's models do not read the probes' inputs
+    state = load_checkpoint(file)
     state["model"] = model.state_dict()
     keep = {k: state[k] for k in ("model", "config", "step", "epoch", "data_fingerprint") if k in state}
     save_checkpoint(

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from between_edges import widen
 from plan_runs import object_at
 from torch import nn
 
@@ -55,21 +56,12 @@ def batch_inputs(model: nn.Module, kp: Keypoints, batch: dict) -> tuple[torch.Te
     )
 
 
-def _widen(layer: nn.Linear, extra: int) -> nn.Linear:
-    wide = nn.Linear(layer.in_features + extra, layer.out_features)
-    with torch.no_grad():
-        wide.weight.zero_()
-        wide.weight[:, : layer.in_features] = layer.weight
-        wide.bias.copy_(layer.bias)
-    return wide
-
-
 class PrivilegedGraph:
     """Widens `model`'s node encoder and f_e for the extras, and builds graphs that carry them."""
 
     def __init__(self, model: nn.Module) -> None:
-        model.node_encoder.net[0] = _widen(model.node_encoder.net[0], NODE_EXTRA)
-        model.dynamics.f_e[0] = _widen(model.dynamics.f_e[0], EDGE_EXTRA)
+        model.node_encoder.net[0] = widen(model.node_encoder.net[0], NODE_EXTRA)
+        model.dynamics.f_e[0] = widen(model.dynamics.f_e[0], EDGE_EXTRA)
         self.model = model
 
     def graph(self, xy: torch.Tensor, visual: torch.Tensor, node: torch.Tensor, edge: torch.Tensor) -> Graph:
