@@ -185,7 +185,8 @@ class Pusher:
 
     # --- planning ----------------------------------------------------------------------------------
     def push_from_pixels(self, camera: str, start_px, end_px) -> Push:
-        """A Push from (u, v) pixels of `camera`, mapped onto the table plane."""
+        """A Push from (u, v) pixels of `camera`, mapped onto the table plane. The end must be in the image;
+        the start may lie beyond it (behind an object at the image's edge), on the table."""
         if camera not in self.world.cameras:
             raise CameraError(f"camera {camera!r} is not rendered in this world; have: {', '.join(self.world.cameras)}")
         cam = self.world.cameras[camera]
@@ -193,7 +194,7 @@ class Pusher:
         if px.shape != (2, 2) or not np.all(np.isfinite(px)):
             raise PushRejected("invalid", f"pixels must be finite (u, v) pairs, got {px.tolist()}")
         try:
-            points = cam.pixel_to_table(px)
+            points = np.stack([cam.pixel_to_table(px[0], in_view=False), cam.pixel_to_table(px[1])])
         except CameraError as exc:
             raise PushRejected("off_table", str(exc)) from exc
         return Push(points[0, :2], points[1, :2], camera=camera, start_px=px[0], end_px=px[1])

@@ -134,14 +134,17 @@ class PinholeCamera:
         points = origin + rays * depth[..., None]
         return np.concatenate([points[..., :2], np.where(np.isnan(depth), np.nan, z)[..., None]], axis=-1)
 
-    def pixel_to_table(self, uv: np.ndarray, z: float = TABLE_TOP_Z, region: Region = TABLE_REGION) -> np.ndarray:
+    def pixel_to_table(
+        self, uv: np.ndarray, z: float = TABLE_TOP_Z, region: Region = TABLE_REGION, in_view: bool = True
+    ) -> np.ndarray:
         """pixel_to_plane for pixels that must land on the table: (..., 2) -> (..., 3) at height z.
 
-        Raises CameraError for a pixel outside the image, or whose ray misses the plane or lands
-        outside `region` (the table top).
+        Raises CameraError for a pixel outside the image (unless in_view is False: a point beyond what the
+        camera sees, on the same image plane), or whose ray misses the plane or lands outside `region`
+        (the table top).
         """
         uv = np.asarray(uv, dtype=float)
-        if not np.all(np.isfinite(uv)) or not self.in_image(uv):
+        if not np.all(np.isfinite(uv)) or (in_view and not self.in_image(uv)):
             raise CameraError(
                 f"pixel {uv.tolist()} is outside camera {self.name!r} "
                 f"(u in [-0.5, {self.width - 0.5}], v in [-0.5, {self.height - 0.5}])"

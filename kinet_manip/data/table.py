@@ -47,7 +47,7 @@ class Region:
         return bool(np.all(self.inside(xy, margin)))
 
     def describe(self) -> str:
-        return f"x in [{self.x_min}, {self.x_max}], y in [{self.y_min}, {self.y_max}]"
+        return f"x in [{self.x_min:.3g}, {self.x_max:.3g}], y in [{self.y_min:.3g}, {self.y_max:.3g}]"
 
     def clip(self, xy: np.ndarray, margin: float = 0.0) -> np.ndarray:
         return np.array(

@@ -56,7 +56,8 @@ class PushSampler:
         valid: Callable[[np.ndarray], np.ndarray] | None = None,
         explore_points: np.ndarray | None = None,
     ) -> np.ndarray:
-        """(n, 4) pushes through anchors (A, 2) pixels, each anchor equally likely; inside the image.
+        """(n, 4) pushes through anchors (A, 2) pixels, each anchor equally likely; ends inside the image,
+        starts within `max_gap` of it (behind an object at the image's edge).
         explore_points: (P, 2) pixels the exploring share passes through, e.g. where the image shows
         something other than the table (FreeSpace.object_pixels); None or empty: anywhere in the image.
         valid: (M, 4) -> (M,) bool, e.g. both ends inside the arm's push region and a free start; candidates
@@ -116,5 +117,9 @@ class PushSampler:
         return self.in_region(camera, PUSH_REGION, START_REGION)
 
     def clip(self, pushes: np.ndarray) -> np.ndarray:
-        """Pushes moved inside the image (pixel centres 0 .. image_size - 1)."""
-        return np.clip(pushes, 0.0, self.image_size - 1.0)
+        """Pushes whose ends are moved inside the image (pixel centres 0 .. image_size - 1) and starts
+        within `max_gap` px of it: a push starts behind what it moves, which may lie at the image's edge."""
+        pushes = np.asarray(pushes, dtype=float)
+        beyond = self.max_gap * self.scale
+        starts = np.clip(pushes[..., :2], -beyond, self.image_size - 1.0 + beyond)
+        return np.concatenate([starts, np.clip(pushes[..., 2:], 0.0, self.image_size - 1.0)], axis=-1)

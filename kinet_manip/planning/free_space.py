@@ -6,7 +6,8 @@ from the bare table's by more than `threshold` is occupied. The robot knows its 
 footprint of the parts that come lower than its arena's objects can stand when it pushes
 (Pusher.footprint). A push may start only where that footprint, placed at the start on the table and
 seen through the camera, covers no occupied pixel, so that the fingers come down on the table and not
-on an object. Nothing here reads the objects' poses or shapes; where the image misleads, the arm still
+on an object; where the footprint lies beyond the image, nothing is seen there and the arm relies on
+feeling its way down. Nothing here reads the objects' poses or shapes; where the image misleads, the arm still
 feels its way down (control/pusher.py), and the spot where it felt something is remembered
 (`remember_touch`): no push starts there again while the image around it stays as it was.
 """
@@ -100,12 +101,16 @@ class FreeSpace:
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied
-        pixel, and the start lies outside the footprint placed at every table point of `touched` (T, 2) m."""
+        pixel, and the start lies outside the footprint placed at every table point of `touched` (T, 2) m.
+        Footprint points beyond the image are unseen, not occupied: the arm feels its way down there."""
         pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
         starts = self.camera.pixel_to_plane(pushes[:, :2], TABLE_TOP_Z)  # (M, 3); NaN where a ray misses
         px = self.camera.project(starts[:, None, :] + self._offsets[None])  # (M, P, 2)
-        inside = np.all(np.isfinite(px), axis=(1, 2))
-        free = inside & ~_at(occupied, np.nan_to_num(px)).any(axis=1)
+        finite = np.all(np.isfinite(px), axis=(1, 2))
+        px = np.nan_to_num(px)
+        h, w = occupied.shape
+        seen = (px[..., 0] > -0.5) & (px[..., 0] < w - 0.5) & (px[..., 1] > -0.5) & (px[..., 1] < h - 0.5)
+        free = finite & ~(_at(occupied, px) & seen).any(axis=1)
         if touched is not None and len(touched):
             near = np.all(np.abs(starts[:, None, :2] - np.asarray(touched)[None]) <= self.half, axis=2).any(axis=1)
             free &= ~near

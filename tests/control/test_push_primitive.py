@@ -132,14 +132,40 @@ def test_a_planners_pusher_plans_the_same_with_the_objects_anywhere(one_block):
     world.object_poses()  # readable again outside
 
 
-def test_pixels_outside_the_region_or_image_are_refused(one_block):
+def test_a_planners_push_from_beyond_the_image_brings_back_a_block_at_the_views_edge(one_block):
+    """A block half out of the top view, beside the push region: a planner's push (it knows no object)
+    starts behind it where the camera sees nothing, and the block comes back into the push region."""
+    world, _ = one_block
+    pusher = Pusher(world, knows_objects=False)
+    pusher.reset()
+    camera = world.cameras["top"]
+    spec = world.objects[0]
+    edge = camera.pixel_to_plane(np.array([-0.5, 31.5]), TABLE_TOP_Z)[:2]  # the view's edge, beside the region
+    before = world.object_poses()
+    world.set_object_poses(np.r_[edge, TABLE_TOP_Z + spec.bottom_offset, 1, 0, 0, 0][None])
+    world.settle(pusher.home_q, 0.2)
+    start_px = camera.project(np.r_[edge + [0.0, float(spec.bbox_max[1]) + 0.04], TABLE_TOP_Z])
+    end_px = camera.project(np.r_[edge - [0.0, 0.12], TABLE_TOP_Z])
+    assert not camera.in_image(start_px) and camera.in_image(end_px)
+    result = pusher.push(pusher.push_from_pixels("top", start_px, end_px))
+    assert result.touched is None and PUSH_REGION.contains(result.objects_after[0, :2])
+    world.set_object_poses(before)
+    world.settle(pusher.home_q, 0.2)
+
+
+def test_pixels_off_the_region_the_image_or_the_table_are_refused_a_start_may_lie_beyond_the_image(one_block):
     world, pusher = one_block
     with pytest.raises(PushRejected) as info:
         pusher.plan(pusher.push_from_pixels("angled", (32.0, 0.0), (32.0, 10.0)))
     assert info.value.reason == "outside_region"
     with pytest.raises(PushRejected) as info:
-        pusher.push_from_pixels("top", (-3.0, 5.0), (10.0, 10.0))
+        pusher.push_from_pixels("top", (10.0, 10.0), (-3.0, 5.0))  # an end outside the image
     assert info.value.reason == "off_table" and "-3.0" in str(info.value)
+    beyond = pusher.push_from_pixels("top", (-3.0, 5.0), (10.0, 10.0))  # a start beyond it, on the table
+    np.testing.assert_allclose(world.cameras["top"].project(np.r_[beyond.start, TABLE_TOP_Z]), [-3.0, 5.0], atol=1e-6)
+    with pytest.raises(PushRejected) as info:
+        pusher.push_from_pixels("top", (-300.0, 5.0), (10.0, 10.0))  # a start beyond the table
+    assert info.value.reason == "off_table" and "-300.0" in str(info.value)
     with pytest.raises(KinetError):
         pusher.push_from_pixels("side", (1.0, 1.0), (2.0, 2.0))
 
@@ -214,7 +240,7 @@ def test_a_push_may_start_outside_the_push_region_to_bring_a_block_back_from_its
     for push, says in (
         (
             Push(np.array([START_REGION.x_max + 0.01, 0.0]), np.array([0.05, 0.0])),
-            "start [0.19, 0.0] is outside the start region",
+            f"start [{round(START_REGION.x_max + 0.01, 3)}, 0.0] is outside the start region",
         ),
         (
             Push(np.array([0.0, 0.0]), np.array([PUSH_REGION.x_max + 0.01, 0.0])),

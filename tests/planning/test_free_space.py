@@ -150,3 +150,17 @@ def test_a_touched_start_is_refused_until_the_image_around_it_changes(scene):
     moved[max(v - 4, 0) : v - 2, max(u - 1, 0) : u + 2] = 255 - moved[max(v - 4, 0) : v - 2, max(u - 1, 0) : u + 2]
     assert len(free.touched(free.occupied(moved))) == 0
     assert len(free._touched) == 0  # forgotten for good
+
+
+def test_a_start_beyond_the_image_is_judged_by_what_the_image_shows_of_its_footprint(scene):
+    """Behind an object at the image's edge the start lies beyond the view: the unseen part of the
+    footprint is not occupied (the arm feels its way down there), the seen part still counts."""
+    _, _, template = scene
+    free = FreeSpace(template.table.astype(np.uint8), template.camera, template.half - MARGIN_M)
+    image = template.table.astype(np.uint8).copy()
+    image[20:44, 58:] = [200, 30, 30]  # an object cut off by the image's right edge
+    reach = int(np.ceil(np.ptp(template.camera.project(np.array([[0, 0, 0.8], [0, template.half[1], 0.8]]))[:, 0])))
+    beyond, straddling, on = 64 + reach + 1, 64 + reach - 4, 60
+    pushes = np.array([[u, 32.0, 50.0, 32.0] for u in (beyond, straddling, on)], dtype=float)
+    assert free.check(image)(pushes).tolist() == [True, False, False]
+    assert free.check(free.table.astype(np.uint8))(pushes).all()  # a bare table: all free

@@ -91,6 +91,10 @@ def test_the_sampler_pushes_through_anchors_inside_the_image_and_the_check():
     assert np.mean(across < 1e-6) > 0.9  # clipping at the border bends a few
     left = sampler.sample(rng, anchors, 200, valid=lambda p: p[:, 0] < 25.0)
     assert np.all(left[:, 0] < 25.0)
+    # through a keypoint at the image's edge: a start behind it may lie beyond the image, the end does not
+    edge = sampler.sample(rng, np.array([[63.0, 32.0]]), 500)
+    assert edge[:, 2:].min() >= 0 and edge[:, 2:].max() <= 63
+    assert edge[:, :2].max() > 63 + sampler.min_gap and edge[:, :2].max() <= 63 + sampler.max_gap
 
 
 @pytest.fixture(scope="module")
