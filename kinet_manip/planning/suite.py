@@ -133,7 +133,7 @@ def markdown(rows: list[dict], skipped: dict[str, str]) -> str:
         )
         closer = change_text(g["start_mm"], g["final_mm"]) if g else "not run"
         solved = f"{g['solved']} / {g['episodes']}" if g else ""
-        oracle = change_text(o["start_mm"], o["final_mm"]) if o else "not run"
+        oracle = f"{change_text(o['start_mm'], o['final_mm'])}, {o['solved']} / {o['episodes']}" if o else "not run"
         cut, bound = row.get("oracle_cut"), row.get("oracle_cut_at_least")
         if cut is not None:
             cut = f"{cut:.3f} ({'met' if cut >= ORACLE_CUT else 'below'} the target {ORACLE_CUT})"
@@ -281,7 +281,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--seeds", default=",".join(map(str, SEEDS)), help="plan seeds, comma-separated (default 0,1)")
     p.add_argument("--episodes", type=int, default=EPISODES, help=f"episodes per plan seed (default {EPISODES})")
     p.add_argument(
-        "--candidates", type=int, default=None, help="pushes per decision (default 256; the oracle's default: its own)"
+        "--candidates", type=int, default=None, help="pushes per decision, every planner the oracle too (default 256)"
     )
     p.add_argument(
         "--steps",

@@ -55,6 +55,7 @@ def test_a_condition_row_reports_each_planner_and_the_share_of_the_oracle():
     assert (g["solved"], o["solved"], g["episodes"]) == (1, 2, 2)
     assert row["oracle_cut"] == pytest.approx(0.8 / 0.9, abs=1e-3)
     assert "| 0.889 (met the target 0.8) |" in markdown([row], {})
+    assert "| 90% closer, 2 / 2 | 0.889" in markdown([row], {})  # the oracle's cut and its solved scenes
     # a cut just under the target reads as under it, not rounded up to it
     row["oracle_cut"] = 0.795
     assert "| 0.795 (below the target 0.8) |" in markdown([row], {})
