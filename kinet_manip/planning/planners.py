@@ -120,7 +120,7 @@ class Planner:
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
         candidates = self.settings.sampler.sample(rng, self.anchors(graph), self.settings.candidates, valid, explore)
         ranking = self._rank(graph, candidates, rng, valid)
-        predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0]) if len(ranking.candidates) else keypoints
+        predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
         return Decision(
             ranking.candidates,
             ranking.scores,
@@ -161,14 +161,7 @@ class GraphMPC(Planner):
     name = "graphmpc"
 
     def _rank(self, graph, candidates, rng, valid):
-        ranking = _ranked(candidates, self.scorer.score(graph, candidates))
-        import os
-        hold = float(os.environ.get("KINET_HOLD_PX", "nan"))
-        if np.isfinite(hold) and self.settings.score == "keypoints":
-            now = -self.scorer.goal_distance(graph)
-            if ranking.scores[0] < now + hold * 2.0 / (self.scorer.size - 1):
-                return Ranking(ranking.candidates[:0], ranking.scores[:0])
-        return ranking
+        return _ranked(candidates, self.scorer.score(graph, candidates))
 
 
 class CEMPlanner(Planner):
