@@ -110,9 +110,6 @@ class FreeSpace:
         px = np.nan_to_num(px)
         h, w = occupied.shape
         seen = (px[..., 0] > -0.5) & (px[..., 0] < w - 0.5) & (px[..., 1] > -0.5) & (px[..., 1] < h - 0.5)
-        import os
-        if os.environ.get("KINET_BORDER"):
-            seen = np.ones_like(seen)
         free = finite & ~(_at(occupied, px) & seen).any(axis=1)
         if touched is not None and len(touched):
             near = np.all(np.abs(starts[:, None, :2] - np.asarray(touched)[None]) <= self.half, axis=2).any(axis=1)
