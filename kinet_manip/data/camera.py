@@ -102,15 +102,20 @@ class PinholeCamera:
         pix = cam @ np.asarray(self.K, dtype=float).T
         return pix[..., :2] / pix[..., 2:3]
 
+    def on_image(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """(...,) bool: whether each pixel (..., 2) lies on the image, `margin` pixels inside its outer edge."""
+        uv = np.asarray(uv, dtype=float)
+        u, v = uv[..., 0], uv[..., 1]
+        return (
+            (u >= -0.5 + margin)
+            & (u <= self.width - 0.5 - margin)
+            & (v >= -0.5 + margin)
+            & (v <= self.height - 0.5 - margin)
+        )
+
     def in_image(self, uv: np.ndarray, margin: float = 0.0) -> bool:
         """Whether every pixel (..., 2) lies on the image, `margin` pixels inside its outer edge."""
-        uv = np.asarray(uv, dtype=float)
-        return bool(
-            np.all(uv[..., 0] >= -0.5 + margin)
-            and np.all(uv[..., 0] <= self.width - 0.5 - margin)
-            and np.all(uv[..., 1] >= -0.5 + margin)
-            and np.all(uv[..., 1] <= self.height - 0.5 - margin)
-        )
+        return bool(np.all(self.on_image(uv, margin)))
 
     def rays(self, uv: np.ndarray) -> np.ndarray:
         """Directions (..., 3) in the world of the rays through pixels (..., 2) (unnormalised, z_cam = 1)."""

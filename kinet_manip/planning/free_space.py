@@ -108,9 +108,7 @@ class FreeSpace:
         px = self.camera.project(starts[:, None, :] + self._offsets[None])  # (M, P, 2)
         finite = np.all(np.isfinite(px), axis=(1, 2))
         px = np.nan_to_num(px)
-        h, w = occupied.shape
-        seen = (px[..., 0] > -0.5) & (px[..., 0] < w - 0.5) & (px[..., 1] > -0.5) & (px[..., 1] < h - 0.5)
-        free = finite & ~(_at(occupied, px) & seen).any(axis=1)
+        free = finite & ~(_at(occupied, px) & self.camera.on_image(px)).any(axis=1)
         if touched is not None and len(touched):
             near = np.all(np.abs(starts[:, None, :2] - np.asarray(touched)[None]) <= self.half, axis=2).any(axis=1)
             free &= ~near
