@@ -1,15 +1,15 @@
 """Where a push may start, judged from images as a robot judges it.
 
-The robot knows its table: an image of it bare (PushWorld.table_image, the objects parked off the
-table, as a robot photographs its empty workspace). In the current image, a pixel whose colour differs
-from the bare table's by more than `threshold` is occupied. The robot knows its own gripper: the
-footprint of the parts that come lower than its arena's objects can stand when it pushes
-(Pusher.footprint). A push may start only where that footprint, placed at the start on the table and
-seen through the camera, covers no occupied pixel, so that the fingers come down on the table and not
-on an object; where the footprint lies beyond the image, nothing is seen there and the arm relies on
-feeling its way down. Nothing here reads the objects' poses or shapes; where the image misleads, the arm still
-feels its way down (control/pusher.py), and the spot where it felt something is remembered
-(`remember_touch`): no push starts there again while the image around it stays as it was.
+The robot knows its table: an image of it bare (PushWorld.table_image, the objects parked off the table,
+as a robot photographs its empty workspace). In the current image, a pixel whose colour differs from the
+bare table's by more than `threshold` is occupied. The robot knows its own gripper: the footprint of the
+parts that come lower than its arena's objects can stand when it pushes (Pusher.footprint). A push may
+start only where that footprint, placed at the start on the table and seen through the camera, covers no
+occupied pixel, so that the fingers come down on the table and not on an object; where the footprint
+lies beyond the image, it is read at the image's border pixel nearest it, so an object cut off by the
+border is taken to go on beyond it. Nothing here reads the objects' poses or shapes; where the image
+misleads, the arm still feels its way down (control/pusher.py), and the spot where it felt something is
+remembered (`remember_touch`): no push starts there again while the image around it stays as it was.
 """
 
 from __future__ import annotations
@@ -102,13 +102,14 @@ class FreeSpace:
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied
         pixel, and the start lies outside the footprint placed at every table point of `touched` (T, 2) m.
-        Footprint points beyond the image are unseen, not occupied: the arm feels its way down there."""
+        A footprint point beyond the image reads the border pixel nearest it: what the border shows is
+        taken to go on beyond the view, so a start behind an object cut off by the border is not free."""
         pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
         starts = self.camera.pixel_to_plane(pushes[:, :2], TABLE_TOP_Z)  # (M, 3); NaN where a ray misses
         px = self.camera.project(starts[:, None, :] + self._offsets[None])  # (M, P, 2)
         finite = np.all(np.isfinite(px), axis=(1, 2))
         px = np.nan_to_num(px)
-        free = finite & ~(_at(occupied, px) & self.camera.on_image(px)).any(axis=1)
+        free = finite & ~_at(occupied, px).any(axis=1)
         if touched is not None and len(touched):
             near = np.all(np.abs(starts[:, None, :2] - np.asarray(touched)[None]) <= self.half, axis=2).any(axis=1)
             free &= ~near

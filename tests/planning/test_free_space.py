@@ -152,15 +152,18 @@ def test_a_touched_start_is_refused_until_the_image_around_it_changes(scene):
     assert len(free._touched) == 0  # forgotten for good
 
 
-def test_a_start_beyond_the_image_is_judged_by_what_the_image_shows_of_its_footprint(scene):
-    """Behind an object at the image's edge the start lies beyond the view: the unseen part of the
-    footprint is not occupied (the arm feels its way down there), the seen part still counts."""
+def test_a_start_beyond_the_image_reads_its_footprint_at_the_border(scene):
+    """Behind an object cut off by the image's edge the start lies beyond the view: the border shows the
+    object, which is taken to go on beyond it, so that start is not free; beside it, where the border
+    shows bare table, a start as far beyond the view is free."""
     _, _, template = scene
     free = FreeSpace(template.table.astype(np.uint8), template.camera, template.half - MARGIN_M)
     image = template.table.astype(np.uint8).copy()
-    image[20:44, 58:] = [200, 30, 30]  # an object cut off by the image's right edge
-    reach = int(np.ceil(np.ptp(template.camera.project(np.array([[0, 0, 0.8], [0, template.half[1], 0.8]]))[:, 0])))
-    beyond, straddling, on = 64 + reach + 1, 64 + reach - 4, 60
-    pushes = np.array([[u, 32.0, 50.0, 32.0] for u in (beyond, straddling, on)], dtype=float)
-    assert free.check(image)(pushes).tolist() == [True, False, False]
+    image[24:40, 58:] = [200, 30, 30]  # an object cut off by the image's right edge
+    camera = template.camera
+    reach = int(np.ceil(np.ptp(camera.project(np.array([[0, 0, 0.8], [0, template.half[1], 0.8]]))[:, 0])))
+    beyond = 64 + reach + 1  # the whole footprint lies beyond the right edge
+    pushes = np.array([[beyond, 32.0, 50.0, 32.0], [beyond, 4.0, 50.0, 4.0], [60.0, 32.0, 50.0, 32.0]])
+    assert not camera.on_image(pushes[:2, :2]).any()  # both starts lie beyond the view
+    assert free.check(image)(pushes).tolist() == [False, True, False]
     assert free.check(free.table.astype(np.uint8))(pushes).all()  # a bare table: all free
