@@ -10,7 +10,7 @@ from kinet_manip.settings import distinct, from_json, integer, nest, one_of, opt
 from kinet_manip.sim.config import WorldConfig
 
 PLANNER_NAMES = ("graphmpc", "cem", "random", "oracle")
-PLAN_SCORES = ("graph", "keypoints", "rigid")
+PLAN_SCORES = ("graph", "keypoints")
 
 
 @dataclass(frozen=True)

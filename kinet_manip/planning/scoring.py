@@ -24,7 +24,6 @@ from kinet_manip.model.kinet import KINet
 from kinet_manip.model.losses import graph_similarity
 from kinet_manip.planning.config import PLAN_SCORES
 from kinet_manip.planning.free_space import FreeSpace
-from kinet_manip.planning.image_objects import find_objects, pair
 
 # The matching's cost per unit of normalised distance, beside a cosine distance in [0, 2]: appearance
 # decides, position breaks ties (research/goal_matching.py).
@@ -105,11 +104,7 @@ class GraphScorer:
         self.size = model.config.image_size
         self.free_space = free_space
         self._present: tuple[Graph, np.ndarray, np.ndarray] | None = None
-        self._objects = None
-        if score == "rigid" and free_space is None:
-            raise ConfigError("score 'rigid' needs the bare table's image: pass a FreeSpace")
         self.goal = self.encode(goal_image)
-        self.goal_objects = None if self._objects is None else self._objects[1]
         self.goal_present = self.present(self.goal)
         self.goal_colours = self.colours(self.goal)
 
@@ -119,9 +114,6 @@ class GraphScorer:
         if self.free_space is not None:
             px = self.keypoints_px(graph)
             self._present = (graph, self.free_space.on_objects(image, px), self.free_space.colours(image, px))
-            if self.score_kind == "rigid":
-                objects = find_objects(image, self.free_space.occupied(image))
-                self._objects = (graph, objects, objects.owners(px))
         return graph
 
     def present(self, graph: Graph) -> np.ndarray:
@@ -170,11 +162,7 @@ class GraphScorer:
         keypoint and the goal keypoint matched to it."""
         if graph.xy.shape[0] != 1:
             raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
-        if self.score_kind == "rigid":
-            groups, centroids, goals = self._rigid_groups(graph)
-            if not len(groups):
-                return np.zeros(sequences_px.shape[:2])
-        elif self.score_kind == "keypoints":
+        if self.score_kind == "keypoints":
             rows, paired = self._pairs(graph)
             goal_xy = self.goal.xy[:, paired]
         else:
@@ -185,10 +173,7 @@ class GraphScorer:
         scores = []
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
-            if self.score_kind == "rigid":
-                moved = _moved_centroids(graph.xy[0], prediction.xy_next, groups, centroids)
-                scores.append(-(moved - goals).norm(dim=-1).mean(dim=-1))
-            elif self.score_kind == "keypoints":
+            if self.score_kind == "keypoints":
                 scores.append(-(prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
@@ -196,50 +181,8 @@ class GraphScorer:
                 current = self.model.node_encoder(prediction.xy_next, graph.visual.expand(m, *graph.visual.shape[1:]))
         return torch.stack(scores, dim=1).cpu().numpy()
 
-    def _rigid_groups(self, graph: Graph) -> tuple[list[np.ndarray], torch.Tensor, torch.Tensor]:
-        """For the image `graph` was encoded from: per object region paired with a goal region (by colour),
-        the keypoints on it, its centroid and the goal region's centroid (normalised)."""
-        if self._objects is None or self._objects[0] is not graph:
-            raise ConfigError("score 'rigid' scores the graph of the image last encoded: encode it first")
-        _, objects, owners = self._objects
-        rows, columns = pair(objects, self.goal_objects)
-
-        def norm(px: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(pixels_to_normalised(px.reshape(-1, 2), self.size, self.size)).float().to(self.device)
-
-        groups = [np.flatnonzero(owners == r) for r in rows]
-        return groups, norm(objects.centroids[rows]), norm(self.goal_objects.centroids[columns])
-
     @torch.no_grad()
     def predicted_keypoints(self, graph: Graph, push_px: np.ndarray) -> np.ndarray:
         """(K, 2) pixels: where the model expects the keypoints after one push (4,) pixels."""
         prediction = self.model.predict(graph, self._pushes(np.asarray(push_px, dtype=float)[None]))
         return normalised_to_pixels(prediction.xy_next[0].cpu().numpy(), self.size, self.size)
-
-
-def _moved_centroids(
-    xy: torch.Tensor, xy_next: torch.Tensor, groups: list[np.ndarray], centroids: torch.Tensor
-) -> torch.Tensor:
-    """(M, N, 2): each region's centroid (N, 2) carried by the rigid motion (2-D Kabsch) that best takes
-    its keypoints from `xy` (K, 2) to `xy_next` (M, K, 2); by their shift alone for a single keypoint; left
-    where it is for a region without keypoints."""
-    m = xy_next.shape[0]
-    out = []
-    for group, c in zip(groups, centroids, strict=True):
-        if len(group) == 0:
-            out.append(c.expand(m, 2))
-            continue
-        index = torch.from_numpy(group).to(xy.device)
-        p, q = xy[index], xy_next[:, index]  # (n, 2), (M, n, 2)
-        p_mean, q_mean = p.mean(dim=0), q.mean(dim=1)  # (2,), (M, 2)
-        if len(group) == 1:
-            out.append(c + q_mean - p_mean)
-            continue
-        p0, q0 = p - p_mean, q - q_mean[:, None]
-        a = (p0[None, :, 0] * q0[..., 0] + p0[None, :, 1] * q0[..., 1]).sum(dim=1)
-        b = (p0[None, :, 0] * q0[..., 1] - p0[None, :, 1] * q0[..., 0]).sum(dim=1)
-        theta = torch.atan2(b, a)
-        cos, sin = torch.cos(theta), torch.sin(theta)
-        r = c - p_mean
-        out.append(q_mean + torch.stack([cos * r[0] - sin * r[1], sin * r[0] + cos * r[1]], dim=1))
-    return torch.stack(out, dim=1) if out else torch.zeros(m, 0, 2, device=xy.device)
