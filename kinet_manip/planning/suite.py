@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from dataclasses import dataclass, field
@@ -131,6 +132,11 @@ def markdown(rows: list[dict], skipped: dict[str, str]) -> str:
         target = (f">= {100 * c.closer:.0f}%" if c.closer is not None else "reported") + (
             f", >= {c.solved} solved" if c.solved else ""
         )
+        if g and c.closer is not None:
+            met = g["closer"] >= c.closer and g["solved"] >= (c.solved or 0)
+            target += f": {'met' if met else 'missed'}"
+            if not met and g["closer"] < c.closer:  # cut down, not rounded: 69.96% reads as 69.9%, not 70%
+                target += f" ({math.floor(1000 * g['closer']) / 10:.1f}%)"
         closer = change_text(g["start_mm"], g["final_mm"]) if g else "not run"
         solved = f"{g['solved']} / {g['episodes']}" if g else ""
         oracle = f"{change_text(o['start_mm'], o['final_mm'])}, {o['solved']} / {o['episodes']}" if o else "not run"

@@ -56,6 +56,14 @@ def test_a_condition_row_reports_each_planner_and_the_share_of_the_oracle():
     assert row["oracle_cut"] == pytest.approx(0.8 / 0.9, abs=1e-3)
     assert "| 0.889 (met the target 0.8) |" in markdown([row], {})
     assert "| 90% closer, 2 / 2 | 0.889" in markdown([row], {})  # the oracle's cut and its solved scenes
+    # 3 blocks asks for 85% and 9 solved: a cut under the target reads as missed, unrounded
+    assert "| 80% closer | >= 85%, >= 9 solved: missed (80.0%) | 1 / 2 |" in markdown([row], {})
+    close = {**row, "planners": {**row["planners"], "graphmpc": {**g, "closer": 0.8496, "solved": 9}}}
+    assert ">= 85%, >= 9 solved: missed (84.9%) |" in markdown([close], {})
+    close["planners"]["graphmpc"]["closer"] = 0.85
+    assert ">= 85%, >= 9 solved: met |" in markdown([close], {})
+    close["planners"]["graphmpc"]["solved"] = 8
+    assert ">= 85%, >= 9 solved: missed |" in markdown([close], {})
     # a cut just under the target reads as under it, not rounded up to it
     row["oracle_cut"] = 0.795
     assert "| 0.795 (below the target 0.8) |" in markdown([row], {})
