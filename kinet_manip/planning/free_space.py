@@ -15,6 +15,7 @@ remembered (`remember_touch`): no push starts there again while the image around
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
@@ -28,6 +29,19 @@ MARGIN_M = 0.01  # kept around the footprint: the arm's tracking on the way down
 ON_OBJECT_PX = 1.5  # a keypoint this close to an occupied pixel lies on an object: keypoints sit on edges too
 COLOUR_RADIUS_PX = 3  # the window around a keypoint whose occupied pixels give its colour
 GRID = (7, 3)  # points across the footprint's x and y that are looked up in the image
+MIN_REGION_PX = 4  # an occupied region smaller than this is noise, not an object
+
+
+@dataclass(frozen=True)
+class Regions:
+    """An image's objects as connected occupied pixels (FreeSpace.regions): labels (H, W), 0 for table and
+    r + 1 for region r; per region its centroid (R, 2) px (u, v), area (R,) px and median colour (R, 3) in
+    [0, 1]."""
+
+    labels: np.ndarray
+    centroids: np.ndarray
+    areas: np.ndarray
+    colours: np.ndarray
 
 
 class FreeSpace:
@@ -98,6 +112,26 @@ class FreeSpace:
             if mask.any():
                 out[i] = np.median(image[window][mask], axis=0)
         return out / 255.0
+
+    def regions(self, image: np.ndarray) -> Regions:
+        """The objects as the image shows them: its 8-connected regions of occupied pixels of at least
+        MIN_REGION_PX pixels, each with its centroid, area and median colour. Two touching objects are one
+        region; nothing here reads a pose."""
+        image = np.asarray(image)
+        labels, n = ndimage.label(self.occupied(image), structure=np.ones((3, 3), dtype=bool))
+        index = np.arange(1, n + 1)
+        areas = np.asarray(ndimage.sum_labels(np.ones(labels.shape), labels, index)).reshape(-1)
+        keep = index[areas >= MIN_REGION_PX]
+        relabel = np.zeros(n + 1, dtype=int)
+        relabel[keep] = np.arange(1, len(keep) + 1)
+        labels = relabel[labels]
+        centroids = np.zeros((len(keep), 2))
+        colours = np.zeros((len(keep), 3))
+        for r in range(len(keep)):
+            v, u = np.nonzero(labels == r + 1)
+            centroids[r] = u.mean(), v.mean()
+            colours[r] = np.median(image[v, u], axis=0) / 255.0
+        return Regions(labels, centroids, areas[keep - 1] if len(keep) else np.zeros(0), colours)
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied

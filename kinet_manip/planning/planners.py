@@ -24,9 +24,12 @@ from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.config import PLANNER_NAMES
 from kinet_manip.planning.free_space import FreeSpace
 from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView, scorer_for
+from kinet_manip.planning.settled import CLEARANCE_PX, TOLERANCE_PX, settled
 
 DISTINCT_PX = 2.0  # CEM's first pushes start at least this far apart (px at 64 px; the closed gripper is about 2):
 # the closed loop falls to the next candidate when the arm refuses one, and a copy would be refused alike
+MIN_CLEAR_SHARE = 0.25  # fewer distinct pushes than this share of the candidates keep clear of settled objects:
+# the pushes left to do pass through them (an object whose way to its goal runs past a settled one)
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,15 @@ def _distinct(points: np.ndarray, tolerance: float) -> np.ndarray:
     return np.array(kept, dtype=int)
 
 
+def _also(
+    valid: Callable[[np.ndarray], np.ndarray] | None, more: Callable[[np.ndarray], np.ndarray]
+) -> Callable[[np.ndarray], np.ndarray]:
+    """A push check that holds where `valid` (if any) and `more` both hold."""
+    if valid is None:
+        return more
+    return lambda pushes: np.asarray(valid(pushes), dtype=bool) & more(pushes)
+
+
 def _ranked(candidates: np.ndarray, scores: np.ndarray) -> Ranking:
     order = np.argsort(-scores, kind="stable")
     return Ranking(candidates[order], scores[order])
@@ -92,9 +104,12 @@ def _ranked(candidates: np.ndarray, scores: np.ndarray) -> Ranking:
 
 class Planner:
     """Base: holds the model's view of the goal and the shared sampler. reads_ground_truth: whether it
-    decides from the simulator's object state (the oracle; a baseline's true object positions)."""
+    decides from the simulator's object state (the oracle; a baseline's true object positions).
+    leaves_settled: with a FreeSpace, objects the image shows at their goal are not pushed, and the
+    planner holds when every object is (planning/settled.py)."""
 
     name = "base"
+    leaves_settled = True
 
     def __init__(
         self,
@@ -111,6 +126,7 @@ class Planner:
         self.scorer = scorer_for(model, goal_image, settings.score, objects, free_space)
         self.goal_keypoints = self.scorer.keypoints_px(self.scorer.goal)
         self.reads_ground_truth = isinstance(self.scorer, ObjectScorer)
+        self.goal_regions = free_space.regions(goal_image) if free_space is not None and self.leaves_settled else None
 
     def decide(self, image: np.ndarray, rng: np.random.Generator) -> Decision:
         t0 = time.perf_counter()
@@ -118,7 +134,23 @@ class Planner:
         keypoints = self.scorer.keypoints_px(graph)
         valid = self.valid if self.free_space is None else self.free_space.check(image, self.valid)
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
-        candidates = self.settings.sampler.sample(rng, self.anchors(graph), self.settings.candidates, valid, explore)
+        n, sample = self.settings.candidates, self.settings.sampler.sample
+        candidates = None
+        if self.goal_regions is not None:
+            scale = self.settings.sampler.scale
+            at_goal = settled(self.free_space.regions(image), self.goal_regions, TOLERANCE_PX * scale)
+            if at_goal.every:  # nothing left to do: push nothing
+                none = np.zeros((0, 4))
+                return Decision(none, np.zeros(0), keypoints, self.goal_keypoints, keypoints, time.perf_counter() - t0)
+            if at_goal.mask.any():
+                clear = _also(valid, lambda pushes: at_goal.keeps_clear(pushes, CLEARANCE_PX * scale))
+                candidates = sample(rng, self.anchors(graph), n, clear, explore)
+                if len(np.unique(candidates, axis=0)) < MIN_CLEAR_SHARE * n:
+                    candidates = None  # hemmed in by settled objects: they may be pushed
+                else:
+                    valid = clear
+        if candidates is None:
+            candidates = sample(rng, self.anchors(graph), n, valid, explore)
         ranking = self._rank(graph, candidates, rng, valid)
         predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
         return Decision(
@@ -218,6 +250,7 @@ class RandomPlanner(Planner):
     """The floor: the sampler's candidates in random order."""
 
     name = "random"
+    leaves_settled = False
 
     def _rank(self, graph, candidates, rng, valid):
         return Ranking(candidates[rng.permutation(len(candidates))], np.zeros(len(candidates)))
@@ -233,6 +266,7 @@ class OraclePlanner(Planner):
     costs about 80 ms a candidate. The closed loop then executes the best it can plan with the real arm."""
 
     name = "oracle"
+    leaves_settled = False  # it holds on its own, when no candidate brings the objects closer
 
     def __init__(
         self,
