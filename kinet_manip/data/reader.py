@@ -15,7 +15,7 @@ import json
 import struct
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -149,8 +149,9 @@ def contract_problems(raw: RawEpisode) -> list[str]:
         return ["metadata has no camera list"]
     topics = raw.by_topic()
     expected = {t.name: t for t in S.episode_topics(cameras)}
-    if "planning" in raw.metadata:  # a closed-loop planning episode
+    if "planning" in raw.metadata:  # a closed-loop planning episode: its planner may never have pushed
         expected.update({t.name: t for t in S.planning_topics()})
+        expected[S.PUSH_TOPIC] = replace(expected[S.PUSH_TOPIC], required=False)
     for name, topic in expected.items():
         msgs = topics.get(name, [])
         if not msgs:
@@ -352,6 +353,7 @@ def open_episode(path: str | Path, images: bool = True) -> Episode:
     ee_pos, ee_quat = _pose_array(msgs(S.EE_POSE_TOPIC))
     ee_target, _ = _pose_array(msgs(S.EE_TARGET_TOPIC))
     joints = msgs(S.JOINT_STATES_TOPIC)
+    names = joints[0]["name"] if joints else []  # a planning episode that never pushed has none
     static = {}
     for tf in msgs(S.TF_TOPIC)[0].transforms:
         t, r = tf.translation, tf.rotation
@@ -381,10 +383,10 @@ def open_episode(path: str | Path, images: bool = True) -> Episode:
         ee_quat=ee_quat,
         ee_target=ee_target,
         joint_times=times(S.JOINT_STATES_TOPIC),
-        joint_names=joints[0]["name"] if joints else [],
-        joint_position=np.array([j["position"] for j in joints], dtype=float).reshape(len(joints), -1),
-        joint_velocity=np.array([j["velocity"] for j in joints], dtype=float).reshape(len(joints), -1),
-        joint_target=np.array([j["target"] for j in joints], dtype=float).reshape(len(joints), -1),
+        joint_names=names,
+        joint_position=np.array([j["position"] for j in joints], dtype=float).reshape(len(joints), len(names)),
+        joint_velocity=np.array([j["velocity"] for j in joints], dtype=float).reshape(len(joints), len(names)),
+        joint_target=np.array([j["target"] for j in joints], dtype=float).reshape(len(joints), len(names)),
         static_frames=static,
         planning=planning,
     )

@@ -453,3 +453,25 @@ def test_the_region_check_lets_a_push_start_in_the_wider_start_region_and_end_in
     assert check(pushes).tolist() == [True, False, False, True]
     assert PushSampler().in_workspace(camera)(pushes).tolist() == [True, False, False, True]  # the planners' check
     assert PushSampler().in_region(camera, PUSH_REGION)(pushes).tolist() == [False, False, False, True]
+
+
+def test_an_episode_whose_planner_never_pushes_is_a_readable_episode(tmp_path):
+    """One block that starts 7 mm from its goal (plan seed 0, episode 2) is settled from the first image:
+    GraphMPC pushes nothing, and the episode, with no /push message, passes the checks and reads back."""
+    from kinet_manip.data.check import inspect
+    from kinet_manip.data.reader import open_episode
+    from kinet_manip.export import SHIPPED
+    from kinet_manip.learn.inference import load_trained_model
+    from kinet_manip.planning.closed_loop import write_episode
+    from kinet_manip.sim.config import WorldConfig
+
+    shipped = load_trained_model(SHIPPED, kinet_only=True)[0]
+    config = PlanConfig(checkpoint=SHIPPED, out=tmp_path, world=WorldConfig(objects=1, cameras=("top",)), steps=3)
+    outcome = write_episode(config, shipped, "graphmpc", 2, tmp_path)
+    assert outcome.distances[0].max() < 0.01  # the premise: it starts within the settled tolerance
+    assert outcome.pushes == [None, None, None]
+    report = inspect(Path(outcome.path), check_index=False)
+    assert report.ok, report.problems
+    episode = open_episode(outcome.path)
+    assert len(episode.pushes) == 0 and len(episode.planning.steps) == 3
+    assert len(episode.images["top"]) == 1
