@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import ConvexHull
 
 from kinet_manip.data.camera import PinholeCamera
 from kinet_manip.data.table import TABLE_TOP_Z
@@ -35,11 +36,11 @@ MIN_REGION_PX = 4  # an occupied region smaller than this is noise, not an objec
 @dataclass(frozen=True)
 class Regions:
     """An image's objects as connected occupied pixels (FreeSpace.regions): labels (H, W), 0 for table and
-    r + 1 for region r; per region its centroid (R, 2) px (u, v), area (R,) px and median colour (R, 3) in
-    [0, 1]."""
+    r + 1 for region r; per region its centre (R, 2) px (u, v; the centre of the smallest rectangle that
+    holds it), area (R,) px and median colour (R, 3) in [0, 1]."""
 
     labels: np.ndarray
-    centroids: np.ndarray
+    centres: np.ndarray
     areas: np.ndarray
     colours: np.ndarray
 
@@ -115,7 +116,7 @@ class FreeSpace:
 
     def regions(self, image: np.ndarray) -> Regions:
         """The objects as the image shows them: its 8-connected regions of occupied pixels of at least
-        MIN_REGION_PX pixels, each with its centroid, area and median colour. Two touching objects are one
+        MIN_REGION_PX pixels, each with its centre, area and median colour. Two touching objects are one
         region; nothing here reads a pose."""
         image = np.asarray(image)
         labels, n = ndimage.label(self.occupied(image), structure=np.ones((3, 3), dtype=bool))
@@ -125,13 +126,13 @@ class FreeSpace:
         relabel = np.zeros(n + 1, dtype=int)
         relabel[keep] = np.arange(1, len(keep) + 1)
         labels = relabel[labels]
-        centroids = np.zeros((len(keep), 2))
+        centres = np.zeros((len(keep), 2))
         colours = np.zeros((len(keep), 3))
         for r in range(len(keep)):
             v, u = np.nonzero(labels == r + 1)
-            centroids[r] = u.mean(), v.mean()
+            centres[r] = _rect_centre(np.stack([u, v], axis=1).astype(float))
             colours[r] = np.median(image[v, u], axis=0) / 255.0
-        return Regions(labels, centroids, areas[keep - 1] if len(keep) else np.zeros(0), colours)
+        return Regions(labels, centres, areas[keep - 1] if len(keep) else np.zeros(0), colours)
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied
@@ -185,6 +186,22 @@ class FreeSpace:
             return ok if valid is None else ok & np.asarray(valid(pushes), dtype=bool)
 
         return free
+
+
+def _rect_centre(pixels: np.ndarray) -> np.ndarray:
+    """(2,) the centre of the smallest rectangle, at any angle, that holds the pixels (P, 2) (u, v): where
+    an asymmetric object is, whichever way it is turned (its pixel centroid moves with the turn; notes,
+    section 33). Rotating calipers over the hull of the pixels' corners."""
+    corners = np.concatenate([pixels + d for d in ((-0.5, -0.5), (-0.5, 0.5), (0.5, -0.5), (0.5, 0.5))])
+    hull = corners[ConvexHull(corners).vertices]
+    edges = np.roll(hull, -1, axis=0) - hull
+    along = edges / np.linalg.norm(edges, axis=1, keepdims=True)  # (E, 2) each edge's direction
+    across = np.stack([-along[:, 1], along[:, 0]], axis=1)
+    a, b = along @ hull.T, across @ hull.T  # (E, V) the hull in each edge's frame
+    best = np.argmin((a.max(axis=1) - a.min(axis=1)) * (b.max(axis=1) - b.min(axis=1)))
+    mid_a = (a[best].max() + a[best].min()) / 2
+    mid_b = (b[best].max() + b[best].min()) / 2
+    return mid_a * along[best] + mid_b * across[best]
 
 
 def _at(grid: np.ndarray, px: np.ndarray) -> np.ndarray:

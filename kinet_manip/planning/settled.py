@@ -4,7 +4,7 @@ A keypoint score asks for every keypoint's goal place, so for an object's orient
 place: an object brought to its goal but turned is pushed on and often away again (docs/notes, "settled
 objects"). The task asks for places. So each region of occupied pixels of the current image (an object,
 FreeSpace.regions) is paired by colour with a region of the goal image; a pair that looks alike, is about
-as large, and has centroids within `tolerance` px is settled. A planner then draws only pushes whose
+as large, and has its centre within `tolerance` px is settled. A planner then draws only pushes whose
 finger path keeps `clearance` px away from settled regions, and when every object is settled it pushes
 nothing. Only the images and the bare table are read; touching objects merge into one region that pairs
 with no goal region, and are not settled.
@@ -21,7 +21,7 @@ from scipy.optimize import linear_sum_assignment
 
 from kinet_manip.planning.free_space import Regions
 
-TOLERANCE_PX = 1.0  # centroids this close (px at 64 px, 7 mm on the table in the top view) are at the goal
+TOLERANCE_PX = 1.0  # centres this close (px at 64 px, 7 mm on the table in the top view) are at the goal
 CLEARANCE_PX = 2.0  # a push's path keeps this far from a settled region: about the closed gripper's half width
 SAME_COLOUR = 0.15  # RGB distance (channels in [0, 1]) below which a region and a goal region look alike
 SAME_AREA = 0.7  # ... and the least ratio of the smaller area to the larger
@@ -63,7 +63,7 @@ def settled(now: Regions, goal: Regions, tolerance: float = TOLERANCE_PX) -> Set
     rows, columns = linear_sum_assignment(colour)
     small = np.minimum(now.areas[rows], goal.areas[columns])
     large = np.maximum(now.areas[rows], goal.areas[columns])
-    near = np.linalg.norm(now.centroids[rows] - goal.centroids[columns], axis=-1) <= tolerance
+    near = np.linalg.norm(now.centres[rows] - goal.centres[columns], axis=-1) <= tolerance
     at_goal = rows[(colour[rows, columns] <= SAME_COLOUR) & (small >= SAME_AREA * large) & near]
     every = len(at_goal) == len(now.areas) == len(goal.areas)
     return Settled(np.isin(now.labels, at_goal + 1), every)

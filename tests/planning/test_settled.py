@@ -43,7 +43,7 @@ def test_the_regions_of_an_image_are_its_objects(scenes):
     regions = free.regions(images["goal"])
     assert len(regions.areas) == 3
     # each block's region centroid within half a pixel of its segmentation centroid
-    nearest = np.linalg.norm(regions.centroids[:, None] - centroids[None], axis=-1).min(axis=1)
+    nearest = np.linalg.norm(regions.centres[:, None] - centroids[None], axis=-1).min(axis=1)
     assert nearest.max() < 0.5, nearest
     assert np.linalg.norm(regions.colours[:, None] - regions.colours[None], axis=-1)[~np.eye(3, dtype=bool)].min() > 0.3
 
@@ -77,10 +77,10 @@ def test_a_push_through_a_settled_object_is_refused_and_one_beside_it_is_not(sce
     images, _, free = scenes
     goal = free.regions(images["goal"])
     at_goal = settled(goal, goal)
-    u, v = goal.centroids[0]
+    u, v = goal.centres[0]
     through = [u - 8, v, u + 8, v]
     far = np.argwhere(~at_goal.mask)  # (v, u) of pixels of bare table
-    distance = np.linalg.norm(far - goal.centroids[:, None, ::-1], axis=-1).min(axis=0)
+    distance = np.linalg.norm(far - goal.centres[:, None, ::-1], axis=-1).min(axis=0)
     v1, u1 = far[np.argmax(distance)]
     away = [u1, v1, u1 + 0.1, v1]
     assert at_goal.keeps_clear(np.array([through, away]), CLEARANCE_PX).tolist() == [False, True]
@@ -102,3 +102,40 @@ def test_graphmpc_at_its_goal_pushes_nothing_and_one_object_off_its_goal_is_push
     assert at_goal.keeps_clear(decision.candidates, CLEARANCE_PX).all()
     random = make_planner("random", model, images["goal"], PlannerSettings(candidates=64), free_space=free)
     assert len(random.decide(images["goal"], rng).candidates) == 64  # the floor does not hold
+
+
+@pytest.mark.parametrize("label", ["006_mustard_bottle", "035_power_drill"])
+def test_a_region_centre_stays_with_the_object_whichever_way_it_is_turned(ycb_root, label):
+    """Turned about in place, an asymmetric object's pixel centroid swings around where its pose puts it
+    (4-6 px apart between turns for the bottle and the drill); the centre of its smallest rectangle stays
+    within a pixel of one place, so a turned object at its goal is seen there (poses read to check, as
+    evaluation reads them)."""
+    from kinet_manip.control.pusher import Pusher
+    from kinet_manip.planning.free_space import _rect_centre
+    from kinet_manip.sim.world import PushWorld
+
+    config = WorldConfig(arena="ycb", ycb_root=ycb_root, ycb_objects=(label,), objects=1, cameras=("top",))
+    with PushWorld(config, seed=0) as world:
+        pusher = Pusher(world)
+        pusher.reset()
+        free = FreeSpace(world.table_image("top"), world.cameras["top"], pusher.footprint())
+        pose = world.object_poses()[0].copy()
+        pose[:2] = [-0.03, 0.04]
+        rect, centroid = [], []
+        for yaw in np.linspace(0.0, 2 * np.pi, 8, endpoint=False):
+            pose[3:] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]  # w, x, y, z: a turn about the vertical
+            world.set_object_poses(pose[None])
+            world.settle(pusher.home_q, 0.3)
+            image = world.render("top")
+            regions = free.regions(image)
+            assert len(regions.areas) == 1
+            where = world.cameras["top"].project(world.object_poses()[:1, :3])[0]
+            v, u = np.nonzero(free.occupied(image))
+            rect.append(regions.centres[0] - where)
+            centroid.append(np.stack([u, v], axis=1).mean(axis=0) - where)
+            assert np.allclose(regions.centres[0], _rect_centre(np.stack([u, v], axis=1).astype(float)))
+
+    def spread(offsets):
+        return max(np.linalg.norm(a - b) for a in offsets for b in offsets)
+
+    assert spread(rect) < 1.0 < 3.0 < spread(centroid), (spread(rect), spread(centroid))
