@@ -38,6 +38,27 @@ CENTRES = {
 }
 
 
+def turned_errors(root: str, label: str, turns: int) -> dict[str, list[float]]:
+    """Per centre of CENTRES, its distance (px) from the object's projected position at each turn."""
+    errors: dict[str, list[float]] = {name: [] for name in CENTRES}
+    world = PushWorld(WorldConfig(arena="ycb", ycb_root=root, ycb_objects=(label,), objects=1, cameras=("top",)), 0)
+    with world:
+        pusher = Pusher(world)
+        pusher.reset()
+        free = FreeSpace(world.table_image("top"), world.cameras["top"], pusher.footprint())
+        pose = np.concatenate([[-0.03, 0.04], world.object_poses()[0, 2:3], np.zeros(4)])
+        for yaw in np.linspace(0.0, 2 * np.pi, turns, endpoint=False):
+            pose[3], pose[6] = np.cos(yaw / 2), np.sin(yaw / 2)  # w and z: a turn about the vertical
+            world.set_object_poses(pose[None])
+            world.settle(pusher.home_q, 0.3)
+            v, u = np.nonzero(free.occupied(world.render("top")))
+            pixels = np.stack([u, v], axis=1).astype(float)
+            where = world.cameras["top"].project(world.object_poses()[:1, :3])[0]
+            for name, centre in CENTRES.items():
+                errors[name].append(float(np.linalg.norm(centre(pixels) - where)))
+    return errors
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ycb-root", required=True)
@@ -46,23 +67,7 @@ def main() -> None:
     print("| object | " + " | ".join(f"{name}: median / largest (px)" for name in CENTRES) + " |")
     print("|---|" + "---|" * len(CENTRES))
     for label in ycb.list_objects(args.ycb_root):
-        config = WorldConfig(arena="ycb", ycb_root=args.ycb_root, ycb_objects=(label,), objects=1, cameras=("top",))
-        errors: dict[str, list[float]] = {name: [] for name in CENTRES}
-        with PushWorld(config, seed=0) as world:
-            pusher = Pusher(world)
-            pusher.reset()
-            free = FreeSpace(world.table_image("top"), world.cameras["top"], pusher.footprint())
-            pose = world.object_poses()[0].copy()
-            pose[:2] = [-0.03, 0.04]
-            for yaw in np.linspace(0.0, 2 * np.pi, args.turns, endpoint=False):
-                pose[3:] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]  # w, x, y, z: a turn about the vertical
-                world.set_object_poses(pose[None])
-                world.settle(pusher.home_q, 0.3)
-                v, u = np.nonzero(free.occupied(world.render("top")))
-                pixels = np.stack([u, v], axis=1).astype(float)
-                where = world.cameras["top"].project(world.object_poses()[:1, :3])[0]
-                for name, centre in CENTRES.items():
-                    errors[name].append(float(np.linalg.norm(centre(pixels) - where)))
+        errors = turned_errors(args.ycb_root, label, args.turns)
         cells = " | ".join(f"{np.median(e):.2f} / {np.max(e):.2f}" for e in errors.values())
         print(f"| {label} | {cells} |", flush=True)
 
