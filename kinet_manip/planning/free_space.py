@@ -132,7 +132,7 @@ class FreeSpace:
             v, u = np.nonzero(labels == r + 1)
             centres[r] = _rect_centre(np.stack([u, v], axis=1).astype(float))
             colours[r] = np.median(image[v, u], axis=0) / 255.0
-        return Regions(labels, centres, areas[keep - 1] if len(keep) else np.zeros(0), colours)
+        return Regions(labels, centres, areas[keep - 1], colours)
 
     def starts_free(self, occupied: np.ndarray, pushes: np.ndarray, touched: np.ndarray | None = None) -> np.ndarray:
         """(M,) bool: whether the footprint at each push's start (pushes (M, 4) pixels) covers no occupied
