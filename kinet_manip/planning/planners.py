@@ -23,6 +23,7 @@ from kinet_manip.model.kinet import KINet
 from kinet_manip.planning.candidates import PushSampler
 from kinet_manip.planning.config import PLANNER_NAMES
 from kinet_manip.planning.free_space import FreeSpace
+from kinet_manip.planning.knocks import Knocks
 from kinet_manip.planning.object_scoring import ObjectScorer, ObjectView, scorer_for
 from kinet_manip.planning.settled import CLEARANCE_PX, TOLERANCE_PX, settled
 
@@ -106,10 +107,13 @@ class Planner:
     """Base: holds the model's view of the goal and the shared sampler. reads_ground_truth: whether it
     decides from the simulator's object state (the oracle; a baseline's true object positions).
     leaves_settled: with a FreeSpace, objects the image shows at their goal are not pushed, and the
-    planner holds when every object is (planning/settled.py)."""
+    planner holds when every object is (planning/settled.py). foresees_knocks: with a FreeSpace, its
+    scores see the objects a push's pushed object runs into move at least as far as the image's
+    geometry says (planning/knocks.py)."""
 
     name = "base"
     leaves_settled = True
+    foresees_knocks = False
 
     def __init__(
         self,
@@ -136,9 +140,10 @@ class Planner:
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
         n, sample = self.settings.candidates, self.settings.sampler.sample
         candidates = None
+        regions = None if self.free_space is None else self.free_space.regions(image)
         if self.goal_regions is not None:
             scale = self.settings.sampler.scale
-            at_goal = settled(self.free_space.regions(image), self.goal_regions, TOLERANCE_PX * scale)
+            at_goal = settled(regions, self.goal_regions, TOLERANCE_PX * scale)
             if at_goal.every:  # nothing left to do: push nothing
                 none = np.zeros((0, 4))
                 return Decision(none, np.zeros(0), keypoints, self.goal_keypoints, keypoints, time.perf_counter() - t0)
@@ -151,7 +156,8 @@ class Planner:
                     valid = clear
         if candidates is None:
             candidates = sample(rng, self.anchors(graph), n, valid, explore)
-        ranking = self._rank(graph, candidates, rng, valid)
+        knocks = Knocks(regions) if regions is not None and self.foresees_knocks else None
+        ranking = self._rank(graph, candidates, rng, valid, knocks)
         predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
         return Decision(
             ranking.candidates,
@@ -172,9 +178,15 @@ class Planner:
         return present if len(present) else keypoints
 
     def _rank(
-        self, graph, candidates: np.ndarray, rng: np.random.Generator, valid: Callable[[np.ndarray], np.ndarray] | None
+        self,
+        graph,
+        candidates: np.ndarray,
+        rng: np.random.Generator,
+        valid: Callable[[np.ndarray], np.ndarray] | None,
+        knocks: Knocks | None = None,
     ) -> Ranking:
-        """Candidates best first; `valid` is this decision's check of a push (region and free start)."""
+        """Candidates best first; `valid` is this decision's check of a push (region and free start),
+        `knocks` the current image's (planners that foresee knocks, given a FreeSpace)."""
         raise NotImplementedError
 
     def touched(self, image: np.ndarray, push: np.ndarray) -> None:
@@ -191,9 +203,13 @@ class GraphMPC(Planner):
     """The paper's planner: every candidate predicted in one batch, ranked by S(G^_t+1, G_goal)."""
 
     name = "graphmpc"
+    foresees_knocks = True
 
-    def _rank(self, graph, candidates, rng, valid):
-        return _ranked(candidates, self.scorer.score(graph, candidates))
+    def _rank(self, graph, candidates, rng, valid, knocks=None):
+        if knocks is None or isinstance(self.scorer, ObjectScorer):  # a baseline's objects are not keypoints
+            return _ranked(candidates, self.scorer.score(graph, candidates))
+        floor = knocks.keypoint_knocks(candidates, self.scorer.keypoints_px(graph))
+        return _ranked(candidates, self.scorer.score(graph, candidates, floor))
 
 
 class CEMPlanner(Planner):
@@ -212,7 +228,7 @@ class CEMPlanner(Planner):
         the best score reached so far."""
         return np.maximum.accumulate(stages, axis=1).mean(axis=1)
 
-    def _rank(self, graph, candidates, rng, valid):
+    def _rank(self, graph, candidates, rng, valid, knocks=None):
         s = self.settings
         n, horizon = len(candidates), s.horizon
         elites = max(1, int(round(s.elite_fraction * n)))
@@ -252,7 +268,7 @@ class RandomPlanner(Planner):
     name = "random"
     leaves_settled = False
 
-    def _rank(self, graph, candidates, rng, valid):
+    def _rank(self, graph, candidates, rng, valid, knocks=None):
         return Ranking(candidates[rng.permutation(len(candidates))], np.zeros(len(candidates)))
 
 
@@ -295,7 +311,7 @@ class OraclePlanner(Planner):
             OBJECT_HEIGHT_BOUND[world.config.arena] - pusher.push_height,
         )
 
-    def _rank(self, graph, candidates, rng, valid):
+    def _rank(self, graph, candidates, rng, valid, knocks=None):
         poses = self.pusher.world.object_poses()
         scores = np.full(len(candidates), -np.inf)
         for i, c in enumerate(candidates):

@@ -77,6 +77,13 @@ def pairs(
     return _assign(graph, goal, rows, columns, extra)
 
 
+def _at_least(xy: torch.Tensor, xy_next: torch.Tensor, knocks: torch.Tensor) -> torch.Tensor:
+    """(M, K, 2) the predicted keypoints `xy_next`, each moved by `knocks` (M, K, 2) from `xy` (1, K, 2)
+    instead where that knock is longer than the predicted displacement."""
+    longer = knocks.norm(dim=-1) > (xy_next - xy).norm(dim=-1)
+    return torch.where(longer[..., None], xy + knocks, xy_next)
+
+
 def image_tensor(image: np.ndarray, device: torch.device) -> torch.Tensor:
     """(H, W, 3) uint8 to (1, 3, H, W) float in [0, 1]; a read-only image (one decoded from MCAP) is copied."""
     pixels = torch.from_numpy(np.require(image, requirements=("C", "W")))
@@ -151,15 +158,20 @@ class GraphScorer:
         return float((graph.xy[0, rows] - self.goal.xy[0, columns]).norm(dim=-1).mean())
 
     @torch.no_grad()
-    def score(self, graph: Graph, pushes_px: np.ndarray) -> np.ndarray:
-        """(M,) scores of one-step pushes (M, 4) pixels from `graph`, in one batch."""
-        return self.score_sequences(graph, np.asarray(pushes_px, dtype=float)[:, None, :])[:, 0]
+    def score(self, graph: Graph, pushes_px: np.ndarray, knocks_px: np.ndarray | None = None) -> np.ndarray:
+        """(M,) scores of one-step pushes (M, 4) pixels from `graph`, in one batch; knocks_px (M, K, 2): a
+        least displacement of each keypoint under each push (planning/knocks.py), where the model
+        predicts less."""
+        return self.score_sequences(graph, np.asarray(pushes_px, dtype=float)[:, None, :], knocks_px)[:, 0]
 
     @torch.no_grad()
-    def score_sequences(self, graph: Graph, sequences_px: np.ndarray) -> np.ndarray:
+    def score_sequences(
+        self, graph: Graph, sequences_px: np.ndarray, knocks_px: np.ndarray | None = None
+    ) -> np.ndarray:
         """(M, H) scores of push sequences (M, H, 4) pixels from one graph: column h scores the graph
         after push h against the goal: the keypoint score over the pairs of `pairs`, S over every
-        keypoint and the goal keypoint matched to it."""
+        keypoint and the goal keypoint matched to it. knocks_px (M, K, 2): each keypoint moves at least
+        that far under the first push (`_at_least`; the keypoint score)."""
         if graph.xy.shape[0] != 1:
             raise ValueError(f"score_sequences takes one graph, got {graph.xy.shape[0]}")
         if self.score_kind == "keypoints":
@@ -169,12 +181,18 @@ class GraphScorer:
             goal_nodes = self.goal.nodes[:, torch.from_numpy(match(graph, self.goal)).to(self.device)]
         m, horizon, _ = sequences_px.shape
         pushes = self._pushes(sequences_px.reshape(m * horizon, 4)).view(m, horizon, 4)
+        floor = None  # the first push's knocks in normalised units (a pixel is 2 / (size - 1) of them)
+        if knocks_px is not None:
+            floor = torch.from_numpy(np.asarray(knocks_px) * 2.0 / (self.size - 1)).float().to(self.device)
         current = graph  # one graph for the first push of every sequence: its messages computed once
         scores = []
         for h in range(horizon):
             prediction = self.model.predict(current, pushes[:, h])
+            xy_next = prediction.xy_next
+            if h == 0 and floor is not None:
+                xy_next = _at_least(current.xy, xy_next, floor)
             if self.score_kind == "keypoints":
-                scores.append(-(prediction.xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
+                scores.append(-(xy_next[:, rows] - goal_xy).norm(dim=-1).mean(dim=-1))
             else:
                 scores.append(graph_similarity(prediction.nodes_next, goal_nodes, self.model.config.temperature)[:, 0])
             if h + 1 < horizon:
