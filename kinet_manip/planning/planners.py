@@ -140,7 +140,8 @@ class Planner:
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
         n, sample = self.settings.candidates, self.settings.sampler.sample
         candidates = None
-        regions = None if self.free_space is None else self.free_space.regions(image)
+        reads_regions = self.goal_regions is not None or self.foresees_knocks
+        regions = self.free_space.regions(image) if self.free_space is not None and reads_regions else None
         if self.goal_regions is not None:
             scale = self.settings.sampler.scale
             at_goal = settled(regions, self.goal_regions, TOLERANCE_PX * scale)
