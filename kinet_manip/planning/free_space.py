@@ -204,6 +204,12 @@ def _rect_centre(pixels: np.ndarray) -> np.ndarray:
     return mid_a * along[best] + mid_b * across[best]
 
 
+def finger_path(pushes: np.ndarray, points: int) -> np.ndarray:
+    """(M, points, 2) px: evenly spaced points from start to end of each push (M, 4) px, both ends included."""
+    t = np.linspace(0.0, 1.0, points)[None, :, None]
+    return pushes[:, None, :2] + t * (pushes[:, None, 2:] - pushes[:, None, :2])
+
+
 def _at(grid: np.ndarray, px: np.ndarray) -> np.ndarray:
     """The values of `grid` (H, W) at pixels px (..., 2) (u, v), rounded to the nearest and clamped inside."""
     h, w = grid.shape

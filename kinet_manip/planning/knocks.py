@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from kinet_manip.planning.free_space import Regions, _at
+from kinet_manip.planning.free_space import Regions, _at, finger_path
 
 FINGER_PX = 1.5  # the finger's path this close to a region's pixel touches it (the closed gripper's half width)
 TOUCH_PX = 2.0  # the pushed region's translated pixels this close to another region's touch it: each region
@@ -66,7 +66,7 @@ class Knocks:
             return out
         t = np.linspace(0.0, 1.0, PATH_POINTS)
         line = pushes[:, 2:] - pushes[:, :2]
-        path = pushes[:, None, :2] + t[None, :, None] * line[:, None]  # (M, T, 2)
+        path = finger_path(pushes, PATH_POINTS)  # (M, T, 2)
         near = np.stack([_at(self._to[r], path) for r in range(count)], axis=1) <= FINGER_PX  # (M, R, T)
         first = np.where(near.any(axis=2), near.argmax(axis=2), PATH_POINTS)  # (M, R) first point touching
         pushed = first.argmin(axis=1)

@@ -19,7 +19,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 
-from kinet_manip.planning.free_space import Regions, _at
+from kinet_manip.planning.free_space import Regions, _at, finger_path
 
 TOLERANCE_PX = 1.0  # centres this close (px at 64 px, 7 mm on the table in the top view) are at the goal
 CLEARANCE_PX = 2.0  # a push's path keeps this far from a settled region: about the closed gripper's half width
@@ -47,9 +47,7 @@ class Settled:
         pushes = np.asarray(pushes, dtype=float).reshape(-1, 4)
         if not self.mask.any():
             return np.ones(len(pushes), dtype=bool)
-        t = np.linspace(0.0, 1.0, PATH_POINTS)[None, :, None]
-        path = pushes[:, None, :2] + t * (pushes[:, None, 2:] - pushes[:, None, :2])
-        return (_at(self._distance, path) > clearance).all(axis=1)
+        return (_at(self._distance, finger_path(pushes, PATH_POINTS)) > clearance).all(axis=1)
 
 
 def settled(now: Regions, goal: Regions, tolerance: float = TOLERANCE_PX) -> Settled:
