@@ -107,9 +107,9 @@ class Planner:
     """Base: holds the model's view of the goal and the shared sampler. reads_ground_truth: whether it
     decides from the simulator's object state (the oracle; a baseline's true object positions).
     leaves_settled: with a FreeSpace, objects the image shows at their goal are not pushed, and the
-    planner holds when every object is (planning/settled.py). foresees_knocks: with a FreeSpace, its
-    scores see the objects a push's pushed object runs into move at least as far as the image's
-    geometry says (planning/knocks.py)."""
+    planner holds when every object is (planning/settled.py). foresees_knocks: with a FreeSpace and a
+    keypoint model, its scores see the objects a push's pushed object runs into move at least as far as
+    the image's geometry says (planning/knocks.py)."""
 
     name = "base"
     leaves_settled = True
@@ -140,7 +140,8 @@ class Planner:
         explore = None if self.free_space is None else self.free_space.object_pixels(image)
         n, sample = self.settings.candidates, self.settings.sampler.sample
         candidates = None
-        reads_regions = self.goal_regions is not None or self.foresees_knocks
+        foresees = self.foresees_knocks and not self.reads_ground_truth  # a baseline's objects are not keypoints
+        reads_regions = self.goal_regions is not None or foresees
         regions = self.free_space.regions(image) if self.free_space is not None and reads_regions else None
         if self.goal_regions is not None:
             scale = self.settings.sampler.scale
@@ -157,7 +158,7 @@ class Planner:
                     valid = clear
         if candidates is None:
             candidates = sample(rng, self.anchors(graph), n, valid, explore)
-        knocks = Knocks(regions) if regions is not None and self.foresees_knocks else None
+        knocks = Knocks(regions) if regions is not None and foresees else None
         ranking = self._rank(graph, candidates, rng, valid, knocks)
         predicted = self.scorer.predicted_keypoints(graph, ranking.candidates[0])
         return Decision(
@@ -207,7 +208,7 @@ class GraphMPC(Planner):
     foresees_knocks = True
 
     def _rank(self, graph, candidates, rng, valid, knocks=None):
-        if knocks is None or isinstance(self.scorer, ObjectScorer):  # a baseline's objects are not keypoints
+        if knocks is None:
             return _ranked(candidates, self.scorer.score(graph, candidates))
         floor = knocks.keypoint_knocks(candidates, self.scorer.keypoints_px(graph))
         return _ranked(candidates, self.scorer.score(graph, candidates, floor))
