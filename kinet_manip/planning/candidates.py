@@ -66,61 +66,25 @@ class PushSampler:
         if n < 1:
             raise ConfigError(f"candidates must be a positive integer, got {n}")
         if valid is None:
-            return self._draw(rng, anchors, n, explore_points)[0]
-        anchors = np.asarray(anchors, dtype=float).reshape(-1, 2)
-        strata = max(len(anchors), 1)
-        quota = np.full(strata + 1, np.ceil(n * (1 - self.explore) / strata))
-        quota[0] = np.ceil(n * self.explore)  # index 0: the exploring share (stratum -1)
-        draws, labels = [], []
-        which = None  # the first round draws as without a check; later ones only for strata still short
-        barren = np.zeros(strata + 1, dtype=int)  # rounds in a row a short stratum passed nothing
+            return self._draw(rng, anchors, n, explore_points)
+        kept = np.zeros((0, 4))
         for _ in range(MAX_ROUNDS):
-            draw, label = self._draw(rng, anchors, 2 * n if which is None else len(which), explore_points, which)
-            ok = np.asarray(valid(draw), dtype=bool)
-            draws.append(draw[ok])
-            labels.append(label[ok])
-            have = np.bincount(np.concatenate(labels) + 1, minlength=strata + 1)
-            got = np.bincount(label[ok] + 1, minlength=strata + 1)
-            tried = np.bincount(label + 1, minlength=strata + 1) > 0
-            barren = np.where(tried & (got == 0), barren + 1, np.where(tried, 0, barren))
-            short = np.flatnonzero((have < quota) & (barren < 2))
-            if not len(short):
-                break
-            need = np.maximum(2 * (quota[short] - have[short]), 8).astype(int)
-            which = np.repeat(short - 1, need)
-        passed, label = np.concatenate(draws), np.concatenate(labels)
-        if len(passed) == 0:
-            return self._draw(rng, anchors, n, explore_points)[0]
-        # the strata in turn, the exploring share at its own rate, so that an anchor whose pushes are
-        # mostly refused still gets its share of those that pass
-        order = np.argsort(label, kind="stable")
-        counts = np.bincount(label[order] + 1, minlength=strata + 1)
-        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        turn = np.empty(len(order))
-        turn[order] = np.arange(len(order)) - np.repeat(first, counts)
-        turn = turn / np.maximum(quota[label + 1], 1)
-        kept = passed[np.lexsort((label, turn))][:n]
+            draw = self._draw(rng, anchors, 2 * n, explore_points)
+            kept = np.concatenate([kept, draw[np.asarray(valid(draw), dtype=bool)]])[:n]
+            if len(kept) == n:
+                return kept
+        if len(kept) == 0:
+            return self._draw(rng, anchors, n, explore_points)
         return kept[np.arange(n) % len(kept)]
 
     def _draw(
-        self,
-        rng: np.random.Generator,
-        anchors: np.ndarray,
-        n: int,
-        explore_points: np.ndarray | None = None,
-        which: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(n, 4) pushes and (n,) the stratum each runs through: an anchor's index, or -1 for the
-        exploring share; which (n,): those strata, instead of drawn at random."""
+        self, rng: np.random.Generator, anchors: np.ndarray, n: int, explore_points: np.ndarray | None = None
+    ) -> np.ndarray:
         anchors = np.asarray(anchors, dtype=float).reshape(-1, 2)
         if len(anchors) == 0:
             anchors = rng.uniform(0, self.image_size - 1, size=(1, 2))
-        if which is None:
-            index = rng.integers(len(anchors), size=n)
-            wander = rng.random(n) < self.explore
-        else:
-            index, wander = np.maximum(which, 0), which < 0
-        pick = anchors[index]
+        pick = anchors[rng.integers(len(anchors), size=n)]
+        wander = rng.random(n) < self.explore
         k = int(wander.sum())
         if explore_points is not None and len(explore_points):
             points = np.asarray(explore_points, dtype=float).reshape(-1, 2)
@@ -133,7 +97,7 @@ class PushSampler:
         length = rng.uniform(self.min_length, self.max_length, size=(n, 1)) * self.scale
         start = pick - gap * direction
         end = start + length * direction
-        return self.clip(np.concatenate([start, end], axis=1)), np.where(wander, -1, index)
+        return self.clip(np.concatenate([start, end], axis=1))
 
     def in_region(self, camera, region, start_region=None) -> Callable[[np.ndarray], np.ndarray]:
         """A `valid` check: a push's end, mapped through `camera` (data.camera.PinholeCamera) onto the table

@@ -97,24 +97,6 @@ def test_the_sampler_pushes_through_anchors_inside_the_image_and_the_check():
     assert edge[:, :2].max() > 63 + sampler.min_gap and edge[:, :2].max() <= 63 + sampler.max_gap
 
 
-def test_an_anchor_whose_pushes_are_mostly_refused_keeps_its_share_of_the_candidates():
-    # the right anchor's pushes pass only when they head left within 20 degrees (an object at the
-    # view's edge, which few pushes bring back); the check passes every push of the left one
-    sampler = PushSampler(explore=0.25)
-    anchors = np.array([[20.0, 30.0], [60.0, 30.0]])
-
-    def valid(p: np.ndarray) -> np.ndarray:
-        heading = np.degrees(np.arctan2(p[:, 3] - p[:, 1], p[:, 2] - p[:, 0]))
-        return (p[:, 0] < 40.0) | (np.abs(np.abs(heading) - 180.0) < 20.0)
-
-    pushes = sampler.sample(np.random.default_rng(0), anchors, 256, valid)
-    assert valid(pushes).all() and len(np.unique(pushes, axis=0)) == 256
-    through_right = np.mean(np.linalg.norm(pushes[:, 2:] - anchors[1], axis=1) < sampler.max_length)
-    assert through_right > 0.3  # (1 - explore) / 2 = 0.375 of them, and some exploring ones; drawn in proportion, 0.13
-    never = sampler.sample(np.random.default_rng(0), anchors, 256, lambda p: p[:, 0] < 40.0)
-    assert len(np.unique(never, axis=0)) == 256 and (never[:, 0] < 40.0).all()  # a barren anchor is let go
-
-
 @pytest.fixture(scope="module")
 def scene(three_blocks):
     world, pusher = three_blocks
