@@ -13,15 +13,15 @@ nothing to an object at its goal.
 from __future__ import annotations
 
 import argparse
-import glob
 from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
 import kinet_manip  # noqa: F401  (MUJOCO_GL before mujoco)
+from kinet_manip.data.episodes import episode_files
 from kinet_manip.data.reader import open_episode
-from kinet_manip.planning.free_space import finger_path
+from kinet_manip.planning.free_space import _at, finger_path
 
 EVERY = 4  # steps between the decisions read
 FAR_M = 0.04  # the furthest object counts when it lies further than this from its goal
@@ -33,14 +33,11 @@ def shares(segmentation: np.ndarray, candidates: np.ndarray) -> dict[int, float]
     """Object id -> the share of `candidates` (M, 4) px whose path comes within REACH_PX of its pixels;
     objects out of view are left out."""
     path = finger_path(candidates, PATH_POINTS)
-    h, w = segmentation.shape
-    u = np.clip(np.rint(path[..., 0]).astype(int), 0, w - 1)
-    v = np.clip(np.rint(path[..., 1]).astype(int), 0, h - 1)
     out = {}
     for i in np.unique(segmentation):
         if 0 < i < 255:
             distance = ndimage.distance_transform_edt(segmentation != i)
-            out[int(i)] = float((distance[v, u].min(axis=1) <= REACH_PX).mean())
+            out[int(i)] = float((_at(distance, path).min(axis=1) <= REACH_PX).mean())
     return out
 
 
@@ -50,7 +47,7 @@ def main() -> None:
     args = p.parse_args()
     for run in args.runs:
         furthest = []
-        for path in sorted(glob.glob(str(run / "graphmpc" / "episode_*.mcap"))):
+        for path in episode_files(run / "graphmpc"):
             log = open_episode(path)
             segmentation = log.segmentation[log.cameras[0]]
             frame = np.searchsorted(log.image_times, log.planning.step_times, side="right") - 1

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from kinet_manip.data.episodes import episode_files
+
 PLANNER_INDEX = 100_000  # the first planner episode's number in the linked folder
 
 
@@ -22,12 +24,10 @@ def main() -> None:
     p.add_argument("runs", nargs="+", type=Path, help="plan --out folders; only finished ones (summary.json) count")
     args = p.parse_args()
     args.out.mkdir(parents=True)
-    collected = sorted(args.collection.glob("episode_*.mcap"))
+    collected = episode_files(args.collection, folder=True, require=True, what="collection")
     for f in collected:
         (args.out / f.name).symlink_to(f.resolve())
-    planned = [
-        f for run in args.runs if (run / "summary.json").exists() for f in sorted(run.glob("graphmpc/episode_*.mcap"))
-    ]
+    planned = [f for run in args.runs if (run / "summary.json").exists() for f in episode_files(run / "graphmpc")]
     for k, f in enumerate(planned):
         (args.out / f"episode_{PLANNER_INDEX + k:06d}.mcap").symlink_to(f.resolve())
     print(f"{args.out}: {len(collected)} collected and {len(planned)} planner episodes linked")
